@@ -1,0 +1,1 @@
+"""Experiments: run folders, presets, the demo pipeline and reports."""

@@ -1,0 +1,71 @@
+"""Shared fixtures: tiny datasets written in the real D4RL v0/v2 and Minari layouts."""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("JAX_PLATFORMS", "cpu")
+
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+
+def make_episodes(lengths, terminal_last, obs_dim=11, act_dim=3, seed=0):
+    """Per-episode arrays with T+1 observations; obs[t] encodes (episode, t) so pairings can be checked."""
+    rng = np.random.default_rng(seed)
+    eps = []
+    for e, (T, term) in enumerate(zip(lengths, terminal_last)):
+        obs = rng.normal(size=(T + 1, obs_dim)).astype(np.float32)
+        obs[:, 0] = 1000 * e + np.arange(T + 1)  # identity of the state
+        eps.append(dict(obs=obs, actions=rng.uniform(-1, 1, (T, act_dim)).astype(np.float32),
+                        rewards=rng.normal(size=T).astype(np.float32),
+                        terminals=np.eye(T, dtype=bool)[-1] & term,
+                        truncations=np.eye(T, dtype=bool)[-1] & (not term)))
+    return eps
+
+
+def write_d4rl_v2(path: Path, eps) -> Path:
+    with h5py.File(path, "w") as f:
+        f["observations"] = np.concatenate([e["obs"][:-1] for e in eps])
+        f["next_observations"] = np.concatenate([e["obs"][1:] for e in eps])
+        f["actions"] = np.concatenate([e["actions"] for e in eps])
+        f["rewards"] = np.concatenate([e["rewards"] for e in eps])
+        f["terminals"] = np.concatenate([e["terminals"] for e in eps])
+        f["timeouts"] = np.concatenate([e["truncations"] for e in eps])
+    return path
+
+
+def write_d4rl_v0(path: Path, eps, with_timeouts=True) -> Path:
+    """v0: no next_observations; each row is (s_t, a_t, r_t, done_t) and s_{t+1} is the next row."""
+    with h5py.File(path, "w") as f:
+        f["observations"] = np.concatenate([e["obs"][:-1] for e in eps])
+        f["actions"] = np.concatenate([e["actions"] for e in eps])
+        f["rewards"] = np.concatenate([e["rewards"] for e in eps])
+        f["terminals"] = np.concatenate([e["terminals"] for e in eps])
+        if with_timeouts:
+            f["timeouts"] = np.concatenate([e["truncations"] for e in eps])
+    return path
+
+
+def write_minari(root: Path, eps) -> Path:
+    data = root / "data"
+    data.mkdir(parents=True)
+    with h5py.File(data / "main_data.hdf5", "w") as f:
+        for i, e in enumerate(eps):
+            g = f.create_group(f"episode_{i}")
+            g.attrs["id"] = i
+            g["observations"] = e["obs"]
+            g["actions"] = e["actions"]
+            g["rewards"] = e["rewards"]
+            g["terminations"] = e["terminals"]
+            g["truncations"] = e["truncations"]
+    (data / "metadata.json").write_text('{"dataset_id": "test/hopper-v0", "env_spec": null}')
+    return root
+
+
+@pytest.fixture
+def episodes():
+    return make_episodes([5, 7, 3, 9], [True, False, True, False])
