@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import jax
 import numpy as np
 
 from ombrl.data.transitions import Transitions
@@ -49,3 +50,7 @@ class Normalizer:
     @staticmethod
     def from_dict(d: dict) -> "Normalizer":
         return Normalizer(np.asarray(d["mean"], np.float32), np.asarray(d["std"], np.float32))
+
+
+# A pytree, so normalizers pass straight into jitted functions.
+jax.tree_util.register_dataclass(Normalizer, data_fields=["mean", "std"], meta_fields=[])

@@ -1,0 +1,124 @@
+"""A trained model in raw units: standardization in, mixtures and samples out; exact save/load."""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from functools import partial
+from pathlib import Path
+
+import flax.serialization
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ombrl.data.normalize import Normalizer
+from ombrl.errors import ConfigError, DatasetError
+from ombrl.models.config import ModelConfig
+from ombrl.models.mixture import Mixture, affine
+from ombrl.models.nets import _Net, build_net
+from ombrl.models.uncertainty import uncertainty
+
+CONFIG_FILE, PARAMS_FILE = "model.json", "model.msgpack"
+
+
+@partial(jax.jit, static_argnums=0)
+def _mixture(net: _Net, variables, x_norm, y_norm, x, y):
+    m = net.mixture(variables, (x - x_norm.mean) / x_norm.std, (y - y_norm.mean) / y_norm.std)
+    return affine(m, y_norm.mean, y_norm.std)
+
+
+@partial(jax.jit, static_argnums=(0, 6))
+def _sample(net: _Net, variables, x_norm, y_norm, key, x, heuristic: str):
+    y, means, stds = net.sample(variables, key, (x - x_norm.mean) / x_norm.std)
+    raw = lambda a: a * y_norm.std + y_norm.mean  # noqa: E731
+    return raw(y), uncertainty(heuristic, raw(means), stds * y_norm.std)
+
+
+@dataclass(frozen=True)
+class FittedModel:
+    """`net` with trained `variables` and the training data's normalizers. Users pass raw arrays."""
+
+    net: _Net
+    variables: dict
+    x_norm: Normalizer
+    """Standardization of inputs (s, a)."""
+    y_norm: Normalizer
+    """Standardization of targets (s' - s or s', r)."""
+    obs_dim: int
+
+    @property
+    def config(self) -> ModelConfig:
+        return self.net.cfg
+
+    def _check(self, obs, action):
+        obs, action = jnp.asarray(obs, jnp.float32), jnp.asarray(action, jnp.float32)
+        if obs.ndim != 2 or action.ndim != 2 or obs.shape[0] != action.shape[0]:
+            raise DatasetError(f"expected obs [N, {self.obs_dim}] and actions [N, A], got {obs.shape}, {action.shape}")
+        if obs.shape[1] + action.shape[1] != self.net.in_dim or obs.shape[1] != self.obs_dim:
+            raise DatasetError(f"model expects obs dim {self.obs_dim} and action dim "
+                               f"{self.net.in_dim - self.obs_dim}, got {obs.shape[1]} and {action.shape[1]}",
+                               "use the model trained on this environment's data")
+        return jnp.concatenate([obs, action], axis=1)
+
+    def targets(self, obs, next_obs, reward):
+        """[N, d] raw targets (s' - s or s', r)."""
+        state = next_obs - obs if self.config.delta else next_obs
+        return jnp.concatenate([jnp.asarray(state), jnp.asarray(reward).reshape(-1, 1)], axis=1)
+
+    def predict(self, obs, action, next_obs=None, reward=None) -> Mixture:
+        """Per-sample, per-dim raw-unit mixtures [N, d, C] of the targets. DARMDN conditions dim j on the true
+        previous dims, so it needs `next_obs` and `reward`; other models ignore them."""
+        x = self._check(obs, action)
+        if next_obs is None:
+            if self.config.kind == "darmdn":
+                raise ConfigError("DARMDN predictions condition on the true previous dims: pass next_obs and reward")
+            y = jnp.zeros((x.shape[0], self.net.out_dim))
+        else:
+            y = self.targets(jnp.asarray(obs), jnp.asarray(next_obs), jnp.asarray(reward))
+        return _mixture(self.net, self.variables, self.x_norm, self.y_norm, x, y)
+
+    def sample(self, key, obs, action, heuristic: str = "std"):
+        """Draw (next_obs [N, ds], reward [N]) and the MOPO uncertainty u(s, a) [N]."""
+        x = self._check(obs, action)
+        y, u = _sample(self.net, self.variables, self.x_norm, self.y_norm, key, x, heuristic)
+        state = y[:, : self.obs_dim]
+        return (jnp.asarray(obs) + state if self.config.delta else state), y[:, -1], u
+
+    def save(self, folder: str | os.PathLike) -> Path:
+        """Write model.json (config, dims, normalizers) and model.msgpack (variables), each atomically."""
+        folder = Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        meta = {"config": self.config.to_dict(), "in_dim": self.net.in_dim, "out_dim": self.net.out_dim,
+                "obs_dim": self.obs_dim,
+                "x_norm": {k: v.tolist() for k, v in self.x_norm.to_dict().items()},
+                "y_norm": {k: v.tolist() for k, v in self.y_norm.to_dict().items()}}
+        _atomic_write(folder / PARAMS_FILE, flax.serialization.msgpack_serialize(
+            jax.tree_util.tree_map(np.asarray, flax.serialization.to_state_dict(self.variables))))
+        _atomic_write(folder / CONFIG_FILE, json.dumps(meta, indent=2).encode())
+        return folder
+
+    @staticmethod
+    def load(folder: str | os.PathLike) -> "FittedModel":
+        folder = Path(folder)
+        if not (folder / CONFIG_FILE).is_file() or not (folder / PARAMS_FILE).is_file():
+            raise DatasetError(f"no trained model in {folder} (expected {CONFIG_FILE} and {PARAMS_FILE})",
+                               "pass the run folder written by `ombrl train-model`")
+        try:
+            meta = json.loads((folder / CONFIG_FILE).read_text())
+            variables = flax.serialization.msgpack_restore((folder / PARAMS_FILE).read_bytes())
+        except (ValueError, OSError) as e:
+            raise DatasetError(f"model files in {folder} are unreadable ({e})", "retrain the model") from None
+        net = build_net(ModelConfig.from_dict(meta["config"]), meta["in_dim"], meta["out_dim"])
+        template = net.init(jax.random.PRNGKey(0))
+        variables = flax.serialization.from_state_dict(template, variables)
+        return FittedModel(net, jax.tree_util.tree_map(jnp.asarray, variables),
+                           Normalizer.from_dict(meta["x_norm"]), Normalizer.from_dict(meta["y_norm"]), meta["obs_dim"])
+
+
+def _atomic_write(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)

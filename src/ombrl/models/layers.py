@@ -1,0 +1,54 @@
+"""Vectorized layers: S independent nets (ensemble members or autoregressive dims) in one einsum."""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import flax.linen as nn
+import jax.numpy as jnp
+
+
+class StackedDense(nn.Module):
+    """S parallel dense layers: [S, B, in] -> [S, B, out], one kernel [S, in, out] per layer."""
+
+    n_stack: int
+    features: int
+
+    @nn.compact
+    def __call__(self, x: jnp.ndarray) -> jnp.ndarray:
+        init = nn.initializers.lecun_normal(in_axis=-2, out_axis=-1, batch_axis=(0,))
+        kernel = self.param("kernel", init, (self.n_stack, x.shape[-1], self.features))
+        bias = self.param("bias", nn.initializers.zeros, (self.n_stack, 1, self.features))
+        return jnp.einsum("sbi,sio->sbo", x, kernel) + bias
+
+
+class StackedMLP(nn.Module):
+    """S MLPs with `n_layers` common ReLU layers and one output head per entry of `head_sizes`.
+
+    Heads listed in `tanh_heads` get their own tanh hidden layer before the linear output (the paper's
+    "two output heads with tanh activations" for the mean and the standard deviation).
+    """
+
+    n_stack: int
+    hidden: int
+    n_layers: int
+    head_sizes: Sequence[int]
+    tanh_heads: Sequence[bool]
+    dropout: float = 0.0
+    batch_norm: bool = False
+
+    @nn.compact
+    def __call__(self, x: jnp.ndarray, train: bool = False) -> list[jnp.ndarray]:
+        for _ in range(self.n_layers):
+            x = StackedDense(self.n_stack, self.hidden)(x)
+            if self.batch_norm:
+                # normalize over the batch axis only, separately for each stacked net
+                x = nn.BatchNorm(use_running_average=not train, axis=(0, 2), momentum=0.9)(x)
+            x = nn.relu(x)
+            if self.dropout > 0:
+                x = nn.Dropout(self.dropout, deterministic=not train)(x)
+        outs = []
+        for size, tanh in zip(self.head_sizes, self.tanh_heads):
+            h = nn.tanh(StackedDense(self.n_stack, self.hidden)(x)) if tanh else x
+            outs.append(StackedDense(self.n_stack, size)(h))
+        return outs

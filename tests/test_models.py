@@ -1,0 +1,171 @@
+"""Dynamics models: one contract for all, closed-form checks, uncertainty formulas, resume, bad input."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from ombrl.data import Transitions, split_episodes
+from ombrl.errors import ConfigError, DatasetError
+from ombrl.models import FittedModel, ModelConfig, TrainConfig, fit
+from ombrl.models.mixture import mixture_logpdf, mixture_mean, mixture_std
+from ombrl.models.uncertainty import ensemble_std, max_aleatory, max_pairwise_difference, uncertainty
+
+
+def synthetic(n=4000, noise=0.1, coupled=False, seed=0) -> Transitions:
+    """Linear-Gaussian system: s' = s + W [s, a] + noise, r = c . [s, a] + noise (2 obs dims, 1 action).
+
+    With `coupled`, the first state delta is a free N(0, 1) draw and the second copies it (y2 = y1 + small
+    noise): a dependence between output dims that only an autoregressive model can represent.
+    """
+    rng = np.random.default_rng(seed)
+    obs, act = rng.normal(size=(n, 2)), rng.uniform(-1, 1, (n, 1))
+    x = np.concatenate([obs, act], 1)
+    W, c = np.array([[0.5, -0.3], [0.2, 0.4], [1.0, -1.0]]), np.array([1.0, 0.5, -2.0])
+    delta = x @ W + noise * rng.normal(size=(n, 2))
+    if coupled:
+        delta[:, 0] = rng.normal(size=n)
+        delta[:, 1] = delta[:, 0] + 0.01 * rng.normal(size=n)
+    rew = x @ c + noise * rng.normal(size=n)
+    ids = np.arange(n) // 20
+    ends = np.r_[ids[1:] != ids[:-1], True]
+    return Transitions.from_arrays(obs, act, rew, obs + delta, np.zeros(n), ends, ids)
+
+
+@pytest.fixture(scope="module")
+def data():
+    return split_episodes(synthetic(), 0.2, seed=0)
+
+
+SMALL = dict(hidden=32, n_layers=2)
+CONFIGS = {
+    "dmdn": ModelConfig(kind="dmdn", **SMALL),
+    "dmdn3": ModelConfig(kind="dmdn", n_components=3, **SMALL),
+    "darmdn": ModelConfig(kind="darmdn", **SMALL),
+    "darmdn2-reordered": ModelConfig(kind="darmdn", n_components=2, order=(2, 0, 1), **SMALL),
+    "ens": ModelConfig(kind="ens", n_members=3, **SMALL),
+    "ens-bootstrap-bn-dropout": ModelConfig(kind="ens", n_members=2, bootstrap=True, batch_norm=True,
+                                            dropout=0.1, **SMALL),
+}
+
+
+@pytest.mark.parametrize("name", list(CONFIGS))
+def test_contract(name, data, tmp_path):
+    train, val = data
+    cfg = CONFIGS[name]
+    model, hist = fit(cfg, train, val, TrainConfig(max_epochs=6, patience=100, batch_size=128), tmp_path,
+                      progress=False)
+    # loss decreases
+    assert hist[-1]["train_nll"] < hist[0]["train_nll"] and min(h["val_nll"] for h in hist) < hist[0]["val_nll"]
+    n, d = len(val), 3
+    mix = model.predict(val.obs, val.actions, val.next_obs, val.rewards)
+    C = cfg.n_components * cfg.n_members
+    assert mix.means.shape == mix.stds.shape == mix.log_weights.shape == (n, d, C)
+    assert np.allclose(jax.nn.logsumexp(mix.log_weights, -1), 0, atol=1e-5)
+    assert np.isfinite(np.asarray(mix.means)).all() and (np.asarray(mix.stds) > 0).all()
+    key = jax.random.PRNGKey(1)
+    next_obs, reward, u = model.sample(key, val.obs, val.actions)
+    assert next_obs.shape == (n, 2) and reward.shape == (n,) and u.shape == (n,)
+    assert np.isfinite(np.asarray(next_obs)).all() and (np.asarray(u) >= 0).all()
+    # same key, same result; another key, another draw
+    again = model.sample(key, val.obs, val.actions)
+    assert np.array_equal(next_obs, again[0]) and np.array_equal(reward, again[1])
+    assert not np.array_equal(next_obs, model.sample(jax.random.PRNGKey(2), val.obs, val.actions)[0])
+    # save/load round trip is exact
+    loaded = FittedModel.load(tmp_path)
+    assert loaded.config == cfg
+    back = loaded.predict(val.obs, val.actions, val.next_obs, val.rewards)
+    for a, b in zip(mix, back):
+        assert np.array_equal(a, b)
+    assert np.array_equal(loaded.sample(key, val.obs, val.actions)[0], next_obs)
+    # the same seed trains the same model
+    model2, _ = fit(cfg, train, val, TrainConfig(max_epochs=6, patience=100, batch_size=128), progress=False)
+    assert np.array_equal(model2.predict(val.obs, val.actions, val.next_obs, val.rewards).means, mix.means)
+
+
+@pytest.mark.parametrize("kind", ["dmdn", "darmdn", "ens"])
+def test_recovers_linear_gaussian_mean_and_std(kind):
+    train, val = split_episodes(synthetic(n=6000, noise=0.1, seed=1), 0.2)
+    model, _ = fit(ModelConfig(kind=kind, hidden=64, n_layers=2, lr=3e-3), train, val,
+                   TrainConfig(max_epochs=60, patience=8), progress=False)
+    mix = model.predict(val.obs, val.actions, val.next_obs, val.rewards)
+    true_mean = np.concatenate([val.next_obs - val.obs, val.rewards[:, None]], 1)
+    x = np.concatenate([val.obs, val.actions], 1)
+    noiseless = np.concatenate([x @ np.array([[0.5, -0.3], [0.2, 0.4], [1.0, -1.0]]),
+                                (x @ np.array([1.0, 0.5, -2.0]))[:, None]], 1)
+    err = np.abs(np.asarray(mixture_mean(mix)) - noiseless)
+    assert err.mean() < 0.05, err.mean(0)
+    std = np.asarray(mixture_std(mix))
+    assert np.allclose(np.median(std, axis=0), 0.1, rtol=0.2), np.median(std, axis=0)
+    assert np.abs(true_mean - noiseless).mean() > 0.05  # the noise really is there
+
+
+def test_darmdn_captures_dependence_dmdn_cannot():
+    train, val = split_episodes(synthetic(n=6000, coupled=True, seed=2), 0.2)
+    nll = {}
+    for kind in ("dmdn", "darmdn"):
+        model, _ = fit(ModelConfig(kind=kind, hidden=64, n_layers=2, lr=3e-3), train, val,
+                       TrainConfig(max_epochs=40, patience=8), progress=False)
+        mix = model.predict(val.obs, val.actions, val.next_obs, val.rewards)
+        y = model.targets(val.obs, val.next_obs, val.rewards)
+        nll[kind] = -float(np.mean(np.sum(np.asarray(mixture_logpdf(mix, y)), axis=1)))
+    # DARMDN sees y1 when predicting y2 (noise 0.01); DMDN must spread y2 over N(0, 1): ~3.6 nats worse
+    assert nll["darmdn"] < nll["dmdn"] - 2.5, nll
+
+
+def test_uncertainty_heuristics_by_hand():
+    means = jnp.array([[[0.0, 0.0]], [[3.0, 4.0]], [[1.0, 0.0]]])  # [M=3, B=1, d=2]
+    stds = jnp.array([[[1.0, 0.0]], [[0.0, 2.0]], [[2.0, 2.0]]])
+    assert float(max_aleatory(means, stds)[0]) == pytest.approx(np.sqrt(8.0))
+    assert float(max_pairwise_difference(means, stds)[0]) == pytest.approx(5.0)  # members 0 and 1
+    # dim 0: mean_l(s^2 + mu^2) = (1 + 9 + 5) / 3 = 5, mean mu = 4/3 -> var = 5 - 16/9
+    # dim 1: (0 + 20 + 4) / 3 = 8, mean mu = 4/3 -> var = 8 - 16/9
+    expect = np.sqrt((5 - 16 / 9) + (8 - 16 / 9))
+    assert float(ensemble_std(means, stds)[0]) == pytest.approx(expect, rel=1e-6)
+    assert float(uncertainty("std", means[:1], stds[:1])[0]) == pytest.approx(1.0)
+    assert float(uncertainty("mpd", means[:1], stds[:1])[0]) == 0.0
+    with pytest.raises(ConfigError, match="unknown uncertainty"):
+        uncertainty("bogus", means, stds)
+
+
+def test_ens_uncertainty_from_model_matches_formula(data):
+    train, val = data
+    model, _ = fit(CONFIGS["ens"], train, val, TrainConfig(max_epochs=2), progress=False)
+    _, _, u = model.sample(jax.random.PRNGKey(0), val.obs[:50], val.actions[:50], heuristic="esd")
+    mix = model.predict(val.obs[:50], val.actions[:50])
+    # ESD is the std of the equal mixture of members, i.e. the marginal std of the model's own mixture
+    assert np.allclose(u, np.linalg.norm(np.asarray(mixture_std(mix)), axis=1), rtol=1e-4)
+
+
+def test_resume_gives_same_model_as_uninterrupted(data, tmp_path):
+    train, val = data
+    cfg = CONFIGS["darmdn"]
+    tc = lambda e: TrainConfig(max_epochs=e, patience=100, batch_size=128)  # noqa: E731
+    fit(cfg, train, val, tc(2), tmp_path / "run", progress=False)  # "interrupted" after 2 epochs
+    resumed, hist = fit(cfg, train, val, tc(4), tmp_path / "run", progress=False)
+    straight, hist2 = fit(cfg, train, val, tc(4), progress=False)
+    assert [h["val_nll"] for h in hist] == [h["val_nll"] for h in hist2]
+    assert np.array_equal(resumed.predict(val.obs, val.actions, val.next_obs, val.rewards).means,
+                          straight.predict(val.obs, val.actions, val.next_obs, val.rewards).means)
+
+
+def test_bad_inputs(data):
+    train, val = data
+    obs = train.obs.copy()
+    obs[7, 1] = np.nan
+    bad = Transitions(obs, train.actions, train.rewards, train.next_obs, train.terminals, train.timeouts,
+                      train.episode_ids)
+    with pytest.raises(DatasetError, match="NaN or inf in 1 rows"):
+        fit(CONFIGS["dmdn"], bad, val, progress=False)
+    model, _ = fit(CONFIGS["dmdn"], train, val, TrainConfig(max_epochs=1), progress=False)
+    with pytest.raises(DatasetError, match="model expects obs dim 2"):
+        model.predict(np.zeros((3, 5)), np.zeros((3, 1)))
+    with pytest.raises(ConfigError, match="unknown model"):
+        ModelConfig(kind="gp")
+    with pytest.raises(ConfigError, match="not a permutation"):
+        fit(ModelConfig(kind="darmdn", order=(0, 0, 1), **SMALL), train, val, progress=False)
+    dm, _ = fit(CONFIGS["darmdn"], train, val, TrainConfig(max_epochs=1), progress=False)
+    with pytest.raises(ConfigError, match="pass next_obs and reward"):
+        dm.predict(val.obs, val.actions)
