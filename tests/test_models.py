@@ -61,7 +61,7 @@ def test_contract(name, data, tmp_path):
     assert hist[-1]["train_nll"] < hist[0]["train_nll"] and min(h["val_nll"] for h in hist) < hist[0]["val_nll"]
     n, d = len(val), 3
     mix = model.predict(val.obs, val.actions, val.next_obs, val.rewards)
-    C = cfg.n_components * cfg.n_members
+    C = cfg.n_components * cfg.resolve().n_members
     assert mix.means.shape == mix.stds.shape == mix.log_weights.shape == (n, d, C)
     assert np.allclose(jax.nn.logsumexp(mix.log_weights, -1), 0, atol=1e-5)
     assert np.isfinite(np.asarray(mix.means)).all() and (np.asarray(mix.stds) > 0).all()
@@ -75,7 +75,7 @@ def test_contract(name, data, tmp_path):
     assert not np.array_equal(next_obs, model.sample(jax.random.PRNGKey(2), val.obs, val.actions)[0])
     # save/load round trip is exact
     loaded = FittedModel.load(tmp_path)
-    assert loaded.config == cfg
+    assert loaded.config == cfg.resolve()
     back = loaded.predict(val.obs, val.actions, val.next_obs, val.rewards)
     for a, b in zip(mix, back):
         assert np.array_equal(a, b)

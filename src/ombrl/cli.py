@@ -5,14 +5,17 @@ from __future__ import annotations
 import json
 import os
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated
 import tyro
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 from ombrl.errors import ConfigError, OmbrlError
+from ombrl.models.config import ModelConfig
+from ombrl.models.trainer import TrainConfig
 
 console = Console()
 
@@ -92,12 +95,94 @@ class DataMake:
 
 
 @dataclass
+class TrainModel:
+    """Train a dynamics model (DARMDN, DMDN or ENS) on a dataset and write a run folder."""
+
+    dataset: Path
+    """D4RL HDF5 file or Minari dataset directory."""
+    arch: Annotated[ModelConfig, tyro.conf.OmitArgPrefixes] = field(default_factory=ModelConfig)
+    train: Annotated[TrainConfig, tyro.conf.OmitArgPrefixes] = field(default_factory=TrainConfig)
+    out: Path | None = None
+    """Run folder; default runs/models/<dataset>-<model>-s<seed>. Rerunning into it resumes training."""
+    env: str | None = None
+    """Environment (hopper, walker2d, halfcheetah); default: from the dataset."""
+    val_fraction: float = 0.1
+    """Share of transitions held out, as whole episodes, for validation and early stopping."""
+    train_subset: int = 0
+    """Train on a random subset of this many transitions (the paper's HPO uses 50000); 0 = all."""
+    drop_nonfinite: bool = False
+    """Drop dataset rows with NaN/inf instead of refusing the dataset."""
+    progress: bool = True
+    """Show a progress bar."""
+
+    def run(self) -> None:
+        from ombrl.experiments.train_model import train_model
+
+        stem = self.dataset.name.removesuffix(".hdf5")
+        out = self.out or Path("runs/models") / f"{stem}-{self.arch.kind}-s{self.train.seed}"
+        train_model(self.dataset, out, self.arch, self.train, self.env, self.val_fraction, self.train_subset,
+                    self.drop_nonfinite, self.progress)
+
+
+@dataclass
+class Evaluate:
+    """Static evaluation of a trained model on its validation split: R2, LR, OR, KS, R2(L), KS(L), figures."""
+
+    model: Path
+    """Run folder written by `ombrl train-model`."""
+    max_horizon: int = 20
+    """Largest L of the long-horizon metrics R2(L), KS(L)."""
+    n_samples: int = 100
+    """Sampled model trajectories per start point for the long-horizon metrics."""
+    n_starts: int = 200
+    """Start points (held-out states with max_horizon steps left in their episode)."""
+    seed: int = 0
+    """Seed of start-point choice and model sampling."""
+    figures: bool = True
+    """Write figures/ (per-dim metrics, PIT histograms, long-horizon curves)."""
+
+    def run(self) -> None:
+        from ombrl.experiments.evaluate import evaluate_run
+
+        if self.max_horizon < 1 or self.n_samples < 1 or self.n_starts < 2:
+            raise ConfigError("--max-horizon and --n-samples must be >= 1, --n-starts >= 2")
+        evaluate_run(self.model, self.max_horizon, self.n_samples, self.n_starts, self.seed, self.figures)
+        console.print(f"wrote {self.model / 'static_metrics.json'}" + (f" and {self.model / 'figures'}/"
+                                                                      if self.figures else ""))
+
+
+@dataclass
+class Compare:
+    """Compare evaluated model runs in the layout of the paper's Table 1 (Markdown and LaTeX)."""
+
+    runs: Annotated[list[Path], tyro.conf.Positional, tyro.conf.arg(metavar="RUN")]
+    """Run folders that `ombrl evaluate` has scored."""
+    out: Path | None = None
+    """Write compare.md, compare.tex and long_horizon.png into this folder (default: print only)."""
+
+    def run(self) -> None:
+        from ombrl.experiments.evaluate import load_metrics
+        from ombrl.experiments.figures import plot_long_horizon
+        from ombrl.experiments.tables import latex_table, markdown_table
+
+        rows = {f"{r.name}": load_metrics(r) for r in self.runs}
+        md, tex = markdown_table(rows), latex_table(rows)
+        print(md)
+        if self.out:
+            self.out.mkdir(parents=True, exist_ok=True)
+            (self.out / "compare.md").write_text(md + "\n")
+            (self.out / "compare.tex").write_text(tex + "\n")
+            plot_long_horizon({k: v["long_horizon"] for k, v in rows.items()}, self.out / "long_horizon.png")
+            console.print(f"wrote compare.md, compare.tex, long_horizon.png in {self.out}")
+
+
+@dataclass
 class Demo:
     """Run the quick end-to-end pipeline on an embedded default and write a report."""
 
     out: Path = Path("runs/demo")
     """Folder for the demo's artifacts and report.md."""
-    steps: int = 5000
+    steps: int = 20000
     """Transitions of the random-policy Hopper dataset the demo generates."""
     seed: int = 0
     """Seed of everything the demo does."""
@@ -110,6 +195,9 @@ class Demo:
 
 COMMANDS: dict[str, type | dict[str, type]] = {
     "data": {"info": DataInfo, "make": DataMake},
+    "train-model": TrainModel,
+    "evaluate": Evaluate,
+    "compare": Compare,
     "demo": Demo,
 }
 
@@ -142,9 +230,10 @@ def main(argv: list[str] | None = None) -> None:
     try:
         _dispatch(sys.argv[1:] if argv is None else list(argv), COMMANDS, "ombrl")
     except OmbrlError as e:
-        Console(stderr=True).print(f"[bold red]error:[/] {e.message}", highlight=False)
+        err = Console(stderr=True, soft_wrap=True)  # never break a message (or a path in it) across lines
+        err.print(f"[bold red]error:[/] {escape(e.message)}", highlight=False)
         if e.hint:
-            Console(stderr=True).print(f"  [bold]hint:[/] {e.hint}", highlight=False)
+            err.print(f"  [bold]hint:[/] {escape(e.hint)}", highlight=False)
         raise SystemExit(2) from None
     except KeyboardInterrupt:
         Console(stderr=True).print("interrupted")

@@ -1,7 +1,8 @@
 """`make demo`: the newest complete pipeline at a small scale, ending in a Markdown report.
 
-Current stages: generate a random-policy Hopper dataset, write it in the D4RL layout, read it back,
-check the round trip, split it episode-wise and summarize it.
+Stages so far: generate a random-policy Hopper dataset (D4RL layout), read it back and check the round
+trip, train DARMDN, DMDN and ENS on an episode-wise split, score them with the static metrics, and write
+the comparison table. Every stage runs the same code as the CLI commands, only with small sizes.
 """
 
 from __future__ import annotations
@@ -11,35 +12,51 @@ from pathlib import Path
 import numpy as np
 from rich.console import Console
 
-from ombrl.data import load_dataset, split_episodes, write_d4rl
+from ombrl.data import load_dataset, write_d4rl
 from ombrl.data.generate import generate, random_policy
 from ombrl.data.summary import summarize
 from ombrl.envs import get_env_spec
+from ombrl.experiments.evaluate import evaluate_run
+from ombrl.experiments.figures import plot_long_horizon
+from ombrl.experiments.tables import markdown_table
+from ombrl.experiments.train_model import train_model
+from ombrl.models import ModelConfig, TrainConfig
 
 console = Console()
+# Small nets and few epochs so the demo ends in about a minute on 2 cores; the paper sizes are the defaults.
+DEMO_MODELS = {"darmdn": ModelConfig(kind="darmdn", hidden=64, n_layers=2),
+               "dmdn": ModelConfig(kind="dmdn", hidden=128, n_layers=2),
+               "ens": ModelConfig(kind="ens", hidden=128, n_layers=2, n_members=3)}
 
 
-def run_demo(out: Path, steps: int, seed: int) -> Path:
+def run_demo(out: Path, steps: int, seed: int, epochs: int = 15) -> Path:
     """Run every available stage into `out` and write `out/report.md`; returns the report path."""
     out.mkdir(parents=True, exist_ok=True)
     spec = get_env_spec("hopper")
     console.rule("1. generate a random-policy Hopper-v5 dataset")
     t = generate(spec, random_policy(spec.action_dim, seed), steps, n_envs=8, seed=seed)
     path = write_d4rl(out / "hopper-random.hdf5", t, attrs={"dataset": "hopper-random", "policy": "random"})
-    console.print(f"dataset: {path}")
     console.rule("2. load it back and validate")
     loaded, _ = load_dataset(path)
     same = all(np.array_equal(getattr(t, k), getattr(loaded, k))
                for k in ("obs", "actions", "rewards", "next_obs", "terminals", "timeouts", "episode_ids"))
-    console.print(f"round trip identical: {same}")
-    train, val = split_episodes(loaded, 0.1, seed)
-    console.print(f"episode-wise split: {len(train)} train / {len(val)} validation transitions")
+    console.print(f"dataset {path}: round trip identical: {same}")
+    results = {}
+    for i, (name, cfg) in enumerate(DEMO_MODELS.items()):
+        console.rule(f"{3 + i}. train and evaluate {name}")
+        run = out / "models" / name
+        train_model(path, run, cfg, TrainConfig(max_epochs=epochs, seed=seed))
+        results[name] = evaluate_run(run, max_horizon=10, n_samples=50, n_starts=100, seed=seed)
+    plot_long_horizon({k: v["long_horizon"] for k, v in results.items()}, out / "long_horizon.png")
     summary = summarize(loaded, spec)
-    lines = ["# ombrl demo report", "", f"Dataset `{path}` (random policy, seed {seed}).", "",
+    lines = ["# ombrl demo report", "", f"Dataset `{path}`: random policy on Hopper-v5, seed {seed}.", "",
              "| quantity | value |", "|---|---|"]
     lines += [f"| {k} | {v:.2f} |" if isinstance(v, float) else f"| {k} | {v} |" for k, v in summary.items()]
-    lines += ["", f"Round trip write/read identical: {same}.",
-              f"Episode-wise split: {len(train)} train, {len(val)} validation transitions."]
+    lines += ["", f"Round trip write/read identical: {same}.", "",
+              f"## Static metrics on the validation split ({epochs} epochs, small nets)", "",
+              markdown_table(results), "",
+              "Units as in the paper: OR and R2 x 10^-4, KS x 10^-3. Per-model figures: "
+              "`models/<model>/figures/`; long-horizon curves: `long_horizon.png`."]
     report = out / "report.md"
     report.write_text("\n".join(lines) + "\n")
     console.rule("report")

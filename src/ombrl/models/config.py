@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
+from typing import Annotated
+
+import tyro
 
 from ombrl.errors import ConfigError
 
@@ -15,7 +18,7 @@ PAPER_DEFAULTS = {"darmdn": (200, 2, 1e-3), "dmdn": (500, 3, 3e-4), "ens": (500,
 class ModelConfig:
     """Architecture and target definition of a dynamics model."""
 
-    kind: str = "darmdn"
+    kind: Annotated[str, tyro.conf.arg(aliases=("--model",))] = "darmdn"
     """Model family: darmdn (autoregressive), dmdn (single mixture net) or ens (ensemble of DMDNs)."""
     n_components: int = 1
     """D, Gaussian components per mixture."""
@@ -49,19 +52,19 @@ class ModelConfig:
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
             raise ConfigError(f"unknown model {self.kind!r}", f"use one of: {', '.join(KINDS)}")
-        hidden, layers, lr = PAPER_DEFAULTS[self.kind]
-        object.__setattr__(self, "hidden", self.hidden or hidden)
-        object.__setattr__(self, "n_layers", self.n_layers or layers)
-        object.__setattr__(self, "lr", self.lr or lr)
         object.__setattr__(self, "order", tuple(int(i) for i in self.order))
-        if self.kind != "ens":
-            object.__setattr__(self, "n_members", 1)
-        if self.n_components < 1 or self.n_members < 1 or self.hidden < 1 or self.n_layers < 1:
-            raise ConfigError("n_components, n_members, hidden and n_layers must be >= 1")
+        if min(self.n_components, self.n_members) < 1 or min(self.hidden, self.n_layers, self.lr) < 0:
+            raise ConfigError("n_components and n_members must be >= 1; hidden, n_layers and lr >= 0")
         if not 0.0 <= self.dropout < 1.0:
             raise ConfigError(f"dropout must be in [0, 1), got {self.dropout}")
         if self.min_logstd >= self.max_logstd:
             raise ConfigError("min_logstd must be below max_logstd")
+
+    def resolve(self) -> "ModelConfig":
+        """This config with the paper's defaults filled in for 0 fields, and one member unless ens."""
+        hidden, layers, lr = PAPER_DEFAULTS[self.kind]
+        return replace(self, hidden=self.hidden or hidden, n_layers=self.n_layers or layers, lr=self.lr or lr,
+                       n_members=self.n_members if self.kind == "ens" else 1)
 
     def to_dict(self) -> dict:
         return asdict(self)

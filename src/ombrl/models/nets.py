@@ -189,4 +189,5 @@ class AutoregressiveNet(_Net):
 
 def build_net(cfg: ModelConfig, in_dim: int, out_dim: int) -> _Net:
     """The network of `cfg.kind` for inputs of `in_dim` and targets of `out_dim` dims."""
+    cfg = cfg.resolve()
     return (AutoregressiveNet if cfg.kind == "darmdn" else MixtureNet)(in_dim, out_dim, cfg)

@@ -157,7 +157,7 @@ def fit(cfg: ModelConfig, train: Transitions, val: Transitions, tcfg: TrainConfi
     xs, ys = jnp.asarray(x_norm.apply(x_tr)), jnp.asarray(y_norm.apply(y_tr))
     xv, yv = jnp.asarray(x_norm.apply(x_va)), jnp.asarray(y_norm.apply(y_va))
     net = build_net(cfg, x_tr.shape[1], y_tr.shape[1])
-    opt = _optimizer(cfg)
+    opt = _optimizer(net.cfg)
     k_init, k_train = jax.random.split(jax.random.PRNGKey(tcfg.seed))
     variables = net.init(k_init)
     state = _State(variables, opt.init(variables["params"]), variables, k_train, history=[])

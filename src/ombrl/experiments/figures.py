@@ -1,0 +1,60 @@
+"""Figures of the static evaluation: per-dim metrics, PIT histograms, long-horizon curves (matplotlib, Agg)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def plot_per_dim(result: dict, path: Path) -> None:
+    """One panel per metric (R2, KS, LR, OR), one bar per output dim (like the paper's appendix)."""
+    names = result["dims"]
+    fig, axes = plt.subplots(4, 1, figsize=(max(6, 0.6 * len(names)), 10), sharex=True)
+    for ax, key in zip(axes, ("R2", "KS", "LR", "OR")):
+        ax.bar(range(len(names)), result["per_dim"][key], color="tab:blue")
+        ax.set_ylabel(key)
+        if key == "LR":
+            ax.set_yscale("log")
+    axes[-1].set_xticks(range(len(names)), names, rotation=60, ha="right")
+    fig.suptitle(f"{result['model']} per-dimension static metrics ({result['n_val']} validation points)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def plot_pit_histograms(pit: np.ndarray, names: list[str], ks: list[float], path: Path, bins: int = 20) -> None:
+    """Histogram of F_j(y_ij) per dim; a calibrated model is uniform (the dotted line)."""
+    cols = 4
+    rows = int(np.ceil(len(names) / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.4 * rows), squeeze=False)
+    for j, ax in enumerate(axes.flat):
+        if j >= len(names):
+            ax.axis("off")
+            continue
+        ax.hist(pit[:, j], bins=bins, range=(0, 1), density=True, color="tab:blue",
+                label=f"KS={ks[j] * 1e3:.0f}e-3")
+        ax.axhline(1.0, color="red", linestyle=":")
+        ax.set_title(names[j], fontsize=9)
+        ax.legend(fontsize=7, loc="upper center")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def plot_long_horizon(curves: dict[str, dict], path: Path) -> None:
+    """R2(L) and KS(L) against L for one or more runs."""
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.5))
+    for label, lh in curves.items():
+        a.plot(lh["L"], lh["R2"], marker="o", label=label)
+        b.plot(lh["L"], lh["KS"], marker="o", label=label)
+    a.set(xlabel="L", ylabel="R2(L)")
+    b.set(xlabel="L", ylabel="KS(L)")
+    a.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

@@ -1,0 +1,58 @@
+"""Tables in the paper's units (KS x 10^3, OR and R2 x 10^4, LR plain): terminal, Markdown, LaTeX."""
+
+from __future__ import annotations
+
+from rich.console import Console
+from rich.table import Table
+
+# (column, metric key in static_metrics.json, scale, better)
+COLUMNS = (("LR", "LR", 1.0, "up"), ("OR/1e-4", "OR", 1e4, "down"), ("R2/1e-4", "R2", 1e4, "up"),
+           ("KS/1e-3", "KS", 1e3, "down"), ("R2(10)/1e-4", "R2(10)", 1e4, "up"),
+           ("KS(10)/1e-3", "KS(10)", 1e3, "down"))
+
+
+def table1_row(result: dict) -> list[str]:
+    """One row of the paper's Table 1 for a static_metrics.json result."""
+    agg = dict(result["aggregate"])
+    lh = result["long_horizon"]
+    if len(lh["L"]) >= 10:
+        agg["R2(10)"], agg["KS(10)"] = lh["R2"][9], lh["KS"][9]
+    return [f"{agg[key] * scale:.0f}" if key in agg else "-" for _, key, scale, _ in COLUMNS]
+
+
+def _header() -> list[str]:
+    arrows = {"up": "↑", "down": "↓"}
+    return ["Model"] + [f"{c}{arrows[b]}" for c, _, _, b in COLUMNS]
+
+
+def markdown_table(rows: dict[str, dict]) -> str:
+    head = _header()
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    lines += ["| " + " | ".join([name] + table1_row(r)) + " |" for name, r in rows.items()]
+    return "\n".join(lines)
+
+
+def latex_table(rows: dict[str, dict]) -> str:
+    cols = ["Model", "LR$\\uparrow$", "OR$/10^{-4}\\downarrow$", "R2$/10^{-4}\\uparrow$", "KS$/10^{-3}\\downarrow$",
+            "R2(10)$/10^{-4}\\uparrow$", "KS(10)$/10^{-3}\\downarrow$"]
+    body = [" & ".join([name.replace("_", "\\_")] + table1_row(r)) + " \\\\" for name, r in rows.items()]
+    return "\n".join(["\\begin{tabular}{lllllll}", "\\toprule", " & ".join(cols) + " \\\\", "\\midrule", *body,
+                      "\\bottomrule", "\\end{tabular}"])
+
+
+def print_static_table(result: dict, console: Console | None = None) -> None:
+    """Aggregate and per-dim metrics of one run on the terminal."""
+    console = console or Console()
+    t = Table(title=f"{result['model']} on {result['env']} validation ({result['n_val']} points)")
+    for h in _header():
+        t.add_column(h, justify="right")
+    t.add_row(result["model"], *table1_row(result))
+    console.print(t)
+    d = Table(title="per dimension")
+    for h in ("dim", "LR", "OR/1e-4", "R2/1e-4", "KS/1e-3"):
+        d.add_column(h, justify="right")
+    pd = result["per_dim"]
+    for j, name in enumerate(result["dims"]):
+        d.add_row(name, f"{pd['LR'][j]:.3g}", f"{pd['OR'][j] * 1e4:.0f}", f"{pd['R2'][j] * 1e4:.0f}",
+                  f"{pd['KS'][j] * 1e3:.0f}")
+    console.print(d)
