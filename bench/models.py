@@ -1,0 +1,158 @@
+"""Training and sampling throughput of ombrl's models at the paper's sizes, against baselines in the same run.
+
+Baselines: (a) the same nets run as a Python loop over ensemble members / DARMDN dims (each still jitted
+and scanned, so only the vectorization differs); (b) PyTorch with einsum/bmm-batched ensemble layers, the
+way popular MOPO codebases write them (needs the bench extra: torch==2.13.0); (c) this machine's dense
+float32 matmul rate, so model FLOP/s read as a fraction of the hardware limit.
+
+    python bench/models.py            # full sizes (a few minutes on 2 cores)
+    python bench/models.py --quick    # smaller epochs, for a smoke run
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ombrl.models import ModelConfig
+from ombrl.models.nets import build_net
+from ombrl.models.trainer import _optimizer, _train_epoch
+
+IN, OUT, BATCH = 14, 12, 256  # Hopper: (s, a) in, (delta s, r) out
+SIZES = {"DMDN 3x500": ModelConfig(kind="dmdn", hidden=500, n_layers=3),
+         "DARMDN 12 x 2x200": ModelConfig(kind="darmdn", hidden=200, n_layers=2),
+         "ENS 7 x 3x500": ModelConfig(kind="ens", hidden=500, n_layers=3, n_members=7)}
+
+
+def matmul_gflops(n: int = 2048, reps: int = 20) -> float:
+    a = jnp.ones((n, n), jnp.float32)
+    f = jax.jit(lambda x: x @ x)
+    f(a).block_until_ready()
+    t = time.perf_counter()
+    for _ in range(reps):
+        f(a).block_until_ready()
+    return 2 * n**3 * reps / (time.perf_counter() - t) / 1e9
+
+
+def mlp_flops(in_dim: int, cfg: ModelConfig, heads: tuple[int, ...]) -> int:
+    """Forward multiply-adds x 2 of one net on one sample (common layers + tanh heads)."""
+    h, f = cfg.hidden, 0
+    dims = [in_dim] + [h] * cfg.n_layers
+    f += sum(a * b for a, b in zip(dims[:-1], dims[1:]))
+    for i, size in enumerate(heads):
+        f += (h * h + h * size) if (i > 0 and cfg.tanh_heads) else h * size
+    return 2 * f
+
+
+def train_flops_per_row(cfg: ModelConfig) -> float:
+    """Forward + backward (about 3x forward) FLOPs for one training row through every stacked net."""
+    cfg = cfg.resolve()
+    D = cfg.n_components
+    if cfg.kind == "darmdn":
+        return 3 * OUT * mlp_flops(IN + OUT, cfg, (D, D, D))
+    return 3 * cfg.n_members * mlp_flops(IN, cfg, (D, D * OUT, D * OUT))
+
+
+def time_epochs(net, x, y, epochs: int) -> float:
+    """Seconds per epoch of the jitted, scanned trainer (after compilation)."""
+    opt = _optimizer(net.cfg)
+    v = net.init(jax.random.PRNGKey(0))
+    s = opt.init(v["params"])
+    v, s, l = _train_epoch(net, opt, BATCH, v, s, jax.random.PRNGKey(1), x, y)
+    l.block_until_ready()
+    t = time.perf_counter()
+    for e in range(epochs):
+        v, s, l = _train_epoch(net, opt, BATCH, v, s, jax.random.PRNGKey(e), x, y)
+    l.block_until_ready()
+    return (time.perf_counter() - t) / epochs
+
+
+def loop_nets(cfg: ModelConfig):
+    """The baseline's separate nets: K single DMDNs, or one univariate net per DARMDN dim."""
+    cfg = cfg.resolve()
+    if cfg.kind == "darmdn":
+        single = ModelConfig(kind="dmdn", hidden=cfg.hidden, n_layers=cfg.n_layers, lr=cfg.lr)
+        return [(build_net(single, IN + j, 1), j) for j in range(OUT)]
+    single = ModelConfig(kind="dmdn", hidden=cfg.hidden, n_layers=cfg.n_layers, lr=cfg.lr)
+    return [(build_net(single, IN, OUT), None)] * cfg.n_members
+
+
+def torch_rows_per_s(cfg: ModelConfig, n_rows: int) -> float | None:
+    """Training rows/s of an einsum-batched PyTorch version of the same nets (None without torch)."""
+    try:
+        import torch
+    except ImportError:
+        return None
+    torch.set_num_threads(2)
+    cfg = cfg.resolve()
+    S = OUT if cfg.kind == "darmdn" else cfg.n_members
+    in_dim = IN + OUT if cfg.kind == "darmdn" else IN
+    out = 1 if cfg.kind == "darmdn" else OUT
+    h = cfg.hidden
+
+    def layer(i, o):
+        w = torch.nn.Parameter(torch.randn(S, i, o) / i**0.5)
+        return w, torch.nn.Parameter(torch.zeros(S, 1, o))
+
+    common = [layer(a, b) for a, b in zip([in_dim] + [h] * (cfg.n_layers - 1), [h] * cfg.n_layers)]
+    heads = [(layer(h, h), layer(h, out)) for _ in range(2)]
+    params = [p for wb in common for p in wb] + [p for hd in heads for wb in hd for p in wb]
+    opt = torch.optim.Adam(params, lr=cfg.lr)
+    x, y = torch.randn(S, BATCH, in_dim), torch.randn(S, BATCH, out)
+
+    def step():
+        z = x
+        for w, b in common:
+            z = torch.relu(torch.baddbmm(b, z, w))
+        (w1, b1), (w2, b2) = heads[0]
+        mu = torch.baddbmm(b2, torch.tanh(torch.baddbmm(b1, z, w1)), w2)
+        (w1, b1), (w2, b2) = heads[1]
+        ls = torch.baddbmm(b2, torch.tanh(torch.baddbmm(b1, z, w1)), w2)
+        loss = (0.5 * ((y - mu) / ls.exp()) ** 2 + ls).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+
+    for _ in range(5):
+        step()
+    steps = max(n_rows // BATCH, 20)
+    t = time.perf_counter()
+    for _ in range(steps):
+        step()
+    return steps * BATCH * (1 if cfg.kind == "darmdn" else 1) / (time.perf_counter() - t)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--quick", action="store_true", help="fewer rows and epochs")
+    args = ap.parse_args()
+    n_rows, epochs = (BATCH * 20, 1) if args.quick else (BATCH * 200, 3)
+    rng = np.random.default_rng(0)
+    x = jnp.asarray(rng.normal(size=(n_rows, IN)), jnp.float32)
+    y = jnp.asarray(rng.normal(size=(n_rows, OUT)), jnp.float32)
+    peak = matmul_gflops()
+    print(f"dense float32 matmul: {peak:.0f} GFLOP/s ({jax.devices()[0].platform})")
+    print(f"{'model':<20}{'ours rows/s':>13}{'GFLOP/s':>9}{'% matmul':>9}{'loop rows/s':>13}{'vs loop':>9}"
+          f"{'torch rows/s':>14}{'vs torch':>9}")
+    for name, cfg in SIZES.items():
+        net = build_net(cfg, IN, OUT)
+        sec = time_epochs(net, x, y, epochs)
+        ours = n_rows / sec  # rows of the dataset per second (every member / dim net sees each row)
+        gflops = ours * train_flops_per_row(cfg) / 1e9
+        loop_sec = 0.0
+        for sub, j in loop_nets(cfg):
+            xi = x if j is None else jnp.concatenate([x, y[:, :j]], 1)
+            yi = y if j is None else y[:, j:j + 1]
+            loop_sec += time_epochs(sub, xi, yi, epochs)
+        loop = n_rows / loop_sec
+        th = torch_rows_per_s(cfg, n_rows)
+        th_s = f"{th:14.0f}{ours / th:8.2f}x" if th else f"{'n/a':>14}{'':>9}"
+        print(f"{name:<20}{ours:13.0f}{gflops:9.1f}{100 * gflops / peak:8.0f}%{loop:13.0f}{ours / loop:8.2f}x{th_s}")
+
+
+if __name__ == "__main__":
+    main()
