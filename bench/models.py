@@ -123,7 +123,7 @@ def torch_rows_per_s(cfg: ModelConfig, n_rows: int) -> float | None:
     t = time.perf_counter()
     for _ in range(steps):
         step()
-    return steps * BATCH * (1 if cfg.kind == "darmdn" else 1) / (time.perf_counter() - t)
+    return steps * BATCH / (time.perf_counter() - t)
 
 
 def main() -> None:

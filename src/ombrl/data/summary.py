@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import numpy as np
-
 from ombrl.data.transitions import Transitions
 from ombrl.envs import EnvSpec
 
