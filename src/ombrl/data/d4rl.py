@@ -8,7 +8,8 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from ombrl.data.hdf5 import atomic_write_path, open_hdf5, read_array
+from ombrl.atomic import temp_path
+from ombrl.data.hdf5 import open_hdf5, read_array
 from ombrl.data.transitions import Transitions, episode_ids_from_ends
 from ombrl.errors import DatasetError
 
@@ -82,7 +83,7 @@ def write_d4rl(path: str | os.PathLike, t: Transitions, compression: str | None 
                attrs: dict | None = None) -> Path:
     """Write `t` in the D4RL v2 layout, atomically (a temporary file renamed into place)."""
     path = Path(path)
-    tmp = atomic_write_path(path)
+    tmp = temp_path(path)
     try:
         with h5py.File(tmp, "w") as f:
             for key, arr in (("observations", t.obs), ("actions", t.actions), ("rewards", t.rewards),

@@ -44,9 +44,3 @@ def read_array(f: h5py.File, key: str) -> np.ndarray:
     except (OSError, KeyError) as e:
         raise DatasetError(f"{f.filename}: cannot read '{key}' ({e})",
                            "the file is truncated or corrupt; re-download or regenerate it") from None
-
-
-def atomic_write_path(path: Path) -> Path:
-    """A sibling temporary path; write there, then `os.replace` it onto `path` so readers never see half a file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    return path.with_name(f".{path.name}.tmp{os.getpid()}")

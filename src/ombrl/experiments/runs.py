@@ -6,6 +6,7 @@ import json
 import os
 from pathlib import Path
 
+from ombrl.atomic import atomic_write_bytes
 from ombrl.errors import DatasetError
 
 RUN_FILE = "run.json"
@@ -13,10 +14,7 @@ RUN_FILE = "run.json"
 
 def write_run_info(folder: Path, info: dict) -> None:
     """Record what produced this run (dataset, split, configs) so later stages can rebuild its inputs."""
-    folder.mkdir(parents=True, exist_ok=True)
-    tmp = folder / f".{RUN_FILE}.tmp{os.getpid()}"
-    tmp.write_text(json.dumps(info, indent=2, default=str))
-    os.replace(tmp, folder / RUN_FILE)
+    atomic_write_bytes(folder / RUN_FILE, json.dumps(info, indent=2, default=str).encode())
 
 
 def read_run_info(folder: str | os.PathLike) -> dict:

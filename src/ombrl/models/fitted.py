@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ombrl.atomic import atomic_write_bytes
 from ombrl.data.normalize import Normalizer
 from ombrl.errors import ConfigError, DatasetError
 from ombrl.models.config import ModelConfig
@@ -94,9 +95,9 @@ class FittedModel:
                 "obs_dim": self.obs_dim,
                 "x_norm": {k: v.tolist() for k, v in self.x_norm.to_dict().items()},
                 "y_norm": {k: v.tolist() for k, v in self.y_norm.to_dict().items()}}
-        _atomic_write(folder / PARAMS_FILE, flax.serialization.msgpack_serialize(
+        atomic_write_bytes(folder / PARAMS_FILE, flax.serialization.msgpack_serialize(
             jax.tree_util.tree_map(np.asarray, flax.serialization.to_state_dict(self.variables))))
-        _atomic_write(folder / CONFIG_FILE, json.dumps(meta, indent=2).encode())
+        atomic_write_bytes(folder / CONFIG_FILE, json.dumps(meta, indent=2).encode())
         return folder
 
     @staticmethod
@@ -115,10 +116,3 @@ class FittedModel:
         variables = flax.serialization.from_state_dict(template, variables)
         return FittedModel(net, jax.tree_util.tree_map(jnp.asarray, variables),
                            Normalizer.from_dict(meta["x_norm"]), Normalizer.from_dict(meta["y_norm"]), meta["obs_dim"])
-
-
-def _atomic_write(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)

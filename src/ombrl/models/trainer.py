@@ -14,11 +14,12 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from ombrl.atomic import atomic_write_bytes
 from ombrl.data.normalize import Normalizer, model_inputs, model_targets
 from ombrl.data.transitions import Transitions
 from ombrl.errors import DatasetError
 from ombrl.models.config import ModelConfig
-from ombrl.models.fitted import FittedModel, _atomic_write
+from ombrl.models.fitted import FittedModel
 from ombrl.models.nets import _Net, build_net
 from ombrl.progress import progress_bar
 
@@ -180,11 +181,11 @@ def fit(cfg: ModelConfig, train: Transitions, val: Transitions, tcfg: TrainConfi
             state.epoch += 1
             advance(1, train=float(train_nll), val=val_nll)
             if ckpt is not None and tcfg.checkpoint_every and state.epoch % tcfg.checkpoint_every == 0:
-                _atomic_write(ckpt, state.to_bytes())
+                atomic_write_bytes(ckpt, state.to_bytes())
     fitted = FittedModel(net, state.best_variables, x_norm, y_norm, train.obs_dim)
     if run_dir is not None:
         fitted.save(run_dir)
-        _atomic_write(Path(run_dir) / CHECKPOINT, state.to_bytes())
+        atomic_write_bytes(Path(run_dir) / CHECKPOINT, state.to_bytes())
         (Path(run_dir) / "train_config.json").write_text(json.dumps(asdict(tcfg), indent=2))
         with open(Path(run_dir) / "metrics.jsonl", "w") as f:
             f.writelines(json.dumps(h) + "\n" for h in state.history)
