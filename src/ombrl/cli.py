@@ -13,6 +13,8 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
+from ombrl.agents.online import OnlineConfig
+from ombrl.agents.sac import SACConfig
 from ombrl.errors import ConfigError, OmbrlError
 from ombrl.models.config import ModelConfig
 from ombrl.models.trainer import TrainConfig
@@ -92,6 +94,31 @@ class DataMake:
         write_d4rl(out, t, attrs={"dataset": self.name, "policy": policy})
         console.print(f"wrote {len(t)} transitions ({t.n_episodes} episodes) to {out}")
         return out
+
+
+@dataclass
+class TrainBehavior:
+    """Train a SAC behavior policy online in the real env; resumable, keeps every evaluated actor."""
+
+    env: str = "hopper"
+    """Environment (hopper, walker2d, halfcheetah)."""
+    online: Annotated[OnlineConfig, tyro.conf.OmitArgPrefixes] = field(default_factory=OnlineConfig)
+    sac: Annotated[SACConfig, tyro.conf.OmitArgPrefixes] = field(default_factory=SACConfig)
+    out: Path | None = None
+    """Run folder; default $OMBRL_DATA/behavior/<env>-sac-s<seed>. Rerunning into it resumes."""
+    progress: bool = True
+    """Show a progress bar."""
+
+    def run(self) -> None:
+        from ombrl.agents.online import train_online
+        from ombrl.envs import get_env_spec
+
+        out = self.out or data_dir() / "behavior" / f"{self.env}-sac-s{self.online.seed}"
+        console.print(f"training SAC on {self.env} into {out} (resumes from its latest checkpoint)")
+        log = train_online(get_env_spec(self.env), out, self.online, self.sac, self.progress)
+        if log["curve"]:
+            best = max(log["curve"], key=lambda c: c["return_mean"])
+            console.print(f"best evaluation: return {best['return_mean']:.1f} at step {best['step']}")
 
 
 @dataclass
@@ -194,7 +221,7 @@ class Demo:
 
 
 COMMANDS: dict[str, type | dict[str, type]] = {
-    "data": {"info": DataInfo, "make": DataMake},
+    "data": {"info": DataInfo, "make": DataMake, "train-behavior": TrainBehavior},
     "train-model": TrainModel,
     "evaluate": Evaluate,
     "compare": Compare,

@@ -1,0 +1,1 @@
+"""Agents: jitted SAC and its online trainer."""

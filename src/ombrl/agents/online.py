@@ -1,0 +1,159 @@
+"""Online SAC in the real environment: one update per env step (SB3's default), evaluation, exact resume.
+
+Used to train behavior policies for dataset generation, and as a correctness check of SAC. A checkpoint
+holds the agent, the replay buffer, the env's physical state and every random generator, so a run killed
+at any point resumes and ends exactly as an uninterrupted run would.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import flax.serialization
+import gymnasium as gym
+import jax
+import mujoco
+import numpy as np
+
+from ombrl.agents.buffer import ReplayBuffer
+from ombrl.agents.sac import SAC, SACConfig, act, update
+from ombrl.atomic import atomic_write_bytes
+from ombrl.envs import EnvSpec
+from ombrl.evaluation import evaluate_policy
+from ombrl.progress import progress_bar
+
+
+@dataclass(frozen=True)
+class OnlineConfig:
+    """Schedule of an online SAC run."""
+
+    total_steps: int = 1_000_000
+    """Environment steps (one gradient update each after learning_starts)."""
+    learning_starts: int = 10_000
+    """Uniform-random steps that fill the buffer before learning (RL-Zoo's Hopper setting)."""
+    buffer_size: int = 1_000_000
+    """Replay buffer capacity."""
+    eval_every: int = 10_000
+    """Evaluate the deterministic policy every this many steps (and keep its parameters)."""
+    eval_episodes: int = 10
+    """Episodes per evaluation."""
+    checkpoint_every: int = 50_000
+    """Save a resumable checkpoint every this many steps."""
+    seed: int = 0
+    """Seed of everything: env, exploration, minibatches, initialization."""
+
+
+_FULL = mujoco.mjtState.mjSTATE_INTEGRATION
+
+
+class _Env:
+    """The raw MuJoCo env with the time limit counted here, so its whole state can be saved and restored."""
+
+    def __init__(self, spec: EnvSpec, seed: int) -> None:
+        self.spec, self.env = spec, gym.make(spec.gym_id).unwrapped
+        self.obs, _ = self.env.reset(seed=seed)
+        self.t, self.ret = 0, 0.0
+
+    def step(self, action):
+        next_obs, r, term, _, _ = self.env.step(action)
+        self.t += 1
+        self.ret += float(r)
+        trunc = self.t >= self.spec.horizon
+        return next_obs, float(r), bool(term), bool(trunc)
+
+    def reset(self):
+        self.obs, _ = self.env.reset()
+        self.t, self.ret = 0, 0.0
+
+    def state(self) -> dict:
+        # the full integration state (time, qpos, qvel, act, warm-start, ...): qpos/qvel alone would change
+        # the solver's warm start and so the next steps, slightly
+        m, d = self.env.model, self.env.data
+        full = np.zeros(mujoco.mj_stateSize(m, _FULL))
+        mujoco.mj_getState(m, d, full, _FULL)
+        return {"mj_state": full.tolist(), "obs": np.asarray(self.obs).tolist(), "t": self.t, "ret": self.ret,
+                "rng": self.env.np_random.bit_generator.state}
+
+    def restore(self, s: dict) -> None:
+        m, d = self.env.model, self.env.data
+        mujoco.mj_setState(m, d, np.array(s["mj_state"]), _FULL)
+        mujoco.mj_forward(m, d)
+        self.env.np_random.bit_generator.state = s["rng"]
+        self.obs, self.t, self.ret = np.array(s["obs"]), s["t"], s["ret"]
+
+
+def _save_checkpoint(run: Path, step: int, sac_state, buffer: ReplayBuffer, env: _Env, key, rng, log: dict) -> None:
+    ck = run / f"ckpt-{step}"
+    ck.mkdir(parents=True, exist_ok=True)
+    atomic_write_bytes(ck / "sac.msgpack", flax.serialization.to_bytes(sac_state))
+    buffer.save(ck / "buffer.npz")
+    meta = {"step": step, "env": env.state(), "key": np.asarray(key).tolist(), "rng": rng.bit_generator.state,
+            **log}
+    atomic_write_bytes(ck / "trainer.json", json.dumps(meta).encode())
+    atomic_write_bytes(run / "latest", str(step).encode())  # the pointer flips only once the folder is whole
+    for old in run.glob("ckpt-*"):
+        if old != ck:
+            shutil.rmtree(old)
+
+
+def train_online(env_spec: EnvSpec, run: Path, cfg: OnlineConfig = OnlineConfig(),
+                 sac_cfg: SACConfig = SACConfig(), progress: bool = True) -> dict:
+    """Train SAC online into `run` (resuming from its latest checkpoint); returns the learning curve."""
+    run.mkdir(parents=True, exist_ok=True)
+    sac = SAC(env_spec.obs_dim, env_spec.action_dim, sac_cfg)
+    key = jax.random.PRNGKey(cfg.seed)
+    key, k_init = jax.random.split(key)
+    state = sac.init(k_init)
+    buffer = ReplayBuffer(cfg.buffer_size, env_spec.obs_dim, env_spec.action_dim)
+    env = _Env(env_spec, cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
+    log = {"curve": [], "episodes": []}
+    step = 0
+    if (run / "latest").is_file():
+        step = int((run / "latest").read_text())
+        ck = run / f"ckpt-{step}"
+        state = flax.serialization.from_bytes(state, (ck / "sac.msgpack").read_bytes())
+        buffer.load(ck / "buffer.npz")
+        meta = json.loads((ck / "trainer.json").read_text())
+        env.restore(meta["env"])
+        key = jax.numpy.asarray(np.array(meta["key"], dtype=np.uint32))
+        rng.bit_generator.state = meta["rng"]
+        log = {"curve": meta["curve"], "episodes": meta["episodes"]}
+    (run / "config.json").write_text(json.dumps({"env": env_spec.name, "online": asdict(cfg),
+                                                 "sac": asdict(sac_cfg)}, indent=2))
+    policies = run / "policies"
+    policies.mkdir(exist_ok=True)
+    with progress_bar(cfg.total_steps, f"SAC {env_spec.gym_id}", progress) as advance:
+        advance(step)
+        while step < cfg.total_steps:
+            key, k_act, k_upd = jax.random.split(key, 3)
+            if step < cfg.learning_starts:
+                a = rng.uniform(-1.0, 1.0, env_spec.action_dim).astype(np.float32)
+            else:
+                a = np.asarray(act(sac, state.actor, env.obs[None].astype(np.float32), k_act, False))[0]
+            next_obs, r, term, trunc = env.step(a)
+            buffer.add(env.obs, a, r, next_obs, float(term))
+            env.obs = next_obs
+            if term or trunc:
+                log["episodes"].append({"step": step + 1, "return": env.ret, "length": env.t})
+                env.reset()
+            if step >= cfg.learning_starts:
+                state, _ = update(sac, state, buffer.sample(rng, sac_cfg.batch_size), k_upd)
+            step += 1
+            if cfg.eval_every and step % cfg.eval_every == 0:
+                policy = lambda o: np.asarray(act(sac, state.actor, o.astype(np.float32), k_act, True))  # noqa: E731
+                rets = evaluate_policy(env_spec, policy, cfg.eval_episodes, seed=10_000 + step)
+                log["curve"].append({"step": step, "return_mean": float(rets.mean()), "return_std": float(rets.std()),
+                                     "normalized": float(env_spec.normalized_score(rets.mean()))})
+                atomic_write_bytes(policies / f"actor-{step}.msgpack", flax.serialization.to_bytes(state.actor))
+                advance(0, eval_return=float(rets.mean()))
+            if cfg.checkpoint_every and step % cfg.checkpoint_every == 0:
+                _save_checkpoint(run, step, state, buffer, env, key, rng, log)
+            advance(1)
+    _save_checkpoint(run, step, state, buffer, env, key, rng, log)
+    atomic_write_bytes(run / "actor.msgpack", flax.serialization.to_bytes(state.actor))
+    (run / "curve.json").write_text(json.dumps(log, indent=2))
+    return log
