@@ -69,3 +69,27 @@ def write_minari(root: Path, eps) -> Path:
 @pytest.fixture
 def episodes():
     return make_episodes([5, 7, 3, 9], [True, False, True, False])
+
+
+def random_walk_model(sigma_target: float, obs_dim: int, action_dim: int, kind: str = "dmdn", n_members: int = 3):
+    """A model whose kernels are all zero: every target dim is N(0, sigma) whatever (s, a) (a random walk).
+
+    Returns the FittedModel and the exact sigma (the log-std passes through the model's soft clamp).
+    """
+    import jax
+    import jax.numpy as jnp
+
+    from ombrl.data import Normalizer
+    from ombrl.models import FittedModel, ModelConfig
+    from ombrl.models.nets import build_net, soft_clamp
+
+    d = obs_dim + 1
+    net = build_net(ModelConfig(kind=kind, hidden=8, n_layers=1, n_members=n_members), obs_dim + action_dim, d)
+    v = jax.tree_util.tree_map(jnp.zeros_like, net.init(jax.random.PRNGKey(0)))
+    # the log-std head is the last output layer; its bias sets the soft-clamped log-std to log(sigma)
+    logstd_head = sorted(k for k in v["params"] if k.startswith("StackedDense"))[-1]
+    v["params"][logstd_head]["bias"] = jnp.full_like(v["params"][logstd_head]["bias"], np.log(sigma_target))
+    sigma = float(jnp.exp(soft_clamp(jnp.log(sigma_target), net.cfg.min_logstd, net.cfg.max_logstd)))
+    x_norm = Normalizer(np.zeros(obs_dim + action_dim, np.float32), np.ones(obs_dim + action_dim, np.float32))
+    y_norm = Normalizer(np.zeros(d, np.float32), np.ones(d, np.float32))
+    return FittedModel(net, v, x_norm, y_norm, obs_dim=obs_dim), sigma

@@ -9,11 +9,11 @@ import pytest
 from scipy import stats
 from scipy.integrate import quad
 
-from ombrl.data import Normalizer, Transitions
+from conftest import random_walk_model
+
+from ombrl.data import Transitions
 from ombrl.metrics import P_MIN, ks_per_dim, long_horizon_metrics, r2_per_dim, static_metrics
-from ombrl.models import FittedModel, ModelConfig
 from ombrl.models.mixture import Mixture, mixture_cdf, mixture_logpdf
-from ombrl.models.nets import build_net, soft_clamp
 
 
 def gaussian(mu, sd) -> Mixture:
@@ -130,22 +130,8 @@ def test_mixture_formulas_against_scipy():
     assert quad(f, -np.inf, y[0, 0])[0] == pytest.approx(float(cdf[0, 0]), abs=1e-6)
 
 
-def _random_walk_model(sigma_target: float) -> tuple[FittedModel, float]:
-    """A DMDN whose kernels are all zero: predicts delta ~ N(0, sigma) for every state (a random walk)."""
-    net = build_net(ModelConfig(kind="dmdn", hidden=8, n_layers=1), 3, 3)
-    v = net.init(jax.random.PRNGKey(0))
-    v = jax.tree_util.tree_map(jnp.zeros_like, v)
-    # the log-std head is the third output head; set its bias so the soft-clamped log-std is log(sigma)
-    heads = sorted(k for k in v["params"] if k.startswith("StackedDense"))
-    logstd_head = heads[-1]
-    v["params"][logstd_head]["bias"] = jnp.full_like(v["params"][logstd_head]["bias"], np.log(sigma_target))
-    sigma = float(jnp.exp(soft_clamp(jnp.log(sigma_target), net.cfg.min_logstd, net.cfg.max_logstd)))
-    ident = Normalizer(np.zeros(3, np.float32), np.ones(3, np.float32))
-    return FittedModel(net, v, ident, ident, obs_dim=2), sigma
-
-
 def test_long_horizon_of_random_walk_matches_analytic():
-    model, sigma = _random_walk_model(0.1)
+    model, sigma = random_walk_model(0.1, obs_dim=2, action_dim=1)
     rng = np.random.default_rng(4)
     n_ep, T = 400, 12
     s0 = rng.normal(size=(n_ep, 1, 2))

@@ -16,6 +16,7 @@ from rich.table import Table
 from ombrl.agents.online import OnlineConfig
 from ombrl.agents.sac import SACConfig
 from ombrl.errors import ConfigError, OmbrlError
+from ombrl.mopo.train import MOPOConfig
 from ombrl.models.config import ModelConfig
 from ombrl.models.trainer import TrainConfig
 
@@ -204,6 +205,40 @@ class Compare:
 
 
 @dataclass
+class Mopo:
+    """Train a MOPO agent (SAC on uncertainty-penalized model rollouts), evaluated in the real env."""
+
+    model: Path
+    """Model run folder written by `ombrl train-model`."""
+    mopo: Annotated[MOPOConfig, tyro.conf.OmitArgPrefixes] = field(default_factory=MOPOConfig)
+    sac: Annotated[SACConfig, tyro.conf.OmitArgPrefixes] = field(default_factory=SACConfig)
+    dataset: Path | None = None
+    """Dataset for start states and real data; default: the one the model was trained on."""
+    out: Path | None = None
+    """Run folder; default runs/mopo/<model run>-h<h>-lam<lambda>-<heuristic>-s<seed>. Rerunning resumes."""
+    progress: bool = True
+    """Show a progress bar."""
+
+    def run(self) -> None:
+        from ombrl.data import load_dataset
+        from ombrl.experiments.runs import read_run_info
+        from ombrl.models import FittedModel
+        from ombrl.mopo.train import train_mopo
+
+        info = read_run_info(self.model)
+        model = FittedModel.load(self.model)
+        data, spec = load_dataset(self.dataset or Path(info["dataset"]), info["env"], info["drop_nonfinite"])
+        m = self.mopo
+        out = self.out or Path("runs/mopo") / (f"{self.model.name}-h{m.horizon}-lam{m.penalty:g}-{m.heuristic}"
+                                               f"-s{m.seed}")
+        console.print(f"MOPO with {model.config.kind} on {len(data)} transitions -> {out}")
+        res = train_mopo(model, data, spec, out, m, self.sac, self.progress)
+        console.print(f"best: return {res['best']['return_mean']:.1f} (normalized {res['best']['normalized']:.1f}) "
+                      f"at {res['best']['updates']} updates; last: {res['last']['return_mean']:.1f} "
+                      f"(normalized {res['last']['normalized']:.1f}); results in {out / 'results.json'}")
+
+
+@dataclass
 class Demo:
     """Run the quick end-to-end pipeline on an embedded default and write a report."""
 
@@ -224,6 +259,7 @@ COMMANDS: dict[str, type | dict[str, type]] = {
     "data": {"info": DataInfo, "make": DataMake, "train-behavior": TrainBehavior},
     "train-model": TrainModel,
     "evaluate": Evaluate,
+    "mopo": Mopo,
     "compare": Compare,
     "demo": Demo,
 }

@@ -58,3 +58,14 @@ def plot_long_horizon(curves: dict[str, dict], path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
+
+
+def plot_learning_curve(curve: list[dict], path: Path) -> None:
+    """Real-env normalized score against SAC updates (MOPO's dynamic evaluation)."""
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    x = [c["updates"] for c in curve]
+    ax.plot(x, [c["normalized"] for c in curve], marker="o")
+    ax.set(xlabel="SAC updates", ylabel="D4RL normalized score")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

@@ -116,3 +116,9 @@ class FittedModel:
         variables = flax.serialization.from_state_dict(template, variables)
         return FittedModel(net, jax.tree_util.tree_map(jnp.asarray, variables),
                            Normalizer.from_dict(meta["x_norm"]), Normalizer.from_dict(meta["y_norm"]), meta["obs_dim"])
+
+
+# A pytree (arrays: variables and normalizers; static: the net and dims), so jitted code such as MOPO's
+# rollouts takes a whole model as one argument.
+jax.tree_util.register_dataclass(FittedModel, data_fields=["variables", "x_norm", "y_norm"],
+                                 meta_fields=["net", "obs_dim"])

@@ -1,0 +1,1 @@
+"""MOPO: SAC on uncertainty-penalized model rollouts."""

@@ -1,0 +1,76 @@
+"""Penalized model MDP rollouts (jitted) and the device-side model-rollout buffer."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from ombrl.agents.sac import SAC, Batch
+from ombrl.models.fitted import FittedModel, _sample
+
+
+class ModelBuffer(NamedTuple):
+    """FIFO ring of model transitions on the device. Arrays have a leading [capacity] axis."""
+
+    obs: jnp.ndarray
+    actions: jnp.ndarray
+    rewards: jnp.ndarray
+    next_obs: jnp.ndarray
+    dones: jnp.ndarray
+    ptr: jnp.ndarray
+    size: jnp.ndarray
+
+    @staticmethod
+    def empty(capacity: int, obs_dim: int, action_dim: int) -> "ModelBuffer":
+        z = lambda *s: jnp.zeros((capacity,) + s, jnp.float32)  # noqa: E731
+        return ModelBuffer(z(obs_dim), z(action_dim), z(), z(obs_dim), z(), jnp.zeros((), jnp.int32),
+                           jnp.zeros((), jnp.int32))
+
+    def insert(self, t: Batch, valid: jnp.ndarray) -> "ModelBuffer":
+        """Append the rows of `t` where `valid` (others are dropped), overwriting the oldest rows."""
+        cap = self.rewards.shape[0]
+        pos = jnp.cumsum(valid) - 1
+        idx = jnp.where(valid, (self.ptr + pos) % cap, cap)  # index `cap` is out of range: dropped
+        put = lambda buf, x: buf.at[idx].set(x, mode="drop")  # noqa: E731
+        n = jnp.sum(valid).astype(jnp.int32)
+        return ModelBuffer(put(self.obs, t.obs), put(self.actions, t.actions), put(self.rewards, t.rewards),
+                           put(self.next_obs, t.next_obs), put(self.dones, t.dones), (self.ptr + n) % cap,
+                           jnp.minimum(self.size + n, cap))
+
+    def sample(self, key, n: int) -> Batch:
+        idx = jax.random.randint(key, (n,), 0, jnp.maximum(self.size, 1))
+        return Batch(self.obs[idx], self.actions[idx], self.rewards[idx], self.next_obs[idx], self.dones[idx])
+
+
+def penalized_step(model: FittedModel, key, obs, actions, penalty: float, heuristic: str):
+    """One step of the P-MDP: (s', r - lambda u(s, a), u) sampled from the model. obs [B, ds], actions [B, da]."""
+    x = jnp.concatenate([obs, actions], axis=1)
+    y, u = _sample(model.net, model.variables, model.x_norm, model.y_norm, key, x, heuristic)
+    state = y[:, : model.obs_dim]
+    next_obs = obs + state if model.config.delta else state
+    return next_obs, y[:, -1] - penalty * u, u
+
+
+def rollout(sac: SAC, actor, model: FittedModel, termination_fn, key, start_obs, horizon: int, penalty: float,
+            heuristic: str) -> tuple[Batch, jnp.ndarray, jnp.ndarray]:
+    """h-step rollouts of the current (stochastic) policy from start_obs [B, ds] in the penalized model MDP.
+
+    A rollout stops at the env's termination function: its steps after a terminal transition are marked
+    invalid. Returns transitions flattened to [h*B], their validity [h*B] and the uncertainties [h*B].
+    """
+
+    def step(carry, k):
+        obs, alive = carry
+        k_act, k_model = jax.random.split(k)
+        a, _ = sac.sample_action(actor, obs, k_act)
+        next_obs, r, u = penalized_step(model, k_model, obs, a, penalty, heuristic)
+        done = termination_fn(obs, a, next_obs)
+        out = (Batch(obs, a, r, next_obs, done.astype(jnp.float32)), alive, u)
+        return (next_obs, alive & ~done), out
+
+    B = start_obs.shape[0]
+    _, (t, valid, u) = jax.lax.scan(step, (start_obs, jnp.ones(B, bool)), jax.random.split(key, horizon))
+    flat = lambda a: a.reshape((-1,) + a.shape[2:])  # noqa: E731
+    return jax.tree_util.tree_map(flat, t), flat(valid), flat(u)
