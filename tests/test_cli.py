@@ -47,9 +47,12 @@ def test_errors_are_clean(argv, message, capsys):
 
 
 def test_demo(tmp_path):
-    main(["demo", "--out", str(tmp_path), "--steps", "1500"])
+    main(["demo", "--out", str(tmp_path), "--steps", "1500", "--epochs", "2", "--mopo-updates", "500"])
     report = (tmp_path / "report.md").read_text()
     assert "Round trip write/read identical: True" in report
+    assert "| darmdn | std |" in report and "| ens | esd |" in report
+    for name in ("darmdn", "dmdn", "ens"):
+        assert (tmp_path / "mopo" / name / "results.json").exists()
 
 
 @pytest.fixture(scope="module")

@@ -248,11 +248,15 @@ class Demo:
     """Transitions of the random-policy Hopper dataset the demo generates."""
     seed: int = 0
     """Seed of everything the demo does."""
+    epochs: int = 15
+    """Training epochs of each dynamics model."""
+    mopo_updates: int = 2000
+    """SAC updates of each demo MOPO agent (evaluated every 1000, and at the end)."""
 
     def run(self) -> None:
         from ombrl.experiments.demo import run_demo
 
-        run_demo(self.out, self.steps, self.seed)
+        run_demo(self.out, self.steps, self.seed, self.epochs, self.mopo_updates)
 
 
 COMMANDS: dict[str, type | dict[str, type]] = {

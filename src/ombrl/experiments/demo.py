@@ -1,8 +1,8 @@
 """`make demo`: the newest complete pipeline at a small scale, ending in a Markdown report.
 
-Stages so far: generate a random-policy Hopper dataset (D4RL layout), read it back and check the round
-trip, train DARMDN, DMDN and ENS on an episode-wise split, score them with the static metrics, and write
-the comparison table. Every stage runs the same code as the CLI commands, only with small sizes.
+Stages: generate a random-policy Hopper dataset (D4RL layout), read it back and check the round trip,
+train DARMDN, DMDN and ENS on an episode-wise split, score them with the static metrics, train a short
+MOPO agent on each model's penalized rollouts, evaluate it in the real env, and write the report. Every stage runs the same code as the CLI commands, only with small sizes.
 """
 
 from __future__ import annotations
@@ -20,16 +20,22 @@ from ombrl.experiments.evaluate import evaluate_run
 from ombrl.experiments.figures import plot_long_horizon
 from ombrl.experiments.tables import markdown_table
 from ombrl.experiments.train_model import train_model
-from ombrl.models import ModelConfig, TrainConfig
+from ombrl.agents.sac import SACConfig
+from ombrl.models import FittedModel, ModelConfig, TrainConfig
+from ombrl.mopo.train import MOPOConfig, train_mopo
 
 console = Console()
 # Small nets and few epochs so the demo ends in about a minute on 2 cores; the paper sizes are the defaults.
 DEMO_MODELS = {"darmdn": ModelConfig(kind="darmdn", hidden=64, n_layers=2),
                "dmdn": ModelConfig(kind="dmdn", hidden=128, n_layers=2),
                "ens": ModelConfig(kind="ens", hidden=128, n_layers=2, n_members=3)}
+# A short MOPO run per model: the real loop (rollouts, penalty, SAC, real-env evaluation), tiny budget.
+DEMO_MOPO = MOPOConfig(horizon=5, penalty=1.0, rollout_batch=5000, rollout_every=500, n_updates=2000,
+                       eval_every=1000, eval_episodes=5)
+DEMO_HEURISTIC = {"darmdn": "std", "dmdn": "std", "ens": "esd"}
 
 
-def run_demo(out: Path, steps: int, seed: int, epochs: int = 15) -> Path:
+def run_demo(out: Path, steps: int, seed: int, epochs: int = 15, mopo_updates: int = 2000) -> Path:
     """Run every available stage into `out` and write `out/report.md`; returns the report path."""
     out.mkdir(parents=True, exist_ok=True)
     spec = get_env_spec("hopper")
@@ -48,6 +54,13 @@ def run_demo(out: Path, steps: int, seed: int, epochs: int = 15) -> Path:
         train_model(path, run, cfg, TrainConfig(max_epochs=epochs, seed=seed))
         results[name] = evaluate_run(run, max_horizon=10, n_samples=50, n_starts=100, seed=seed)
     plot_long_horizon({k: v["long_horizon"] for k, v in results.items()}, out / "long_horizon.png")
+    agents = {}
+    for name in DEMO_MODELS:
+        console.rule(f"MOPO on {name} ({mopo_updates} SAC updates, real-env evaluation)")
+        cfg = MOPOConfig(**{**DEMO_MOPO.__dict__, "heuristic": DEMO_HEURISTIC[name], "seed": seed,
+                            "n_updates": mopo_updates})
+        agents[name] = train_mopo(FittedModel.load(out / "models" / name), loaded, spec, out / "mopo" / name, cfg,
+                                  SACConfig())
     summary = summarize(loaded, spec)
     lines = ["# ombrl demo report", "", f"Dataset `{path}`: random policy on Hopper-v5, seed {seed}.", "",
              "| quantity | value |", "|---|---|"]
@@ -56,7 +69,15 @@ def run_demo(out: Path, steps: int, seed: int, epochs: int = 15) -> Path:
               f"## Static metrics on the validation split ({epochs} epochs, small nets)", "",
               markdown_table(results), "",
               "Units as in the paper: OR and R2 x 10^-4, KS x 10^-3. Per-model figures: "
-              "`models/<model>/figures/`; long-horizon curves: `long_horizon.png`."]
+              "`models/<model>/figures/`; long-horizon curves: `long_horizon.png`.", "",
+              f"## MOPO ({mopo_updates} SAC updates, h={DEMO_MOPO.horizon}, lambda={DEMO_MOPO.penalty}, "
+              f"{DEMO_MOPO.eval_episodes} real-env episodes per evaluation)", "",
+              "| model | heuristic | best return | best normalized | last return | last normalized |",
+              "|---|---|---|---|---|---|"]
+    lines += [f"| {k} | {DEMO_HEURISTIC[k]} | {a['best']['return_mean']:.1f} | {a['best']['normalized']:.1f} | "
+              f"{a['last']['return_mean']:.1f} | {a['last']['normalized']:.1f} |" for k, a in agents.items()]
+    lines += ["", "A demo-sized budget (the paper trains 1M updates): these agents are not expected to be good; "
+              "learning curves are in `mopo/<model>/curve.png`."]
     report = out / "report.md"
     report.write_text("\n".join(lines) + "\n")
     console.rule("report")
