@@ -149,11 +149,12 @@ def train_online(env_spec: EnvSpec, run: Path, cfg: OnlineConfig = OnlineConfig(
                 log["curve"].append({"step": step, "return_mean": float(rets.mean()), "return_std": float(rets.std()),
                                      "normalized": float(env_spec.normalized_score(rets.mean()))})
                 atomic_write_bytes(policies / f"actor-{step}.msgpack", flax.serialization.to_bytes(state.actor))
+                atomic_write_bytes(run / "curve.json", json.dumps(log, indent=2).encode())  # watchable progress
                 advance(0, eval_return=float(rets.mean()))
             if cfg.checkpoint_every and step % cfg.checkpoint_every == 0:
                 _save_checkpoint(run, step, state, buffer, env, key, rng, log)
             advance(1)
     _save_checkpoint(run, step, state, buffer, env, key, rng, log)
     atomic_write_bytes(run / "actor.msgpack", flax.serialization.to_bytes(state.actor))
-    (run / "curve.json").write_text(json.dumps(log, indent=2))
+    atomic_write_bytes(run / "curve.json", json.dumps(log, indent=2).encode())
     return log
