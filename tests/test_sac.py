@@ -131,3 +131,20 @@ def test_evaluation_counts_episodes_like_single_envs():
             expected[k] = ret
             env.reset()
     assert np.allclose(got, [expected[k] for k in range(5)])
+
+
+def test_actor_save_load_round_trip(tmp_path):
+    from ombrl.agents.io import batch_policy, load_actor, save_actor
+    from ombrl.errors import DatasetError
+
+    sac = SAC(11, 3, SACConfig(hidden=32))
+    actor = sac.init(jax.random.PRNGKey(4)).actor
+    save_actor(tmp_path / "p.msgpack", sac, actor, {"step": 7})
+    sac2, actor2, meta = load_actor(tmp_path / "p.msgpack")
+    obs = np.random.default_rng(0).normal(size=(5, 11)).astype(np.float32)
+    assert sac2 == sac and meta["step"] == 7
+    assert np.array_equal(batch_policy(sac, actor, True)(obs), batch_policy(sac2, actor2, True)(obs))
+    a, b = batch_policy(sac, actor, False, seed=1), batch_policy(sac2, actor2, False, seed=1)
+    assert np.array_equal(a(obs), b(obs)) and not np.array_equal(a(obs), batch_policy(sac, actor, True)(obs))
+    with pytest.raises(DatasetError, match="no policy"):
+        load_actor(tmp_path / "missing.msgpack")

@@ -19,6 +19,7 @@ import mujoco
 import numpy as np
 
 from ombrl.agents.buffer import ReplayBuffer
+from ombrl.agents.io import batch_policy, save_actor
 from ombrl.agents.sac import SAC, SACConfig, act, update
 from ombrl.atomic import atomic_write_bytes
 from ombrl.envs import EnvSpec
@@ -144,17 +145,17 @@ def train_online(env_spec: EnvSpec, run: Path, cfg: OnlineConfig = OnlineConfig(
                 state, _ = update(sac, state, buffer.sample(rng, sac_cfg.batch_size), k_upd)
             step += 1
             if cfg.eval_every and step % cfg.eval_every == 0:
-                policy = lambda o: np.asarray(act(sac, state.actor, o.astype(np.float32), k_act, True))  # noqa: E731
-                rets = evaluate_policy(env_spec, policy, cfg.eval_episodes, seed=10_000 + step)
+                rets = evaluate_policy(env_spec, batch_policy(sac, state.actor, True), cfg.eval_episodes,
+                                       seed=10_000 + step)
                 log["curve"].append({"step": step, "return_mean": float(rets.mean()), "return_std": float(rets.std()),
                                      "normalized": float(env_spec.normalized_score(rets.mean()))})
-                atomic_write_bytes(policies / f"actor-{step}.msgpack", flax.serialization.to_bytes(state.actor))
+                save_actor(policies / f"actor-{step}.msgpack", sac, state.actor, log["curve"][-1])
                 atomic_write_bytes(run / "curve.json", json.dumps(log, indent=2).encode())  # watchable progress
                 advance(0, eval_return=float(rets.mean()))
             if cfg.checkpoint_every and step % cfg.checkpoint_every == 0:
                 _save_checkpoint(run, step, state, buffer, env, key, rng, log)
             advance(1)
     _save_checkpoint(run, step, state, buffer, env, key, rng, log)
-    atomic_write_bytes(run / "actor.msgpack", flax.serialization.to_bytes(state.actor))
+    save_actor(run / "actor.msgpack", sac, state.actor, {"step": step})
     atomic_write_bytes(run / "curve.json", json.dumps(log, indent=2).encode())
     return log

@@ -64,8 +64,10 @@ def plot_learning_curve(curve: list[dict], path: Path) -> None:
     """Real-env normalized score against SAC updates (MOPO's dynamic evaluation)."""
     fig, ax = plt.subplots(figsize=(6, 3.5))
     x = [c["updates"] for c in curve]
-    ax.plot(x, [c["normalized"] for c in curve], marker="o")
+    ax.plot(x, [c["normalized"] for c in curve], marker="o", label="current agent (last)")
+    ax.plot(x, [c.get("best_normalized", c["normalized"]) for c in curve], linestyle="--", label="best so far")
     ax.set(xlabel="SAC updates", ylabel="D4RL normalized score")
+    ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)

@@ -17,7 +17,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ombrl.agents.sac import SAC, Batch, SACConfig, act
+from ombrl.agents.io import batch_policy, save_actor
+from ombrl.agents.sac import SAC, Batch, SACConfig
 from ombrl.atomic import atomic_write_bytes
 from ombrl.data.transitions import Transitions
 from ombrl.envs import EnvSpec
@@ -154,7 +155,7 @@ def train_mopo(model: FittedModel, data: Transitions, env: EnvSpec, run: Path, c
                 d["log"] = json.dumps(log)
                 atomic_write_bytes(ckpt, flax.serialization.msgpack_serialize(d))
             advance(cfg.rollout_every, critic=float(info["critic_loss"]), u=float(info["rollout_u"]))
-    atomic_write_bytes(run / "last_actor.msgpack", flax.serialization.to_bytes(state.actor))
+    save_actor(run / "last_actor.msgpack", sac, state.actor, log["curve"][-1])
     results = {"best": log["best"], "last": log["curve"][-1], "updates": done_updates}
     (run / "results.json").write_text(json.dumps(results, indent=2))
     with open(run / "curve.jsonl", "w") as f:
@@ -167,11 +168,13 @@ def train_mopo(model: FittedModel, data: Transitions, env: EnvSpec, run: Path, c
 
 def _evaluate(sac: SAC, state, env: EnvSpec, cfg: MOPOConfig, updates: int, log: dict, run: Path) -> None:
     """Real-env evaluation of the deterministic policy; keeps the best agent (the paper's protocol)."""
-    policy = lambda o: np.asarray(act(sac, state.actor, jnp.asarray(o, jnp.float32), None, True))  # noqa: E731
-    rets = evaluate_policy(env, policy, cfg.eval_episodes, seed=cfg.seed * 1_000_003 + updates)
+    rets = evaluate_policy(env, batch_policy(sac, state.actor, True), cfg.eval_episodes,
+                           seed=cfg.seed * 1_000_003 + updates)
     point = {"updates": updates, "return_mean": float(rets.mean()), "return_std": float(rets.std()),
              "normalized": float(env.normalized_score(rets.mean()))}
-    log["curve"].append(point)
     if log["best"] is None or point["return_mean"] > log["best"]["return_mean"]:
-        log["best"] = point
-        atomic_write_bytes(run / "best_actor.msgpack", flax.serialization.to_bytes(state.actor))
+        log["best"] = dict(point)
+        save_actor(run / "best_actor.msgpack", sac, state.actor, point)
+    # both curves: the score of the current agent and of the best agent kept so far
+    point["best_normalized"] = log["best"]["normalized"]
+    log["curve"].append(point)
