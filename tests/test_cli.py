@@ -29,12 +29,14 @@ def test_data_make_then_info(tmp_path, capsys):
 def test_data_make_uses_data_dir(tmp_path, monkeypatch):
     monkeypatch.setenv("OMBRL_DATA", str(tmp_path / "cache"))
     main(["data", "make", "hopper-random", "--steps", "50", "--no-progress"])
-    assert (tmp_path / "cache" / "hopper-random.hdf5").exists()
+    assert (tmp_path / "cache" / "hopper-random-n50-s0.hdf5").exists()
+    assert (tmp_path / "cache" / "hopper-random-n50-s0.hdf5.sha256").exists()
 
 
 @pytest.mark.parametrize("argv, message", [
     (["data", "info", "/nonexistent/x.hdf5"], "dataset file not found"),
-    (["data", "make", "hopper-expert"], "only '<env>-random'"),
+    (["data", "make", "hopper-expert", "--out", "/tmp/x.hdf5"], "behavior policy for hopper is not shipped"),
+    (["data", "make", "hopper-best"], "unknown dataset"),
     (["data", "make", "ant-random"], "unknown environment"),
     (["frobnicate"], "unknown command"),
 ])

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -15,7 +14,7 @@ from rich.table import Table
 
 from ombrl.agents.online import OnlineConfig
 from ombrl.agents.sac import SACConfig
-from ombrl.errors import ConfigError, OmbrlError
+from ombrl.errors import ConfigError, DatasetError, OmbrlError
 from ombrl.mopo.train import MOPOConfig
 from ombrl.models.config import ModelConfig
 from ombrl.models.trainer import TrainConfig
@@ -24,8 +23,10 @@ console = Console()
 
 
 def data_dir() -> Path:
-    """Where generated datasets are cached: $OMBRL_DATA, else ~/.cache/ombrl/datasets."""
-    return Path(os.environ.get("OMBRL_DATA", Path.home() / ".cache" / "ombrl" / "datasets")).expanduser()
+    """Where generated datasets and behavior runs live: $OMBRL_DATA, else ~/.cache/ombrl/datasets."""
+    from ombrl.data.named import cache_dir
+
+    return cache_dir()
 
 
 def _print_summary(summary: dict, title: str) -> None:
@@ -52,6 +53,11 @@ class DataInfo:
         from ombrl.data import load_dataset
         from ombrl.data.summary import summarize
 
+        from ombrl.data.named import verify_checksum
+
+        if self.path.is_file() and verify_checksum(self.path) is False:
+            raise DatasetError(f"{self.path} does not match its checksum file (truncated or corrupt)",
+                               "regenerate it with `ombrl data make NAME`")
         t, spec = load_dataset(self.path, self.env, self.drop_nonfinite)
         summary = {"path": str(self.path), **summarize(t, spec)}
         if self.json:
@@ -62,38 +68,33 @@ class DataInfo:
 
 @dataclass
 class DataMake:
-    """Generate a dataset in the real environment and write it in the D4RL HDF5 layout."""
+    """Generate a dataset by D4RL's protocol in the real environment (D4RL HDF5 layout), cached with a checksum."""
 
     name: Annotated[str, tyro.conf.Positional, tyro.conf.arg(metavar="NAME")]
-    """Dataset name '<env>-<policy>', e.g. hopper-random."""
-    steps: int = 1_000_000
-    """Number of transitions to record."""
+    """<env>-<level>: env hopper|walker2d|halfcheetah; level random (a randomly initialized SAC actor), medium,
+    medium-replay, expert, medium-expert (medium then expert)."""
+    steps: int | None = None
+    """Number of transitions; default 1M (2M for medium-expert)."""
     out: Path | None = None
-    """Output file; default: $OMBRL_DATA/<name>.hdf5 (OMBRL_DATA defaults to ~/.cache/ombrl/datasets)."""
+    """Write here instead of the cache $OMBRL_DATA/<name>-n<steps>-s<seed>.hdf5 (default ~/.cache/ombrl/datasets)."""
     seed: int = 0
-    """Seed of the env resets and the policy's action noise."""
+    """Seed of env resets and the policy's action sampling; same seed, same file."""
     n_envs: int = 8
     """Number of environments stepped together (Gymnasium vector env)."""
     progress: bool = True
     """Show a progress bar."""
 
     def run(self) -> Path:
-        from ombrl.data import write_d4rl
-        from ombrl.data.generate import generate, random_policy
-        from ombrl.envs import get_env_spec
+        from ombrl.data.named import cache_dir, cached_dataset, make_named, write_with_checksum
 
-        env_name, _, policy = self.name.partition("-")
-        spec = get_env_spec(env_name)
-        if policy != "random":
-            raise ConfigError(f"unknown dataset {self.name!r}: only '<env>-random' can be generated so far",
-                              "use e.g. hopper-random; behavior-policy datasets (medium, expert, ...) come later")
-        if self.steps <= 0 or self.n_envs <= 0:
+        if (self.steps is not None and self.steps <= 0) or self.n_envs <= 0:
             raise ConfigError(f"--steps and --n-envs must be positive (got {self.steps}, {self.n_envs})")
-        t = generate(spec, random_policy(spec.action_dim, self.seed), self.steps, self.n_envs, self.seed,
-                     self.progress)
-        out = self.out or data_dir() / f"{self.name}.hdf5"
-        write_d4rl(out, t, attrs={"dataset": self.name, "policy": policy})
-        console.print(f"wrote {len(t)} transitions ({t.n_episodes} episodes) to {out}")
+        if self.out is None:
+            out = cached_dataset(self.name, self.steps, self.seed, cache_dir(), self.n_envs, self.progress, console)
+        else:
+            out = write_with_checksum(self.out, make_named(self.name, self.steps, self.seed, self.n_envs,
+                                                           self.progress))
+        console.print(f"dataset {self.name}: {out}")
         return out
 
 
@@ -305,6 +306,9 @@ def main(argv: list[str] | None = None) -> None:
     except KeyboardInterrupt:
         Console(stderr=True).print("interrupted")
         raise SystemExit(130) from None
+    except BrokenPipeError:  # output piped into e.g. `head`, which stopped reading
+        sys.stderr.close()
+        raise SystemExit(0) from None
 
 
 if __name__ == "__main__":

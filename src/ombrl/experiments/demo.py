@@ -1,6 +1,6 @@
 """`make demo`: the newest complete pipeline at a small scale, ending in a Markdown report.
 
-Stages: generate a random-policy Hopper dataset (D4RL layout), read it back and check the round trip,
+Stages: generate hopper-random by D4RL's protocol (D4RL layout), read it back and check the round trip,
 train DARMDN, DMDN and ENS on an episode-wise split, score them with the static metrics, train a short
 MOPO agent on each model's penalized rollouts, evaluate it in the real env, and write the report. Every stage runs the same code as the CLI commands, only with small sizes.
 """
@@ -13,7 +13,7 @@ import numpy as np
 from rich.console import Console
 
 from ombrl.data import load_dataset, write_d4rl
-from ombrl.data.generate import generate, random_policy
+from ombrl.data.named import make_named
 from ombrl.data.summary import summarize
 from ombrl.envs import get_env_spec
 from ombrl.experiments.evaluate import evaluate_run
@@ -39,9 +39,9 @@ def run_demo(out: Path, steps: int, seed: int, epochs: int = 15, mopo_updates: i
     """Run every available stage into `out` and write `out/report.md`; returns the report path."""
     out.mkdir(parents=True, exist_ok=True)
     spec = get_env_spec("hopper")
-    console.rule("1. generate a random-policy Hopper-v5 dataset")
-    t = generate(spec, random_policy(spec.action_dim, seed), steps, n_envs=8, seed=seed)
-    path = write_d4rl(out / "hopper-random.hdf5", t, attrs={"dataset": "hopper-random", "policy": "random"})
+    console.rule("1. generate hopper-random (D4RL protocol: a randomly initialized SAC actor) on Hopper-v5")
+    t = make_named("hopper-random", steps, seed)
+    path = write_d4rl(out / "hopper-random.hdf5", t)
     console.rule("2. load it back and validate")
     loaded, _ = load_dataset(path)
     same = all(np.array_equal(getattr(t, k), getattr(loaded, k))
@@ -62,7 +62,7 @@ def run_demo(out: Path, steps: int, seed: int, epochs: int = 15, mopo_updates: i
         agents[name] = train_mopo(FittedModel.load(out / "models" / name), loaded, spec, out / "mopo" / name, cfg,
                                   SACConfig())
     summary = summarize(loaded, spec)
-    lines = ["# ombrl demo report", "", f"Dataset `{path}`: random policy on Hopper-v5, seed {seed}.", "",
+    lines = ["# ombrl demo report", "", f"Dataset `{path}`: hopper-random (a randomly initialized SAC actor) on Hopper-v5, seed {seed}.", "",
              "| quantity | value |", "|---|---|"]
     lines += [f"| {k} | {v:.2f} |" if isinstance(v, float) else f"| {k} | {v} |" for k, v in summary.items()]
     lines += ["", f"Round trip write/read identical: {same}.", "",

@@ -1,0 +1,117 @@
+"""D4RL-protocol datasets by name (`hopper-random`, `hopper-medium`, ...), generated on demand and cached.
+
+random: a randomly initialized SAC actor (D4RL's definition, not uniform actions); medium / expert: the
+shipped behavior policies (`ombrl/policies/<env>/<level>.msgpack`); medium-expert: medium then expert,
+half the steps each. Actions are sampled from the stochastic policy with a seeded key, envs are seeded,
+so a name, step count and seed always give the same file. Cached files carry a SHA-256 sidecar, so a
+truncated or corrupted cache file is detected and regenerated.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from pathlib import Path
+
+import jax
+from rich.console import Console
+
+from ombrl.agents.io import batch_policy, load_actor
+from ombrl.agents.sac import SAC
+from ombrl.data.d4rl import write_d4rl
+from ombrl.data.generate import generate
+from ombrl.data.transitions import Transitions
+from ombrl.envs import EnvSpec, get_env_spec
+from ombrl.errors import ConfigError, DatasetError
+
+LEVELS = ("random", "medium", "medium-replay", "expert", "medium-expert")
+POLICY_DIR = Path(__file__).resolve().parent.parent / "policies"
+
+
+def default_steps(level: str) -> int:
+    return 2_000_000 if level == "medium-expert" else 1_000_000
+
+
+def parse_name(name: str) -> tuple[EnvSpec, str]:
+    """'hopper-medium-replay' -> (hopper spec, 'medium-replay')."""
+    env_name, _, level = name.partition("-")
+    spec = get_env_spec(env_name)
+    if level not in LEVELS:
+        raise ConfigError(f"unknown dataset {name!r}", f"use <env>-<level> with level in {', '.join(LEVELS)}")
+    return spec, level
+
+
+def behavior_policy(spec: EnvSpec, level: str, seed: int):
+    """The stochastic batch policy of a level: a fresh SAC actor for random, else the shipped one."""
+    if level == "random":
+        sac = SAC(spec.obs_dim, spec.action_dim)
+        return batch_policy(sac, sac.init(jax.random.PRNGKey(seed)).actor, deterministic=False, seed=seed)
+    path = POLICY_DIR / spec.name / f"{level}.msgpack"
+    if not path.is_file():
+        raise DatasetError(f"the {level} behavior policy for {spec.name} is not shipped yet ({path} is missing)",
+                           "train one with `ombrl data train-behavior`, or use a D4RL/Minari file you have")
+    sac, actor, _ = load_actor(path)
+    return batch_policy(sac, actor, deterministic=False, seed=seed)
+
+
+def make_named(name: str, steps: int | None = None, seed: int = 0, n_envs: int = 8,
+               progress: bool = True) -> Transitions:
+    """Generate the dataset `name` (D4RL protocol) with `steps` transitions."""
+    spec, level = parse_name(name)
+    steps = steps or default_steps(level)
+    if level == "medium-replay":
+        raise DatasetError(f"{name} is the replay buffer of the run that trained the medium policy, "
+                           "which is not shipped yet", "use hopper-medium, or a D4RL/Minari file you have")
+    if level == "medium-expert":
+        half = steps // 2
+        parts = [make_named(f"{spec.name}-{lv}", n, seed + i, n_envs, progress)
+                 for i, (lv, n) in enumerate((("medium", half), ("expert", steps - half)))]
+        t = Transitions.concatenate(parts)
+    else:
+        t = generate(spec, behavior_policy(spec, level, seed), steps, n_envs, seed, progress)
+    t.meta.update({"dataset": name, "policy": level, "seed": seed})
+    return t
+
+
+def sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def checksum_path(path: Path) -> Path:
+    return path.with_name(path.name + ".sha256")
+
+
+def write_with_checksum(path: Path, t: Transitions) -> Path:
+    write_d4rl(path, t)
+    checksum_path(path).write_text(sha256(path) + "\n")
+    return path
+
+
+def verify_checksum(path: Path) -> bool | None:
+    """True/False when a checksum sidecar exists and matches/does not; None without one."""
+    side = checksum_path(path)
+    if not side.is_file():
+        return None
+    return side.read_text().strip() == sha256(path)
+
+
+def cached_dataset(name: str, steps: int | None, seed: int, cache: Path, n_envs: int = 8,
+                   progress: bool = True, console: Console | None = None) -> Path:
+    """The cache file of (name, steps, seed), generated if absent or failing its checksum."""
+    steps = steps or default_steps(parse_name(name)[1])
+    path = cache / f"{name}-n{steps}-s{seed}.hdf5"
+    ok = verify_checksum(path) if path.is_file() else None
+    if ok:
+        return path
+    if ok is False and console is not None:
+        console.print(f"[yellow]cached {path} fails its checksum (truncated or corrupt): regenerating[/]")
+    return write_with_checksum(path, make_named(name, steps, seed, n_envs, progress))
+
+
+def cache_dir() -> Path:
+    """$OMBRL_DATA, else ~/.cache/ombrl/datasets."""
+    return Path(os.environ.get("OMBRL_DATA", Path.home() / ".cache" / "ombrl" / "datasets")).expanduser()

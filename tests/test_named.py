@@ -1,0 +1,72 @@
+"""Named D4RL-protocol datasets: determinism, cache checksums, policy rollouts, medium-expert."""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+import pytest
+
+from ombrl.agents.io import save_actor
+from ombrl.agents.sac import SAC
+from ombrl.data import load_dataset, validate
+from ombrl.data import named
+from ombrl.envs import get_env_spec
+from ombrl.errors import DatasetError
+from ombrl.evaluation import evaluate_policy
+
+
+def test_same_seed_gives_byte_identical_file(tmp_path):
+    a = named.write_with_checksum(tmp_path / "a.hdf5", named.make_named("hopper-random", 400, 3, 4, False))
+    b = named.write_with_checksum(tmp_path / "b.hdf5", named.make_named("hopper-random", 400, 3, 4, False))
+    c = named.write_with_checksum(tmp_path / "c.hdf5", named.make_named("hopper-random", 400, 4, 4, False))
+    assert a.read_bytes() == b.read_bytes() and a.read_bytes() != c.read_bytes()
+    t, spec = load_dataset(a)
+    validate(t, spec)
+
+
+def test_random_is_a_randomly_initialized_sac_actor():
+    t = named.make_named("hopper-random", 300, 0, 2, False)
+    spec = get_env_spec("hopper")
+    sac = SAC(spec.obs_dim, spec.action_dim)
+    actor = sac.init(jax.random.PRNGKey(0)).actor
+    mean, log_std = sac.actor_net.apply(actor, t.obs)
+    # actions are tanh of draws from the fresh actor's Gaussian: un-squashed, they standardize to N(0, 1)
+    z = (np.arctanh(np.clip(t.actions, -1 + 1e-6, 1 - 1e-6)) - np.asarray(mean)) / np.exp(np.asarray(log_std))
+    assert np.abs(t.actions).max() <= 1.0
+    assert np.abs(z.mean()) < 0.1 and 0.85 < z.std() < 1.15
+
+
+def test_corrupt_cache_is_detected_and_regenerated(tmp_path):
+    path = named.cached_dataset("hopper-random", 300, 0, tmp_path, 2, False)
+    good = path.read_bytes()
+    assert named.verify_checksum(path) is True
+    path.write_bytes(good[: len(good) // 2])  # truncated download / interrupted copy
+    assert named.verify_checksum(path) is False
+    again = named.cached_dataset("hopper-random", 300, 0, tmp_path, 2, False)
+    assert again == path and path.read_bytes() == good
+
+
+def test_policy_levels_roll_out_the_shipped_policy(tmp_path, monkeypatch):
+    spec = get_env_spec("hopper")
+    sac = SAC(spec.obs_dim, spec.action_dim)
+    for i, level in enumerate(("medium", "expert")):
+        (tmp_path / "hopper").mkdir(exist_ok=True)
+        save_actor(tmp_path / "hopper" / f"{level}.msgpack", sac, sac.init(jax.random.PRNGKey(10 + i)).actor)
+    monkeypatch.setattr(named, "POLICY_DIR", tmp_path)
+    t = named.make_named("hopper-medium", 600, 0, 3, False)
+    # the dataset's episodes are the policy's episodes: evaluate_policy with the same seeds replays them
+    policy = named.behavior_policy(spec, "medium", 0)
+    rets = evaluate_policy(spec, policy, n_episodes=3, seed=0, n_envs=3)
+    data_rets = t.episode_returns()
+    for r in rets:
+        assert np.min(np.abs(data_rets - r)) < 1e-3
+    me = named.make_named("hopper-medium-expert", 600, 0, 3, False)
+    assert len(me) == 600 and np.array_equal(me.obs[:300], named.make_named("hopper-medium", 300, 0, 3, False).obs)
+
+
+def test_missing_levels_explain_themselves(tmp_path, monkeypatch):
+    monkeypatch.setattr(named, "POLICY_DIR", tmp_path)
+    with pytest.raises(DatasetError, match="expert behavior policy for hopper is not shipped"):
+        named.make_named("hopper-expert", 10)
+    with pytest.raises(DatasetError, match="replay buffer"):
+        named.make_named("hopper-medium-replay", 10)
