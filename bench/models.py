@@ -126,6 +126,41 @@ def torch_rows_per_s(cfg: ModelConfig, n_rows: int) -> float | None:
     return steps * BATCH / (time.perf_counter() - t)
 
 
+def time_call(f, *args, reps: int = 3) -> float:
+    jax.block_until_ready(f(*args))
+    t = time.perf_counter()
+    for _ in range(reps):
+        jax.block_until_ready(f(*args))
+    return (time.perf_counter() - t) / reps
+
+
+def sampling_rates(cfg: ModelConfig, n: int) -> tuple[float, float]:
+    """Transitions/s of ours (one jitted call) and of a Python loop over the same nets (members or dims)."""
+    from ombrl.data.normalize import Normalizer
+    from ombrl.models import FittedModel
+    from ombrl.models.fitted import _sample
+
+    net = build_net(cfg, IN, OUT)
+    ident = lambda d: Normalizer(np.zeros(d, np.float32), np.ones(d, np.float32))  # noqa: E731
+    model = FittedModel(net, net.init(jax.random.PRNGKey(0)), ident(IN), ident(OUT), OUT - 1)
+    x = jnp.asarray(np.random.default_rng(0).normal(size=(n, IN)), jnp.float32)
+    ours = n / time_call(lambda k: _sample(net, model.variables, model.x_norm, model.y_norm, k, x, "std"),
+                         jax.random.PRNGKey(1))
+    subs = [(sub, sub.init(jax.random.PRNGKey(i))) for i, (sub, _) in enumerate(loop_nets(cfg))]
+    samplers = [jax.jit(sub.sample) for sub, _ in subs]
+
+    def loop(key):
+        if cfg.kind == "darmdn":  # each dim's net sees x and the dims sampled so far
+            ys = []
+            for j, ((sub, v), f) in enumerate(zip(subs, samplers)):
+                ys.append(f(v, jax.random.fold_in(key, j), jnp.concatenate([x] + ys, 1))[0])
+            return jnp.concatenate(ys, 1)
+        outs = [f(v, jax.random.fold_in(key, j), x)[0] for j, ((sub, v), f) in enumerate(zip(subs, samplers))]
+        return outs[int(jax.random.randint(key, (), 0, len(outs)))]  # all members run, as MBPO's loop does
+
+    return ours, n / time_call(loop, jax.random.PRNGKey(1))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="fewer rows and epochs")
@@ -152,6 +187,12 @@ def main() -> None:
         th = torch_rows_per_s(cfg, n_rows)
         th_s = f"{th:14.0f}{ours / th:8.2f}x" if th else f"{'n/a':>14}{'':>9}"
         print(f"{name:<20}{ours:13.0f}{gflops:9.1f}{100 * gflops / peak:8.0f}%{loop:13.0f}{ours / loop:8.2f}x{th_s}")
+    n_sample = 5_000 if args.quick else 50_000
+    print(f"\nsampling {n_sample} transitions (next state, reward, uncertainty)")
+    print(f"{'model':<20}{'ours trans/s':>14}{'loop trans/s':>14}{'vs loop':>9}")
+    for name, cfg in SIZES.items():
+        ours, loop = sampling_rates(cfg, n_sample)
+        print(f"{name:<20}{ours:14.0f}{loop:14.0f}{ours / loop:8.2f}x")
 
 
 if __name__ == "__main__":
