@@ -97,7 +97,10 @@ class MixtureNet(_Net):
     def member_mixtures(self, variables, x) -> Mixture:
         """Per-dim marginals of each member: [K,B,d,D]."""
         xs = jnp.broadcast_to(x, (self.cfg.n_members,) + x.shape)
-        (log_w, mu, sd), _ = self._components(variables, xs)
+        return self._as_marginals(*self._components(variables, xs)[0])
+
+    def _as_marginals(self, log_w, mu, sd) -> Mixture:
+        """Components [K,B,D] / [K,B,D,d] -> per-dim mixtures [K,B,d,D] (the weights are shared by all dims)."""
         swap = lambda a: jnp.swapaxes(a, -1, -2)  # noqa: E731
         return Mixture(jnp.broadcast_to(log_w[:, :, None, :], mu.shape[:2] + (self.out_dim, mu.shape[2])),
                        swap(mu), swap(sd))
@@ -115,7 +118,7 @@ class MixtureNet(_Net):
         comp = jax.random.categorical(k_comp, log_w[member, rows], axis=-1)  # [B]
         mean, std = mu[member, rows, comp], sd[member, rows, comp]  # [B,d]
         y = mean + std * jax.random.normal(k_noise, mean.shape)
-        members = self.member_mixtures(variables, x)
+        members = self._as_marginals(log_w, mu, sd)  # reuse the forward pass above
         return y, mixture_mean(members), mixture_std(members)
 
 
