@@ -23,7 +23,7 @@ def _batch(key, n=64, ds=3, da=2):
 
 def _reference_losses(sac: SAC, s, b: Batch, key):
     """SAC losses written out from the formulas (Haarnoja et al. 2018, SB3's order and target entropy)."""
-    k_alpha, k_next, k_pi = jax.random.split(key, 3)
+    k_pi, k_next = jax.random.split(key)
 
     def pi(actor, obs, k):
         mean, log_std = sac.actor_net.apply(actor, obs)
@@ -36,7 +36,7 @@ def _reference_losses(sac: SAC, s, b: Batch, key):
         x = jnp.concatenate([obs, a], -1)
         return sac.critic_net.apply(critic, jnp.stack([x, x]))[0][..., 0]
 
-    _, logp = pi(s.actor, b.obs, k_alpha)
+    _, logp = pi(s.actor, b.obs, k_pi)
     alpha_loss = -(s.log_alpha * (logp - b.actions.shape[1])).mean()  # target entropy = -|A|
     return alpha_loss, pi, q, k_next, k_pi
 
@@ -49,7 +49,7 @@ def test_update_matches_reference_and_descends():
     new, info = update(sac, s, b, key)
     alpha_loss, pi, q, k_next, k_pi = _reference_losses(sac, s, b, key)
     assert float(info["alpha_loss"]) == pytest.approx(float(alpha_loss), rel=1e-4, abs=1e-6)
-    alpha = jnp.exp(new.log_alpha)
+    alpha = jnp.exp(s.log_alpha)  # the coefficient before its own update, as SB3
     a2, lp2 = pi(s.actor, b.next_obs, k_next)
     y = b.rewards + 0.99 * (1 - b.dones) * (jnp.min(q(s.target_critic, b.next_obs, a2), 0) - alpha * lp2)
     critic_loss = 0.5 * sum(((qi - y) ** 2).mean() for qi in q(s.critic, b.obs, b.actions))

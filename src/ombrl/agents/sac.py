@@ -136,15 +136,16 @@ class SAC:
 
     def update(self, state: SACState, batch: Batch, key) -> tuple[SACState, dict]:
         """One SAC gradient step on `batch`."""
-        k_alpha, k_next, k_pi = jax.random.split(key, 3)
+        # SB3 draws one policy sample per step for both the entropy and the actor loss: one key serves both
+        k_pi, k_next = jax.random.split(key)
         opt = self.opt
         # entropy coefficient (SB3: loss on log_alpha with the current policy's log-prob)
-        _, logp = self.sample_action(state.actor, batch.obs, k_alpha)
+        _, logp = self.sample_action(state.actor, batch.obs, k_pi)
         alpha_loss_fn = lambda la: -jnp.mean(la * jax.lax.stop_gradient(logp + self.target_entropy))  # noqa: E731
         alpha_loss, g = jax.value_and_grad(alpha_loss_fn)(state.log_alpha)
         upd, alpha_opt = opt.update(g, state.alpha_opt, state.log_alpha)
         log_alpha = optax.apply_updates(state.log_alpha, upd)
-        alpha = jnp.exp(log_alpha)  # SB3 uses the updated coefficient below
+        alpha = jnp.exp(state.log_alpha)  # SB3 reads the coefficient before its optimizer step
         # critics
         next_a, next_logp = self.sample_action(state.actor, batch.next_obs, k_next)
         next_q = jnp.min(self.q_values(state.target_critic, batch.next_obs, next_a), axis=0) - alpha * next_logp
