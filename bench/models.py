@@ -81,13 +81,10 @@ def loop_nets(cfg: ModelConfig):
     return [(build_net(single, IN, OUT), None)] * cfg.n_members
 
 
-def torch_rows_per_s(cfg: ModelConfig, n_rows: int) -> float | None:
-    """Training rows/s of an einsum-batched PyTorch version of the same nets (None without torch)."""
-    try:
-        import torch
-    except ImportError:
-        return None
-    torch.set_num_threads(2)
+def _torch_nets(cfg: ModelConfig):
+    """PyTorch version of the same stacked nets: common layers and tanh (mean, log-std) heads as bmm layers."""
+    import torch
+
     cfg = cfg.resolve()
     S = OUT if cfg.kind == "darmdn" else cfg.n_members
     in_dim = IN + OUT if cfg.kind == "darmdn" else IN
@@ -95,23 +92,35 @@ def torch_rows_per_s(cfg: ModelConfig, n_rows: int) -> float | None:
     h = cfg.hidden
 
     def layer(i, o):
-        w = torch.nn.Parameter(torch.randn(S, i, o) / i**0.5)
-        return w, torch.nn.Parameter(torch.zeros(S, 1, o))
+        return torch.nn.Parameter(torch.randn(S, i, o) / i**0.5), torch.nn.Parameter(torch.zeros(S, 1, o))
 
     common = [layer(a, b) for a, b in zip([in_dim] + [h] * (cfg.n_layers - 1), [h] * cfg.n_layers)]
     heads = [(layer(h, h), layer(h, out)) for _ in range(2)]
     params = [p for wb in common for p in wb] + [p for hd in heads for wb in hd for p in wb]
-    opt = torch.optim.Adam(params, lr=cfg.lr)
+
+    def forward(x, nets=slice(None)):  # [S', B, in] -> mean, log-std [S', B, out] for the nets selected
+        z = x
+        for w, b in common:
+            z = torch.relu(torch.baddbmm(b[nets], z, w[nets]))
+        return [torch.baddbmm(b2[nets], torch.tanh(torch.baddbmm(b1[nets], z, w1[nets])), w2[nets])
+                for (w1, b1), (w2, b2) in heads]
+
+    return forward, params, S, in_dim, out
+
+
+def torch_rows_per_s(cfg: ModelConfig, n_rows: int) -> float | None:
+    """Training rows/s of an einsum-batched PyTorch version of the same nets (None without torch)."""
+    try:
+        import torch
+    except ImportError:
+        return None
+    torch.set_num_threads(2)
+    forward, params, S, in_dim, out = _torch_nets(cfg)
+    opt = torch.optim.Adam(params, lr=cfg.resolve().lr)
     x, y = torch.randn(S, BATCH, in_dim), torch.randn(S, BATCH, out)
 
     def step():
-        z = x
-        for w, b in common:
-            z = torch.relu(torch.baddbmm(b, z, w))
-        (w1, b1), (w2, b2) = heads[0]
-        mu = torch.baddbmm(b2, torch.tanh(torch.baddbmm(b1, z, w1)), w2)
-        (w1, b1), (w2, b2) = heads[1]
-        ls = torch.baddbmm(b2, torch.tanh(torch.baddbmm(b1, z, w1)), w2)
+        mu, ls = forward(x)
         loss = (0.5 * ((y - mu) / ls.exp()) ** 2 + ls).mean()
         opt.zero_grad()
         loss.backward()
@@ -124,6 +133,35 @@ def torch_rows_per_s(cfg: ModelConfig, n_rows: int) -> float | None:
     for _ in range(steps):
         step()
     return steps * BATCH / (time.perf_counter() - t)
+
+
+def torch_samples_per_s(cfg: ModelConfig, n: int) -> float | None:
+    """Transitions/s of PyTorch sampling with the same nets: all members then one pick (MBPO), or dim by dim."""
+    try:
+        import torch
+    except ImportError:
+        return None
+    torch.set_num_threads(2)
+    forward, _, S, in_dim, _ = _torch_nets(cfg)
+    x = torch.randn(n, IN)
+
+    @torch.no_grad()
+    def sample():
+        if cfg.kind == "darmdn":
+            y = torch.zeros(n, OUT)
+            for j in range(OUT):  # only net j runs at step j
+                mu, ls = forward(torch.cat([x, y], 1)[None], slice(j, j + 1))
+                y[:, j] = mu[0, :, 0] + ls[0, :, 0].exp() * torch.randn(n)
+            return y
+        mu, ls = forward(x.expand(S, n, in_dim))
+        pick = torch.randint(0, S, (n,))
+        return mu[pick, torch.arange(n)] + ls[pick, torch.arange(n)].exp() * torch.randn(n, OUT)
+
+    sample()
+    t = time.perf_counter()
+    for _ in range(3):
+        sample()
+    return 3 * n / (time.perf_counter() - t)
 
 
 def time_call(f, *args, reps: int = 3) -> float:
@@ -189,10 +227,12 @@ def main() -> None:
         print(f"{name:<20}{ours:13.0f}{gflops:9.1f}{100 * gflops / peak:8.0f}%{loop:13.0f}{ours / loop:8.2f}x{th_s}")
     n_sample = 5_000 if args.quick else 50_000
     print(f"\nsampling {n_sample} transitions (next state, reward, uncertainty)")
-    print(f"{'model':<20}{'ours trans/s':>14}{'loop trans/s':>14}{'vs loop':>9}")
+    print(f"{'model':<20}{'ours trans/s':>14}{'loop trans/s':>14}{'vs loop':>9}{'torch trans/s':>15}{'vs torch':>9}")
     for name, cfg in SIZES.items():
         ours, loop = sampling_rates(cfg, n_sample)
-        print(f"{name:<20}{ours:14.0f}{loop:14.0f}{ours / loop:8.2f}x")
+        th = torch_samples_per_s(cfg, n_sample)
+        th_s = f"{th:15.0f}{ours / th:8.2f}x" if th else f"{'n/a':>15}"
+        print(f"{name:<20}{ours:14.0f}{loop:14.0f}{ours / loop:8.2f}x{th_s}")
 
 
 if __name__ == "__main__":
