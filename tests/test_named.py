@@ -70,3 +70,35 @@ def test_missing_levels_explain_themselves(tmp_path, monkeypatch):
         named.make_named("hopper-expert", 10)
     with pytest.raises(DatasetError, match="replay buffer"):
         named.make_named("hopper-medium-replay", 10)
+
+
+def test_select_policies_by_the_d4rl_band():
+    from ombrl.agents.select import select_policies
+
+    curve = [{"step": s, "return_mean": r} for s, r in ((10, 5.0), (20, 900.0), (30, 1250.0), (40, 3000.0),
+                                                         (50, 1500.0), (60, 2900.0))]
+    chosen = select_policies(curve)
+    assert chosen["expert"]["step"] == 40
+    assert chosen["medium"]["step"] == 30  # 1250 is nearest 0.4 x 3000 within [1000, 1500]
+    with pytest.raises(DatasetError, match="no evaluated policy has a return between"):
+        select_policies([{"step": 1, "return_mean": 10.0}, {"step": 2, "return_mean": 1000.0}])
+
+
+def test_ship_policies_cli(tmp_path):
+    import json
+
+    from ombrl.agents.online import OnlineConfig, train_online
+    from ombrl.agents.sac import SACConfig
+    from ombrl.cli import main
+
+    run = tmp_path / "run"
+    train_online(get_env_spec("hopper"), run, OnlineConfig(total_steps=300, learning_starts=100, eval_every=100,
+                                                           eval_episodes=1, checkpoint_every=0, buffer_size=300),
+                 SACConfig(hidden=16, batch_size=32), progress=False)
+    curve = json.loads((run / "curve.json").read_text())
+    curve["curve"] = [dict(c, return_mean=r) for c, r in zip(curve["curve"], (400.0, 1000.0, 60.0))]
+    (run / "curve.json").write_text(json.dumps(curve))  # make the band non-empty whatever the tiny run did
+    main(["data", "ship-policies", str(run), "--dest", str(tmp_path / "ship")])
+    assert json.loads((tmp_path / "ship" / "expert.json").read_text())["step"] == 200
+    assert json.loads((tmp_path / "ship" / "medium.json").read_text())["step"] == 100
+    assert (tmp_path / "ship" / "curve.json").exists()

@@ -124,6 +124,29 @@ class TrainBehavior:
 
 
 @dataclass
+class ShipPolicies:
+    """Select medium and expert policies from a train-behavior run and copy them into ombrl/policies/<env>/."""
+
+    source: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="RUN")]
+    """Folder written by `ombrl data train-behavior`."""
+    env: str = "hopper"
+    """Environment the run trained on."""
+    dest: Path | None = None
+    """Destination folder; default the package's policies/<env>/ (what `ombrl data make` reads)."""
+
+    def run(self) -> None:
+        from ombrl.agents.select import ship_policies
+        from ombrl.data.named import POLICY_DIR
+        from ombrl.envs import get_env_spec
+
+        spec = get_env_spec(self.env)
+        chosen = ship_policies(self.source, self.dest or POLICY_DIR / spec.name)
+        for level, p in chosen.items():
+            console.print(f"{level}: step {p['step']}, return {p['return_mean']:.1f} "
+                          f"(normalized {spec.normalized_score(p['return_mean']):.1f})")
+
+
+@dataclass
 class TrainModel:
     """Train a dynamics model (DARMDN, DMDN or ENS) on a dataset and write a run folder."""
 
@@ -261,7 +284,7 @@ class Demo:
 
 
 COMMANDS: dict[str, type | dict[str, type]] = {
-    "data": {"info": DataInfo, "make": DataMake, "train-behavior": TrainBehavior},
+    "data": {"info": DataInfo, "make": DataMake, "train-behavior": TrainBehavior, "ship-policies": ShipPolicies},
     "train-model": TrainModel,
     "evaluate": Evaluate,
     "mopo": Mopo,
