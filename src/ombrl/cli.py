@@ -7,6 +7,7 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated
+
 import tyro
 from rich.console import Console
 from rich.markup import escape
@@ -14,19 +15,13 @@ from rich.table import Table
 
 from ombrl.agents.online import OnlineConfig
 from ombrl.agents.sac import SACConfig
+from ombrl.data.named import cache_dir
 from ombrl.errors import ConfigError, DatasetError, OmbrlError
 from ombrl.mopo.train import MOPOConfig
 from ombrl.models.config import ModelConfig
 from ombrl.models.trainer import TrainConfig
 
 console = Console()
-
-
-def data_dir() -> Path:
-    """Where generated datasets and behavior runs live: $OMBRL_DATA, else ~/.cache/ombrl/datasets."""
-    from ombrl.data.named import cache_dir
-
-    return cache_dir()
 
 
 def _print_summary(summary: dict, title: str) -> None:
@@ -85,7 +80,7 @@ class DataMake:
     """Show a progress bar."""
 
     def run(self) -> Path:
-        from ombrl.data.named import cache_dir, cached_dataset, make_named, write_with_checksum
+        from ombrl.data.named import cached_dataset, make_named, write_with_checksum
 
         if (self.steps is not None and self.steps <= 0) or self.n_envs <= 0:
             raise ConfigError(f"--steps and --n-envs must be positive (got {self.steps}, {self.n_envs})")
@@ -115,7 +110,7 @@ class TrainBehavior:
         from ombrl.agents.online import train_online
         from ombrl.envs import get_env_spec
 
-        out = self.out or data_dir() / "behavior" / f"{self.env}-sac-s{self.online.seed}"
+        out = self.out or cache_dir() / "behavior" / f"{self.env}-sac-s{self.online.seed}"
         console.print(f"training SAC on {self.env} into {out} (resumes from its latest checkpoint)")
         log = train_online(get_env_spec(self.env), out, self.online, self.sac, self.progress)
         if log["curve"]:
