@@ -10,7 +10,7 @@ import numpy as np
 
 from ombrl.data.transitions import Transitions
 from ombrl.metrics.static import ks_per_dim, r2_per_dim
-from ombrl.models.fitted import FittedModel, _sample
+from ombrl.models.fitted import FittedModel
 
 
 def start_points(t: Transitions, horizon: int, n_starts: int, seed: int) -> np.ndarray:
@@ -24,22 +24,20 @@ def start_points(t: Transitions, horizon: int, n_starts: int, seed: int) -> np.n
     return rows
 
 
-@partial(jax.jit, static_argnums=(0, 1))
-def _rollouts(model_static, n_samples: int, variables, x_norm, y_norm, key, s0, actions):
+@partial(jax.jit, static_argnums=0)
+def _rollouts(n_samples: int, model: FittedModel, key, s0, actions):
     """n sampled trajectories per start: s0 [P, ds], actions [P, L, da] -> targets [L, n, P, ds + 1].
 
     The target at step L is (s_{t+L}, r_{t+L-1}): the absolute state, since deltas only exist per step.
     """
-    net, delta, obs_dim = model_static
     P = s0.shape[0]
     s = jnp.tile(s0, (n_samples, 1))  # [n*P, ds]
     acts = jnp.tile(jnp.swapaxes(actions, 0, 1), (1, n_samples, 1))  # [L, n*P, da]
 
     def step(s, inputs):
         a, k = inputs
-        y, _ = _sample(net, variables, x_norm, y_norm, k, jnp.concatenate([s, a], 1), "std")
-        s_next = s + y[:, :obs_dim] if delta else y[:, :obs_dim]
-        out = jnp.concatenate([s_next, y[:, -1:]], 1)
+        s_next, reward, _ = model.sample(k, s, a)
+        out = jnp.concatenate([s_next, reward[:, None]], 1)
         return s_next, out.reshape(n_samples, P, -1)
 
     keys = jax.random.split(key, acts.shape[0])
@@ -55,9 +53,8 @@ def long_horizon_metrics(model: FittedModel, t: Transitions, key, max_horizon: i
         raise ValueError(f"fewer than 2 start points with {max_horizon} steps left in their episode")
     steps = rows[:, None] + np.arange(max_horizon)[None, :]  # [P, L]
     truth = np.concatenate([t.next_obs[steps], t.rewards[steps][..., None]], -1)  # [P, L, d]
-    static = (model.net, model.config.delta, model.obs_dim)
-    samples = np.asarray(_rollouts(static, n_samples, model.variables, model.x_norm, model.y_norm, key,
-                                   jnp.asarray(t.obs[rows]), jnp.asarray(t.actions[steps])))  # [L, n, P, d]
+    samples = np.asarray(_rollouts(n_samples, model, key, jnp.asarray(t.obs[rows]),
+                                   jnp.asarray(t.actions[steps])))  # [L, n, P, d]
     r2, ks = [], []
     for L in range(max_horizon):
         y = truth[:, L]

@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 
 from ombrl.agents.sac import SAC, Batch
-from ombrl.models.fitted import FittedModel, _sample
+from ombrl.models.fitted import FittedModel
 
 
 class ModelBuffer(NamedTuple):
@@ -46,11 +46,8 @@ class ModelBuffer(NamedTuple):
 
 def penalized_step(model: FittedModel, key, obs, actions, penalty: float, heuristic: str):
     """One step of the P-MDP: (s', r - lambda u(s, a), u) sampled from the model. obs [B, ds], actions [B, da]."""
-    x = jnp.concatenate([obs, actions], axis=1)
-    y, u = _sample(model.net, model.variables, model.x_norm, model.y_norm, key, x, heuristic)
-    state = y[:, : model.obs_dim]
-    next_obs = obs + state if model.config.delta else state
-    return next_obs, y[:, -1] - penalty * u, u
+    next_obs, reward, u = model.sample(key, obs, actions, heuristic)
+    return next_obs, reward - penalty * u, u
 
 
 def rollout(sac: SAC, actor, model: FittedModel, termination_fn, key, start_obs, horizon: int, penalty: float,
