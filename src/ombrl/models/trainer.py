@@ -17,6 +17,7 @@ import optax
 from ombrl.atomic import atomic_write_bytes
 from ombrl.data.normalize import Normalizer, model_inputs, model_targets
 from ombrl.data.transitions import Transitions
+from ombrl.data.validate import nonfinite_rows
 from ombrl.errors import DatasetError
 from ombrl.models.config import ModelConfig
 from ombrl.models.fitted import FittedModel
@@ -100,10 +101,10 @@ def validation_nll(net: _Net, variables, x, y, chunk: int) -> float:
     return total / len(x)
 
 
-def _check_finite(name: str, a: np.ndarray) -> None:
-    if not np.isfinite(a).all():
-        rows = np.flatnonzero(~np.isfinite(a).all(axis=1))
-        raise DatasetError(f"{name} contain NaN or inf in {len(rows)} rows (first: {rows[:5].tolist()})",
+def _check_finite(name: str, t: Transitions) -> None:
+    rows = np.flatnonzero(nonfinite_rows(t))
+    if len(rows):
+        raise DatasetError(f"{name} data contain NaN or inf in {len(rows)} rows (first: {rows[:5].tolist()})",
                            "validate the dataset (ombrl data info) and drop or fix those rows")
 
 
@@ -146,11 +147,10 @@ def fit(cfg: ModelConfig, train: Transitions, val: Transitions, tcfg: TrainConfi
     With `run_dir`, a resumable state is saved every `checkpoint_every` epochs; calling `fit` again with the
     same arguments continues from it and ends exactly as an uninterrupted run would.
     """
+    _check_finite("training", train)
+    _check_finite("validation", val)
     x_tr, y_tr = model_inputs(train), model_targets(train, cfg.delta)
     x_va, y_va = model_inputs(val), model_targets(val, cfg.delta)
-    for name, a in (("training inputs", x_tr), ("training targets", y_tr), ("validation inputs", x_va),
-                    ("validation targets", y_va)):
-        _check_finite(name, a)
     if len(x_tr) < tcfg.batch_size:
         raise DatasetError(f"{len(x_tr)} training transitions is fewer than one batch of {tcfg.batch_size}",
                            "use more data or a smaller --batch-size")
