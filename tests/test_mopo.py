@@ -9,6 +9,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from conftest import random_walk_model
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from ombrl.agents.sac import SAC, Batch, SACConfig
 from ombrl.cli import main
@@ -16,7 +18,7 @@ from ombrl.data import Transitions
 from ombrl.envs import get_env_spec
 from ombrl.errors import ConfigError
 from ombrl.mopo.rollout import ModelBuffer, penalized_step, rollout
-from ombrl.mopo.train import MOPOConfig, train_mopo
+from ombrl.mopo.train import MOPOConfig, check_buffer_fits, train_mopo
 
 
 def test_penalty_is_lambda_times_uncertainty():
@@ -69,6 +71,54 @@ def test_model_buffer_ring():
     assert set(np.asarray(sample.rewards).tolist()) <= {3, 4, 5, 6, 7}
 
 
+def _rows(vals):
+    v = jnp.array(vals, jnp.float32)
+    return Batch(v[:, None], jnp.zeros((len(vals), 1)), v, v[:, None] + 0.5, jnp.zeros(len(vals)))
+
+
+def _ring_contents(buf: ModelBuffer) -> list[float]:
+    """The buffer's rewards from oldest to newest."""
+    cap, size, ptr = buf.rewards.shape[0], int(buf.size), int(buf.ptr)
+    order = [(ptr - size + i) % cap for i in range(size)]
+    return [float(buf.rewards[i]) for i in order]
+
+
+def test_model_buffer_insert_larger_than_capacity_keeps_the_newest_rows():
+    buf = ModelBuffer.empty(5, 1, 1).insert(_rows([1, 2]), jnp.array([True, True]))
+    vals = list(range(10, 20))
+    valid = jnp.array([True, False, True, True, True, False, True, True, True, True])
+    buf = buf.insert(_rows(vals), valid)
+    kept = [v for v, ok in zip(vals, valid.tolist()) if ok][-5:]
+    assert _ring_contents(buf) == kept and int(buf.size) == 5
+    # every field of a slot comes from the same transition
+    assert np.allclose(np.asarray(buf.next_obs[:, 0]), np.asarray(buf.rewards) + 0.5)
+    assert np.allclose(np.asarray(buf.obs[:, 0]), np.asarray(buf.rewards))
+
+
+@settings(max_examples=40, deadline=None)
+@given(cap=st.integers(1, 7), inserts=st.lists(st.lists(st.booleans(), min_size=1, max_size=12), max_size=5))
+def test_model_buffer_matches_a_fifo_of_valid_rows(cap, inserts):
+    buf, ref, counter = ModelBuffer.empty(cap, 1, 1), [], 0
+    for mask in inserts:
+        vals = list(range(counter, counter + len(mask)))
+        counter += len(mask)
+        buf = buf.insert(_rows(vals), jnp.array(mask))
+        ref = (ref + [v for v, ok in zip(vals, mask) if ok])[-cap:]
+        assert _ring_contents(buf) == ref
+
+
+def test_buffer_is_mopo_sized_and_refused_when_it_cannot_fit():
+    cfg = MOPOConfig(horizon=100)
+    assert cfg.capacity == 5 * 50_000 * 100
+    line = check_buffer_fits(cfg, 11, 3, available=None)
+    assert "25,000,000 transitions" in line and "2.51 GiB" in line
+    with pytest.raises(ConfigError, match="cannot be allocated") as e:
+        check_buffer_fits(cfg, 11, 3, available=2**30)
+    fits = int(e.value.hint.split("--max-buffer ")[1].split()[0])
+    check_buffer_fits(MOPOConfig(horizon=100, max_buffer=fits), 11, 3, available=2**30)  # the hint's size fits
+    assert MOPOConfig(horizon=100, max_buffer=1000).capacity == 1000
+
+
 def _tiny_data(n=600):
     rng = np.random.default_rng(0)
     obs = rng.normal(size=(n, 11)).astype(np.float32)
@@ -115,3 +165,25 @@ def test_mopo_cli(tmp_path):
     res = json.loads((out / "results.json").read_text())
     assert res["updates"] == 50 and len((out / "curve.jsonl").read_text().splitlines()) == 2
     assert np.isfinite(res["best"]["normalized"])
+
+
+def test_critic_converges_to_the_closed_form_value_of_a_constant_reward_model(tmp_path):
+    """A model MDP with reward c, std sigma on every dim and no terminations: with the entropy bonus off,
+    every Q(s, a) is (c - lambda ||sigma||) / (1 - gamma). The loop's critic must reach it and stay there."""
+    model, sigma = random_walk_model(0.01, obs_dim=11, action_dim=3)
+    mean_head = sorted(k for k in model.variables["params"] if k.startswith("StackedDense"))[-3]
+    params = dict(model.variables["params"])
+    c = 1.0
+    params[mean_head] = {**params[mean_head], "bias": params[mean_head]["bias"].at[..., -1].set(c)}
+    model = type(model)(model.net, {**model.variables, "params": params}, model.x_norm, model.y_norm, 11)
+    gamma, lam = 0.9, 0.5
+    value = (c - lam * np.sqrt(12) * sigma) / (1 - gamma)
+    sac = SACConfig(hidden=32, batch_size=64, gamma=gamma, tau=0.05, init_alpha=1e-8, alpha_lr=0.0)
+    cfg = MOPOConfig(horizon=3, penalty=lam, rollout_batch=64, rollout_every=100, n_updates=3000, real_ratio=0.0,
+                     eval_every=10**6, eval_episodes=1, model_eval_starts=0)
+    res = train_mopo(model, _tiny_data(), get_env_spec("hopper"), tmp_path, cfg, sac, progress=False)
+    last = res["rounds"][-1]
+    # the bound is r_max / (1 - gamma) of the buffer: c - lambda u plus the largest noise draw (sigma 0.01)
+    assert value < last["q_bound"] < 1.05 * value
+    assert last["q_mean"] == pytest.approx(value, rel=0.03)
+    assert max(r["q_max"] for r in res["rounds"]) < 1.1 * value

@@ -250,7 +250,10 @@ class Mopo:
         m = self.mopo
         out = self.out or Path("runs/mopo") / (f"{self.model.name}-h{m.horizon}-lam{m.penalty:g}-{m.heuristic}"
                                                f"-s{m.seed}")
+        from ombrl.mopo.train import available_memory, check_buffer_fits
+
         console.print(f"MOPO with {model.config.kind} on {len(data)} transitions -> {out}")
+        console.print(check_buffer_fits(m, spec.obs_dim, spec.action_dim, available_memory()))
         res = train_mopo(model, data, spec, out, m, self.sac, self.progress)
         console.print(f"best: return {res['best']['return_mean']:.1f} (normalized {res['best']['normalized']:.1f}) "
                       f"at {res['best']['updates']} updates; last: {res['last']['return_mean']:.1f} "

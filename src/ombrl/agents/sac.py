@@ -30,7 +30,11 @@ class SACConfig:
     n_layers: int = 2
     """Hidden layers of actor and critics."""
     lr: float = 3e-4
-    """Adam learning rate of actor, critics and entropy coefficient."""
+    """Adam learning rate of the critics (and of actor and entropy coefficient unless set below)."""
+    actor_lr: float | None = None
+    """Adam learning rate of the actor; None = lr (OfflineRL-Kit's MOPO: 1e-4)."""
+    alpha_lr: float | None = None
+    """Adam learning rate of the entropy coefficient; None = lr (OfflineRL-Kit's MOPO: 1e-4)."""
     gamma: float = 0.99
     """Discount factor."""
     tau: float = 0.005
@@ -112,15 +116,24 @@ class SAC:
 
     @property
     def opt(self):
+        """The critics' optimizer."""
         return optax.adam(self.cfg.lr)
+
+    @property
+    def actor_opt(self):
+        return optax.adam(self.cfg.lr if self.cfg.actor_lr is None else self.cfg.actor_lr)
+
+    @property
+    def alpha_opt(self):
+        return optax.adam(self.cfg.lr if self.cfg.alpha_lr is None else self.cfg.alpha_lr)
 
     def init(self, key) -> SACState:
         k1, k2 = jax.random.split(key)
         actor = self.actor_net.init(k1, jnp.zeros((1, self.obs_dim)))
         critic = self.critic_net.init(k2, jnp.zeros((2, 1, self.obs_dim + self.action_dim)))
         log_alpha = jnp.log(jnp.asarray(self.cfg.init_alpha, jnp.float32))
-        return SACState(actor, critic, critic, log_alpha, self.opt.init(actor), self.opt.init(critic),
-                        self.opt.init(log_alpha), jnp.zeros((), jnp.int32))
+        return SACState(actor, critic, critic, log_alpha, self.actor_opt.init(actor), self.opt.init(critic),
+                        self.alpha_opt.init(log_alpha), jnp.zeros((), jnp.int32))
 
     def q_values(self, critic, obs, actions):
         """[2, B] twin Q-values."""
@@ -151,17 +164,17 @@ class SAC:
         _, logp = self.sample_action(state.actor, batch.obs, k_pi)
         alpha_loss_fn = lambda la: -jnp.mean(la * jax.lax.stop_gradient(logp + self.target_entropy))  # noqa: E731
         alpha_loss, g = jax.value_and_grad(alpha_loss_fn)(state.log_alpha)
-        upd, alpha_opt = opt.update(g, state.alpha_opt, state.log_alpha)
+        upd, alpha_opt = self.alpha_opt.update(g, state.alpha_opt, state.log_alpha)
         log_alpha = optax.apply_updates(state.log_alpha, upd)
         alpha = jnp.exp(state.log_alpha)  # SB3 reads the coefficient before its optimizer step
         # critics
         next_a, next_logp = self.sample_action(state.actor, batch.next_obs, k_next)
         next_q = jnp.min(self.q_values(state.target_critic, batch.next_obs, next_a), axis=0) - alpha * next_logp
-        target = jax.lax.stop_gradient(batch.rewards + (1.0 - batch.dones) * self.cfg.gamma * next_q)
+        target_q = jax.lax.stop_gradient(batch.rewards + (1.0 - batch.dones) * self.cfg.gamma * next_q)
 
         def critic_loss_fn(c):
             q = self.q_values(c, batch.obs, batch.actions)
-            return 0.5 * jnp.sum(jnp.mean((q - target[None]) ** 2, axis=1)), q
+            return 0.5 * jnp.sum(jnp.mean((q - target_q[None]) ** 2, axis=1)), q
 
         (critic_loss, q), g = jax.value_and_grad(critic_loss_fn, has_aux=True)(state.critic)
         upd, critic_opt = opt.update(g, state.critic_opt, state.critic)
@@ -174,13 +187,14 @@ class SAC:
             return jnp.mean(alpha * lp - q_pi), -jnp.mean(lp)
 
         (actor_loss, entropy), g = jax.value_and_grad(actor_loss_fn, has_aux=True)(state.actor)
-        upd, actor_opt = opt.update(g, state.actor_opt, state.actor)
+        upd, actor_opt = self.actor_opt.update(g, state.actor_opt, state.actor)
         actor = optax.apply_updates(state.actor, upd)
         tau = self.cfg.tau
         target = jax.tree_util.tree_map(lambda t, s: (1 - tau) * t + tau * s, state.target_critic, critic)
         new = SACState(actor, critic, target, log_alpha, actor_opt, critic_opt, alpha_opt, state.step + 1)
         info = {"critic_loss": critic_loss, "actor_loss": actor_loss, "alpha_loss": alpha_loss, "alpha": alpha,
-                "entropy": entropy, "q_mean": jnp.mean(q)}
+                "entropy": entropy, "q_mean": jnp.mean(q),
+                "q_max": jnp.max(q), "target_mean": jnp.mean(target_q)}
         return new, info
 
 

@@ -24,19 +24,34 @@ class ModelBuffer(NamedTuple):
 
     @staticmethod
     def empty(capacity: int, obs_dim: int, action_dim: int) -> "ModelBuffer":
-        z = lambda *s: jnp.zeros((capacity,) + s, jnp.float32)  # noqa: E731
-        return ModelBuffer(z(obs_dim), z(action_dim), z(), z(obs_dim), z(), jnp.zeros((), jnp.int32),
-                           jnp.zeros((), jnp.int32))
+        def zeros(*shape: int) -> jnp.ndarray:
+            return jnp.zeros((capacity,) + shape, jnp.float32)
+
+        return ModelBuffer(zeros(obs_dim), zeros(action_dim), zeros(), zeros(obs_dim), zeros(),
+                           jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
+
+    @staticmethod
+    def nbytes(capacity: int, obs_dim: int, action_dim: int) -> int:
+        """Bytes of a buffer of `capacity` float32 transitions."""
+        return 4 * capacity * (2 * obs_dim + action_dim + 2)
 
     def insert(self, t: Batch, valid: jnp.ndarray) -> "ModelBuffer":
-        """Append the rows of `t` where `valid` (others are dropped), overwriting the oldest rows."""
+        """Append the rows of `t` where `valid` (others are dropped), overwriting the oldest rows.
+
+        When more valid rows come than the buffer holds, exactly the newest `capacity` of them are kept; every
+        kept row gets its own slot (a scatter to repeated indices has no defined order on GPUs)."""
         cap = self.rewards.shape[0]
-        pos = jnp.cumsum(valid) - 1
-        idx = jnp.where(valid, (self.ptr + pos) % cap, cap)  # index `cap` is out of range: dropped
-        put = lambda buf, x: buf.at[idx].set(x, mode="drop")  # noqa: E731
+        pos = jnp.cumsum(valid) - 1  # rank of each valid row among the valid rows
         n = jnp.sum(valid).astype(jnp.int32)
+        skip = jnp.maximum(n - cap, 0)  # the oldest valid rows that would be overwritten in this same insert
+        keep = valid & (pos >= skip)
+        idx = jnp.where(keep, (self.ptr + pos - skip) % cap, cap)  # index `cap` is out of range: dropped
+
+        def put(buf: jnp.ndarray, x: jnp.ndarray) -> jnp.ndarray:
+            return buf.at[idx].set(x, mode="drop")
+
         return ModelBuffer(put(self.obs, t.obs), put(self.actions, t.actions), put(self.rewards, t.rewards),
-                           put(self.next_obs, t.next_obs), put(self.dones, t.dones), (self.ptr + n) % cap,
+                           put(self.next_obs, t.next_obs), put(self.dones, t.dones), (self.ptr + n - skip) % cap,
                            jnp.minimum(self.size + n, cap))
 
     def sample(self, key, n: int) -> Batch:
@@ -71,3 +86,26 @@ def rollout(sac: SAC, actor, model: FittedModel, termination_fn, key, start_obs,
     _, (t, valid, u) = jax.lax.scan(step, (start_obs, jnp.ones(B, bool)), jax.random.split(key, horizon))
     flat = lambda a: a.reshape((-1,) + a.shape[2:])  # noqa: E731
     return jax.tree_util.tree_map(flat, t), flat(valid), flat(u)
+
+
+def policy_return_in_model(sac: SAC, actor, model: FittedModel, termination_fn, key, start_obs, horizon: int,
+                           penalty: float, heuristic: str) -> tuple[jnp.ndarray, jnp.ndarray, jnp.ndarray]:
+    """Undiscounted return of the deterministic policy in the model from start_obs [B, ds], over at most
+    `horizon` steps, stopping at termination: (model return [B], penalized return [B], episode length [B]).
+
+    Set beside the real return of the same policy, it measures how much the policy exploits the model."""
+
+    def step(carry, k):
+        obs, alive, ret, pen, length = carry
+        a = sac.act(actor, obs)
+        next_obs, r, u = penalized_step(model, k, obs, a, penalty, heuristic)
+        done = termination_fn(obs, a, next_obs)
+        live = alive.astype(jnp.float32)
+        carry = (next_obs, alive & ~done, ret + live * (r + penalty * u), pen + live * r, length + live)
+        return carry, None
+
+    B = start_obs.shape[0]
+    zeros = jnp.zeros(B)
+    (_, _, ret, pen, length), _ = jax.lax.scan(step, (start_obs, jnp.ones(B, bool), zeros, zeros, zeros),
+                                               jax.random.split(key, horizon))
+    return ret, pen, length

@@ -8,9 +8,11 @@ Python only loops over rounds, evaluates in the real env every `eval_every` upda
 from __future__ import annotations
 
 import json
+import logging
 from dataclasses import asdict, dataclass
 from functools import partial
 from pathlib import Path
+from typing import Callable
 
 import flax.serialization
 import jax
@@ -26,10 +28,10 @@ from ombrl.errors import ConfigError
 from ombrl.evaluation import evaluate_policy
 from ombrl.models.fitted import FittedModel
 from ombrl.models.uncertainty import HEURISTICS
-from ombrl.mopo.rollout import ModelBuffer, rollout
+from ombrl.mopo.rollout import ModelBuffer, policy_return_in_model, rollout
 from ombrl.progress import progress_bar
 
-MAX_BUFFER = 2_000_000  # model transitions kept at most, whatever h (long horizons would need GBs)
+logger = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -47,7 +49,10 @@ class MOPOConfig:
     rollout_every: int = 1000
     """SAC updates between rollout rounds."""
     retain_rounds: int = 5
-    """The model buffer holds about the last this many rounds (at most 2M transitions)."""
+    """The model buffer holds the last this many rounds: retain_rounds x rollout_batch x horizon transitions
+    (MOPO's size; 25M, about 2.7 GB, at h = 100)."""
+    max_buffer: int = 0
+    """Cap on the model buffer's transitions (0 = no cap, MOPO's size); a smaller buffer keeps the newest rows."""
     real_ratio: float = 0.05
     """Share of each SAC batch drawn from the real dataset."""
     n_updates: int = 1_000_000
@@ -56,6 +61,9 @@ class MOPOConfig:
     """Evaluate in the real env every this many updates (rounded up to whole rounds)."""
     eval_episodes: int = 10
     """Episodes per evaluation."""
+    model_eval_starts: int = 50
+    """At each evaluation, also run the deterministic policy in the model from this many dataset episode
+    starts (0 = off): its model return beside its real return shows model exploitation."""
     checkpoint_every: int = 50_000
     """Save a resumable checkpoint every this many updates (rounded up to whole rounds)."""
     seed: int = 0
@@ -66,12 +74,45 @@ class MOPOConfig:
             raise ConfigError(f"unknown uncertainty heuristic {self.heuristic!r}", f"use one of {HEURISTICS}")
         if not 0.0 <= self.real_ratio <= 1.0:
             raise ConfigError(f"real_ratio must be in [0, 1], got {self.real_ratio}")
-        if min(self.horizon, self.rollout_batch, self.rollout_every, self.n_updates) < 1:
-            raise ConfigError("horizon, rollout_batch, rollout_every and n_updates must be >= 1")
+        if min(self.horizon, self.rollout_batch, self.rollout_every, self.n_updates, self.retain_rounds) < 1:
+            raise ConfigError("horizon, rollout_batch, rollout_every, retain_rounds and n_updates must be >= 1")
+        if self.max_buffer < 0:
+            raise ConfigError(f"max_buffer must be >= 0 (0 = no cap), got {self.max_buffer}")
 
     @property
     def capacity(self) -> int:
-        return min(self.retain_rounds * self.rollout_batch * self.horizon, MAX_BUFFER)
+        full = self.retain_rounds * self.rollout_batch * self.horizon
+        return min(full, self.max_buffer) if self.max_buffer > 0 else full
+
+
+def available_memory() -> int | None:
+    """Bytes free on the default JAX device (an accelerator's free memory, or the host's MemAvailable)."""
+    dev = jax.devices()[0]
+    stats = dev.memory_stats() if dev.platform != "cpu" else None
+    if stats and "bytes_limit" in stats:
+        return int(stats["bytes_limit"] - stats.get("bytes_in_use", 0))
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return None
+
+
+def check_buffer_fits(cfg: MOPOConfig, obs_dim: int, action_dim: int, available: int | None) -> str:
+    """A line on the model buffer's size; a ConfigError naming a size that fits when it cannot be allocated.
+
+    The buffer needs about twice its size at peak (a round's insert and a checkpoint each hold a copy)."""
+    need = ModelBuffer.nbytes(cfg.capacity, obs_dim, action_dim)
+    line = (f"model buffer: {cfg.capacity:,} transitions ({cfg.retain_rounds} rounds x {cfg.rollout_batch:,} starts x "
+            f"h {cfg.horizon}{', capped' if cfg.max_buffer else ''}), {need / 2**30:.2f} GiB")
+    if available is not None and 2 * need > available:
+        fits = available // (2 * ModelBuffer.nbytes(1, obs_dim, action_dim))
+        raise ConfigError(f"{line} cannot be allocated: {available / 2**30:.2f} GiB free, about twice the buffer "
+                          "is needed", f"pass --max-buffer {fits} (or fewer) to cap it, or a smaller "
+                          "--rollout-batch or --retain-rounds")
+    return line
 
 
 def _real_batch(data: Batch, key, n: int) -> Batch:
@@ -99,10 +140,41 @@ def _round(sac: SAC, cfg: MOPOConfig, termination_fn, model: FittedModel, sac_st
 
     sac_state, infos = jax.lax.scan(step, sac_state, jax.random.split(k_upd, cfg.rollout_every))
     info = jax.tree_util.tree_map(jnp.mean, infos)
-    n_valid = jnp.maximum(jnp.sum(valid), 1)
-    info.update(rollout_u=jnp.sum(u * valid) / n_valid, rollout_reward=jnp.sum(t.rewards * valid) / n_valid,
-                rollout_done=jnp.sum(t.dones * valid) / n_valid, buffer_size=buffer.size)
+    info["q_max"] = jnp.max(infos["q_max"])
+    info.update(_diagnostics(t, valid, u, buffer, data, sac.cfg.gamma, n_real > 0))
+    # a soft Q also collects -alpha log pi, at most alpha * da * log 2 a step (uniform actions on [-1, 1]^da)
+    info["q_bound_soft"] = info["q_bound"] + info["alpha"] * sac.action_dim * jnp.log(2.0) / (1.0 - sac.cfg.gamma)
     return sac_state, buffer, info
+
+
+def _diagnostics(t: Batch, valid, u, buffer: ModelBuffer, data: Batch, gamma: float, real: bool) -> dict:
+    """What shows model exploitation and critic divergence: rollout statistics, the share of rollout states
+    outside the dataset's per-dim range, and the value bound r_max / (1 - gamma) of the buffers' rewards."""
+    n_valid = jnp.maximum(jnp.sum(valid), 1)
+    lo, hi = jnp.min(data.next_obs, axis=0), jnp.max(data.next_obs, axis=0)
+    outside = jnp.any((t.next_obs < lo) | (t.next_obs > hi), axis=-1)
+    in_buf = jnp.arange(buffer.rewards.shape[0]) < buffer.size
+    r_max = jnp.max(jnp.where(in_buf, buffer.rewards, -jnp.inf))
+    if real:  # SAC batches hold real rows too
+        r_max = jnp.maximum(r_max, jnp.max(data.rewards))
+    return {"rollout_u": jnp.sum(u * valid) / n_valid, "rollout_u_max": jnp.max(jnp.where(valid, u, 0.0)),
+            "rollout_reward": jnp.sum(t.rewards * valid) / n_valid,
+            "rollout_reward_max": jnp.max(jnp.where(valid, t.rewards, -jnp.inf)),
+            "rollout_done": jnp.sum(t.dones * valid) / n_valid,
+            "rollout_outside_data": jnp.sum(outside * valid) / n_valid,
+            "buffer_size": buffer.size, "q_bound": r_max / (1.0 - gamma)}
+
+
+@partial(jax.jit, static_argnums=(0, 3, 6, 8))
+def _model_return(sac: SAC, actor, model: FittedModel, termination_fn, key, start_obs, horizon: int, penalty,
+                  heuristic: str):
+    return policy_return_in_model(sac, actor, model, termination_fn, key, start_obs, horizon, penalty, heuristic)
+
+
+def _episode_starts(t: Transitions) -> np.ndarray:
+    """[n_episodes, ds] first observation of every episode."""
+    first = np.r_[True, t.episode_ids[1:] != t.episode_ids[:-1]]
+    return t.obs[first]
 
 
 def _data_batch(t: Transitions) -> Batch:
@@ -111,11 +183,17 @@ def _data_batch(t: Transitions) -> Batch:
 
 
 def train_mopo(model: FittedModel, data: Transitions, env: EnvSpec, run: Path, cfg: MOPOConfig = MOPOConfig(),
-               sac_cfg: SACConfig = SACConfig(), progress: bool = True) -> dict:
-    """Train a MOPO agent into `run` (resuming from its checkpoint); returns best/last results and the curve."""
+               sac_cfg: SACConfig = SACConfig(), progress: bool = True,
+               on_round: Callable[[dict], None] | None = None,
+               on_eval: Callable[[dict], None] | None = None) -> dict:
+    """Train a MOPO agent into `run` (resuming from its checkpoint); returns best/last results and the curve.
+
+    `on_round` gets each round's diagnostics (SAC losses, Q statistics and bound, rollout statistics) and
+    `on_eval` each evaluation point (real and model return), as they are logged."""
     if model.config.kind != "ens" and cfg.heuristic in ("mpd", "esd"):
         raise ConfigError(f"heuristic {cfg.heuristic!r} needs an ensemble; {model.config.kind} has one member",
                           "use --heuristic std (or ma) with single models")
+    logger.info(check_buffer_fits(cfg, env.obs_dim, env.action_dim, available_memory()))
     run.mkdir(parents=True, exist_ok=True)
     sac = SAC(env.obs_dim, env.action_dim, sac_cfg)
     key = jax.random.PRNGKey(cfg.seed)
@@ -123,6 +201,7 @@ def train_mopo(model: FittedModel, data: Transitions, env: EnvSpec, run: Path, c
     state = sac.init(k_init)
     buffer = ModelBuffer.empty(cfg.capacity, env.obs_dim, env.action_dim)
     data_b = _data_batch(data)
+    starts = _episode_starts(data)
     log = {"curve": [], "rounds": [], "best": None}
     done_updates = 0
     ckpt = run / "checkpoint.msgpack"
@@ -145,8 +224,12 @@ def train_mopo(model: FittedModel, data: Transitions, env: EnvSpec, run: Path, c
             state, buffer, info = _round(sac, cfg, env.termination_fn, model, state, buffer, data_b, k)
             done_updates += cfg.rollout_every
             log["rounds"].append({"updates": done_updates, **{k: float(v) for k, v in info.items()}})
+            if on_round is not None:
+                on_round(log["rounds"][-1])
             if (r + 1) % rounds_per_eval == 0 or r + 1 == n_rounds:
-                _evaluate(sac, state, env, cfg, done_updates, log, run)
+                _evaluate(sac, state, env, cfg, done_updates, log, run, model, starts)
+                if on_eval is not None:
+                    on_eval(log["curve"][-1])
                 advance(0, eval_return=log["curve"][-1]["return_mean"])
             if (r + 1) % rounds_per_ckpt == 0 or r + 1 == n_rounds:
                 log["updates"] = done_updates
@@ -166,12 +249,22 @@ def train_mopo(model: FittedModel, data: Transitions, env: EnvSpec, run: Path, c
     return {**results, "curve": log["curve"], "rounds": log["rounds"]}
 
 
-def _evaluate(sac: SAC, state, env: EnvSpec, cfg: MOPOConfig, updates: int, log: dict, run: Path) -> None:
+def _evaluate(sac: SAC, state, env: EnvSpec, cfg: MOPOConfig, updates: int, log: dict, run: Path,
+              model: FittedModel, starts: np.ndarray) -> None:
     """Real-env evaluation of the deterministic policy; keeps the best agent (the paper's protocol)."""
-    rets = evaluate_policy(env, batch_policy(sac, state.actor, True), cfg.eval_episodes,
-                           seed=cfg.seed * 1_000_003 + updates)
+    seed = cfg.seed * 1_000_003 + updates
+    rets, lengths = evaluate_policy(env, batch_policy(sac, state.actor, True), cfg.eval_episodes, seed=seed,
+                                    with_lengths=True)
     point = {"updates": updates, "return_mean": float(rets.mean()), "return_std": float(rets.std()),
-             "normalized": float(env.normalized_score(rets.mean()))}
+             "normalized": float(env.normalized_score(rets.mean())), "length": float(lengths.mean())}
+    if cfg.model_eval_starts > 0:
+        rng = np.random.default_rng(seed)
+        s0 = starts[rng.choice(len(starts), min(cfg.model_eval_starts, len(starts)), replace=False)]
+        m_ret, m_pen, m_len = _model_return(sac, state.actor, model, env.termination_fn,
+                                            jax.random.PRNGKey(seed), jnp.asarray(s0), env.horizon,
+                                            cfg.penalty, cfg.heuristic)
+        point.update(model_return=float(jnp.mean(m_ret)), model_penalized_return=float(jnp.mean(m_pen)),
+                     model_length=float(jnp.mean(m_len)))
     if log["best"] is None or point["return_mean"] > log["best"]["return_mean"]:
         log["best"] = dict(point)
         save_actor(run / "best_actor.msgpack", sac, state.actor, point)
