@@ -74,7 +74,7 @@ def test_train_evaluate_compare(hopper_file, tmp_path, capsys):
         assert (run / "model.msgpack").exists() and (run / "metrics.jsonl").exists()
         main(["evaluate", "--model", str(run), "--max-horizon", "10", "--n-samples", "8", "--n-starts", "20"])
         result = json.loads((run / "static_metrics.json").read_text())
-        assert result["dims"][-1] == "obs_reward" and len(result["per_dim"]["KS"]) == 12
+        assert result["dims"][-1] == "reward" and len(result["per_dim"]["KS"]) == 12
         assert len(result["long_horizon"]["R2"]) == 10
         for fig in ("per_dim_metrics.png", "pit_histograms.png", "long_horizon.png"):
             assert (run / "figures" / fig).stat().st_size > 1000
@@ -95,3 +95,77 @@ def test_evaluate_and_train_errors(tmp_path, hopper_file, capsys):
             main(argv)
         assert e.value.code == 2
         assert msg in capsys.readouterr().err.replace("\n", " ")
+
+
+def _train(hopper_file, run, *extra):
+    main(["train-model", "--dataset", str(hopper_file), "--model", "darmdn", "--hidden", "16", "--n-layers", "1",
+          "--max-epochs", "1", "--out", str(run), "--no-progress", *extra])
+
+
+def test_a_run_folder_is_one_run(hopper_file, tmp_path, capsys):
+    run = tmp_path / "m"
+    _train(hopper_file, run)
+    first = json.loads((run / "run.json").read_text())
+    _train(hopper_file, run)  # the same run: resumes (nothing left to do), same identity
+    assert json.loads((run / "run.json").read_text())["identity_hash"] == first["identity_hash"]
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as e:
+        main(["train-model", "--dataset", str(hopper_file), "--model", "darmdn", "--hidden", "32", "--n-layers", "1",
+              "--max-epochs", "1", "--out", str(run), "--no-progress"])
+    err = capsys.readouterr().err.replace("\n", " ")
+    assert e.value.code == 2 and "model.hidden: 16 -> 32" in err and "--overwrite" in err and "Traceback" not in err
+    main(["train-model", "--dataset", str(hopper_file), "--model", "darmdn", "--hidden", "32", "--n-layers", "1",
+          "--max-epochs", "1", "--out", str(run), "--no-progress", "--overwrite"])
+    assert json.loads((run / "run.json").read_text())["model"]["hidden"] == 32
+
+
+def test_every_model_of_a_dataset_is_scored_on_the_same_held_out_episodes(hopper_file, tmp_path):
+    from ombrl.experiments.train_model import load_run_data
+
+    vals, stops = [], []
+    for seed in (0, 1):
+        run = tmp_path / f"s{seed}"
+        _train(hopper_file, run, "--seed", str(seed))
+        info = json.loads((run / "run.json").read_text())
+        assert info["split_seed"] == 0 and info["n_stop"] > 0
+        _, train, val, _ = load_run_data(run)
+        vals.append(val.obs)
+        stops.append(info["n_stop"])
+        # held-out rows never reach training or early stopping
+        assert not (set(map(bytes, val.obs)) & set(map(bytes, train.obs)))
+    assert vals[0].shape == vals[1].shape and (vals[0] == vals[1]).all()
+
+
+def test_paper_presets_fill_what_is_not_given(hopper_file, tmp_path, capsys):
+    run = tmp_path / "hopper-random-darmdn"
+    main(["train-model", "--dataset", str(hopper_file), "--model", "darmdn", "--preset", "paper", "--hidden", "16",
+          "--max-epochs", "1", "--train-subset", "500", "--out", str(run), "--no-progress"])
+    model = json.loads((run / "run.json").read_text())["model"]
+    assert (model["hidden"], model["n_layers"], model["lr"]) == (16, 2, 1e-3)  # Table 4: random DARMDN
+    out = tmp_path / "agent"
+    # random DARMDN: h = 100, lambda = 1 -- the long-horizon configuration end to end, at a tiny batch
+    main(["mopo", "--model", str(run), "--preset", "paper", "--rollout-batch", "20", "--rollout-every", "25",
+          "--n-updates", "50", "--eval-every", "50", "--eval-episodes", "1", "--hidden", "16", "--batch-size", "32",
+          "--model-eval-starts", "2", "--out", str(out), "--no-progress"])
+    cfg = json.loads((out / "config.json").read_text())["mopo"]
+    assert (cfg["horizon"], cfg["penalty"], cfg["heuristic"]) == (100, 1.0, "std")
+    assert json.loads((out / "results.json").read_text())["updates"] == 50
+    assert "model buffer: 10,000 transitions" in capsys.readouterr().out
+    main(["mopo", "--model", str(run), "--preset", "paper", "--horizon", "3", "--rollout-batch", "20",
+          "--rollout-every", "25", "--n-updates", "25", "--eval-every", "25", "--eval-episodes", "1", "--hidden", "16",
+          "--batch-size", "32", "--model-eval-starts", "0", "--out", str(tmp_path / "a2"), "--no-progress"])
+    assert json.loads((tmp_path / "a2" / "config.json").read_text())["mopo"]["horizon"] == 3  # explicit wins
+    with pytest.raises(SystemExit):
+        main(["train-model", "--dataset", str(hopper_file.parent / "x.hdf5"), "--preset", "paper"])
+
+
+def test_paper_preset_errors():
+    from ombrl.errors import ConfigError
+    from ombrl.experiments.presets import paper_setting
+
+    with pytest.raises(ConfigError, match="no paper preset"):
+        paper_setting("hopper-expert-v2.hdf5", "darmdn")
+    with pytest.raises(ConfigError, match="no dmdn setting for medium-expert"):
+        paper_setting("hopper-medium-expert-v2.hdf5", "dmdn")
+    assert paper_setting("hopper-medium-replay-v2.hdf5", "ens").heuristic == "mpd"
+    assert paper_setting("hopper-medium-n1000000-s0.hdf5", "darmdn").n_layers == 1

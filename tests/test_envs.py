@@ -90,7 +90,7 @@ def test_specs_agree_with_gymnasium_spaces():
         assert env.observation_space.shape == (spec.obs_dim,)
         assert env.action_space.shape == (spec.action_dim,)
         assert env.spec.max_episode_steps == spec.horizon
-    assert get_env_spec("hopper").target_names[-1] == "obs_reward"
+    assert get_env_spec("hopper").target_names[-1] == "reward"
     assert get_env_spec("hopper").obs_names[:3] == ("rootz", "rooty", "thigh")
 
 

@@ -169,3 +169,29 @@ def test_bad_inputs(data):
     dm, _ = fit(CONFIGS["darmdn"], train, val, TrainConfig(max_epochs=1), progress=False)
     with pytest.raises(ConfigError, match="pass next_obs and reward"):
         dm.predict(val.obs, val.actions)
+
+
+@pytest.mark.parametrize("kind", ["darmdn", "dmdn"])
+def test_next_state_scoring_shifts_a_delta_model_and_agrees_with_the_one_step_rollout(kind, data):
+    from ombrl.metrics import long_horizon_metrics, static_metrics
+
+    train, val = data
+    model, _ = fit(ModelConfig(kind=kind, **SMALL), train, val, TrainConfig(max_epochs=3), progress=False)
+    delta = model.predict(val.obs, val.actions, val.next_obs, val.rewards, target="delta")
+    nxt = model.predict(val.obs, val.actions, val.next_obs, val.rewards, target="next")
+    shift = np.asarray(nxt.means - delta.means)[..., 0]
+    assert np.allclose(shift[:, :2], val.obs, atol=1e-5) and np.allclose(shift[:, 2], 0.0)
+    assert np.array_equal(nxt.stds, delta.stds)
+    y_next = np.asarray(model.targets(val.obs, val.next_obs, val.rewards, "next"))
+    assert np.allclose(y_next, np.c_[val.next_obs, val.rewards], atol=1e-6)
+    static = static_metrics(y_next, nxt)
+    # the one-step rollout predicts s' by the mean of sampled next states: the same R2 up to sampling error
+    lh = long_horizon_metrics(model, val, jax.random.PRNGKey(0), max_horizon=1, n_samples=400,
+                              n_starts=len(val))
+    assert lh["n_starts"] == len(val)
+    r2_static, r2_roll = np.array(static["per_dim"]["R2"]), np.array(lh["R2_per_dim"][0])
+    assert np.allclose(r2_roll, r2_static, atol=0.01), (r2_roll, r2_static)
+    # scoring the delta instead changes R2 (s' has the variance of s too), not the calibration
+    r2_delta = static_metrics(np.asarray(model.targets(val.obs, val.next_obs, val.rewards, "delta")), delta)
+    assert np.allclose(r2_delta["per_dim"]["KS"], static["per_dim"]["KS"], atol=1e-6)
+    assert not np.allclose(r2_delta["per_dim"]["R2"][:2], static["per_dim"]["R2"][:2], atol=1e-3)

@@ -140,7 +140,11 @@ def test_mopo_resume_matches_uninterrupted(tmp_path):
     train_mopo(model, data, spec, tmp_path / "b", cfg(40), small, progress=False)  # "killed" after 40
     res = train_mopo(model, data, spec, tmp_path / "b", cfg(80), small, progress=False)
     assert (tmp_path / "a" / "last_actor.msgpack").read_bytes() == (tmp_path / "b" / "last_actor.msgpack").read_bytes()
-    assert res["updates"] == 80 and res["best"]["return_mean"] >= res["last"]["return_mean"]
+    assert res["updates"] == 80
+    # the best agent is the evaluation with the highest return on the curve, the last the final one
+    assert res["best"]["return_mean"] == max(c["return_mean"] for c in res["curve"])
+    assert res["best"]["updates"] == max(res["curve"], key=lambda c: c["return_mean"])["updates"]
+    assert res["last"] == res["curve"][-1]
     assert (tmp_path / "b" / "curve.png").exists() and (tmp_path / "b" / "best_actor.msgpack").exists()
 
 
@@ -187,3 +191,22 @@ def test_critic_converges_to_the_closed_form_value_of_a_constant_reward_model(tm
     assert value < last["q_bound"] < 1.05 * value
     assert last["q_mean"] == pytest.approx(value, rel=0.03)
     assert max(r["q_max"] for r in res["rounds"]) < 1.1 * value
+
+
+def test_mopo_folder_holds_one_run(tmp_path):
+    spec = get_env_spec("hopper")
+    model, _ = random_walk_model(0.02, obs_dim=11, action_dim=3)
+    small = SACConfig(hidden=16, batch_size=32)
+    cfg = MOPOConfig(horizon=2, rollout_batch=32, rollout_every=20, n_updates=20, eval_every=20, eval_episodes=1,
+                     model_eval_starts=0)
+    train_mopo(model, _tiny_data(), spec, tmp_path, cfg, small, progress=False)
+    with pytest.raises(ConfigError, match=r"mopo.penalty: 1.0 -> 2.0"):
+        train_mopo(model, _tiny_data(), spec, tmp_path, MOPOConfig(**{**cfg.__dict__, "penalty": 2.0}), small,
+                   progress=False)
+    res = train_mopo(model, _tiny_data(), spec, tmp_path, MOPOConfig(**{**cfg.__dict__, "penalty": 2.0}), small,
+                     progress=False, overwrite=True)
+    assert res["updates"] == 20
+    assert json.loads((tmp_path / "config.json").read_text())["mopo"]["penalty"] == 2.0
+    # the diagnostics of every round are kept
+    rounds = [json.loads(line) for line in (tmp_path / "rounds.jsonl").read_text().splitlines()]
+    assert {"q_mean", "q_max", "q_bound", "rollout_outside_data"} <= set(rounds[0])

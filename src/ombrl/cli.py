@@ -6,7 +6,7 @@ import json
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Literal
 
 import tyro
 from rich.console import Console
@@ -102,7 +102,10 @@ class TrainBehavior:
     online: Annotated[OnlineConfig, tyro.conf.OmitArgPrefixes] = field(default_factory=OnlineConfig)
     sac: Annotated[SACConfig, tyro.conf.OmitArgPrefixes] = field(default_factory=SACConfig)
     out: Path | None = None
-    """Run folder; default $OMBRL_DATA/behavior/<env>-sac-s<seed>. Rerunning into it resumes."""
+    """Run folder; default $OMBRL_DATA/behavior/<env>-sac-s<seed>. Rerunning into it resumes (a larger
+    --total-steps extends it)."""
+    overwrite: bool = False
+    """Replace a run of another configuration in --out (without it, such a folder is refused)."""
     progress: bool = True
     """Show a progress bar."""
 
@@ -112,7 +115,7 @@ class TrainBehavior:
 
         out = self.out or cache_dir() / "behavior" / f"{self.env}-sac-s{self.online.seed}"
         console.print(f"training SAC on {self.env} into {out} (resumes from its latest checkpoint)")
-        log = train_online(get_env_spec(self.env), out, self.online, self.sac, self.progress)
+        log = train_online(get_env_spec(self.env), out, self.online, self.sac, self.progress, self.overwrite)
         if log["curve"]:
             best = max(log["curve"], key=lambda c: c["return_mean"])
             console.print(f"best evaluation: return {best['return_mean']:.1f} at step {best['step']}")
@@ -154,21 +157,41 @@ class TrainModel:
     env: str | None = None
     """Environment (hopper, walker2d, halfcheetah); default: from the dataset."""
     val_fraction: float = 0.1
-    """Share of transitions held out, as whole episodes, for validation and early stopping."""
+    """Share of transitions held out, as whole episodes, for the static metrics only (the paper's HPO: 0.5,
+    i.e. 500K validation points of 1M)."""
+    split_seed: int = 0
+    """Seed of the held-out split; keep it fixed so every model of a dataset is scored on the same episodes."""
+    stop_fraction: float = 0.1
+    """Share of the training episodes used for early stopping (split by the training seed)."""
     train_subset: int = 0
-    """Train on a random subset of this many transitions (the paper's HPO uses 50000); 0 = all."""
+    """Fit on a random subset of this many training transitions (the paper's HPO uses 50000); 0 = all."""
     drop_nonfinite: bool = False
     """Drop dataset rows with NaN/inf instead of refusing the dataset."""
+    preset: Literal["none", "paper"] = "none"
+    """paper: the learning rate, units and layers of the paper's Table 4 for this dataset's level (random, medium,
+    medium-replay, medium-expert) and model; --lr, --hidden and --n-layers given explicitly still win."""
     progress: bool = True
     """Show a progress bar."""
+    overwrite: bool = False
+    """Replace a run of another configuration in --out (without it, such a folder is refused)."""
 
     def run(self) -> None:
+        from dataclasses import replace
+
+        from ombrl.experiments.presets import paper_setting
         from ombrl.experiments.train_model import train_model
 
+        arch = self.arch
+        if self.preset == "paper":
+            p = paper_setting(self.dataset.name, arch.kind)
+            arch = replace(arch, lr=arch.lr or p.lr, hidden=arch.hidden or p.hidden,
+                           n_layers=arch.n_layers or p.n_layers)
+            console.print(f"paper preset for {self.dataset.name}: lr {arch.lr:g}, {arch.hidden} units, "
+                          f"{arch.n_layers} layers")
         stem = self.dataset.name.removesuffix(".hdf5")
-        out = self.out or Path("runs/models") / f"{stem}-{self.arch.kind}-s{self.train.seed}"
-        train_model(self.dataset, out, self.arch, self.train, self.env, self.val_fraction, self.train_subset,
-                    self.drop_nonfinite, self.progress)
+        out = self.out or Path("runs/models") / f"{stem}-{arch.kind}-s{self.train.seed}"
+        train_model(self.dataset, out, arch, self.train, self.env, self.val_fraction, self.train_subset,
+                    self.drop_nonfinite, self.progress, self.split_seed, self.stop_fraction, self.overwrite)
 
 
 @dataclass
@@ -187,13 +210,19 @@ class Evaluate:
     """Seed of start-point choice and model sampling."""
     figures: bool = True
     """Write figures/ (per-dim metrics, PIT histograms, long-horizon curves)."""
+    target: Literal["next", "delta"] = "next"
+    """What the one-step metrics score: next = the next state s' and the reward (the paper's Table 1, whatever
+    the model predicts internally); delta = the state change s' - s and the reward."""
+    overwrite: bool = False
+    """Replace an evaluation made with other settings (without it, it is refused)."""
 
     def run(self) -> None:
         from ombrl.experiments.evaluate import evaluate_run
 
         if self.max_horizon < 1 or self.n_samples < 1 or self.n_starts < 2:
             raise ConfigError("--max-horizon and --n-samples must be >= 1, --n-starts >= 2")
-        evaluate_run(self.model, self.max_horizon, self.n_samples, self.n_starts, self.seed, self.figures)
+        evaluate_run(self.model, self.max_horizon, self.n_samples, self.n_starts, self.seed, self.figures,
+                     self.target, self.overwrite)
         console.print(f"wrote {self.model / 'static_metrics.json'}" + (f" and {self.model / 'figures'}/"
                                                                       if self.figures else ""))
 
@@ -235,11 +264,20 @@ class Mopo:
     """Dataset for start states and real data; default: the one the model was trained on."""
     out: Path | None = None
     """Run folder; default runs/mopo/<model run>-h<h>-lam<lambda>-<heuristic>-s<seed>. Rerunning resumes."""
+    preset: Literal["none", "paper"] = "none"
+    """paper: h, lambda and heuristic of the paper's Table 4 for the model's dataset level and model family;
+    --horizon, --penalty and --heuristic given explicitly still win."""
     progress: bool = True
     """Show a progress bar."""
+    overwrite: bool = False
+    """Replace a run of another configuration in --out (without it, such a folder is refused)."""
+    argv: Annotated[tuple[str, ...], tyro.conf.Suppress] = ()
 
     def run(self) -> None:
+        from dataclasses import replace
+
         from ombrl.data import load_dataset
+        from ombrl.experiments.presets import paper_setting
         from ombrl.experiments.runs import read_run_info
         from ombrl.models import FittedModel
         from ombrl.mopo.train import train_mopo
@@ -248,13 +286,23 @@ class Mopo:
         model = FittedModel.load(self.model)
         data, spec = load_dataset(self.dataset or Path(info["dataset"]), info["env"], info["drop_nonfinite"])
         m = self.mopo
+        if self.preset == "paper":
+            p = paper_setting(Path(info["dataset"]).name, model.config.kind)
+            given = _given(self.argv)
+            m = replace(m, **{k: getattr(p, k) for k in ("horizon", "penalty", "heuristic") if k not in given})
+            console.print(f"paper preset: h {m.horizon}, lambda {m.penalty:g}, heuristic {m.heuristic}")
         out = self.out or Path("runs/mopo") / (f"{self.model.name}-h{m.horizon}-lam{m.penalty:g}-{m.heuristic}"
                                                f"-s{m.seed}")
         from ombrl.mopo.train import available_memory, check_buffer_fits
 
         console.print(f"MOPO with {model.config.kind} on {len(data)} transitions -> {out}")
         console.print(check_buffer_fits(m, spec.obs_dim, spec.action_dim, available_memory()))
-        res = train_mopo(model, data, spec, out, m, self.sac, self.progress)
+        from ombrl.runfolder import file_checksum
+
+        dataset = (self.dataset or Path(info["dataset"])).resolve()
+        inputs = {"model_run": str(self.model.resolve()), "model_identity": info.get("identity_hash"),
+                  "dataset": str(dataset), "dataset_sha256": file_checksum(dataset)}
+        res = train_mopo(model, data, spec, out, m, self.sac, self.progress, inputs=inputs, overwrite=self.overwrite)
         console.print(f"best: return {res['best']['return_mean']:.1f} (normalized {res['best']['normalized']:.1f}) "
                       f"at {res['best']['updates']} updates; last: {res['last']['return_mean']:.1f} "
                       f"(normalized {res['last']['normalized']:.1f}); results in {out / 'results.json'}")
@@ -311,7 +359,14 @@ def _dispatch(argv: list[str], table: dict, prog: str) -> None:
     if isinstance(entry, dict):
         return _dispatch(argv[1:], entry, f"{prog} {argv[0]}")
     cfg = tyro.cli(entry, args=argv[1:], prog=f"{prog} {argv[0]}", description=entry.__doc__)
+    if hasattr(cfg, "argv"):  # commands whose presets must not override what the user typed
+        cfg.argv = tuple(argv[1:])
     cfg.run()
+
+
+def _given(argv: tuple[str, ...]) -> set[str]:
+    """Field names of the options given on the command line (--rollout-batch 5 -> rollout_batch)."""
+    return {a[2:].split("=")[0].replace("-", "_") for a in argv if a.startswith("--")}
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -69,7 +69,7 @@ class EnvSpec:
     @property
     def target_names(self) -> tuple[str, ...]:
         """Names of the model's output dims: observations then the reward."""
-        return self.obs_names + ("obs_reward",)
+        return self.obs_names + ("reward",)
 
     def normalized_score(self, returns: np.ndarray | float) -> np.ndarray:
         """D4RL normalized score: 100 (R - R_min) / (R_max - R_min)."""

@@ -25,6 +25,7 @@ from ombrl.atomic import atomic_write_bytes
 from ombrl.envs import EnvSpec
 from ombrl.evaluation import evaluate_policy
 from ombrl.progress import progress_bar
+from ombrl.runfolder import claim_run, write_json
 
 
 @dataclass(frozen=True)
@@ -100,10 +101,28 @@ def _save_checkpoint(run: Path, step: int, sac_state, buffer: ReplayBuffer, env:
             shutil.rmtree(old)
 
 
+def _identity(env_spec: EnvSpec, cfg: OnlineConfig, sac_cfg: SACConfig) -> dict:
+    online = {k: v for k, v in asdict(cfg).items() if k not in ("total_steps", "checkpoint_every")}
+    return {"env": env_spec.name, "online": online, "sac": asdict(sac_cfg)}
+
+
+def _legacy_identity(run: Path) -> dict | None:
+    """The identity of a run written before run.json existed (its config.json), so it can still resume."""
+    path = Path(run) / "config.json"
+    if (Path(run) / "run.json").is_file() or not path.is_file():
+        return None
+    c = json.loads(path.read_text())
+    online = {k: v for k, v in c.get("online", {}).items() if k not in ("total_steps", "checkpoint_every")}
+    return {"env": c.get("env"), "online": online, "sac": c.get("sac")}
+
+
 def train_online(env_spec: EnvSpec, run: Path, cfg: OnlineConfig = OnlineConfig(),
-                 sac_cfg: SACConfig = SACConfig(), progress: bool = True) -> dict:
-    """Train SAC online into `run` (resuming from its latest checkpoint); returns the learning curve."""
-    run.mkdir(parents=True, exist_ok=True)
+                 sac_cfg: SACConfig = SACConfig(), progress: bool = True, overwrite: bool = False) -> dict:
+    """Train SAC online into `run` (resuming from its latest checkpoint); returns the learning curve.
+
+    A folder holding a run of another configuration is refused unless `overwrite`; a longer `total_steps`
+    extends the same run."""
+    claim_run(run, "behavior", _identity(env_spec, cfg, sac_cfg), overwrite, legacy=_legacy_identity(run))
     sac = SAC(env_spec.obs_dim, env_spec.action_dim, sac_cfg)
     key = jax.random.PRNGKey(cfg.seed)
     key, k_init = jax.random.split(key)
@@ -123,8 +142,7 @@ def train_online(env_spec: EnvSpec, run: Path, cfg: OnlineConfig = OnlineConfig(
         key = jax.numpy.asarray(np.array(meta["key"], dtype=np.uint32))
         rng.bit_generator.state = meta["rng"]
         log = {"curve": meta["curve"], "episodes": meta["episodes"]}
-    (run / "config.json").write_text(json.dumps({"env": env_spec.name, "online": asdict(cfg),
-                                                 "sac": asdict(sac_cfg)}, indent=2))
+    write_json(run / "config.json", {"env": env_spec.name, "online": asdict(cfg), "sac": asdict(sac_cfg)})
     policies = run / "policies"
     policies.mkdir(exist_ok=True)
     with progress_bar(cfg.total_steps, f"SAC {env_spec.gym_id}", progress) as advance:

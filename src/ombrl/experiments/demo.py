@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 from rich.console import Console
+from rich.table import Table
 
 from ombrl.data import load_dataset, write_d4rl
 from ombrl.data.named import make_named
@@ -80,6 +81,13 @@ def run_demo(out: Path, steps: int, seed: int, epochs: int = 15, mopo_updates: i
               "learning curves are in `mopo/<model>/curve.png`."]
     report = out / "report.md"
     report.write_text("\n".join(lines) + "\n")
-    console.rule("report")
+    console.rule("results")
+    console.print(markdown_table(results), highlight=False)
+    agent_table = Table(title=f"MOPO agents ({mopo_updates} SAC updates), D4RL normalized score")
+    for col in ("model", "heuristic", "best", "last"):
+        agent_table.add_column(col, justify="right")
+    for k, a in agents.items():
+        agent_table.add_row(k, DEMO_HEURISTIC[k], f"{a['best']['normalized']:.1f}", f"{a['last']['normalized']:.1f}")
+    console.print(agent_table)
     console.print(f"report: {report}")
     return report

@@ -9,36 +9,59 @@ import jax
 import numpy as np
 
 from ombrl.envs import get_env_spec
+from ombrl.errors import ConfigError, DatasetError
 from ombrl.experiments.figures import plot_long_horizon, plot_per_dim, plot_pit_histograms
 from ombrl.experiments.tables import print_static_table
 from ombrl.experiments.train_model import load_run_data
+from ombrl.runfolder import differing_fields, read_run_info, write_json
 from ombrl.metrics import long_horizon_metrics, static_metrics
 from ombrl.models import FittedModel, Mixture
 
 METRICS_FILE = "static_metrics.json"
 
 
-def predict_chunked(model: FittedModel, t, chunk: int = 20000) -> Mixture:
-    """The model's per-dim mixtures on all rows of `t`, in chunks to bound memory."""
+def predict_chunked(model: FittedModel, t, chunk: int = 20000, target: str = "next") -> Mixture:
+    """The model's per-dim mixtures of `target` on all rows of `t`, in chunks to bound memory."""
     parts = [model.predict(t.obs[i:i + chunk], t.actions[i:i + chunk], t.next_obs[i:i + chunk],
-                           t.rewards[i:i + chunk]) for i in range(0, len(t), chunk)]
+                           t.rewards[i:i + chunk], target) for i in range(0, len(t), chunk)]
     return Mixture(*(np.concatenate([np.asarray(getattr(p, f)) for p in parts]) for f in Mixture._fields))
 
 
+TARGET_NAMES = {"next": "next state s' and reward r (the paper's)", "delta": "state change s' - s and reward r"}
+
+
 def evaluate_run(run: Path, max_horizon: int = 20, n_samples: int = 100, n_starts: int = 200, seed: int = 0,
-                 figures: bool = True) -> dict:
-    """All static metrics of the model in `run` on its validation split; writes run/static_metrics.json."""
+                 figures: bool = True, target: str = "next", overwrite: bool = False) -> dict:
+    """All static metrics of the model in `run` on its held-out split; writes run/static_metrics.json.
+
+    `target` "next" scores (s', r), as the paper does, whatever the model predicts internally; "delta" scores
+    (s' - s, r). The long-horizon metrics always score the absolute state. An evaluation with the same settings
+    already in `run` is returned as it is; one with other settings is refused unless `overwrite`."""
+    if target not in TARGET_NAMES:
+        raise ConfigError(f"unknown target {target!r}", "use --target next (the paper's) or --target delta")
+    identity = {"model_identity": read_run_info(run).get("identity_hash"), "max_horizon": max_horizon,
+                "n_samples": n_samples, "n_starts": n_starts, "seed": seed, "target": target}
+    path = run / METRICS_FILE
+    if path.is_file() and not overwrite:
+        old = json.loads(path.read_text())
+        if old.get("identity") == identity:
+            print_static_table(old)
+            return old
+        diff = differing_fields(old.get("identity", {}), identity)
+        raise ConfigError(f"{run} was already evaluated with other settings. Differing: " + "; ".join(diff),
+                          "pass --overwrite to replace static_metrics.json")
     model, _, val, env = load_run_data(run)
     names = list(get_env_spec(env).target_names)
     if model.net.out_dim != len(names):
         names = [f"y{j}" for j in range(model.net.out_dim)]
-    y = np.asarray(model.targets(val.obs, val.next_obs, val.rewards))
-    one_step = static_metrics(y, predict_chunked(model, val))
+    y = np.asarray(model.targets(val.obs, val.next_obs, val.rewards, target))
+    one_step = static_metrics(y, predict_chunked(model, val, target=target))
     pit = one_step.pop("pit")
     long = long_horizon_metrics(model, val, jax.random.PRNGKey(seed), max_horizon, n_samples, n_starts, seed)
     result = {"run": str(run), "model": model.config.kind, "env": env, "n_val": len(val), "dims": names,
-              **one_step, "long_horizon": long}
-    (run / METRICS_FILE).write_text(json.dumps(result, indent=2))
+              "target": target, "target_description": TARGET_NAMES[target], "identity": identity, **one_step,
+              "long_horizon": long}
+    write_json(path, result)
     if figures:
         fig_dir = run / "figures"
         fig_dir.mkdir(exist_ok=True)
@@ -52,7 +75,5 @@ def evaluate_run(run: Path, max_horizon: int = 20, n_samples: int = 100, n_start
 def load_metrics(run: Path) -> dict:
     path = Path(run) / METRICS_FILE
     if not path.is_file():
-        from ombrl.errors import DatasetError
-
         raise DatasetError(f"{run} has no {METRICS_FILE}", f"run `ombrl evaluate --model {run}` first")
     return json.loads(path.read_text())

@@ -87,3 +87,42 @@ def plot_behavior_curve(curve: list[dict], chosen: dict[str, dict], path: Path) 
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
+
+
+def plot_mopo_diagnostics(curve: list[dict], rounds: list[dict], path: Path, title: str = "") -> None:
+    """What shows model exploitation and critic overestimation in a MOPO run, against SAC updates:
+    (1) the real-env score; (2) the critic's mean and max Q beside the bound r_max / (1 - gamma);
+    (3) Q(s, pi(s)) on dataset states beside the policy's discounted penalized return in the model from them;
+    (4) the policy's return in the model beside its real return (model exploitation when the first is higher)."""
+    fig, axes = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
+    x = [c["updates"] for c in curve]
+    ax = axes[0, 0]
+    ax.plot(x, [c["normalized"] for c in curve], marker="o", label="current agent")
+    ax.plot(x, [c.get("best_normalized", c["normalized"]) for c in curve], linestyle="--", label="best so far")
+    ax.set(ylabel="D4RL normalized score", title="real env")
+    ax.legend(fontsize=8)
+    ax = axes[0, 1]
+    xr = [r["updates"] for r in rounds]
+    ax.plot(xr, [r["q_mean"] for r in rounds], label="mean Q (SAC batches)")
+    ax.plot(xr, [r["q_max"] for r in rounds], label="max Q", alpha=0.6)
+    ax.plot(xr, [r["q_bound"] for r in rounds], linestyle="--", color="k", label="r_max / (1 - gamma)")
+    ax.set(ylabel="Q", title="critic")
+    ax.legend(fontsize=8)
+    ax = axes[1, 0]
+    have = [c for c in curve if "q_data" in c]
+    ax.plot([c["updates"] for c in have], [c["q_data"] for c in have], marker="o", label="critic Q(s, pi(s))")
+    ax.plot([c["updates"] for c in have], [c["model_value_data"] for c in have], marker="s",
+            label="policy's discounted penalized return in the model")
+    ax.set(xlabel="SAC updates", ylabel="value from dataset states", title="overestimation")
+    ax.legend(fontsize=8)
+    ax = axes[1, 1]
+    have = [c for c in curve if "model_return" in c]
+    ax.plot([c["updates"] for c in have], [c["model_return"] for c in have], marker="s", label="return in the model")
+    ax.plot([c["updates"] for c in have], [c["return_mean"] for c in have], marker="o", label="return in the real env")
+    ax.set(xlabel="SAC updates", ylabel="undiscounted return from start states", title="model exploitation")
+    ax.legend(fontsize=8)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

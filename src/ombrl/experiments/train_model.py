@@ -9,7 +9,7 @@ from rich.console import Console
 
 from ombrl.data import load_dataset, split_episodes, subsample
 from ombrl.data.transitions import Transitions
-from ombrl.experiments.runs import read_run_info, write_run_info
+from ombrl.experiments.runs import claim_run, file_checksum, read_run_info
 from ombrl.models import FittedModel, ModelConfig, TrainConfig, fit
 
 console = Console()
@@ -23,21 +23,44 @@ def dataset_split(dataset: Path, env: str | None, val_fraction: float, split_see
     return train, val, spec.name
 
 
+def stopping_split(train: Transitions, stop_fraction: float, seed: int) -> tuple[Transitions, Transitions]:
+    """(fit, early-stopping) split of the training episodes; the held-out split is never used to stop."""
+    return split_episodes(train, stop_fraction, seed)
+
+
 def train_model(dataset: Path, out: Path, cfg: ModelConfig, tcfg: TrainConfig, env: str | None = None,
                 val_fraction: float = 0.1, train_subset: int = 0, drop_nonfinite: bool = False,
-                progress: bool = True) -> FittedModel:
-    """Train `cfg` on `dataset` into `out`; a rerun with the same folder resumes from its checkpoint."""
-    train, val, env_name = dataset_split(dataset, env, val_fraction, tcfg.seed, drop_nonfinite)
+                progress: bool = True, split_seed: int = 0, stop_fraction: float = 0.1,
+                overwrite: bool = False) -> FittedModel:
+    """Train `cfg` on `dataset` into `out`; a rerun with the same folder resumes from its checkpoint.
+
+    The dataset's episodes are split by `split_seed` (the same for every model of a dataset) into training
+    and a held-out `val_fraction` that only the static metrics see; early stopping uses `stop_fraction` of the
+    training episodes (split by the training seed), as rl_simulator does. `train_subset` then subsamples the
+    rest for fitting (the paper's HPO: 50K training points). A folder holding a run of another configuration
+    or dataset is refused unless `overwrite`."""
+    train, val, env_name = dataset_split(dataset, env, val_fraction, split_seed, drop_nonfinite)
+    fit_part, stop = stopping_split(train, stop_fraction, tcfg.seed)
     if train_subset:
-        train = subsample(train, train_subset, tcfg.seed)
-    write_run_info(out, {"stage": "model", "dataset": str(Path(dataset).resolve()), "env": env_name,
-                         "val_fraction": val_fraction, "split_seed": tcfg.seed, "train_subset": train_subset,
-                         "drop_nonfinite": drop_nonfinite, "n_train": len(train), "n_val": len(val),
-                         "model": cfg.to_dict(), "train": asdict(tcfg)})
-    console.print(f"training {cfg.kind} on {len(train)} transitions, validating on {len(val)} -> {out}")
-    model, hist = fit(cfg, train, val, tcfg, out, progress)
+        fit_part = subsample(fit_part, train_subset, tcfg.seed)
+    tdict = asdict(tcfg)
+    identity = {"dataset_sha256": file_checksum(dataset), "env": env_name, "val_fraction": val_fraction,
+                "split_seed": split_seed, "stop_fraction": stop_fraction, "train_subset": train_subset,
+                "drop_nonfinite": drop_nonfinite, "model": cfg.resolve().to_dict(),
+                # how often it checkpoints and how it chunks validation do not change the model; a larger
+                # max_epochs extends the same run
+                "train": {k: v for k, v in tdict.items() if k not in ("checkpoint_every", "val_batch",
+                                                                      "max_epochs")}}
+    claim_run(out, "model", identity, overwrite, info={
+        "dataset": str(Path(dataset).resolve()), "env": env_name, "val_fraction": val_fraction,
+        "split_seed": split_seed, "stop_fraction": stop_fraction, "train_subset": train_subset,
+        "drop_nonfinite": drop_nonfinite, "n_train": len(fit_part), "n_stop": len(stop), "n_val": len(val),
+        "model": cfg.to_dict(), "train": tdict})
+    console.print(f"training {cfg.kind} on {len(fit_part)} transitions, early stopping on {len(stop)}, "
+                  f"{len(val)} held out for evaluation -> {out}")
+    model, hist = fit(cfg, fit_part, stop, tcfg, out, progress)
     best = min(hist, key=lambda h: h["val_nll"])
-    console.print(f"best epoch {best['epoch']}: validation NLL {best['val_nll']:.4f}; model saved in {out}")
+    console.print(f"best epoch {best['epoch']}: early-stopping NLL {best['val_nll']:.4f}; model saved in {out}")
     return model
 
 

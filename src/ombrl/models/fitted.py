@@ -22,6 +22,8 @@ from ombrl.models.nets import _Net, build_net
 from ombrl.models.uncertainty import uncertainty
 
 CONFIG_FILE, PARAMS_FILE = "model.json", "model.msgpack"
+TARGETS = ("model", "next", "delta")
+"""What a mixture describes: the model's own targets, (s', r) or (s' - s, r)."""
 
 
 @partial(jax.jit, static_argnums=0)
@@ -30,11 +32,14 @@ def _mixture(net: _Net, variables, x_norm, y_norm, x, y):
     return affine(m, y_norm.mean, y_norm.std)
 
 
-@partial(jax.jit, static_argnums=(0, 6))
-def _sample(net: _Net, variables, x_norm, y_norm, key, x, heuristic: str):
+@partial(jax.jit, static_argnums=(0, 6, 7))
+def _sample(net: _Net, variables, x_norm, y_norm, key, x, heuristic: str, state_dims: int | None):
     y, means, stds = net.sample(variables, key, (x - x_norm.mean) / x_norm.std)
-    raw = lambda a: a * y_norm.std + y_norm.mean  # noqa: E731
-    return raw(y), uncertainty(heuristic, raw(means), stds * y_norm.std)
+
+    def raw(a: jnp.ndarray) -> jnp.ndarray:
+        return a * y_norm.std + y_norm.mean
+
+    return raw(y), uncertainty(heuristic, raw(means), stds * y_norm.std, state_dims)
 
 
 @dataclass(frozen=True)
@@ -63,14 +68,27 @@ class FittedModel:
                                "use the model trained on this environment's data")
         return jnp.concatenate([obs, action], axis=1)
 
-    def targets(self, obs, next_obs, reward):
-        """[N, d] raw targets (s' - s or s', r)."""
-        state = next_obs - obs if self.config.delta else next_obs
-        return jnp.concatenate([jnp.asarray(state), jnp.asarray(reward).reshape(-1, 1)], axis=1)
+    def _offset(self, obs, target: str):
+        """[N, d] what to add to the model's own targets to get `target`: "model" (what the model predicts),
+        "next" ((s', r), what the paper scores) or "delta" ((s' - s, r))."""
+        if target not in TARGETS:
+            raise ConfigError(f"unknown target {target!r}", f"use one of: {', '.join(TARGETS)}")
+        obs = jnp.asarray(obs, jnp.float32)
+        zero = jnp.zeros((obs.shape[0], 1), jnp.float32)
+        sign = {("next", True): 1.0, ("delta", False): -1.0}.get((target, self.config.delta), 0.0)
+        return jnp.concatenate([sign * obs, zero], axis=1)
 
-    def predict(self, obs, action, next_obs=None, reward=None) -> Mixture:
-        """Per-sample, per-dim raw-unit mixtures [N, d, C] of the targets. DARMDN conditions dim j on the true
-        previous dims, so it needs `next_obs` and `reward`; other models ignore them."""
+    def targets(self, obs, next_obs, reward, target: str = "model"):
+        """[N, d] raw targets: the model's own (s' - s or s', r) by default, else (s', r) for target "next" and
+        (s' - s, r) for target "delta"."""
+        state = next_obs - obs if self.config.delta else next_obs
+        own = jnp.concatenate([jnp.asarray(state), jnp.asarray(reward).reshape(-1, 1)], axis=1)
+        return own + self._offset(obs, target)
+
+    def predict(self, obs, action, next_obs=None, reward=None, target: str = "model") -> Mixture:
+        """Per-sample, per-dim raw-unit mixtures [N, d, C] of the targets (see `targets`; a delta model's
+        mixture of s' is its mixture of s' - s shifted by s). DARMDN conditions dim j on the true previous dims,
+        so it needs `next_obs` and `reward`; other models ignore them."""
         x = self._check(obs, action)
         if next_obs is None:
             if self.config.kind == "darmdn":
@@ -78,12 +96,17 @@ class FittedModel:
             y = jnp.zeros((x.shape[0], self.net.out_dim))
         else:
             y = self.targets(jnp.asarray(obs), jnp.asarray(next_obs), jnp.asarray(reward))
-        return _mixture(self.net, self.variables, self.x_norm, self.y_norm, x, y)
+        m = _mixture(self.net, self.variables, self.x_norm, self.y_norm, x, y)
+        return m._replace(means=m.means + self._offset(obs, target)[:, :, None])
 
-    def sample(self, key, obs, action, heuristic: str = "std"):
-        """Draw (next_obs [N, ds], reward [N]) and the MOPO uncertainty u(s, a) [N]."""
+    def sample(self, key, obs, action, heuristic: str = "std", disagreement_on_reward: bool = False):
+        """Draw (next_obs [N, ds], reward [N]) and the MOPO uncertainty u(s, a) [N].
+
+        The disagreement heuristics (mpd, esd) are measured on the next-state dims, as MOPO does, unless
+        `disagreement_on_reward`; std and ma cover every dim."""
         x = self._check(obs, action)
-        y, u = _sample(self.net, self.variables, self.x_norm, self.y_norm, key, x, heuristic)
+        y, u = _sample(self.net, self.variables, self.x_norm, self.y_norm, key, x, heuristic,
+                       None if disagreement_on_reward else self.obs_dim)
         state = y[:, : self.obs_dim]
         return (jnp.asarray(obs) + state if self.config.delta else state), y[:, -1], u
 

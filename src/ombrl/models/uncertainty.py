@@ -26,9 +26,19 @@ def ensemble_std(means, stds):
     return jnp.linalg.norm(jnp.sqrt(jnp.maximum(var, 0.0)), axis=-1)
 
 
-def uncertainty(heuristic: str, means, stds):
-    """[B] penalty u(s,a) by name: std (learned std; = MA for one member), ma, mpd, esd."""
+DISAGREEMENT = ("mpd", "esd")
+"""Heuristics that measure the members' disagreement: MOPO's and OfflineRL-Kit's code take them over the
+predicted next state only, not the reward."""
+
+
+def uncertainty(heuristic: str, means, stds, state_dims: int | None = None):
+    """[B] penalty u(s,a) by name: std (learned std; = MA for one member), ma, mpd, esd.
+
+    means, stds [M, B, d]. With `state_dims`, the disagreement heuristics (mpd, esd) use only the first
+    `state_dims` dims (the next state, as MOPO does); std and ma always use every dim, reward included."""
     fns = {"std": max_aleatory, "ma": max_aleatory, "mpd": max_pairwise_difference, "esd": ensemble_std}
     if heuristic not in fns:
         raise ConfigError(f"unknown uncertainty heuristic {heuristic!r}", f"use one of: {', '.join(HEURISTICS)}")
+    if state_dims is not None and heuristic in DISAGREEMENT:
+        means, stds = means[..., :state_dims], stds[..., :state_dims]
     return fns[heuristic](means, stds)

@@ -59,14 +59,15 @@ class ModelBuffer(NamedTuple):
         return Batch(self.obs[idx], self.actions[idx], self.rewards[idx], self.next_obs[idx], self.dones[idx])
 
 
-def penalized_step(model: FittedModel, key, obs, actions, penalty: float, heuristic: str):
+def penalized_step(model: FittedModel, key, obs, actions, penalty: float, heuristic: str,
+                   disagreement_on_reward: bool = False):
     """One step of the P-MDP: (s', r - lambda u(s, a), u) sampled from the model. obs [B, ds], actions [B, da]."""
-    next_obs, reward, u = model.sample(key, obs, actions, heuristic)
+    next_obs, reward, u = model.sample(key, obs, actions, heuristic, disagreement_on_reward)
     return next_obs, reward - penalty * u, u
 
 
 def rollout(sac: SAC, actor, model: FittedModel, termination_fn, key, start_obs, horizon: int, penalty: float,
-            heuristic: str) -> tuple[Batch, jnp.ndarray, jnp.ndarray]:
+            heuristic: str, disagreement_on_reward: bool = False) -> tuple[Batch, jnp.ndarray, jnp.ndarray]:
     """h-step rollouts of the current (stochastic) policy from start_obs [B, ds] in the penalized model MDP.
 
     A rollout stops at the env's termination function: its steps after a terminal transition are marked
@@ -77,7 +78,7 @@ def rollout(sac: SAC, actor, model: FittedModel, termination_fn, key, start_obs,
         obs, alive = carry
         k_act, k_model = jax.random.split(k)
         a, _ = sac.sample_action(actor, obs, k_act)
-        next_obs, r, u = penalized_step(model, k_model, obs, a, penalty, heuristic)
+        next_obs, r, u = penalized_step(model, k_model, obs, a, penalty, heuristic, disagreement_on_reward)
         done = termination_fn(obs, a, next_obs)
         out = (Batch(obs, a, r, next_obs, done.astype(jnp.float32)), alive, u)
         return (next_obs, alive & ~done), out
@@ -89,23 +90,26 @@ def rollout(sac: SAC, actor, model: FittedModel, termination_fn, key, start_obs,
 
 
 def policy_return_in_model(sac: SAC, actor, model: FittedModel, termination_fn, key, start_obs, horizon: int,
-                           penalty: float, heuristic: str) -> tuple[jnp.ndarray, jnp.ndarray, jnp.ndarray]:
-    """Undiscounted return of the deterministic policy in the model from start_obs [B, ds], over at most
-    `horizon` steps, stopping at termination: (model return [B], penalized return [B], episode length [B]).
+                           penalty: float, heuristic: str, gamma: float = 1.0,
+                           disagreement_on_reward: bool = False) -> tuple[jnp.ndarray, jnp.ndarray, jnp.ndarray]:
+    """Return (discounted by `gamma`; undiscounted by default) of the deterministic policy in the model from
+    start_obs [B, ds], over at most `horizon` steps, stopping at termination: (model return [B], penalized
+    return [B], episode length [B]).
 
-    Set beside the real return of the same policy, it measures how much the policy exploits the model."""
+    Set beside the real return of the same policy, it measures how much the policy exploits the model; its
+    discounted penalized return from dataset states, beside the critic's Q there, measures overestimation."""
 
     def step(carry, k):
-        obs, alive, ret, pen, length = carry
+        obs, alive, disc, ret, pen, length = carry
         a = sac.act(actor, obs)
-        next_obs, r, u = penalized_step(model, k, obs, a, penalty, heuristic)
+        next_obs, r, u = penalized_step(model, k, obs, a, penalty, heuristic, disagreement_on_reward)
         done = termination_fn(obs, a, next_obs)
-        live = alive.astype(jnp.float32)
-        carry = (next_obs, alive & ~done, ret + live * (r + penalty * u), pen + live * r, length + live)
+        w = alive * disc
+        carry = (next_obs, alive & ~done, disc * gamma, ret + w * (r + penalty * u), pen + w * r, length + alive)
         return carry, None
 
     B = start_obs.shape[0]
     zeros = jnp.zeros(B)
-    (_, _, ret, pen, length), _ = jax.lax.scan(step, (start_obs, jnp.ones(B, bool), zeros, zeros, zeros),
-                                               jax.random.split(key, horizon))
+    init = (start_obs, jnp.ones(B, bool), jnp.ones(B), zeros, zeros, zeros)
+    (_, _, _, ret, pen, length), _ = jax.lax.scan(step, init, jax.random.split(key, horizon))
     return ret, pen, length

@@ -30,6 +30,7 @@ from ombrl.models.fitted import FittedModel
 from ombrl.models.uncertainty import HEURISTICS
 from ombrl.mopo.rollout import ModelBuffer, policy_return_in_model, rollout
 from ombrl.progress import progress_bar
+from ombrl.runfolder import claim_run, write_json
 
 logger = logging.getLogger(__name__)
 
@@ -44,6 +45,8 @@ class MOPOConfig:
     """lambda, weight of the uncertainty penalty: r - lambda u(s, a)."""
     heuristic: str = "std"
     """u(s, a): std (learned std; single models), ma, mpd or esd (ensembles)."""
+    disagreement_on_reward: bool = False
+    """mpd/esd: measure the members' disagreement on the reward too (MOPO: on the next state only)."""
     rollout_batch: int = 50_000
     """Start states per rollout round."""
     rollout_every: int = 1000
@@ -127,7 +130,7 @@ def _round(sac: SAC, cfg: MOPOConfig, termination_fn, model: FittedModel, sac_st
     k_start, k_roll, k_upd = jax.random.split(key, 3)
     starts = jax.random.randint(k_start, (cfg.rollout_batch,), 0, data.rewards.shape[0])
     t, valid, u = rollout(sac, sac_state.actor, model, termination_fn, k_roll, data.obs[starts], cfg.horizon,
-                          cfg.penalty, cfg.heuristic)
+                          cfg.penalty, cfg.heuristic, cfg.disagreement_on_reward)
     buffer = buffer.insert(t, valid)
     n_real = int(round(cfg.real_ratio * sac.cfg.batch_size))
     n_model = sac.cfg.batch_size - n_real
@@ -165,10 +168,17 @@ def _diagnostics(t: Batch, valid, u, buffer: ModelBuffer, data: Batch, gamma: fl
             "buffer_size": buffer.size, "q_bound": r_max / (1.0 - gamma)}
 
 
-@partial(jax.jit, static_argnums=(0, 3, 6, 8))
+@partial(jax.jit, static_argnums=(0, 3, 6, 8, 9, 10))
 def _model_return(sac: SAC, actor, model: FittedModel, termination_fn, key, start_obs, horizon: int, penalty,
-                  heuristic: str):
-    return policy_return_in_model(sac, actor, model, termination_fn, key, start_obs, horizon, penalty, heuristic)
+                  heuristic: str, gamma: float, on_reward: bool):
+    return policy_return_in_model(sac, actor, model, termination_fn, key, start_obs, horizon, penalty, heuristic,
+                                  gamma, on_reward)
+
+
+@partial(jax.jit, static_argnums=0)
+def _q_of_policy(sac: SAC, state, obs):
+    """[B] min of the twin critics at (s, pi(s)) for the deterministic policy."""
+    return jnp.min(sac.q_values(state.critic, obs, sac.act(state.actor, obs)), axis=0)
 
 
 def _episode_starts(t: Transitions) -> np.ndarray:
@@ -185,16 +195,23 @@ def _data_batch(t: Transitions) -> Batch:
 def train_mopo(model: FittedModel, data: Transitions, env: EnvSpec, run: Path, cfg: MOPOConfig = MOPOConfig(),
                sac_cfg: SACConfig = SACConfig(), progress: bool = True,
                on_round: Callable[[dict], None] | None = None,
-               on_eval: Callable[[dict], None] | None = None) -> dict:
+               on_eval: Callable[[dict], None] | None = None, inputs: dict | None = None,
+               overwrite: bool = False) -> dict:
     """Train a MOPO agent into `run` (resuming from its checkpoint); returns best/last results and the curve.
 
     `on_round` gets each round's diagnostics (SAC losses, Q statistics and bound, rollout statistics) and
-    `on_eval` each evaluation point (real and model return), as they are logged."""
+    `on_eval` each evaluation point (real and model return), as they are logged. `inputs` names what the agent
+    was trained from (model run, dataset and their hashes); with the configs it is the run's identity, so a
+    rerun into `run` resumes only the same run and refuses another one unless `overwrite`."""
     if model.config.kind != "ens" and cfg.heuristic in ("mpd", "esd"):
         raise ConfigError(f"heuristic {cfg.heuristic!r} needs an ensemble; {model.config.kind} has one member",
                           "use --heuristic std (or ma) with single models")
     logger.info(check_buffer_fits(cfg, env.obs_dim, env.action_dim, available_memory()))
-    run.mkdir(parents=True, exist_ok=True)
+    inputs = inputs if inputs is not None else {"model": model.config.to_dict(), "n_data": len(data)}
+    # the budget (n_updates) may grow on a rerun: that extends the same run
+    mopo_id = {k: v for k, v in asdict(cfg).items() if k not in ("checkpoint_every", "n_updates")}
+    identity = {"env": env.name, "inputs": inputs, "mopo": mopo_id, "sac": asdict(sac_cfg)}
+    claim_run(run, "mopo", identity, overwrite, info={"env": env.name, **inputs})
     sac = SAC(env.obs_dim, env.action_dim, sac_cfg)
     key = jax.random.PRNGKey(cfg.seed)
     key, k_init = jax.random.split(key)
@@ -212,8 +229,8 @@ def train_mopo(model: FittedModel, data: Transitions, env: EnvSpec, run: Path, c
         done_updates = log["updates"]
         restored = flax.serialization.from_state_dict(template, raw)
         state, buffer, key = restored["state"], restored["buffer"], jnp.asarray(restored["key"])
-    (run / "config.json").write_text(json.dumps({"env": env.name, "model": model.config.to_dict(),
-                                                 "mopo": asdict(cfg), "sac": asdict(sac_cfg)}, indent=2))
+    write_json(run / "config.json", {"env": env.name, "model": model.config.to_dict(), "mopo": asdict(cfg),
+                                     "sac": asdict(sac_cfg)})
     rounds_per_eval = max(1, -(-cfg.eval_every // cfg.rollout_every))
     rounds_per_ckpt = max(1, -(-cfg.checkpoint_every // cfg.rollout_every))
     n_rounds = -(-cfg.n_updates // cfg.rollout_every)
@@ -227,7 +244,7 @@ def train_mopo(model: FittedModel, data: Transitions, env: EnvSpec, run: Path, c
             if on_round is not None:
                 on_round(log["rounds"][-1])
             if (r + 1) % rounds_per_eval == 0 or r + 1 == n_rounds:
-                _evaluate(sac, state, env, cfg, done_updates, log, run, model, starts)
+                _evaluate(sac, state, env, cfg, done_updates, log, run, model, starts, data.obs)
                 if on_eval is not None:
                     on_eval(log["curve"][-1])
                 advance(0, eval_return=log["curve"][-1]["return_mean"])
@@ -240,17 +257,19 @@ def train_mopo(model: FittedModel, data: Transitions, env: EnvSpec, run: Path, c
             advance(cfg.rollout_every, critic=float(info["critic_loss"]), u=float(info["rollout_u"]))
     save_actor(run / "last_actor.msgpack", sac, state.actor, log["curve"][-1])
     results = {"best": log["best"], "last": log["curve"][-1], "updates": done_updates}
-    (run / "results.json").write_text(json.dumps(results, indent=2))
-    with open(run / "curve.jsonl", "w") as f:
-        f.writelines(json.dumps(c) + "\n" for c in log["curve"])
-    from ombrl.experiments.figures import plot_learning_curve
+    write_json(run / "results.json", results)
+    atomic_write_bytes(run / "curve.jsonl", "".join(json.dumps(c) + "\n" for c in log["curve"]).encode())
+    atomic_write_bytes(run / "rounds.jsonl", "".join(json.dumps(r) + "\n" for r in log["rounds"]).encode())
+    from ombrl.experiments.figures import plot_learning_curve, plot_mopo_diagnostics
 
     plot_learning_curve(log["curve"], run / "curve.png")
+    plot_mopo_diagnostics(log["curve"], log["rounds"], run / "diagnostics.png",
+                          f"MOPO h={cfg.horizon}, lambda={cfg.penalty:g}, {cfg.heuristic}, seed {cfg.seed}")
     return {**results, "curve": log["curve"], "rounds": log["rounds"]}
 
 
 def _evaluate(sac: SAC, state, env: EnvSpec, cfg: MOPOConfig, updates: int, log: dict, run: Path,
-              model: FittedModel, starts: np.ndarray) -> None:
+              model: FittedModel, starts: np.ndarray, data_obs: np.ndarray) -> None:
     """Real-env evaluation of the deterministic policy; keeps the best agent (the paper's protocol)."""
     seed = cfg.seed * 1_000_003 + updates
     rets, lengths = evaluate_policy(env, batch_policy(sac, state.actor, True), cfg.eval_episodes, seed=seed,
@@ -262,9 +281,18 @@ def _evaluate(sac: SAC, state, env: EnvSpec, cfg: MOPOConfig, updates: int, log:
         s0 = starts[rng.choice(len(starts), min(cfg.model_eval_starts, len(starts)), replace=False)]
         m_ret, m_pen, m_len = _model_return(sac, state.actor, model, env.termination_fn,
                                             jax.random.PRNGKey(seed), jnp.asarray(s0), env.horizon,
-                                            cfg.penalty, cfg.heuristic)
+                                            cfg.penalty, cfg.heuristic, 1.0, cfg.disagreement_on_reward)
         point.update(model_return=float(jnp.mean(m_ret)), model_penalized_return=float(jnp.mean(m_pen)),
                      model_length=float(jnp.mean(m_len)))
+        # critic vs the policy's discounted penalized return in the model from dataset states (its Q target)
+        s = data_obs[rng.choice(len(data_obs), cfg.model_eval_starts, replace=False)]
+        gamma = sac.cfg.gamma
+        steps = int(np.ceil(np.log(0.01) / np.log(gamma)))  # gamma^steps = 1%: the rest is negligible
+        _, v_pen, _ = _model_return(sac, state.actor, model, env.termination_fn, jax.random.PRNGKey(seed + 1),
+                                    jnp.asarray(s), steps, cfg.penalty, cfg.heuristic, gamma,
+                                    cfg.disagreement_on_reward)
+        point.update(q_data=float(jnp.mean(_q_of_policy(sac, state, jnp.asarray(s)))),
+                     model_value_data=float(jnp.mean(v_pen)))
     if log["best"] is None or point["return_mean"] > log["best"]["return_mean"]:
         log["best"] = dict(point)
         save_actor(run / "best_actor.msgpack", sac, state.actor, point)

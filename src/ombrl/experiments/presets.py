@@ -1,0 +1,66 @@
+"""The paper's optimal hyperparameters per dataset level and model (its Table 4), in one place.
+
+`ombrl train-model --preset paper` and `ombrl mopo --preset paper` read them by the dataset's level; options
+given explicitly on the command line still win.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from ombrl.errors import ConfigError
+
+LEVELS = ("medium-expert", "medium-replay", "medium", "random")  # longest first: names are matched by substring
+
+
+@dataclass(frozen=True)
+class PaperSetting:
+    """One row of the paper's Table 4."""
+
+    lr: float
+    """Adam learning rate of the model."""
+    hidden: int
+    """Hidden units per layer (Nhu)."""
+    n_layers: int
+    """Common hidden layers (Ncl)."""
+    horizon: int
+    """MOPO rollout horizon h."""
+    penalty: float
+    """MOPO penalty lambda."""
+    heuristic: str
+    """Uncertainty heuristic u (std for single models)."""
+
+
+TABLE4: dict[str, dict[str, PaperSetting]] = {
+    "random": {"dmdn": PaperSetting(3e-4, 500, 3, 5, 0.1, "std"),
+               "darmdn": PaperSetting(1e-3, 200, 2, 100, 1.0, "std"),
+               "ens": PaperSetting(3e-4, 500, 3, 5, 5.0, "esd")},
+    "medium": {"dmdn": PaperSetting(3e-4, 500, 3, 5, 0.1, "std"),
+               "darmdn": PaperSetting(1e-3, 200, 1, 5, 0.1, "std"),
+               "ens": PaperSetting(3e-4, 500, 3, 50, 25.0, "esd")},
+    "medium-replay": {"dmdn": PaperSetting(3e-4, 500, 3, 5, 0.1, "std"),
+                      "darmdn": PaperSetting(1e-3, 200, 2, 100, 0.1, "std"),
+                      "ens": PaperSetting(3e-4, 500, 3, 50, 5.0, "mpd")},
+    # the paper gives no DMDN row for medium-expert
+    "medium-expert": {"darmdn": PaperSetting(1e-3, 200, 1, 100, 0.1, "std"),
+                      "ens": PaperSetting(3e-4, 200, 3, 5, 0.1, "esd")},
+}
+
+
+def dataset_level(name: str) -> str:
+    """The D4RL level in a dataset's name (hopper-medium-v2.hdf5, hopper-medium-replay-n100000-s0.hdf5, ...)."""
+    for level in LEVELS:
+        if f"-{level}" in name or name.startswith(level):
+            return level
+    raise ConfigError(f"no paper preset for dataset {name!r}: its name names none of the levels "
+                      f"{', '.join(LEVELS)}", "the paper tuned only those four Hopper datasets; pass the "
+                      "hyperparameters explicitly instead of --preset paper")
+
+
+def paper_setting(dataset_name: str, kind: str) -> PaperSetting:
+    """Table 4's row for the dataset's level and the model family."""
+    level = dataset_level(dataset_name)
+    if kind not in TABLE4[level]:
+        raise ConfigError(f"the paper gives no {kind} setting for {level} (Table 4 has "
+                          f"{', '.join(TABLE4[level])})", "pass the hyperparameters explicitly")
+    return TABLE4[level][kind]

@@ -1,0 +1,121 @@
+"""Run folders: every stage reads and writes its artifacts (config, metrics, checkpoints) in one folder.
+
+A folder holds one run. Each stage records a hash of its resolved configuration and inputs (dataset checksum,
+parent run) in run.json: rerunning with the same identity resumes, a different one is refused with the
+differing fields named, unless the caller asks to overwrite.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+from pathlib import Path
+
+from ombrl.atomic import atomic_write_bytes
+from ombrl.errors import ConfigError, DatasetError
+
+RUN_FILE = "run.json"
+
+
+def write_json(path: Path, obj) -> None:
+    """Write `obj` as indented JSON atomically (a reader never sees a half-written file)."""
+    atomic_write_bytes(Path(path), json.dumps(obj, indent=2, default=str).encode())
+
+
+def write_run_info(folder: Path, info: dict) -> None:
+    """Record what produced this run (dataset, split, configs) so later stages can rebuild its inputs."""
+    Path(folder).mkdir(parents=True, exist_ok=True)
+    write_json(Path(folder) / RUN_FILE, info)
+
+
+def read_run_info(folder: str | os.PathLike) -> dict:
+    path = Path(folder) / RUN_FILE
+    if not path.is_file():
+        raise DatasetError(f"{folder} is not an ombrl run folder (no {RUN_FILE})",
+                           "pass a folder written by `ombrl train-model`")
+    return json.loads(path.read_text())
+
+
+def file_checksum(path: str | os.PathLike) -> str:
+    """SHA-256 of a file, or of every file under a directory (a Minari dataset), in path order."""
+    path = Path(path)
+    files = sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
+    h = hashlib.sha256()
+    for f in files:
+        if path.is_dir():
+            h.update(str(f.relative_to(path)).encode())
+        with open(f, "rb") as fh:
+            for block in iter(lambda: fh.read(1 << 20), b""):
+                h.update(block)
+    return h.hexdigest()
+
+
+def identity_hash(identity: dict) -> str:
+    """A short stable hash of a JSON-able identity."""
+    return hashlib.sha256(json.dumps(identity, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def _flatten(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict):
+            out.update(_flatten(v, key + "."))
+        else:
+            out[key] = v
+    return out
+
+
+def differing_fields(old: dict, new: dict) -> list[str]:
+    """'field: old -> new' for every leaf that differs between two identities."""
+    a, b = _flatten(old), _flatten(new)
+    return [f"{k}: {a.get(k, '(absent)')} -> {b.get(k, '(absent)')}" for k in sorted(set(a) | set(b))
+            if a.get(k) != b.get(k)]
+
+
+def claim_run(folder: Path, stage: str, identity: dict, overwrite: bool = False, info: dict | None = None,
+              legacy: dict | None = None) -> bool:
+    """Make `folder` the run of `identity`; True when it already held this run (resume), False when new.
+
+    A folder holding a run of another identity, or files that are not an ombrl run, is refused unless
+    `overwrite`, which empties it first. `info` (what later stages read: dataset path, sizes, configs) is
+    written into run.json with the identity, in one atomic write. `legacy` is the identity of a run folder
+    written before run.json existed: when it equals `identity`, the folder is adopted and resumed."""
+    folder = Path(folder)
+    new_hash = identity_hash(identity)
+    info_path = folder / RUN_FILE
+    if folder.exists() and any(folder.iterdir()):
+        old = json.loads(info_path.read_text()) if info_path.is_file() else None
+        if old is None and legacy is not None and identity_hash(legacy) == new_hash:
+            write_json(info_path, {"stage": stage, "identity_hash": new_hash, "identity": identity, **(info or {})})
+            return True
+        if old is not None and old.get("identity_hash") == new_hash and old.get("stage") == stage:
+            write_json(info_path, {**old, **(info or {})})
+            return True
+        if not overwrite:
+            if old is None:
+                raise ConfigError(f"{folder} is not empty and holds no ombrl run",
+                                  "choose another --out, or pass --overwrite to empty it")
+            if "identity" not in old:
+                raise ConfigError(f"{folder} holds a {old.get('stage', '?')} run written before runs recorded "
+                                  "their identity, so it cannot be resumed safely",
+                                  "pass --overwrite to replace it, or choose another --out")
+            diff = differing_fields(old["identity"], identity) if old.get("stage") == stage else [
+                f"stage: {old.get('stage')} -> {stage}"]
+            raise ConfigError(f"{folder} holds another {old.get('stage', '?')} run; rerunning into it would mix "
+                              "two configurations. Differing: " + "; ".join(diff),
+                              "pass --overwrite to replace it, or choose another --out")
+        shutil.rmtree(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    write_json(info_path, {"stage": stage, "identity_hash": new_hash, "identity": identity, **(info or {})})
+    return False
+
+
+def update_run_info(folder: Path, **fields) -> dict:
+    """Add fields to a claimed run's run.json (atomically); returns the whole record."""
+    info = read_run_info(folder)
+    info.update(fields)
+    write_json(Path(folder) / RUN_FILE, info)
+    return info
