@@ -133,10 +133,14 @@ def test_uncertainty_heuristics_by_hand():
 def test_ens_uncertainty_from_model_matches_formula(data):
     train, val = data
     model, _ = fit(CONFIGS["ens"], train, val, TrainConfig(max_epochs=2), progress=False)
-    _, _, u = model.sample(jax.random.PRNGKey(0), val.obs[:50], val.actions[:50], heuristic="esd")
     mix = model.predict(val.obs[:50], val.actions[:50])
-    # ESD is the std of the equal mixture of members, i.e. the marginal std of the model's own mixture
-    assert np.allclose(u, np.linalg.norm(np.asarray(mixture_std(mix)), axis=1), rtol=1e-4)
+    # ESD is the std of the equal mixture of members, i.e. the marginal std of the model's own mixture;
+    # by default (MOPO) over the next-state dims only, with the reward when asked
+    std = np.asarray(mixture_std(mix))
+    _, _, u = model.sample(jax.random.PRNGKey(0), val.obs[:50], val.actions[:50], heuristic="esd")
+    assert np.allclose(u, np.linalg.norm(std[:, :2], axis=1), rtol=1e-4)
+    _, _, u = model.sample(jax.random.PRNGKey(0), val.obs[:50], val.actions[:50], "esd", disagreement_on_reward=True)
+    assert np.allclose(u, np.linalg.norm(std, axis=1), rtol=1e-4)
 
 
 def test_resume_gives_same_model_as_uninterrupted(data, tmp_path):
@@ -190,7 +194,10 @@ def test_next_state_scoring_shifts_a_delta_model_and_agrees_with_the_one_step_ro
                               n_starts=len(val))
     assert lh["n_starts"] == len(val)
     r2_static, r2_roll = np.array(static["per_dim"]["R2"]), np.array(lh["R2_per_dim"][0])
-    assert np.allclose(r2_roll, r2_static, atol=0.01), (r2_roll, r2_static)
+    # DARMDN's static metrics of dim j condition on the true y_<j (the paper's definition), its rollouts on
+    # sampled ones: only its first dim is the same quantity
+    same = slice(None) if kind == "dmdn" else slice(0, 1)
+    assert np.allclose(r2_roll[same], r2_static[same], atol=0.01), (r2_roll, r2_static)
     # scoring the delta instead changes R2 (s' has the variance of s too), not the calibration
     r2_delta = static_metrics(np.asarray(model.targets(val.obs, val.next_obs, val.rewards, "delta")), delta)
     assert np.allclose(r2_delta["per_dim"]["KS"], static["per_dim"]["KS"], atol=1e-6)

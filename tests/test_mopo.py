@@ -34,9 +34,13 @@ def test_penalty_is_lambda_times_uncertainty():
 def test_ensemble_heuristics_in_rollouts():
     model, sigma = random_walk_model(0.1, obs_dim=2, action_dim=1, kind="ens", n_members=3)
     obs, act = jnp.zeros((4, 2)), jnp.zeros((4, 1))
-    for h, expected in (("ma", np.sqrt(3) * sigma), ("mpd", 0.0), ("esd", np.sqrt(3) * sigma)):
+    # identical members: no disagreement. MA covers every dim (2 state dims and the reward); MPD and ESD the
+    # next-state dims, as MOPO's code does, unless the reward is asked for
+    for h, expected in (("ma", np.sqrt(3) * sigma), ("mpd", 0.0), ("esd", np.sqrt(2) * sigma)):
         _, _, u = penalized_step(model, jax.random.PRNGKey(0), obs, act, 1.0, h)
-        assert np.allclose(u, expected, atol=1e-5), h  # identical members: no disagreement
+        assert np.allclose(u, expected, atol=1e-5), h
+    _, _, u = penalized_step(model, jax.random.PRNGKey(0), obs, act, 1.0, "esd", disagreement_on_reward=True)
+    assert np.allclose(u, np.sqrt(3) * sigma, atol=1e-5)
 
 
 def test_rollouts_stop_at_termination():
