@@ -14,6 +14,7 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
+from machine import print_machine
 
 from ombrl.agents.sac import SAC, Batch
 from ombrl.data import Normalizer
@@ -137,6 +138,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true")
     args = ap.parse_args()
+    print_machine()
     n = 300 if args.quick else 2000
     ours = ours_updates_per_s(n)
     sb3 = sb3_updates_per_s(n)

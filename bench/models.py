@@ -17,6 +17,7 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
+from machine import print_machine
 
 from ombrl.models import ModelConfig
 from ombrl.models.nets import build_net
@@ -26,16 +27,6 @@ IN, OUT, BATCH = 14, 12, 256  # Hopper: (s, a) in, (delta s, r) out
 SIZES = {"DMDN 3x500": ModelConfig(kind="dmdn", hidden=500, n_layers=3),
          "DARMDN 12 x 2x200": ModelConfig(kind="darmdn", hidden=200, n_layers=2),
          "ENS 7 x 3x500": ModelConfig(kind="ens", hidden=500, n_layers=3, n_members=7)}
-
-
-def matmul_gflops(n: int = 2048, reps: int = 20) -> float:
-    a = jnp.ones((n, n), jnp.float32)
-    f = jax.jit(lambda x: x @ x)
-    f(a).block_until_ready()
-    t = time.perf_counter()
-    for _ in range(reps):
-        f(a).block_until_ready()
-    return 2 * n**3 * reps / (time.perf_counter() - t) / 1e9
 
 
 def mlp_flops(in_dim: int, cfg: ModelConfig, heads: tuple[int, ...]) -> int:
@@ -207,8 +198,7 @@ def main() -> None:
     rng = np.random.default_rng(0)
     x = jnp.asarray(rng.normal(size=(n_rows, IN)), jnp.float32)
     y = jnp.asarray(rng.normal(size=(n_rows, OUT)), jnp.float32)
-    peak = matmul_gflops()
-    print(f"dense float32 matmul: {peak:.0f} GFLOP/s ({jax.devices()[0].platform})")
+    peak = print_machine()
     print(f"{'model':<20}{'ours rows/s':>13}{'GFLOP/s':>9}{'% matmul':>9}{'loop rows/s':>13}{'vs loop':>9}"
           f"{'torch rows/s':>14}{'vs torch':>9}")
     for name, cfg in SIZES.items():

@@ -188,9 +188,17 @@ def test_critic_converges_to_the_closed_form_value_of_a_constant_reward_model(tm
     value = (c - lam * np.sqrt(12) * sigma) / (1 - gamma)
     sac = SACConfig(hidden=32, batch_size=64, gamma=gamma, tau=0.05, init_alpha=1e-8, alpha_lr=0.0)
     cfg = MOPOConfig(horizon=3, penalty=lam, rollout_batch=64, rollout_every=100, n_updates=3000, real_ratio=0.0,
-                     eval_every=10**6, eval_episodes=1, model_eval_starts=0)
+                     eval_every=10**6, eval_episodes=1, model_eval_starts=8)
     res = train_mopo(model, _tiny_data(), get_env_spec("hopper"), tmp_path, cfg, sac, progress=False)
     last = res["rounds"][-1]
+    # the overestimation diagnostic: the critic at dataset states beside the policy's discounted penalized
+    # return in the model from them (truncated where gamma^t < 1%)
+    point = res["curve"][-1]
+    assert point["model_value_data"] == pytest.approx(0.99 * value, rel=0.01)
+    assert point["q_data"] == pytest.approx(value, rel=0.03)
+    # undiscounted, unpenalized return from episode starts: c per step until the random walk trips Hopper's
+    # termination (its angle leaves +-0.2)
+    assert point["model_return"] == pytest.approx(c * point["model_length"], rel=0.01)
     # the bound is r_max / (1 - gamma) of the buffer: c - lambda u plus the largest noise draw (sigma 0.01)
     assert value < last["q_bound"] < 1.05 * value
     assert last["q_mean"] == pytest.approx(value, rel=0.03)

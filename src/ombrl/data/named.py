@@ -24,6 +24,7 @@ from rich.console import Console
 
 from ombrl.agents.io import batch_policy, load_actor
 from ombrl.agents.sac import SAC
+from ombrl.atomic import atomic_write_bytes
 from ombrl.data.d4rl import read_d4rl, write_d4rl
 from ombrl.data.generate import generate
 from ombrl.data.packed import read_packed
@@ -117,7 +118,7 @@ def checksum_path(path: Path) -> Path:
 
 def write_with_checksum(path: Path, t: Transitions) -> Path:
     write_d4rl(path, t)
-    checksum_path(path).write_text(sha256(path) + "\n")
+    atomic_write_bytes(checksum_path(path), (sha256(path) + "\n").encode())
     return path
 
 

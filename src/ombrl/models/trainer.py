@@ -186,7 +186,7 @@ def fit(cfg: ModelConfig, train: Transitions, val: Transitions, tcfg: TrainConfi
     if run_dir is not None:
         fitted.save(run_dir)
         atomic_write_bytes(Path(run_dir) / CHECKPOINT, state.to_bytes())
-        (Path(run_dir) / "train_config.json").write_text(json.dumps(asdict(tcfg), indent=2))
-        with open(Path(run_dir) / "metrics.jsonl", "w") as f:
-            f.writelines(json.dumps(h) + "\n" for h in state.history)
+        atomic_write_bytes(Path(run_dir) / "train_config.json", json.dumps(asdict(tcfg), indent=2).encode())
+        atomic_write_bytes(Path(run_dir) / "metrics.jsonl",
+                           "".join(json.dumps(h) + "\n" for h in state.history).encode())
     return fitted, state.history
