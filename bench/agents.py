@@ -14,8 +14,8 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
-from machine import print_machine
 
+from machine import print_machine
 from ombrl.agents.sac import SAC, Batch
 from ombrl.data import Normalizer
 from ombrl.envs import get_env_spec
@@ -112,7 +112,8 @@ def mopo_profile(cfg: MOPOConfig) -> tuple[float, float]:
     """(end-to-end updates/s, share of round time in rollouts) with a paper-size DARMDN (12 x 2x200)."""
     spec = get_env_spec("hopper")
     net = build_net(ModelConfig(kind="darmdn"), DS + DA, DS + 1)
-    ident = lambda n: Normalizer(np.zeros(n, np.float32), np.ones(n, np.float32))  # noqa: E731
+    def ident(n):
+        return Normalizer(np.zeros(n, np.float32), np.ones(n, np.float32))
     model = FittedModel(net, net.init(jax.random.PRNGKey(0)), ident(DS + DA), ident(DS + 1), DS)
     sac = SAC(DS, DA)
     state = sac.init(jax.random.PRNGKey(0))

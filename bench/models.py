@@ -17,8 +17,8 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
-from machine import print_machine
 
+from machine import print_machine
 from ombrl.models import ModelConfig
 from ombrl.models.nets import build_net
 from ombrl.models.trainer import _optimizer, _train_epoch
@@ -170,7 +170,8 @@ def sampling_rates(cfg: ModelConfig, n: int) -> tuple[float, float]:
     from ombrl.models.fitted import _sample
 
     net = build_net(cfg, IN, OUT)
-    ident = lambda d: Normalizer(np.zeros(d, np.float32), np.ones(d, np.float32))  # noqa: E731
+    def ident(d):
+        return Normalizer(np.zeros(d, np.float32), np.ones(d, np.float32))
     model = FittedModel(net, net.init(jax.random.PRNGKey(0)), ident(IN), ident(OUT), OUT - 1)
     x = jnp.asarray(np.random.default_rng(0).normal(size=(n, IN)), jnp.float32)
     ours = n / time_call(lambda k: _sample(net, model.variables, model.x_norm, model.y_norm, k, x, "std"),

@@ -89,7 +89,8 @@ def main() -> None:
         key, k = jax.random.split(key)
         k_pi, k_next = jax.random.split(k)  # the split sac.update does
         noise[:] = [np.asarray(jax.random.normal(k_pi, (B, DA))), np.asarray(jax.random.normal(k_next, (B, DA)))]
-        t = lambda x: torch.as_tensor(x)  # noqa: E731
+        def t(x):
+            return torch.as_tensor(x)
         current["batch"] = ReplayBufferSamples(t(batch.obs), t(batch.actions), t(batch.next_obs),
                                                t(batch.dones[:, None]), t(batch.rewards[:, None]), None)
         state, info = update(sac, state, batch, k)

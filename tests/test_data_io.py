@@ -5,8 +5,8 @@ from __future__ import annotations
 import h5py
 import numpy as np
 import pytest
-from conftest import make_episodes, write_d4rl_v0, write_d4rl_v2, write_minari
 
+from conftest import make_episodes, write_d4rl_v0, write_d4rl_v2, write_minari
 from ombrl.data import Transitions, load_dataset, read_d4rl, read_minari, validate, write_d4rl
 from ombrl.envs import get_env_spec
 from ombrl.errors import DatasetError

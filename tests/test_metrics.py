@@ -10,7 +10,6 @@ from scipy import stats
 from scipy.integrate import quad
 
 from conftest import random_walk_model
-
 from ombrl.data import Transitions
 from ombrl.metrics import P_MIN, ks_per_dim, long_horizon_metrics, r2_per_dim, static_metrics
 from ombrl.models.mixture import Mixture, mixture_cdf, mixture_logpdf
@@ -126,7 +125,8 @@ def test_mixture_formulas_against_scipy():
     assert np.allclose(np.exp(mixture_logpdf(m, y)), pdf, rtol=1e-4)
     assert np.allclose(mixture_cdf(m, y), cdf, atol=1e-5)
     # the mixture's CDF is the integral of its density
-    f = lambda t: float((w[0, 0] * stats.norm.pdf(t, mus[0, 0], sds[0, 0])).sum())  # noqa: E731
+    def f(t):
+        return float((w[0, 0] * stats.norm.pdf(t, mus[0, 0], sds[0, 0])).sum())
     assert quad(f, -np.inf, y[0, 0])[0] == pytest.approx(float(cdf[0, 0]), abs=1e-6)
 
 

@@ -146,7 +146,8 @@ def test_ens_uncertainty_from_model_matches_formula(data):
 def test_resume_gives_same_model_as_uninterrupted(data, tmp_path):
     train, val = data
     cfg = CONFIGS["darmdn"]
-    tc = lambda e: TrainConfig(max_epochs=e, patience=100, batch_size=128)  # noqa: E731
+    def tc(e):
+        return TrainConfig(max_epochs=e, patience=100, batch_size=128)
     fit(cfg, train, val, tc(2), tmp_path / "run", progress=False)  # "interrupted" after 2 epochs
     resumed, hist = fit(cfg, train, val, tc(4), tmp_path / "run", progress=False)
     straight, hist2 = fit(cfg, train, val, tc(4), progress=False)

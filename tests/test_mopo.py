@@ -8,10 +8,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import random_walk_model
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from conftest import random_walk_model
 from ombrl.agents.sac import SAC, Batch, SACConfig
 from ombrl.cli import main
 from ombrl.data import Transitions
@@ -65,8 +65,11 @@ def test_rollouts_stop_at_termination():
 
 def test_model_buffer_ring():
     buf = ModelBuffer.empty(5, 1, 1)
-    mk = lambda vals: Batch(jnp.array(vals, float)[:, None], jnp.zeros((len(vals), 1)), jnp.array(vals, float),  # noqa: E731
-                            jnp.zeros((len(vals), 1)), jnp.zeros(len(vals)))
+
+    def mk(vals):
+        v = jnp.array(vals, float)
+        return Batch(v[:, None], jnp.zeros((len(vals), 1)), v, jnp.zeros((len(vals), 1)), jnp.zeros(len(vals)))
+
     buf = buf.insert(mk([1, 2, 3, 4]), jnp.array([True, False, True, True]))
     assert int(buf.size) == 3 and int(buf.ptr) == 3 and buf.rewards[:3].tolist() == [1, 3, 4]
     buf = buf.insert(mk([5, 6, 7]), jnp.array([True, True, True]))  # wraps: overwrites the oldest (1)
@@ -138,8 +141,11 @@ def test_mopo_resume_matches_uninterrupted(tmp_path):
     model, _ = random_walk_model(0.02, obs_dim=11, action_dim=3)
     data = _tiny_data()
     small = SACConfig(hidden=16, batch_size=32)
-    cfg = lambda n: MOPOConfig(horizon=3, rollout_batch=64, rollout_every=20, n_updates=n, eval_every=10**6,  # noqa: E731
-                               eval_episodes=1, checkpoint_every=40)
+
+    def cfg(n):
+        return MOPOConfig(horizon=3, rollout_batch=64, rollout_every=20, n_updates=n, eval_every=10**6,
+                          eval_episodes=1, checkpoint_every=40)
+
     train_mopo(model, data, spec, tmp_path / "a", cfg(80), small, progress=False)
     train_mopo(model, data, spec, tmp_path / "b", cfg(40), small, progress=False)  # "killed" after 40
     res = train_mopo(model, data, spec, tmp_path / "b", cfg(80), small, progress=False)

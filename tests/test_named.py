@@ -8,8 +8,7 @@ import pytest
 
 from ombrl.agents.io import save_actor
 from ombrl.agents.sac import SAC
-from ombrl.data import load_dataset, validate
-from ombrl.data import named
+from ombrl.data import load_dataset, named, validate
 from ombrl.envs import get_env_spec
 from ombrl.errors import ConfigError, DatasetError
 from ombrl.evaluation import evaluate_policy

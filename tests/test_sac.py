@@ -63,7 +63,8 @@ def test_update_matches_reference_and_descends():
     a_new, lp_new = pi(new.actor, b.obs, k_pi)
     assert float((alpha * lp_new - jnp.min(q(new.critic, b.obs, a_new), 0)).mean()) < float(actor_loss)
     # targets move by tau toward the critics
-    leaf = lambda t: jax.tree_util.tree_leaves(t)[0]  # noqa: E731
+    def leaf(t):
+        return jax.tree_util.tree_leaves(t)[0]
     assert np.allclose(leaf(new.target_critic), 0.995 * leaf(s.target_critic) + 0.005 * leaf(new.critic), atol=1e-6)
 
 
@@ -117,7 +118,8 @@ def test_online_resume_is_exact(tmp_path):
 
 def test_evaluation_counts_episodes_like_single_envs():
     spec = get_env_spec("hopper")
-    policy = lambda o: np.tile([0.3, -0.2, 0.1], (len(o), 1))  # noqa: E731
+    def policy(o):
+        return np.tile([0.3, -0.2, 0.1], (len(o), 1))
     got = evaluate_policy(spec, policy, n_episodes=5, seed=7, n_envs=2)
     expected = {}
     for e in range(2):

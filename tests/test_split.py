@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import make_episodes, write_d4rl_v2
 
+from conftest import make_episodes, write_d4rl_v2
 from ombrl.data import Normalizer, model_inputs, model_targets, read_d4rl, split_episodes, subsample
 from ombrl.errors import ConfigError
 

@@ -17,9 +17,9 @@ from ombrl.agents.online import OnlineConfig
 from ombrl.agents.sac import SACConfig
 from ombrl.data.named import cache_dir
 from ombrl.errors import ConfigError, DatasetError, OmbrlError
-from ombrl.mopo.train import MOPOConfig
 from ombrl.models.config import ModelConfig
 from ombrl.models.trainer import TrainConfig
+from ombrl.mopo.train import MOPOConfig
 
 console = Console()
 
@@ -46,9 +46,8 @@ class DataInfo:
 
     def run(self) -> None:
         from ombrl.data import load_dataset
-        from ombrl.data.summary import summarize
-
         from ombrl.data.named import verify_checksum
+        from ombrl.data.summary import summarize
 
         if self.path.is_file() and verify_checksum(self.path) is False:
             raise DatasetError(f"{self.path} does not match its checksum file (truncated or corrupt)",

@@ -162,7 +162,8 @@ class SAC:
         opt = self.opt
         # entropy coefficient (SB3: loss on log_alpha with the current policy's log-prob)
         _, logp = self.sample_action(state.actor, batch.obs, k_pi)
-        alpha_loss_fn = lambda la: -jnp.mean(la * jax.lax.stop_gradient(logp + self.target_entropy))  # noqa: E731
+        def alpha_loss_fn(la):
+            return -jnp.mean(la * jax.lax.stop_gradient(logp + self.target_entropy))
         alpha_loss, g = jax.value_and_grad(alpha_loss_fn)(state.log_alpha)
         upd, alpha_opt = self.alpha_opt.update(g, state.alpha_opt, state.log_alpha)
         log_alpha = optax.apply_updates(state.log_alpha, upd)

@@ -67,7 +67,8 @@ def generate(env: EnvSpec, policy: Policy, n_steps: int, n_envs: int = 8, seed: 
             if len(chunk):
                 episodes.append((int(chunk[-1]), e, chunk))
     episodes.sort(key=lambda x: (x[0], x[1]))
-    take = lambda k, cat=np.concatenate: cat([r[k][rows, e] for _, e, rows in episodes])  # noqa: E731
+    def take(k, cat=np.concatenate):
+        return cat([r[k][rows, e] for _, e, rows in episodes])
     terminals = take("terminals")
     timeouts = take("truncations") & ~terminals
     lengths = [len(rows) for _, _, rows in episodes]

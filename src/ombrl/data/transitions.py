@@ -76,7 +76,8 @@ class Transitions:
     @staticmethod
     def from_arrays(obs, actions, rewards, next_obs, terminals, timeouts, episode_ids, meta=None) -> "Transitions":
         """Build with canonical dtypes (float32 arrays, bool flags, int64 ids)."""
-        f32 = lambda x: np.asarray(x, dtype=np.float32)  # noqa: E731
+        def f32(x):
+            return np.asarray(x, dtype=np.float32)
         return Transitions(f32(obs), f32(actions), f32(rewards).reshape(-1), f32(next_obs),
                            np.asarray(terminals, dtype=bool).reshape(-1), np.asarray(timeouts, dtype=bool).reshape(-1),
                            np.asarray(episode_ids, dtype=np.int64).reshape(-1), dict(meta or {}))
@@ -89,7 +90,8 @@ class Transitions:
             _, inv = np.unique(p.episode_ids, return_inverse=True)
             ids.append(inv + offset)
             offset += int(inv.max()) + 1 if len(inv) else 0
-        cat = lambda k: np.concatenate([getattr(p, k) for p in parts])  # noqa: E731
+        def cat(k):
+            return np.concatenate([getattr(p, k) for p in parts])
         return Transitions(cat("obs"), cat("actions"), cat("rewards"), cat("next_obs"), cat("terminals"),
                            cat("timeouts"), np.concatenate(ids).astype(np.int64), dict(parts[0].meta))
 

@@ -13,6 +13,7 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
+from ombrl.agents.sac import SACConfig
 from ombrl.data import load_dataset, write_d4rl
 from ombrl.data.named import make_named
 from ombrl.data.summary import summarize
@@ -21,7 +22,6 @@ from ombrl.experiments.evaluate import evaluate_run
 from ombrl.experiments.figures import plot_long_horizon
 from ombrl.experiments.tables import markdown_table
 from ombrl.experiments.train_model import train_model
-from ombrl.agents.sac import SACConfig
 from ombrl.models import FittedModel, ModelConfig, TrainConfig
 from ombrl.mopo.train import MOPOConfig, train_mopo
 

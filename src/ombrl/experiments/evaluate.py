@@ -13,9 +13,9 @@ from ombrl.errors import ConfigError, DatasetError
 from ombrl.experiments.figures import plot_long_horizon, plot_per_dim, plot_pit_histograms
 from ombrl.experiments.tables import print_static_table
 from ombrl.experiments.train_model import load_run_data
-from ombrl.runfolder import differing_fields, read_run_info, write_json
 from ombrl.metrics import long_horizon_metrics, static_metrics
 from ombrl.models import FittedModel, Mixture
+from ombrl.runfolder import differing_fields, read_run_info, write_json
 
 METRICS_FILE = "static_metrics.json"
 

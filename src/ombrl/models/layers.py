@@ -8,6 +8,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+
 def torch_uniform(fan_in: int):
     """PyTorch's `nn.Linear` default for kernels and biases alike: U(-1/sqrt(fan_in), 1/sqrt(fan_in))."""
     bound = 1.0 / fan_in**0.5

@@ -60,5 +60,6 @@ def affine(m: Mixture, shift, scale) -> Mixture:
 def equal_mixture(members: Mixture) -> Mixture:
     """Equal-weight mixture of K members given as [K, N, d, C] -> [N, d, K*C]."""
     k, n, d, c = members.means.shape
-    flat = lambda a: jnp.moveaxis(a, 0, 2).reshape(n, d, k * c)  # noqa: E731
+    def flat(a):
+        return jnp.moveaxis(a, 0, 2).reshape(n, d, k * c)
     return Mixture(flat(members.log_weights) - jnp.log(k), flat(members.means), flat(members.stds))

@@ -23,7 +23,14 @@ import numpy as np
 
 from ombrl.models.config import ModelConfig
 from ombrl.models.layers import StackedMLP
-from ombrl.models.mixture import Mixture, equal_mixture, gaussian_logpdf, mixture_logpdf, mixture_mean, mixture_std
+from ombrl.models.mixture import (
+    Mixture,
+    equal_mixture,
+    gaussian_logpdf,
+    mixture_logpdf,
+    mixture_mean,
+    mixture_std,
+)
 
 
 def soft_clamp(x, lo: float, hi: float):
@@ -101,7 +108,8 @@ class MixtureNet(_Net):
 
     def _as_marginals(self, log_w, mu, sd) -> Mixture:
         """Components [K,B,D] / [K,B,D,d] -> per-dim mixtures [K,B,d,D] (the weights are shared by all dims)."""
-        swap = lambda a: jnp.swapaxes(a, -1, -2)  # noqa: E731
+        def swap(a):
+            return jnp.swapaxes(a, -1, -2)
         return Mixture(jnp.broadcast_to(log_w[:, :, None, :], mu.shape[:2] + (self.out_dim, mu.shape[2])),
                        swap(mu), swap(sd))
 
@@ -157,7 +165,8 @@ class AutoregressiveNet(_Net):
 
     def _mixture_ordered(self, variables, x, y_ordered, train=False, key=None):
         (logits, mu, ls), updates = self._apply(variables, self._inputs(x, y_ordered), train, key)
-        t = lambda a: jnp.swapaxes(a, 0, 1)  # [d,B,D] -> [B,d,D]  # noqa: E731
+        def t(a):  # [d,B,D] -> [B,d,D]
+            return jnp.swapaxes(a, 0, 1)
         return Mixture(jax.nn.log_softmax(t(logits), -1), t(mu), jnp.exp(self._logstd(t(ls)))), updates
 
     def loss(self, variables, key, x, y, train: bool = True):

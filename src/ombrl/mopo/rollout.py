@@ -85,7 +85,8 @@ def rollout(sac: SAC, actor, model: FittedModel, termination_fn, key, start_obs,
 
     B = start_obs.shape[0]
     _, (t, valid, u) = jax.lax.scan(step, (start_obs, jnp.ones(B, bool)), jax.random.split(key, horizon))
-    flat = lambda a: a.reshape((-1,) + a.shape[2:])  # noqa: E731
+    def flat(a):
+        return a.reshape((-1,) + a.shape[2:])
     return jax.tree_util.tree_map(flat, t), flat(valid), flat(u)
 
 
