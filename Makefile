@@ -1,4 +1,4 @@
-# Two commands on a fresh machine with only Python: `make demo` and `make test`.
+# Two commands on a fresh machine with only Python: `make demo` and `make test` (lint, then the tests).
 PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV := .venv
 PY := $(VENV)/bin/python
@@ -17,6 +17,7 @@ demo: $(STAMP)
 	$(VENV)/bin/ombrl demo --out runs/demo
 
 test: $(STAMP)
+	$(VENV)/bin/ruff check src tests bench
 	$(PY) -m pytest -q -n 2 --dist loadfile
 
 clean:

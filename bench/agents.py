@@ -120,8 +120,8 @@ def mopo_profile(cfg: MOPOConfig) -> tuple[float, float]:
     data = jax.tree_util.tree_map(jnp.asarray, random_data(N_BUF))
     data = data._replace(obs=data.obs.at[:, 0].set(1.25) * 0.05 + jnp.array([1.25] + [0.0] * (DS - 1)))
     buf = ModelBuffer.empty(cfg.capacity, DS, DA)
-    roll = jax.jit(lambda k: rollout(sac, state.actor, model, spec.termination_fn, k, data.obs[:cfg.rollout_batch],
-                                     cfg.horizon, cfg.penalty, cfg.heuristic))
+    roll = jax.jit(lambda k: rollout(sac, state.actor, model, spec.termination_fn, k,
+                                     data.obs[:cfg.rollout_batch], cfg.horizon, cfg.penalty, cfg.heuristic))
     jax.block_until_ready(roll(jax.random.PRNGKey(0)))
     t = time.perf_counter()
     jax.block_until_ready(roll(jax.random.PRNGKey(1)))
@@ -147,12 +147,14 @@ def main() -> None:
           + (f", SB3 train() {sb3:.0f}, ratio {ours / sb3:.2f}x" if sb3 else ", SB3 not installed"))
     total, starts = (1500, 500) if args.quick else (4000, 1000)
     on, on_sb3 = online_steps_per_s(total, starts)
-    print(f"online SAC on Hopper-v5, {total} env steps ({starts} random, then one update each): ombrl {on:.0f} "
-          "steps/s" + (f", SB3 learn() {on_sb3:.0f}, ratio {on / on_sb3:.2f}x" if on_sb3 else ", SB3 not installed"))
+    vs = f", SB3 learn() {on_sb3:.0f}, ratio {on / on_sb3:.2f}x" if on_sb3 else ", SB3 not installed"
+    print(f"online SAC on Hopper-v5, {total} env steps ({starts} random, then one update each): "
+          f"ombrl {on:.0f} steps/s{vs}")
     cfg = MOPOConfig(horizon=5, rollout_batch=10_000 if args.quick else 50_000, rollout_every=1000)
     ups, share = mopo_profile(cfg)
-    print(f"MOPO (DARMDN 12x2x200, h={cfg.horizon}, {cfg.rollout_batch} starts per {cfg.rollout_every} updates): "
-          f"{ups:.0f} updates/s end to end; rollouts {100 * share:.0f}% of the time, updates {100 * (1 - share):.0f}%")
+    print(f"MOPO (DARMDN 12x2x200, h={cfg.horizon}, {cfg.rollout_batch} starts per {cfg.rollout_every} "
+          f"updates): {ups:.0f} updates/s end to end; rollouts {100 * share:.0f}% of the time, "
+          f"updates {100 * (1 - share):.0f}%")
 
 
 if __name__ == "__main__":

@@ -21,7 +21,8 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0, help="generation seed")
     ap.add_argument("--levels", nargs="*", default=list(LEVELS), help="which levels")
     args = ap.parse_args()
-    print("| dataset | transitions | episodes | mean length | return mean (min-max) | normalized mean (min-max) |")
+    print("| dataset | transitions | episodes | mean length | return mean (min-max) "
+          "| normalized mean (min-max) |")
     print("|---|---|---|---|---|---|")
     for level in args.levels:
         name = f"{args.env}-{level}"
@@ -31,7 +32,8 @@ def main() -> None:
         s = summarize(t, spec)
         print(f"| {name} | {s['transitions']} | {s['episodes']} | {s['mean_episode_length']:.0f} | "
               f"{s['return_mean']:.0f} ({s['return_min']:.0f}-{s['return_max']:.0f}) | "
-              f"{s['normalized_score_mean']:.1f} ({s['normalized_score_min']:.1f}-{s['normalized_score_max']:.1f}) |",
+              f"{s['normalized_score_mean']:.1f} "
+              f"({s['normalized_score_min']:.1f}-{s['normalized_score_max']:.1f}) |",
               flush=True)
 
 

@@ -53,12 +53,12 @@ def time_epochs(net, x, y, epochs: int) -> float:
     opt = _optimizer(net.cfg)
     v = net.init(jax.random.PRNGKey(0))
     s = opt.init(v["params"])
-    v, s, l = _train_epoch(net, opt, BATCH, v, s, jax.random.PRNGKey(1), x, y)
-    l.block_until_ready()
+    v, s, loss = _train_epoch(net, opt, BATCH, v, s, jax.random.PRNGKey(1), x, y)
+    loss.block_until_ready()
     t = time.perf_counter()
     for e in range(epochs):
-        v, s, l = _train_epoch(net, opt, BATCH, v, s, jax.random.PRNGKey(e), x, y)
-    l.block_until_ready()
+        v, s, loss = _train_epoch(net, opt, BATCH, v, s, jax.random.PRNGKey(e), x, y)
+    loss.block_until_ready()
     return (time.perf_counter() - t) / epochs
 
 
@@ -73,7 +73,8 @@ def loop_nets(cfg: ModelConfig):
 
 
 def _torch_nets(cfg: ModelConfig):
-    """PyTorch version of the same stacked nets: common layers and tanh (mean, log-std) heads as bmm layers."""
+    """PyTorch version of the same stacked nets: common layers and tanh (mean, log-std) heads as bmm
+    layers."""
     import torch
 
     cfg = cfg.resolve()
@@ -127,7 +128,8 @@ def torch_rows_per_s(cfg: ModelConfig, n_rows: int) -> float | None:
 
 
 def torch_samples_per_s(cfg: ModelConfig, n: int) -> float | None:
-    """Transitions/s of PyTorch sampling with the same nets: all members then one pick (MBPO), or dim by dim."""
+    """Transitions/s of PyTorch sampling with the same nets: all members then one pick (MBPO), or dim by
+    dim."""
     try:
         import torch
     except ImportError:
@@ -215,10 +217,12 @@ def main() -> None:
         loop = n_rows / loop_sec
         th = torch_rows_per_s(cfg, n_rows)
         th_s = f"{th:14.0f}{ours / th:8.2f}x" if th else f"{'n/a':>14}{'':>9}"
-        print(f"{name:<20}{ours:13.0f}{gflops:9.1f}{100 * gflops / peak:8.0f}%{loop:13.0f}{ours / loop:8.2f}x{th_s}")
+        print(f"{name:<20}{ours:13.0f}{gflops:9.1f}{100 * gflops / peak:8.0f}%{loop:13.0f}"
+              f"{ours / loop:8.2f}x{th_s}")
     n_sample = 5_000 if args.quick else 50_000
     print(f"\nsampling {n_sample} transitions (next state, reward, uncertainty)")
-    print(f"{'model':<20}{'ours trans/s':>14}{'loop trans/s':>14}{'vs loop':>9}{'torch trans/s':>15}{'vs torch':>9}")
+    print(f"{'model':<20}{'ours trans/s':>14}{'loop trans/s':>14}{'vs loop':>9}{'torch trans/s':>15}"
+          f"{'vs torch':>9}")
     for name, cfg in SIZES.items():
         ours, loop = sampling_rates(cfg, n_sample)
         th = torch_samples_per_s(cfg, n_sample)

@@ -23,11 +23,13 @@ DS, DA, B = 11, 3, 256
 
 
 def _t2j(linear) -> dict:
-    return {"kernel": jnp.asarray(linear.weight.detach().numpy().T), "bias": jnp.asarray(linear.bias.detach().numpy())}
+    return {"kernel": jnp.asarray(linear.weight.detach().numpy().T),
+            "bias": jnp.asarray(linear.bias.detach().numpy())}
 
 
 def _stack(qs: list) -> dict:
-    # SB3 critic qf_i = Sequential(Linear, ReLU, Linear, ReLU, Linear) -> StackedDense_k with a leading axis of 2
+    # SB3 critic qf_i = Sequential(Linear, ReLU, Linear, ReLU, Linear) -> StackedDense_k with a leading axis
+    # of 2
     out = {}
     for k, idx in enumerate((0, 2, 4)):
         layers = [_t2j(q[idx]) for q in qs]
@@ -83,12 +85,14 @@ def main() -> None:
     worst = 0.0
     for i in range(args.updates):
         obs = rng.normal(size=(B, DS)).astype(np.float32)
-        batch = Batch(obs, rng.uniform(-1, 1, (B, DA)).astype(np.float32), rng.normal(size=B).astype(np.float32),
+        batch = Batch(obs, rng.uniform(-1, 1, (B, DA)).astype(np.float32),
+                      rng.normal(size=B).astype(np.float32),
                       (obs + 0.1 * rng.normal(size=(B, DS))).astype(np.float32),
                       (rng.random(B) < 0.05).astype(np.float32))
         key, k = jax.random.split(key)
         k_pi, k_next = jax.random.split(k)  # the split sac.update does
-        noise[:] = [np.asarray(jax.random.normal(k_pi, (B, DA))), np.asarray(jax.random.normal(k_next, (B, DA)))]
+        noise[:] = [np.asarray(jax.random.normal(k_pi, (B, DA))),
+                    np.asarray(jax.random.normal(k_next, (B, DA)))]
         def t(x):
             return torch.as_tensor(x)
         current["batch"] = ReplayBufferSamples(t(batch.obs), t(batch.actions), t(batch.next_obs),
@@ -102,8 +106,9 @@ def main() -> None:
         worst = max(worst, d_actor, d_critic, d_target, d_alpha)
         if i < 3 or i == args.updates - 1:
             sb3_critic = model.logger.name_to_value.get("train/critic_loss")
-            print(f"update {i + 1:3d}: max rel diff actor {d_actor:.1e} critic {d_critic:.1e} target {d_target:.1e} "
-                  f"| log_alpha diff {d_alpha:.1e} | critic loss ours {float(info['critic_loss']):.5f} sb3 {sb3_critic}")
+            print(f"update {i + 1:3d}: max rel diff actor {d_actor:.1e} critic {d_critic:.1e} "
+                  f"target {d_target:.1e} | log_alpha diff {d_alpha:.1e} | critic loss ours "
+                  f"{float(info['critic_loss']):.5f} sb3 {sb3_critic}")
     print(f"largest relative difference over {args.updates} updates: {worst:.2e}")
 
 

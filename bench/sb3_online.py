@@ -46,8 +46,8 @@ def main() -> None:
                     return self.model.predict(obs, deterministic=True)[0]
 
                 rets = evaluate_policy(spec, policy, 10, seed=10_000 + self.num_timesteps)
-                row = {"step": self.num_timesteps, "return_mean": float(rets.mean()), "return_std": float(rets.std()),
-                       "wall_s": time.perf_counter() - t0}
+                row = {"step": self.num_timesteps, "return_mean": float(rets.mean()),
+                       "return_std": float(rets.std()), "wall_s": time.perf_counter() - t0}
                 with open(args.out, "a") as f:
                     f.write(json.dumps(row) + "\n")
                 print(row, flush=True)

@@ -71,7 +71,8 @@ def episodes():
     return make_episodes([5, 7, 3, 9], [True, False, True, False])
 
 
-def random_walk_model(sigma_target: float, obs_dim: int, action_dim: int, kind: str = "dmdn", n_members: int = 3):
+def random_walk_model(sigma_target: float, obs_dim: int, action_dim: int, kind: str = "dmdn",
+                      n_members: int = 3):
     """A model whose kernels are all zero: every target dim is N(0, sigma) whatever (s, a) (a random walk).
 
     Returns the FittedModel and the exact sigma (the log-std passes through the model's soft clamp).
@@ -84,7 +85,8 @@ def random_walk_model(sigma_target: float, obs_dim: int, action_dim: int, kind: 
     from ombrl.models.nets import build_net, soft_clamp
 
     d = obs_dim + 1
-    net = build_net(ModelConfig(kind=kind, hidden=8, n_layers=1, n_members=n_members), obs_dim + action_dim, d)
+    net = build_net(ModelConfig(kind=kind, hidden=8, n_layers=1, n_members=n_members), obs_dim + action_dim,
+                    d)
     v = jax.tree_util.tree_map(jnp.zeros_like, net.init(jax.random.PRNGKey(0)))
     # the log-std head is the last output layer; its bias sets the soft-clamped log-std to log(sigma)
     logstd_head = sorted(k for k in v["params"] if k.startswith("StackedDense"))[-1]

@@ -17,7 +17,8 @@ def test_top_level_help(capsys):
 
 def test_data_make_then_info(tmp_path, capsys):
     out = tmp_path / "hr.hdf5"
-    main(["data", "make", "hopper-random", "--steps", "300", "--n-envs", "2", "--out", str(out), "--no-progress"])
+    main(["data", "make", "hopper-random", "--steps", "300", "--n-envs", "2", "--out", str(out),
+          "--no-progress"])
     assert out.exists()
     capsys.readouterr()
     main(["data", "info", str(out), "--json"])
@@ -35,7 +36,8 @@ def test_data_make_uses_data_dir(tmp_path, monkeypatch):
 
 @pytest.mark.parametrize("argv, message", [
     (["data", "info", "/nonexistent/x.hdf5"], "dataset file not found"),
-    (["data", "make", "walker2d-expert", "--out", "/tmp/x.hdf5"], "behavior policy for walker2d is not shipped"),
+    (["data", "make", "walker2d-expert", "--out", "/tmp/x.hdf5"],
+     "behavior policy for walker2d is not shipped"),
     (["data", "make", "walker2d-medium-replay"], "walker2d-medium-replay is the replay buffer"),
     (["data", "make", "hopper-best"], "unknown dataset"),
     (["data", "make", "ant-random"], "unknown environment"),
@@ -69,8 +71,8 @@ def test_train_evaluate_compare(hopper_file, tmp_path, capsys):
     runs = []
     for kind in ("darmdn", "ens"):
         run = tmp_path / kind
-        main(["train-model", "--dataset", str(hopper_file), "--model", kind, "--hidden", "16", "--n-layers", "1",
-              "--max-epochs", "2", "--out", str(run), "--no-progress"])
+        main(["train-model", "--dataset", str(hopper_file), "--model", kind, "--hidden", "16", "--n-layers",
+              "1", "--max-epochs", "2", "--out", str(run), "--no-progress"])
         assert (run / "model.msgpack").exists() and (run / "metrics.jsonl").exists()
         main(["evaluate", "--model", str(run), "--max-horizon", "10", "--n-samples", "8", "--n-starts", "20"])
         result = json.loads((run / "static_metrics.json").read_text())
@@ -98,8 +100,8 @@ def test_evaluate_and_train_errors(tmp_path, hopper_file, capsys):
 
 
 def _train(hopper_file, run, *extra):
-    main(["train-model", "--dataset", str(hopper_file), "--model", "darmdn", "--hidden", "16", "--n-layers", "1",
-          "--max-epochs", "1", "--out", str(run), "--no-progress", *extra])
+    main(["train-model", "--dataset", str(hopper_file), "--model", "darmdn", "--hidden", "16", "--n-layers",
+          "1", "--max-epochs", "1", "--out", str(run), "--no-progress", *extra])
 
 
 def test_a_run_folder_is_one_run(hopper_file, tmp_path, capsys):
@@ -110,12 +112,13 @@ def test_a_run_folder_is_one_run(hopper_file, tmp_path, capsys):
     assert json.loads((run / "run.json").read_text())["identity_hash"] == first["identity_hash"]
     capsys.readouterr()
     with pytest.raises(SystemExit) as e:
-        main(["train-model", "--dataset", str(hopper_file), "--model", "darmdn", "--hidden", "32", "--n-layers", "1",
-              "--max-epochs", "1", "--out", str(run), "--no-progress"])
+        main(["train-model", "--dataset", str(hopper_file), "--model", "darmdn", "--hidden", "32",
+              "--n-layers", "1", "--max-epochs", "1", "--out", str(run), "--no-progress"])
     err = capsys.readouterr().err.replace("\n", " ")
-    assert e.value.code == 2 and "model.hidden: 16 -> 32" in err and "--overwrite" in err and "Traceback" not in err
-    main(["train-model", "--dataset", str(hopper_file), "--model", "darmdn", "--hidden", "32", "--n-layers", "1",
-          "--max-epochs", "1", "--out", str(run), "--no-progress", "--overwrite"])
+    assert e.value.code == 2 and "model.hidden: 16 -> 32" in err and "--overwrite" in err
+    assert "Traceback" not in err
+    main(["train-model", "--dataset", str(hopper_file), "--model", "darmdn", "--hidden", "32", "--n-layers",
+          "1", "--max-epochs", "1", "--out", str(run), "--no-progress", "--overwrite"])
     assert json.loads((run / "run.json").read_text())["model"]["hidden"] == 32
 
 
@@ -138,21 +141,22 @@ def test_every_model_of_a_dataset_is_scored_on_the_same_held_out_episodes(hopper
 
 def test_paper_presets_fill_what_is_not_given(hopper_file, tmp_path, capsys):
     run = tmp_path / "hopper-random-darmdn"
-    main(["train-model", "--dataset", str(hopper_file), "--model", "darmdn", "--preset", "paper", "--hidden", "16",
-          "--max-epochs", "1", "--train-subset", "500", "--out", str(run), "--no-progress"])
+    main(["train-model", "--dataset", str(hopper_file), "--model", "darmdn", "--preset", "paper", "--hidden",
+          "16", "--max-epochs", "1", "--train-subset", "500", "--out", str(run), "--no-progress"])
     model = json.loads((run / "run.json").read_text())["model"]
     assert (model["hidden"], model["n_layers"], model["lr"]) == (16, 2, 1e-3)  # Table 4: random DARMDN
     out = tmp_path / "agent"
     # random DARMDN: h = 100, lambda = 1 -- the long-horizon configuration end to end, at a tiny batch
     main(["mopo", "--model", str(run), "--preset", "paper", "--rollout-batch", "20", "--rollout-every", "25",
-          "--n-updates", "50", "--eval-every", "50", "--eval-episodes", "1", "--hidden", "16", "--batch-size", "32",
-          "--model-eval-starts", "2", "--out", str(out), "--no-progress"])
+          "--n-updates", "50", "--eval-every", "50", "--eval-episodes", "1", "--hidden", "16",
+          "--batch-size", "32", "--model-eval-starts", "2", "--out", str(out), "--no-progress"])
     cfg = json.loads((out / "config.json").read_text())["mopo"]
     assert (cfg["horizon"], cfg["penalty"], cfg["heuristic"]) == (100, 1.0, "std")
     assert json.loads((out / "results.json").read_text())["updates"] == 50
     assert "model buffer: 10,000 transitions" in capsys.readouterr().out
     main(["mopo", "--model", str(run), "--preset", "paper", "--horizon", "3", "--rollout-batch", "20",
-          "--rollout-every", "25", "--n-updates", "25", "--eval-every", "25", "--eval-episodes", "1", "--hidden", "16",
+          "--rollout-every", "25", "--n-updates", "25", "--eval-every", "25", "--eval-episodes", "1",
+          "--hidden", "16",
           "--batch-size", "32", "--model-eval-starts", "0", "--out", str(tmp_path / "a2"), "--no-progress"])
     assert json.loads((tmp_path / "a2" / "config.json").read_text())["mopo"]["horizon"] == 3  # explicit wins
     with pytest.raises(SystemExit):

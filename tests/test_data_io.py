@@ -114,7 +114,8 @@ def test_missing_keys_and_mismatched_lengths(tmp_path, episodes):
 
 def test_empty_dataset(tmp_path):
     with h5py.File(tmp_path / "e.hdf5", "w") as f:
-        for k, shape in (("observations", (0, 11)), ("actions", (0, 3)), ("rewards", (0,)), ("terminals", (0,))):
+        empty = (("observations", (0, 11)), ("actions", (0, 3)), ("rewards", (0,)), ("terminals", (0,)))
+        for k, shape in empty:
             f[k] = np.zeros(shape)
     with pytest.raises(DatasetError, match="empty"):
         read_d4rl(tmp_path / "e.hdf5")

@@ -80,7 +80,8 @@ def test_lr_matches_direct_formula(gauss_data):
     base = stats.norm.logpdf(y, y.mean(0), y.std(0))
     assert m["aggregate"]["LR"] == pytest.approx(np.exp(logp[valid].mean() - base.mean()), rel=1e-4)
     j = 1
-    assert m["per_dim"]["LR"][j] == pytest.approx(np.exp(logp[valid[:, j], j].mean() - base[:, j].mean()), rel=1e-4)
+    assert m["per_dim"]["LR"][j] == pytest.approx(np.exp(logp[valid[:, j], j].mean() - base[:, j].mean()),
+                                                  rel=1e-4)
 
 
 def test_outlier_rate_counts_and_tiny_stds():

@@ -58,7 +58,8 @@ def test_contract(name, data, tmp_path):
     model, hist = fit(cfg, train, val, TrainConfig(max_epochs=6, patience=100, batch_size=128), tmp_path,
                       progress=False)
     # loss decreases
-    assert hist[-1]["train_nll"] < hist[0]["train_nll"] and min(h["val_nll"] for h in hist) < hist[0]["val_nll"]
+    assert hist[-1]["train_nll"] < hist[0]["train_nll"]
+    assert min(h["val_nll"] for h in hist) < hist[0]["val_nll"]
     n, d = len(val), 3
     mix = model.predict(val.obs, val.actions, val.next_obs, val.rewards)
     C = cfg.n_components * cfg.resolve().n_members
@@ -139,7 +140,8 @@ def test_ens_uncertainty_from_model_matches_formula(data):
     std = np.asarray(mixture_std(mix))
     _, _, u = model.sample(jax.random.PRNGKey(0), val.obs[:50], val.actions[:50], heuristic="esd")
     assert np.allclose(u, np.linalg.norm(std[:, :2], axis=1), rtol=1e-4)
-    _, _, u = model.sample(jax.random.PRNGKey(0), val.obs[:50], val.actions[:50], "esd", disagreement_on_reward=True)
+    _, _, u = model.sample(jax.random.PRNGKey(0), val.obs[:50], val.actions[:50], "esd",
+                           disagreement_on_reward=True)
     assert np.allclose(u, np.linalg.norm(std, axis=1), rtol=1e-4)
 
 

@@ -68,7 +68,8 @@ def test_model_buffer_ring():
 
     def mk(vals):
         v = jnp.array(vals, float)
-        return Batch(v[:, None], jnp.zeros((len(vals), 1)), v, jnp.zeros((len(vals), 1)), jnp.zeros(len(vals)))
+        return Batch(v[:, None], jnp.zeros((len(vals), 1)), v, jnp.zeros((len(vals), 1)),
+                     jnp.zeros(len(vals)))
 
     buf = buf.insert(mk([1, 2, 3, 4]), jnp.array([True, False, True, True]))
     assert int(buf.size) == 3 and int(buf.ptr) == 3 and buf.rewards[:3].tolist() == [1, 3, 4]
@@ -122,7 +123,8 @@ def test_buffer_is_mopo_sized_and_refused_when_it_cannot_fit():
     with pytest.raises(ConfigError, match="cannot be allocated") as e:
         check_buffer_fits(cfg, 11, 3, available=2**30)
     fits = int(e.value.hint.split("--max-buffer ")[1].split()[0])
-    check_buffer_fits(MOPOConfig(horizon=100, max_buffer=fits), 11, 3, available=2**30)  # the hint's size fits
+    check_buffer_fits(MOPOConfig(horizon=100, max_buffer=fits), 11, 3,
+                      available=2**30)  # the hint's size fits
     assert MOPOConfig(horizon=100, max_buffer=1000).capacity == 1000
 
 
@@ -149,7 +151,8 @@ def test_mopo_resume_matches_uninterrupted(tmp_path):
     train_mopo(model, data, spec, tmp_path / "a", cfg(80), small, progress=False)
     train_mopo(model, data, spec, tmp_path / "b", cfg(40), small, progress=False)  # "killed" after 40
     res = train_mopo(model, data, spec, tmp_path / "b", cfg(80), small, progress=False)
-    assert (tmp_path / "a" / "last_actor.msgpack").read_bytes() == (tmp_path / "b" / "last_actor.msgpack").read_bytes()
+    last_a, last_b = (tmp_path / run / "last_actor.msgpack" for run in ("a", "b"))
+    assert last_a.read_bytes() == last_b.read_bytes()
     assert res["updates"] == 80
     # the best agent is the evaluation with the highest return on the curve, the last the final one
     assert res["best"]["return_mean"] == max(c["return_mean"] for c in res["curve"])
@@ -173,7 +176,8 @@ def test_mopo_cli(tmp_path):
     main(["train-model", "--dataset", str(data), "--model", "ens", "--n-members", "2", "--hidden", "16",
           "--n-layers", "1", "--max-epochs", "1", "--out", str(run), "--no-progress"])
     out = tmp_path / "agent"
-    main(["mopo", "--model", str(run), "--horizon", "2", "--penalty", "1", "--heuristic", "esd", "--rollout-batch",
+    main(["mopo", "--model", str(run), "--horizon", "2", "--penalty", "1", "--heuristic", "esd",
+          "--rollout-batch",
           "100", "--rollout-every", "25", "--n-updates", "50", "--eval-every", "25", "--eval-episodes", "2",
           "--hidden", "16", "--batch-size", "32", "--out", str(out), "--no-progress"])
     res = json.loads((out / "results.json").read_text())
@@ -193,8 +197,8 @@ def test_critic_converges_to_the_closed_form_value_of_a_constant_reward_model(tm
     gamma, lam = 0.9, 0.5
     value = (c - lam * np.sqrt(12) * sigma) / (1 - gamma)
     sac = SACConfig(hidden=32, batch_size=64, gamma=gamma, tau=0.05, init_alpha=1e-8, alpha_lr=0.0)
-    cfg = MOPOConfig(horizon=3, penalty=lam, rollout_batch=64, rollout_every=100, n_updates=3000, real_ratio=0.0,
-                     eval_every=10**6, eval_episodes=1, model_eval_starts=8)
+    cfg = MOPOConfig(horizon=3, penalty=lam, rollout_batch=64, rollout_every=100, n_updates=3000,
+                     real_ratio=0.0, eval_every=10**6, eval_episodes=1, model_eval_starts=8)
     res = train_mopo(model, _tiny_data(), get_env_spec("hopper"), tmp_path, cfg, sac, progress=False)
     last = res["rounds"][-1]
     # the overestimation diagnostic: the critic at dataset states beside the policy's discounted penalized
@@ -215,14 +219,14 @@ def test_mopo_folder_holds_one_run(tmp_path):
     spec = get_env_spec("hopper")
     model, _ = random_walk_model(0.02, obs_dim=11, action_dim=3)
     small = SACConfig(hidden=16, batch_size=32)
-    cfg = MOPOConfig(horizon=2, rollout_batch=32, rollout_every=20, n_updates=20, eval_every=20, eval_episodes=1,
-                     model_eval_starts=0)
+    cfg = MOPOConfig(horizon=2, rollout_batch=32, rollout_every=20, n_updates=20, eval_every=20,
+                     eval_episodes=1, model_eval_starts=0)
     train_mopo(model, _tiny_data(), spec, tmp_path, cfg, small, progress=False)
     with pytest.raises(ConfigError, match=r"mopo.penalty: 1.0 -> 2.0"):
         train_mopo(model, _tiny_data(), spec, tmp_path, MOPOConfig(**{**cfg.__dict__, "penalty": 2.0}), small,
                    progress=False)
-    res = train_mopo(model, _tiny_data(), spec, tmp_path, MOPOConfig(**{**cfg.__dict__, "penalty": 2.0}), small,
-                     progress=False, overwrite=True)
+    res = train_mopo(model, _tiny_data(), spec, tmp_path, MOPOConfig(**{**cfg.__dict__, "penalty": 2.0}),
+                     small, progress=False, overwrite=True)
     assert res["updates"] == 20
     assert json.loads((tmp_path / "config.json").read_text())["mopo"]["penalty"] == 2.0
     # the diagnostics of every round are kept

@@ -60,7 +60,8 @@ def test_policy_levels_roll_out_the_shipped_policy(tmp_path, monkeypatch):
     for r in rets:
         assert np.min(np.abs(data_rets - r)) < 1e-3
     me = named.make_named("hopper-medium-expert", 600, 0, 3, False)
-    assert len(me) == 600 and np.array_equal(me.obs[:300], named.make_named("hopper-medium", 300, 0, 3, False).obs)
+    assert len(me) == 600 and np.array_equal(me.obs[:300], named.make_named("hopper-medium", 300, 0, 3,
+                                                                            False).obs)
     assert np.array_equal(me.obs[300:], named.make_named("hopper-expert", 300, 0, 3, False).obs)
     # the cache builds medium-expert from its cached medium and expert files, byte for byte the same file
     cached = named.cached_dataset("hopper-medium-expert", 600, 0, tmp_path / "cache", 3, False)
@@ -98,9 +99,9 @@ def test_ship_policies_cli(tmp_path):
     from ombrl.cli import main
 
     run = tmp_path / "run"
-    train_online(get_env_spec("hopper"), run, OnlineConfig(total_steps=300, learning_starts=100, eval_every=100,
-                                                           eval_episodes=1, checkpoint_every=0, buffer_size=300),
-                 SACConfig(hidden=16, batch_size=32), progress=False)
+    online = OnlineConfig(total_steps=300, learning_starts=100, eval_every=100, eval_episodes=1,
+                          checkpoint_every=0, buffer_size=300)
+    train_online(get_env_spec("hopper"), run, online, SACConfig(hidden=16, batch_size=32), progress=False)
     curve = json.loads((run / "curve.json").read_text())
     curve["curve"] = [dict(c, return_mean=r) for c, r in zip(curve["curve"], (400.0, 1000.0, 60.0))]
     (run / "curve.json").write_text(json.dumps(curve))  # make the band non-empty whatever the tiny run did
@@ -113,7 +114,8 @@ def test_ship_policies_cli(tmp_path):
 
     replay = read_packed(tmp_path / "ship" / "medium-replay.h5")
     with np.load(run / "ckpt-300" / "buffer.npz") as z:
-        assert np.array_equal(replay.obs, z["obs"][:100]) and np.array_equal(replay.next_obs, z["next_obs"][:100])
+        assert np.array_equal(replay.obs, z["obs"][:100]) and np.array_equal(replay.next_obs,
+                                                                             z["next_obs"][:100])
         assert np.array_equal(replay.terminals, z["dones"][:100] > 0)
     ends = [e["step"] for e in curve["episodes"] if e["step"] <= 100]
     assert replay.n_episodes == len(ends) + (ends[-1] != 100 if ends else 1)

@@ -29,7 +29,8 @@ def _reference_losses(sac: SAC, s, b: Batch, key):
         mean, log_std = sac.actor_net.apply(actor, obs)
         u = mean + jnp.exp(log_std) * jax.random.normal(k, mean.shape)
         a = jnp.tanh(u)
-        logp = jax.scipy.stats.norm.logpdf(u, mean, jnp.exp(log_std)).sum(-1) - jnp.log(1 - a**2 + 1e-6).sum(-1)
+        logp = jax.scipy.stats.norm.logpdf(u, mean,
+                                           jnp.exp(log_std)).sum(-1) - jnp.log(1 - a**2 + 1e-6).sum(-1)
         return a, logp
 
     def q(critic, obs, a):
@@ -65,13 +66,15 @@ def test_update_matches_reference_and_descends():
     # targets move by tau toward the critics
     def leaf(t):
         return jax.tree_util.tree_leaves(t)[0]
-    assert np.allclose(leaf(new.target_critic), 0.995 * leaf(s.target_critic) + 0.005 * leaf(new.critic), atol=1e-6)
+    assert np.allclose(leaf(new.target_critic), 0.995 * leaf(s.target_critic) + 0.005 * leaf(new.critic),
+                       atol=1e-6)
 
 
 def test_update_many_equals_repeated_updates_and_is_deterministic():
     sac = SAC(3, 2, SACConfig(hidden=16))
     s = sac.init(jax.random.PRNGKey(0))
-    batches = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *[_batch(jax.random.PRNGKey(i)) for i in range(4)])
+    batches = jax.tree_util.tree_map(lambda *x: jnp.stack(x),
+                                     *[_batch(jax.random.PRNGKey(i)) for i in range(4)])
     key = jax.random.PRNGKey(9)
     scanned, _ = update_many(sac, s, batches, key)
     looped = s
@@ -109,8 +112,8 @@ def test_online_resume_is_exact(tmp_path):
                             small, progress=False)
     train_online(spec, tmp_path / "b", OnlineConfig(total_steps=450, checkpoint_every=450, **kw), small,
                  progress=False)  # "killed" at 450
-    resumed = train_online(spec, tmp_path / "b", OnlineConfig(total_steps=900, checkpoint_every=450, **kw), small,
-                           progress=False)
+    resumed = train_online(spec, tmp_path / "b", OnlineConfig(total_steps=900, checkpoint_every=450, **kw),
+                           small, progress=False)
     assert resumed["episodes"] == straight["episodes"]
     assert (tmp_path / "a" / "actor.msgpack").read_bytes() == (tmp_path / "b" / "actor.msgpack").read_bytes()
     assert len(list((tmp_path / "b").glob("ckpt-*"))) == 1

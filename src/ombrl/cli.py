@@ -62,15 +62,19 @@ class DataInfo:
 
 @dataclass
 class DataMake:
-    """Generate a dataset by D4RL's protocol in the real environment (D4RL HDF5 layout), cached with a checksum."""
+    """Generate a dataset by D4RL's protocol in the real environment (D4RL HDF5 layout), cached with a
+    checksum."""
 
     name: Annotated[str, tyro.conf.Positional, tyro.conf.arg(metavar="NAME")]
-    """<env>-<level>: env hopper|walker2d|halfcheetah; level random (a randomly initialized SAC actor), medium,
+    """<env>-<level>: env hopper|walker2d|halfcheetah; level random (a randomly initialized SAC actor),
+    medium,
     medium-replay, expert, medium-expert (medium then expert)."""
     steps: int | None = None
-    """Number of transitions; default 1M (2M for medium-expert, the whole shipped buffer for medium-replay)."""
+    """Number of transitions; default 1M (2M for medium-expert, the whole shipped buffer for
+    medium-replay)."""
     out: Path | None = None
-    """Write here instead of the cache $OMBRL_DATA/<name>-n<steps>-s<seed>.hdf5 (default ~/.cache/ombrl/datasets)."""
+    """Write here instead of the cache $OMBRL_DATA/<name>-n<steps>-s<seed>.hdf5 (default
+    ~/.cache/ombrl/datasets)."""
     seed: int = 0
     """Seed of env resets and the policy's action sampling; same seed, same file."""
     n_envs: int = 8
@@ -84,7 +88,8 @@ class DataMake:
         if (self.steps is not None and self.steps <= 0) or self.n_envs <= 0:
             raise ConfigError(f"--steps and --n-envs must be positive (got {self.steps}, {self.n_envs})")
         if self.out is None:
-            out = cached_dataset(self.name, self.steps, self.seed, cache_dir(), self.n_envs, self.progress, console)
+            out = cached_dataset(self.name, self.steps, self.seed, cache_dir(), self.n_envs, self.progress,
+                                 console)
         else:
             out = write_with_checksum(self.out, make_named(self.name, self.steps, self.seed, self.n_envs,
                                                            self.progress))
@@ -122,7 +127,8 @@ class TrainBehavior:
 
 @dataclass
 class ShipPolicies:
-    """Select medium and expert policies (and the medium-replay buffer) from a train-behavior run into ombrl/policies/<env>/."""
+    """Select medium and expert policies (and the medium-replay buffer) from a train-behavior run into
+    ombrl/policies/<env>/."""
 
     source: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="RUN")]
     """Folder written by `ombrl data train-behavior`."""
@@ -159,7 +165,8 @@ class TrainModel:
     """Share of transitions held out, as whole episodes, for the static metrics only (the paper's HPO: 0.5,
     i.e. 500K validation points of 1M)."""
     split_seed: int = 0
-    """Seed of the held-out split; keep it fixed so every model of a dataset is scored on the same episodes."""
+    """Seed of the held-out split; keep it fixed so every model of a dataset is scored on the same
+    episodes."""
     stop_fraction: float = 0.1
     """Share of the training episodes used for early stopping (split by the training seed)."""
     train_subset: int = 0
@@ -167,7 +174,8 @@ class TrainModel:
     drop_nonfinite: bool = False
     """Drop dataset rows with NaN/inf instead of refusing the dataset."""
     preset: Literal["none", "paper"] = "none"
-    """paper: the learning rate, units and layers of the paper's Table 4 for this dataset's level (random, medium,
+    """paper: the learning rate, units and layers of the paper's Table 4 for this dataset's level (random,
+    medium,
     medium-replay, medium-expert) and model; --lr, --hidden and --n-layers given explicitly still win."""
     progress: bool = True
     """Show a progress bar."""
@@ -288,10 +296,11 @@ class Mopo:
         if self.preset == "paper":
             p = paper_setting(Path(info["dataset"]).name, model.config.kind)
             given = _given(self.argv)
-            m = replace(m, **{k: getattr(p, k) for k in ("horizon", "penalty", "heuristic") if k not in given})
+            m = replace(m, **{k: getattr(p, k) for k in ("horizon", "penalty",
+                                                         "heuristic") if k not in given})
             console.print(f"paper preset: h {m.horizon}, lambda {m.penalty:g}, heuristic {m.heuristic}")
-        out = self.out or Path("runs/mopo") / (f"{self.model.name}-h{m.horizon}-lam{m.penalty:g}-{m.heuristic}"
-                                               f"-s{m.seed}")
+        name = f"{self.model.name}-h{m.horizon}-lam{m.penalty:g}-{m.heuristic}-s{m.seed}"
+        out = self.out or Path("runs/mopo") / name
         from ombrl.mopo.train import available_memory, check_buffer_fits
 
         console.print(f"MOPO with {model.config.kind} on {len(data)} transitions -> {out}")
@@ -301,10 +310,12 @@ class Mopo:
         dataset = (self.dataset or Path(info["dataset"])).resolve()
         inputs = {"model_run": str(self.model.resolve()), "model_identity": info.get("identity_hash"),
                   "dataset": str(dataset), "dataset_sha256": file_checksum(dataset)}
-        res = train_mopo(model, data, spec, out, m, self.sac, self.progress, inputs=inputs, overwrite=self.overwrite)
-        console.print(f"best: return {res['best']['return_mean']:.1f} (normalized {res['best']['normalized']:.1f}) "
-                      f"at {res['best']['updates']} updates; last: {res['last']['return_mean']:.1f} "
-                      f"(normalized {res['last']['normalized']:.1f}); results in {out / 'results.json'}")
+        res = train_mopo(model, data, spec, out, m, self.sac, self.progress, inputs=inputs,
+                         overwrite=self.overwrite)
+        best, last = res["best"], res["last"]
+        console.print(f"best: return {best['return_mean']:.1f} (normalized {best['normalized']:.1f}) at "
+                      f"{best['updates']} updates; last: {last['return_mean']:.1f} (normalized "
+                      f"{last['normalized']:.1f}); results in {out / 'results.json'}")
 
 
 @dataclass
@@ -329,7 +340,8 @@ class Demo:
 
 
 COMMANDS: dict[str, type | dict[str, type]] = {
-    "data": {"info": DataInfo, "make": DataMake, "train-behavior": TrainBehavior, "ship-policies": ShipPolicies},
+    "data": {"info": DataInfo, "make": DataMake, "train-behavior": TrainBehavior,
+             "ship-policies": ShipPolicies},
     "train-model": TrainModel,
     "evaluate": Evaluate,
     "mopo": Mopo,

@@ -104,7 +104,8 @@ ENV_SPECS: dict[str, EnvSpec] = {
 
 
 def get_env_spec(name: str) -> EnvSpec:
-    """Look up a spec by short name, Gymnasium id or dataset name ('hopper', 'Hopper-v5', 'hopper-medium-v2')."""
+    """Look up a spec by short name, Gymnasium id or dataset name ('hopper', 'Hopper-v5',
+    'hopper-medium-v2')."""
     key = name.lower().replace("_", "").split("-")[0]
     if key not in ENV_SPECS:
         raise ConfigError(f"unknown environment {name!r}", f"use one of: {', '.join(ENV_SPECS)}")

@@ -14,7 +14,8 @@ BatchPolicy = Callable[[np.ndarray], np.ndarray]
 
 
 def evaluate_policy(env: EnvSpec, policy: BatchPolicy, n_episodes: int = 10, seed: int = 0,
-                    n_envs: int = 5, with_lengths: bool = False) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
+                    n_envs: int = 5, with_lengths: bool = False) -> np.ndarray | tuple[np.ndarray,
+                                                                                       np.ndarray]:
     """[n_episodes] undiscounted returns of `policy` in the real env (and their lengths if `with_lengths`).
 
     Gymnasium 1.x vector envs reset an env on the step *after* it ends, so each env counts its own finished

@@ -27,7 +27,8 @@ def progress_bar(total: int, description: str, enabled: bool = True) -> Iterator
         task = prog.add_task(description, total=total, info="")
 
         def advance(n: int = 1, **fields) -> None:
-            info = "  ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in fields.items())
+            info = "  ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k,
+                             v in fields.items())
             prog.update(task, advance=n, **({"info": info} if fields else {}))
 
         yield advance

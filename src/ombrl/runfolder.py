@@ -89,7 +89,8 @@ def claim_run(folder: Path, stage: str, identity: dict, overwrite: bool = False,
     if folder.exists() and any(folder.iterdir()):
         old = json.loads(info_path.read_text()) if info_path.is_file() else None
         if old is None and legacy is not None and identity_hash(legacy) == new_hash:
-            write_json(info_path, {"stage": stage, "identity_hash": new_hash, "identity": identity, **(info or {})})
+            write_json(info_path, {"stage": stage, "identity_hash": new_hash, "identity": identity,
+                                   **(info or {})})
             return True
         if old is not None and old.get("identity_hash") == new_hash and old.get("stage") == stage:
             write_json(info_path, {**old, **(info or {})})
@@ -99,13 +100,13 @@ def claim_run(folder: Path, stage: str, identity: dict, overwrite: bool = False,
                 raise ConfigError(f"{folder} is not empty and holds no ombrl run",
                                   "choose another --out, or pass --overwrite to empty it")
             if "identity" not in old:
-                raise ConfigError(f"{folder} holds a {old.get('stage', '?')} run written before runs recorded "
-                                  "their identity, so it cannot be resumed safely",
+                raise ConfigError(f"{folder} holds a {old.get('stage', '?')} run written before runs "
+                                  "recorded their identity, so it cannot be resumed safely",
                                   "pass --overwrite to replace it, or choose another --out")
             diff = differing_fields(old["identity"], identity) if old.get("stage") == stage else [
                 f"stage: {old.get('stage')} -> {stage}"]
-            raise ConfigError(f"{folder} holds another {old.get('stage', '?')} run; rerunning into it would mix "
-                              "two configurations. Differing: " + "; ".join(diff),
+            raise ConfigError(f"{folder} holds another {old.get('stage', '?')} run; rerunning into it would "
+                              "mix two configurations. Differing: " + "; ".join(diff),
                               "pass --overwrite to replace it, or choose another --out")
         shutil.rmtree(folder)
     folder.mkdir(parents=True, exist_ok=True)

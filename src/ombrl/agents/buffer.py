@@ -17,7 +17,8 @@ class ReplayBuffer:
 
     def __init__(self, size: int, obs_dim: int, action_dim: int) -> None:
         self.size, self.ptr, self.full = size, 0, False
-        self.data = {"obs": np.zeros((size, obs_dim), np.float32), "actions": np.zeros((size, action_dim), np.float32),
+        self.data = {"obs": np.zeros((size, obs_dim), np.float32), "actions": np.zeros((size, action_dim),
+                                                                                       np.float32),
                      "rewards": np.zeros(size, np.float32), "next_obs": np.zeros((size, obs_dim), np.float32),
                      "dones": np.zeros(size, np.float32)}
 

@@ -41,7 +41,8 @@ def load_actor(path: str | os.PathLike) -> tuple[SAC, dict, dict]:
     try:
         actor = flax.serialization.from_bytes(template, path.read_bytes())
     except (ValueError, KeyError) as e:
-        raise DatasetError(f"{path} does not hold this policy's parameters ({e})", "re-export the policy") from None
+        raise DatasetError(f"{path} does not hold this policy's parameters ({e})",
+                           "re-export the policy") from None
     return sac, actor, meta
 
 

@@ -87,7 +87,8 @@ class _Env:
         self.obs, self.t, self.ret = np.array(s["obs"]), s["t"], s["ret"]
 
 
-def _save_checkpoint(run: Path, step: int, sac_state, buffer: ReplayBuffer, env: _Env, key, rng, log: dict) -> None:
+def _save_checkpoint(run: Path, step: int, sac_state, buffer: ReplayBuffer, env: _Env, key, rng,
+                     log: dict) -> None:
     ck = run / f"ckpt-{step}"
     ck.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(ck / "sac.msgpack", flax.serialization.to_bytes(sac_state))
@@ -165,10 +166,12 @@ def train_online(env_spec: EnvSpec, run: Path, cfg: OnlineConfig = OnlineConfig(
             if cfg.eval_every and step % cfg.eval_every == 0:
                 rets = evaluate_policy(env_spec, batch_policy(sac, state.actor, True), cfg.eval_episodes,
                                        seed=10_000 + step)
-                log["curve"].append({"step": step, "return_mean": float(rets.mean()), "return_std": float(rets.std()),
+                log["curve"].append({"step": step, "return_mean": float(rets.mean()),
+                                     "return_std": float(rets.std()),
                                      "normalized": float(env_spec.normalized_score(rets.mean()))})
                 save_actor(policies / f"actor-{step}.msgpack", sac, state.actor, log["curve"][-1])
-                atomic_write_bytes(run / "curve.json", json.dumps(log, indent=2).encode())  # watchable progress
+                atomic_write_bytes(run / "curve.json", json.dumps(log,
+                                                                  indent=2).encode())  # watchable progress
                 advance(0, eval_return=float(rets.mean()))
             if cfg.checkpoint_every and step % cfg.checkpoint_every == 0:
                 _save_checkpoint(run, step, state, buffer, env, key, rng, log)

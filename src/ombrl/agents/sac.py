@@ -108,7 +108,8 @@ class SAC:
     @property
     def critic_net(self) -> StackedMLP:
         # the twin Q networks stacked on a leading axis of 2
-        return StackedMLP(2, self.cfg.hidden, self.cfg.n_layers, (1,), (False,), weight_init=self.cfg.weight_init)
+        return StackedMLP(2, self.cfg.hidden, self.cfg.n_layers, (1,), (False,),
+                          weight_init=self.cfg.weight_init)
 
     @property
     def target_entropy(self) -> float:
@@ -170,7 +171,8 @@ class SAC:
         alpha = jnp.exp(state.log_alpha)  # SB3 reads the coefficient before its optimizer step
         # critics
         next_a, next_logp = self.sample_action(state.actor, batch.next_obs, k_next)
-        next_q = jnp.min(self.q_values(state.target_critic, batch.next_obs, next_a), axis=0) - alpha * next_logp
+        next_q = jnp.min(self.q_values(state.target_critic, batch.next_obs, next_a),
+                         axis=0) - alpha * next_logp
         target_q = jax.lax.stop_gradient(batch.rewards + (1.0 - batch.dones) * self.cfg.gamma * next_q)
 
         def critic_loss_fn(c):
@@ -193,8 +195,8 @@ class SAC:
         tau = self.cfg.tau
         target = jax.tree_util.tree_map(lambda t, s: (1 - tau) * t + tau * s, state.target_critic, critic)
         new = SACState(actor, critic, target, log_alpha, actor_opt, critic_opt, alpha_opt, state.step + 1)
-        info = {"critic_loss": critic_loss, "actor_loss": actor_loss, "alpha_loss": alpha_loss, "alpha": alpha,
-                "entropy": entropy, "q_mean": jnp.mean(q),
+        info = {"critic_loss": critic_loss, "actor_loss": actor_loss, "alpha_loss": alpha_loss,
+                "alpha": alpha, "entropy": entropy, "q_mean": jnp.mean(q),
                 "q_max": jnp.max(q), "target_mean": jnp.mean(target_q)}
         return new, info
 

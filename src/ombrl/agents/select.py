@@ -25,7 +25,8 @@ def select_policies(curve: list[dict], lo: float = 1 / 3, hi: float = 1 / 2) -> 
     band = [c for c in curve if lo * expert["return_mean"] <= c["return_mean"] <= hi * expert["return_mean"]]
     if not band:
         raise DatasetError(f"no evaluated policy has a return between {lo:.2f} and {hi:.2f} of the expert's "
-                           f"{expert['return_mean']:.0f}", "evaluate more often (--eval-every) or pick by hand")
+                           f"{expert['return_mean']:.0f}",
+                           "evaluate more often (--eval-every) or pick by hand")
     medium = min(band, key=lambda c: c["step"])
     return {"expert": expert, "medium": medium}
 
@@ -41,8 +42,9 @@ def replay_dataset(run: Path, until_step: int) -> Transitions:
         buf = {k: z[k] for k in z}
     held = len(buf["rewards"])
     if meta["step"] > held:
-        raise DatasetError(f"the checkpoint {ck} holds the last {held} of {meta['step']} transitions (its buffer "
-                           "wrapped), not the first ones", "ship from a run whose buffer is at least its length")
+        raise DatasetError(f"the checkpoint {ck} holds the last {held} of {meta['step']} transitions (its "
+                           "buffer wrapped), not the first ones",
+                           "ship from a run whose buffer is at least its length")
     if held < until_step:
         raise DatasetError(f"the checkpoint {ck} holds {held} transitions, fewer than {until_step}",
                            "let the run go past the medium policy's step")
@@ -52,8 +54,10 @@ def replay_dataset(run: Path, until_step: int) -> Transitions:
     is_end[-1] = True  # collection stops here
     terminals = buf["dones"][:n] > 0
     if np.any(terminals & ~is_end):
-        raise DatasetError(f"{ck}: a termination inside an episode of the log", "the run folder is inconsistent")
-    return Transitions.from_arrays(buf["obs"][:n], buf["actions"][:n], buf["rewards"][:n], buf["next_obs"][:n],
+        raise DatasetError(f"{ck}: a termination inside an episode of the log",
+                           "the run folder is inconsistent")
+    return Transitions.from_arrays(buf["obs"][:n], buf["actions"][:n], buf["rewards"][:n],
+                                   buf["next_obs"][:n],
                                    terminals, is_end & ~terminals, episode_ids_from_ends(is_end),
                                    {"policy": "medium-replay", "source_run": str(run), "until_step": n})
 

@@ -15,7 +15,8 @@ REQUIRED_KEYS = ("observations", "actions", "rewards", "terminals")
 
 
 def _infer_timeouts(terminals: np.ndarray, horizon: int) -> np.ndarray:
-    """Time-limit ends for files without a `timeouts` key: an episode that has not terminated ends after `horizon` steps."""
+    """Time-limit ends for files without a `timeouts` key: an episode that has not terminated ends after
+    `horizon` steps."""
     timeouts = np.zeros_like(terminals)
     step = 0
     for i, term in enumerate(terminals):
@@ -39,7 +40,8 @@ def read_d4rl(path: str | os.PathLike, horizon: int = 1000) -> Transitions:
         missing = [k for k in REQUIRED_KEYS if k not in f]
         if missing:
             raise DatasetError(f"{path}: not a D4RL file, missing keys {missing} (found {sorted(f.keys())})",
-                               f"a D4RL file needs {list(REQUIRED_KEYS)} and ideally timeouts, next_observations")
+                               f"a D4RL file needs {list(REQUIRED_KEYS)} and ideally timeouts, "
+                               "next_observations")
         arrays = {k: read_array(f, k) for k in REQUIRED_KEYS}
         for k in ("timeouts", "next_observations"):
             if k in f:
@@ -80,6 +82,6 @@ def read_d4rl(path: str | os.PathLike, horizon: int = 1000) -> Transitions:
 def write_d4rl(path: str | os.PathLike, t: Transitions, compression: str | None = None,
                attrs: dict | None = None) -> Path:
     """Write `t` in the D4RL v2 layout, atomically (a temporary file renamed into place)."""
-    arrays = {"observations": t.obs, "actions": t.actions, "rewards": t.rewards, "next_observations": t.next_obs,
-              "terminals": t.terminals, "timeouts": t.timeouts}
+    arrays = {"observations": t.obs, "actions": t.actions, "rewards": t.rewards,
+              "next_observations": t.next_obs, "terminals": t.terminals, "timeouts": t.timeouts}
     return write_hdf5(path, arrays, {**scalar_attrs(t.meta), **(attrs or {})}, compression=compression)

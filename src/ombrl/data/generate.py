@@ -22,7 +22,8 @@ def random_policy(action_dim: int, seed: int) -> Policy:
 
 
 def _collect(env: EnvSpec, policy: Policy, n_steps: int, n_envs: int, seed: int, progress: bool) -> dict:
-    """Step the vector env until `n_steps` real transitions exist. Arrays are [T, n_envs, ...] plus a valid mask.
+    """Step the vector env until `n_steps` real transitions exist. Arrays are [T, n_envs, ...] plus a valid
+    mask.
 
     Gymnasium 1.x resets an env on the step *after* it ends (next-step autoreset): that step's output is the
     reset observation, not a transition, so it is marked invalid and never recorded.

@@ -19,15 +19,18 @@ def open_hdf5(path: str | os.PathLike) -> Iterator[h5py.File]:
     """Open an HDF5 file read-only, turning missing, unreadable and truncated files into DatasetError."""
     p = Path(path)
     if not p.exists():
-        raise DatasetError(f"dataset file not found: {p}", "check the path, or create one with `ombrl data make`")
+        raise DatasetError(f"dataset file not found: {p}",
+                           "check the path, or create one with `ombrl data make`")
     if p.is_dir():
         raise DatasetError(f"{p} is a directory, not an HDF5 file",
-                           "pass the .hdf5 file itself, or a Minari dataset directory containing data/main_data.hdf5")
+                           "pass the .hdf5 file itself, or a Minari dataset directory containing "
+                           "data/main_data.hdf5")
     try:
         f = h5py.File(p, "r")
     except OSError as e:
         raise DatasetError(f"cannot read {p} as HDF5 ({e})",
-                           "the file is not HDF5 or is truncated/corrupt; re-download or regenerate it") from None
+                           "the file is not HDF5 or is truncated/corrupt; re-download or regenerate it"
+                           ) from None
     try:
         yield f
     finally:

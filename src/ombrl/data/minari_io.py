@@ -32,7 +32,8 @@ def _episode_order(name: str) -> int:
     try:
         return int(name.rsplit("_", 1)[1])
     except (IndexError, ValueError):
-        raise DatasetError(f"unexpected group '{name}' in a Minari file", "episode groups are named episode_<k>") from None
+        raise DatasetError(f"unexpected group '{name}' in a Minari file",
+                           "episode groups are named episode_<k>") from None
 
 
 def read_minari(path: str | os.PathLike) -> Transitions:
@@ -42,12 +43,14 @@ def read_minari(path: str | os.PathLike) -> Transitions:
     with open_hdf5(file) as f:
         names = sorted((k for k in f.keys() if k.startswith("episode_")), key=_episode_order)
         if not names:
-            raise DatasetError(f"{file}: no episode groups found", "a Minari file has groups episode_0, episode_1, ...")
+            raise DatasetError(f"{file}: no episode groups found",
+                               "a Minari file has groups episode_0, episode_1, ...")
         for eid, name in enumerate(names):
             g = f[name]
             missing = [k for k in EPISODE_KEYS if k not in g]
             if missing:
-                raise DatasetError(f"{file}: {name} lacks {missing}", f"each episode needs {list(EPISODE_KEYS)}")
+                raise DatasetError(f"{file}: {name} lacks {missing}",
+                                   f"each episode needs {list(EPISODE_KEYS)}")
             ep = {k: read_array(g, k) for k in EPISODE_KEYS}
             steps = len(ep["actions"])
             if len(ep["observations"]) != steps + 1 or any(len(ep[k]) != steps for k in EPISODE_KEYS[2:]):
@@ -69,5 +72,6 @@ def read_minari(path: str | os.PathLike) -> Transitions:
     if not parts["obs"]:
         raise DatasetError(f"{file}: the dataset is empty", "every episode has zero steps")
     cat = {k: np.concatenate(v) for k, v in parts.items()}
-    return Transitions.from_arrays(cat["obs"], cat["actions"], cat["rewards"], cat["next_obs"], cat["terminals"],
+    return Transitions.from_arrays(cat["obs"], cat["actions"], cat["rewards"], cat["next_obs"],
+                                   cat["terminals"],
                                    cat["timeouts"], cat["ids"], {"source": str(file), "layout": "minari"})

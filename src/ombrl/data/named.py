@@ -42,18 +42,19 @@ def default_steps(level: str) -> int | None:
 
 
 def medium_replay(spec: EnvSpec, steps: int | None = None) -> Transitions:
-    """The shipped medium-replay buffer, or its first `steps` transitions (the cut episode ends in a timeout)."""
+    """The shipped medium-replay buffer, or its first `steps` transitions (the cut episode ends in a
+    timeout)."""
     path = POLICY_DIR / spec.name / "medium-replay.h5"
     if not path.is_file():
-        raise DatasetError(f"{spec.name}-medium-replay is the replay buffer of the run that trained the medium "
-                           f"policy, which is not shipped yet ({path} is missing)",
+        raise DatasetError(f"{spec.name}-medium-replay is the replay buffer of the run that trained the "
+                           f"medium policy, which is not shipped yet ({path} is missing)",
                            f"use {spec.name}-medium, or a D4RL/Minari file you have")
     t = read_packed(path)
     if steps is None or steps == len(t):
         return t
     if steps > len(t):
-        raise ConfigError(f"{spec.name}-medium-replay has {len(t)} transitions (the buffer up to the medium policy), "
-                          f"fewer than --steps {steps}", "leave --steps out to get all of it")
+        raise ConfigError(f"{spec.name}-medium-replay has {len(t)} transitions (the buffer up to the medium "
+                          f"policy), fewer than --steps {steps}", "leave --steps out to get all of it")
     cut = t.select(np.arange(steps))
     timeouts = cut.timeouts.copy()
     timeouts[-1] = not cut.terminals[-1]
@@ -76,7 +77,8 @@ def behavior_policy(spec: EnvSpec, level: str, seed: int):
         return batch_policy(sac, sac.init(jax.random.PRNGKey(seed)).actor, deterministic=False, seed=seed)
     path = POLICY_DIR / spec.name / f"{level}.msgpack"
     if not path.is_file():
-        raise DatasetError(f"the {level} behavior policy for {spec.name} is not shipped yet ({path} is missing)",
+        raise DatasetError(f"the {level} behavior policy for {spec.name} is not shipped yet ({path} is "
+                           "missing)",
                            "train one with `ombrl data train-behavior`, or use a D4RL/Minari file you have")
     sac, actor, _ = load_actor(path)
     return batch_policy(sac, actor, deterministic=False, seed=seed)
@@ -96,8 +98,10 @@ def make_named(name: str, steps: int | None = None, seed: int = 0, n_envs: int =
     elif level == "medium-expert":
         part = part or (lambda nm, n: make_named(nm, n, seed, n_envs, progress))
         half = steps // 2
-        t = Transitions.concatenate([part(f"{spec.name}-medium", half), part(f"{spec.name}-expert", steps - half)])
-        t = dataclasses.replace(t, meta={"env": spec.name, "gym_id": spec.gym_id})  # not the parts' provenance
+        t = Transitions.concatenate([part(f"{spec.name}-medium", half), part(f"{spec.name}-expert",
+                                                                             steps - half)])
+        t = dataclasses.replace(t, meta={"env": spec.name,
+                                         "gym_id": spec.gym_id})  # not the parts' provenance
     else:
         t = generate(spec, behavior_policy(spec, level, seed), steps, n_envs, seed, progress)
     t.meta.update({"dataset": name, "policy": level, "seed": seed})

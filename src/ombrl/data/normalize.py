@@ -36,7 +36,8 @@ class Normalizer:
     def fit(x: np.ndarray) -> "Normalizer":
         x = np.asarray(x, dtype=np.float64)
         std = x.std(axis=0)
-        return Normalizer(x.mean(axis=0).astype(np.float32), np.where(std < MIN_STD, 1.0, std).astype(np.float32))
+        return Normalizer(x.mean(axis=0).astype(np.float32), np.where(std < MIN_STD, 1.0,
+                                                                      std).astype(np.float32))
 
     def apply(self, x):
         return (x - self.mean) / self.std

@@ -8,7 +8,8 @@ from ombrl.data.transitions import Transitions
 from ombrl.errors import ConfigError
 
 
-def split_episodes(t: Transitions, val_fraction: float = 0.1, seed: int = 0) -> tuple[Transitions, Transitions]:
+def split_episodes(t: Transitions, val_fraction: float = 0.1, seed: int = 0) -> tuple[Transitions,
+                                                                                      Transitions]:
     """Hold out whole episodes (about `val_fraction` of the transitions), chosen by a seeded shuffle.
 
     Splitting by episode keeps validation transitions out of the episodes the model trained on, so the

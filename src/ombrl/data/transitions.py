@@ -35,10 +35,12 @@ class Transitions:
         names = ("obs", "actions", "rewards", "next_obs", "terminals", "timeouts", "episode_ids")
         bad = [f"{k} has {len(getattr(self, k))} rows" for k in names if len(getattr(self, k)) != n]
         if bad:
-            raise DatasetError(f"transition arrays have mismatched lengths: obs has {n} rows, " + ", ".join(bad),
+            raise DatasetError(f"transition arrays have mismatched lengths: obs has {n} rows, "
+                               + ", ".join(bad),
                                "every array must have one row per transition")
         if self.obs.ndim != 2 or self.next_obs.shape != self.obs.shape:
-            raise DatasetError(f"obs {self.obs.shape} and next_obs {self.next_obs.shape} must both be [N, ds]")
+            raise DatasetError(f"obs {self.obs.shape} and next_obs {self.next_obs.shape} must both be [N, "
+                               "ds]")
         if self.actions.ndim != 2:
             raise DatasetError(f"actions must be [N, da], got shape {self.actions.shape}")
         if self.rewards.ndim != 1:
@@ -71,15 +73,18 @@ class Transitions:
     def select(self, index: np.ndarray) -> "Transitions":
         """The rows at `index` (indices or a boolean mask), keeping their order."""
         return Transitions(self.obs[index], self.actions[index], self.rewards[index], self.next_obs[index],
-                           self.terminals[index], self.timeouts[index], self.episode_ids[index], dict(self.meta))
+                           self.terminals[index], self.timeouts[index], self.episode_ids[index],
+                           dict(self.meta))
 
     @staticmethod
-    def from_arrays(obs, actions, rewards, next_obs, terminals, timeouts, episode_ids, meta=None) -> "Transitions":
+    def from_arrays(obs, actions, rewards, next_obs, terminals, timeouts, episode_ids,
+                    meta=None) -> "Transitions":
         """Build with canonical dtypes (float32 arrays, bool flags, int64 ids)."""
         def f32(x):
             return np.asarray(x, dtype=np.float32)
         return Transitions(f32(obs), f32(actions), f32(rewards).reshape(-1), f32(next_obs),
-                           np.asarray(terminals, dtype=bool).reshape(-1), np.asarray(timeouts, dtype=bool).reshape(-1),
+                           np.asarray(terminals, dtype=bool).reshape(-1), np.asarray(timeouts,
+                                                                                     dtype=bool).reshape(-1),
                            np.asarray(episode_ids, dtype=np.int64).reshape(-1), dict(meta or {}))
 
     @staticmethod
@@ -99,4 +104,6 @@ class Transitions:
 def episode_ids_from_ends(ends: np.ndarray) -> np.ndarray:
     """[N] episode index of each row, given [N] bool 'episode ends after this row'."""
     ends = np.asarray(ends, dtype=bool)
-    return np.concatenate([[0], np.cumsum(ends[:-1])]).astype(np.int64) if len(ends) else np.zeros(0, np.int64)
+    if not len(ends):
+        return np.zeros(0, np.int64)
+    return np.concatenate([[0], np.cumsum(ends[:-1])]).astype(np.int64)

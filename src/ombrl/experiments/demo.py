@@ -2,7 +2,8 @@
 
 Stages: generate hopper-random by D4RL's protocol (D4RL layout), read it back and check the round trip,
 train DARMDN, DMDN and ENS on an episode-wise split, score them with the static metrics, train a short
-MOPO agent on each model's penalized rollouts, evaluate it in the real env, and write the report. Every stage runs the same code as the CLI commands, only with small sizes.
+MOPO agent on each model's penalized rollouts, evaluate it in the real env, and write the report. Every stage
+runs the same code as the CLI commands, only with small sizes.
 """
 
 from __future__ import annotations
@@ -60,10 +61,12 @@ def run_demo(out: Path, steps: int, seed: int, epochs: int = 15, mopo_updates: i
         console.rule(f"MOPO on {name} ({mopo_updates} SAC updates, real-env evaluation)")
         cfg = MOPOConfig(**{**DEMO_MOPO.__dict__, "heuristic": DEMO_HEURISTIC[name], "seed": seed,
                             "n_updates": mopo_updates})
-        agents[name] = train_mopo(FittedModel.load(out / "models" / name), loaded, spec, out / "mopo" / name, cfg,
-                                  SACConfig())
+        agents[name] = train_mopo(FittedModel.load(out / "models" / name), loaded, spec, out / "mopo" / name,
+                                  cfg, SACConfig())
     summary = summarize(loaded, spec)
-    lines = ["# ombrl demo report", "", f"Dataset `{path}`: hopper-random (a randomly initialized SAC actor) on Hopper-v5, seed {seed}.", "",
+    lines = ["# ombrl demo report", "",
+             f"Dataset `{path}`: hopper-random (a randomly initialized SAC actor) on Hopper-v5, seed "
+             f"{seed}.", "",
              "| quantity | value |", "|---|---|"]
     lines += [f"| {k} | {v:.2f} |" if isinstance(v, float) else f"| {k} | {v} |" for k, v in summary.items()]
     lines += ["", f"Round trip write/read identical: {same}.", "",
@@ -75,9 +78,11 @@ def run_demo(out: Path, steps: int, seed: int, epochs: int = 15, mopo_updates: i
               f"{DEMO_MOPO.eval_episodes} real-env episodes per evaluation)", "",
               "| model | heuristic | best return | best normalized | last return | last normalized |",
               "|---|---|---|---|---|---|"]
-    lines += [f"| {k} | {DEMO_HEURISTIC[k]} | {a['best']['return_mean']:.1f} | {a['best']['normalized']:.1f} | "
-              f"{a['last']['return_mean']:.1f} | {a['last']['normalized']:.1f} |" for k, a in agents.items()]
-    lines += ["", "A demo-sized budget (the paper trains 1M updates): these agents are not expected to be good; "
+    lines += [f"| {k} | {DEMO_HEURISTIC[k]} | {a['best']['return_mean']:.1f} | "
+              f"{a['best']['normalized']:.1f} | {a['last']['return_mean']:.1f} | "
+              f"{a['last']['normalized']:.1f} |" for k, a in agents.items()]
+    lines += ["",
+              "A demo-sized budget (the paper trains 1M updates): these agents are not expected to be good; "
               "learning curves are in `mopo/<model>/curve.png`."]
     report = out / "report.md"
     report.write_text("\n".join(lines) + "\n")
@@ -87,7 +92,8 @@ def run_demo(out: Path, steps: int, seed: int, epochs: int = 15, mopo_updates: i
     for col in ("model", "heuristic", "best", "last"):
         agent_table.add_column(col, justify="right")
     for k, a in agents.items():
-        agent_table.add_row(k, DEMO_HEURISTIC[k], f"{a['best']['normalized']:.1f}", f"{a['last']['normalized']:.1f}")
+        agent_table.add_row(k, DEMO_HEURISTIC[k], f"{a['best']['normalized']:.1f}",
+                            f"{a['last']['normalized']:.1f}")
     console.print(agent_table)
     console.print(f"report: {report}")
     return report

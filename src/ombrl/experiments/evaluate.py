@@ -27,7 +27,8 @@ def predict_chunked(model: FittedModel, t, chunk: int = 20000, target: str = "ne
     return Mixture(*(np.concatenate([np.asarray(getattr(p, f)) for p in parts]) for f in Mixture._fields))
 
 
-TARGET_NAMES = {"next": "next state s' and reward r (the paper's)", "delta": "state change s' - s and reward r"}
+TARGET_NAMES = {"next": "next state s' and reward r (the paper's)",
+                "delta": "state change s' - s and reward r"}
 
 
 def evaluate_run(run: Path, max_horizon: int = 20, n_samples: int = 100, n_starts: int = 200, seed: int = 0,
@@ -35,7 +36,8 @@ def evaluate_run(run: Path, max_horizon: int = 20, n_samples: int = 100, n_start
     """All static metrics of the model in `run` on its held-out split; writes run/static_metrics.json.
 
     `target` "next" scores (s', r), as the paper does, whatever the model predicts internally; "delta" scores
-    (s' - s, r). The long-horizon metrics always score the absolute state. An evaluation with the same settings
+    (s' - s, r). The long-horizon metrics always score the absolute state. An evaluation with the same
+    settings
     already in `run` is returned as it is; one with other settings is refused unless `overwrite`."""
     if target not in TARGET_NAMES:
         raise ConfigError(f"unknown target {target!r}", "use --target next (the paper's) or --target delta")

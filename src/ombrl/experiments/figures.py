@@ -1,4 +1,5 @@
-"""Figures of the static evaluation: per-dim metrics, PIT histograms, long-horizon curves (matplotlib, Agg)."""
+"""Figures of the static evaluation: per-dim metrics, PIT histograms, long-horizon curves (matplotlib,
+Agg)."""
 
 from __future__ import annotations
 
@@ -27,7 +28,8 @@ def plot_per_dim(result: dict, path: Path) -> None:
     plt.close(fig)
 
 
-def plot_pit_histograms(pit: np.ndarray, names: list[str], ks: list[float], path: Path, bins: int = 20) -> None:
+def plot_pit_histograms(pit: np.ndarray, names: list[str], ks: list[float], path: Path,
+                        bins: int = 20) -> None:
     """Histogram of F_j(y_ij) per dim; a calibrated model is uniform (the dotted line)."""
     cols = 4
     rows = int(np.ceil(len(names) / cols))
@@ -65,7 +67,8 @@ def plot_learning_curve(curve: list[dict], path: Path) -> None:
     fig, ax = plt.subplots(figsize=(6, 3.5))
     x = [c["updates"] for c in curve]
     ax.plot(x, [c["normalized"] for c in curve], marker="o", label="current agent (last)")
-    ax.plot(x, [c.get("best_normalized", c["normalized"]) for c in curve], linestyle="--", label="best so far")
+    ax.plot(x, [c.get("best_normalized", c["normalized"]) for c in curve], linestyle="--",
+            label="best so far")
     ax.set(xlabel="SAC updates", ylabel="D4RL normalized score")
     ax.legend(fontsize=8)
     fig.tight_layout()
@@ -74,7 +77,8 @@ def plot_learning_curve(curve: list[dict], path: Path) -> None:
 
 
 def plot_behavior_curve(curve: list[dict], chosen: dict[str, dict], path: Path) -> None:
-    """Evaluation return (mean ± std) of an online SAC run against env steps, with the shipped levels marked."""
+    """Evaluation return (mean ± std) of an online SAC run against env steps, with the shipped levels
+    marked."""
     fig, ax = plt.subplots(figsize=(6, 3.5))
     x = np.array([c["step"] for c in curve])
     m, s = np.array([c["return_mean"] for c in curve]), np.array([c["return_std"] for c in curve])
@@ -93,12 +97,14 @@ def plot_mopo_diagnostics(curve: list[dict], rounds: list[dict], path: Path, tit
     """What shows model exploitation and critic overestimation in a MOPO run, against SAC updates:
     (1) the real-env score; (2) the critic's mean and max Q beside the bound r_max / (1 - gamma);
     (3) Q(s, pi(s)) on dataset states beside the policy's discounted penalized return in the model from them;
-    (4) the policy's return in the model beside its real return (model exploitation when the first is higher)."""
+    (4) the policy's return in the model beside its real return (model exploitation when the first is
+    higher)."""
     fig, axes = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
     x = [c["updates"] for c in curve]
     ax = axes[0, 0]
     ax.plot(x, [c["normalized"] for c in curve], marker="o", label="current agent")
-    ax.plot(x, [c.get("best_normalized", c["normalized"]) for c in curve], linestyle="--", label="best so far")
+    ax.plot(x, [c.get("best_normalized", c["normalized"]) for c in curve], linestyle="--",
+            label="best so far")
     ax.set(ylabel="D4RL normalized score", title="real env")
     ax.legend(fontsize=8)
     ax = axes[0, 1]
@@ -117,8 +123,10 @@ def plot_mopo_diagnostics(curve: list[dict], rounds: list[dict], path: Path, tit
     ax.legend(fontsize=8)
     ax = axes[1, 1]
     have = [c for c in curve if "model_return" in c]
-    ax.plot([c["updates"] for c in have], [c["model_return"] for c in have], marker="s", label="return in the model")
-    ax.plot([c["updates"] for c in have], [c["return_mean"] for c in have], marker="o", label="return in the real env")
+    ax.plot([c["updates"] for c in have], [c["model_return"] for c in have], marker="s",
+            label="return in the model")
+    ax.plot([c["updates"] for c in have], [c["return_mean"] for c in have], marker="o",
+            label="return in the real env")
     ax.set(xlabel="SAC updates", ylabel="undiscounted return from start states", title="model exploitation")
     ax.legend(fontsize=8)
     if title:

@@ -10,7 +10,8 @@ from dataclasses import dataclass
 
 from ombrl.errors import ConfigError
 
-LEVELS = ("medium-expert", "medium-replay", "medium", "random")  # longest first: names are matched by substring
+LEVELS = ("medium-expert", "medium-replay", "medium",
+          "random")  # longest first: names are matched by substring
 
 
 @dataclass(frozen=True)
@@ -48,7 +49,8 @@ TABLE4: dict[str, dict[str, PaperSetting]] = {
 
 
 def dataset_level(name: str) -> str:
-    """The D4RL level in a dataset's name (hopper-medium-v2.hdf5, hopper-medium-replay-n100000-s0.hdf5, ...)."""
+    """The D4RL level in a dataset's name (hopper-medium-v2.hdf5, hopper-medium-replay-n100000-s0.hdf5,
+    ...)."""
     for level in LEVELS:
         if f"-{level}" in name or name.startswith(level):
             return level

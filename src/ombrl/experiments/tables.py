@@ -34,7 +34,8 @@ def scored_targets(rows: dict[str, dict]) -> str:
         raise ConfigError(f"these runs were scored on different targets ({', '.join(sorted(kinds))})",
                           "rerun `ombrl evaluate` on them with the same --target")
     kind = kinds.pop()
-    what = {"next": "the next state s' and the reward (the paper's)", "delta": "the state change s' - s and the reward"}
+    what = {"next": "the next state s' and the reward (the paper's)",
+            "delta": "the state change s' - s and the reward"}
     return f"One-step metrics score {what.get(kind, 'the model targets of an older evaluation')}."
 
 
@@ -46,8 +47,8 @@ def markdown_table(rows: dict[str, dict]) -> str:
 
 
 def latex_table(rows: dict[str, dict]) -> str:
-    cols = ["Model", "LR$\\uparrow$", "OR$/10^{-4}\\downarrow$", "R2$/10^{-4}\\uparrow$", "KS$/10^{-3}\\downarrow$",
-            "R2(10)$/10^{-4}\\uparrow$", "KS(10)$/10^{-3}\\downarrow$"]
+    cols = ["Model", "LR$\\uparrow$", "OR$/10^{-4}\\downarrow$", "R2$/10^{-4}\\uparrow$",
+            "KS$/10^{-3}\\downarrow$", "R2(10)$/10^{-4}\\uparrow$", "KS(10)$/10^{-3}\\downarrow$"]
     body = [" & ".join([name.replace("_", "\\_")] + table1_row(r)) + " \\\\" for name, r in rows.items()]
     return "\n".join(["% " + scored_targets(rows), "\\begin{tabular}{lllllll}", "\\toprule",
                       " & ".join(cols) + " \\\\", "\\midrule", *body, "\\bottomrule", "\\end{tabular}"])
@@ -56,8 +57,10 @@ def latex_table(rows: dict[str, dict]) -> str:
 def print_static_table(result: dict, console: Console | None = None) -> None:
     """Aggregate and per-dim metrics of one run on the terminal."""
     console = console or Console()
-    scored = result.get("target_description", "the model's own targets (scored before the target option existed)")
-    t = Table(title=f"{result['model']} on {result['env']} validation ({result['n_val']} points), scoring {scored}")
+    scored = result.get("target_description",
+                        "the model's own targets (scored before the target option existed)")
+    t = Table(title=f"{result['model']} on {result['env']} validation ({result['n_val']} points), scoring "
+                    f"{scored}")
     for h in _header():
         t.add_column(h, justify="right")
     t.add_row(result["model"], *table1_row(result))

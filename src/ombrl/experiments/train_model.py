@@ -60,7 +60,8 @@ def train_model(dataset: Path, out: Path, cfg: ModelConfig, tcfg: TrainConfig, e
                   f"{len(val)} held out for evaluation -> {out}")
     model, hist = fit(cfg, fit_part, stop, tcfg, out, progress)
     best = min(hist, key=lambda h: h["val_nll"])
-    console.print(f"best epoch {best['epoch']}: early-stopping NLL {best['val_nll']:.4f}; model saved in {out}")
+    console.print(f"best epoch {best['epoch']}: early-stopping NLL {best['val_nll']:.4f}; model saved in "
+                  f"{out}")
     return model
 
 
@@ -68,6 +69,6 @@ def load_run_data(run: Path) -> tuple[FittedModel, Transitions, Transitions, str
     """A model run's fitted model and its exact (train, validation) split."""
     info = read_run_info(run)
     model = FittedModel.load(run)
-    train, val, env = dataset_split(Path(info["dataset"]), info["env"], info["val_fraction"], info["split_seed"],
-                                    info["drop_nonfinite"])
+    train, val, env = dataset_split(Path(info["dataset"]), info["env"], info["val_fraction"],
+                                    info["split_seed"], info["drop_nonfinite"])
     return model, train, val, env

@@ -45,7 +45,8 @@ class ModelConfig:
     max_logstd: float = 2.0
     """Soft upper bound of predicted log-std, in standardized target units."""
     order: tuple[int, ...] = field(default_factory=tuple)
-    """darmdn: order of the output dims (indices into obs dims then reward); empty = env order, reward last."""
+    """darmdn: order of the output dims (indices into obs dims then reward); empty = env order, reward
+    last."""
     bootstrap: bool = False
     """ens: members train on bootstrap resamples instead of independently shuffled copies."""
 

@@ -61,7 +61,8 @@ class FittedModel:
     def _check(self, obs, action):
         obs, action = jnp.asarray(obs, jnp.float32), jnp.asarray(action, jnp.float32)
         if obs.ndim != 2 or action.ndim != 2 or obs.shape[0] != action.shape[0]:
-            raise DatasetError(f"expected obs [N, {self.obs_dim}] and actions [N, A], got {obs.shape}, {action.shape}")
+            raise DatasetError(f"expected obs [N, {self.obs_dim}] and actions [N, A], got {obs.shape}, "
+                               f"{action.shape}")
         if obs.shape[1] + action.shape[1] != self.net.in_dim or obs.shape[1] != self.obs_dim:
             raise DatasetError(f"model expects obs dim {self.obs_dim} and action dim "
                                f"{self.net.in_dim - self.obs_dim}, got {obs.shape[1]} and {action.shape[1]}",
@@ -79,7 +80,8 @@ class FittedModel:
         return jnp.concatenate([sign * obs, zero], axis=1)
 
     def targets(self, obs, next_obs, reward, target: str = "model"):
-        """[N, d] raw targets: the model's own (s' - s or s', r) by default, else (s', r) for target "next" and
+        """[N, d] raw targets: the model's own (s' - s or s', r) by default, else (s', r) for target "next"
+        and
         (s' - s, r) for target "delta"."""
         state = next_obs - obs if self.config.delta else next_obs
         own = jnp.concatenate([jnp.asarray(state), jnp.asarray(reward).reshape(-1, 1)], axis=1)
@@ -87,12 +89,14 @@ class FittedModel:
 
     def predict(self, obs, action, next_obs=None, reward=None, target: str = "model") -> Mixture:
         """Per-sample, per-dim raw-unit mixtures [N, d, C] of the targets (see `targets`; a delta model's
-        mixture of s' is its mixture of s' - s shifted by s). DARMDN conditions dim j on the true previous dims,
+        mixture of s' is its mixture of s' - s shifted by s). DARMDN conditions dim j on the true previous
+        dims,
         so it needs `next_obs` and `reward`; other models ignore them."""
         x = self._check(obs, action)
         if next_obs is None:
             if self.config.kind == "darmdn":
-                raise ConfigError("DARMDN predictions condition on the true previous dims: pass next_obs and reward")
+                raise ConfigError("DARMDN predictions condition on the true previous dims: pass next_obs "
+                                  "and reward")
             y = jnp.zeros((x.shape[0], self.net.out_dim))
         else:
             y = self.targets(jnp.asarray(obs), jnp.asarray(next_obs), jnp.asarray(reward))
@@ -138,7 +142,8 @@ class FittedModel:
         template = net.init(jax.random.PRNGKey(0))
         variables = flax.serialization.from_state_dict(template, variables)
         return FittedModel(net, jax.tree_util.tree_map(jnp.asarray, variables),
-                           Normalizer.from_dict(meta["x_norm"]), Normalizer.from_dict(meta["y_norm"]), meta["obs_dim"])
+                           Normalizer.from_dict(meta["x_norm"]), Normalizer.from_dict(meta["y_norm"]),
+                           meta["obs_dim"])
 
 
 # A pytree (arrays: variables and normalizers; static: the net and dims), so jitted code such as MOPO's

@@ -86,7 +86,8 @@ class MixtureNet(_Net):
     def module(self) -> StackedMLP:
         D, d = self.cfg.n_components, self.out_dim
         return StackedMLP(self.cfg.n_members, self.cfg.hidden, self.cfg.n_layers, (D, D * d, D * d),
-                          (False, self.cfg.tanh_heads, self.cfg.tanh_heads), self.cfg.dropout, self.cfg.batch_norm)
+                          (False, self.cfg.tanh_heads, self.cfg.tanh_heads), self.cfg.dropout,
+                          self.cfg.batch_norm)
 
     def _components(self, variables, x, train=False, key=None):
         """x [K,B,in] -> log weights [K,B,D], means and stds [K,B,D,d]."""
@@ -107,7 +108,8 @@ class MixtureNet(_Net):
         return self._as_marginals(*self._components(variables, xs)[0])
 
     def _as_marginals(self, log_w, mu, sd) -> Mixture:
-        """Components [K,B,D] / [K,B,D,d] -> per-dim mixtures [K,B,d,D] (the weights are shared by all dims)."""
+        """Components [K,B,D] / [K,B,D,d] -> per-dim mixtures [K,B,d,D] (the weights are shared by all
+        dims)."""
         def swap(a):
             return jnp.swapaxes(a, -1, -2)
         return Mixture(jnp.broadcast_to(log_w[:, :, None, :], mu.shape[:2] + (self.out_dim, mu.shape[2])),
@@ -155,7 +157,8 @@ class AutoregressiveNet(_Net):
     def module(self) -> StackedMLP:
         D = self.cfg.n_components
         return StackedMLP(self.out_dim, self.cfg.hidden, self.cfg.n_layers, (D, D, D),
-                          (False, self.cfg.tanh_heads, self.cfg.tanh_heads), self.cfg.dropout, self.cfg.batch_norm)
+                          (False, self.cfg.tanh_heads, self.cfg.tanh_heads), self.cfg.dropout,
+                          self.cfg.batch_norm)
 
     def _inputs(self, x, y_ordered):
         """x [B,in], y [B,d] in model order -> [d,B,in+d]: net j sees only y_<j (teacher forcing)."""

@@ -142,7 +142,8 @@ class _State:
 
 def fit(cfg: ModelConfig, train: Transitions, val: Transitions, tcfg: TrainConfig = TrainConfig(),
         run_dir: str | os.PathLike | None = None, progress: bool = True) -> tuple[FittedModel, list[dict]]:
-    """Train a model of `cfg` on `train`, early-stopping on `val`; returns the best epoch's model and the history.
+    """Train a model of `cfg` on `train`, early-stopping on `val`; returns the best epoch's model and the
+    history.
 
     With `run_dir`, a resumable state is saved every `checkpoint_every` epochs; calling `fit` again with the
     same arguments continues from it and ends exactly as an uninterrupted run would.

@@ -38,7 +38,8 @@ def uncertainty(heuristic: str, means, stds, state_dims: int | None = None):
     `state_dims` dims (the next state, as MOPO does); std and ma always use every dim, reward included."""
     fns = {"std": max_aleatory, "ma": max_aleatory, "mpd": max_pairwise_difference, "esd": ensemble_std}
     if heuristic not in fns:
-        raise ConfigError(f"unknown uncertainty heuristic {heuristic!r}", f"use one of: {', '.join(HEURISTICS)}")
+        raise ConfigError(f"unknown uncertainty heuristic {heuristic!r}",
+                          f"use one of: {', '.join(HEURISTICS)}")
     if state_dims is not None and heuristic in DISAGREEMENT:
         means, stds = means[..., :state_dims], stds[..., :state_dims]
     return fns[heuristic](means, stds)

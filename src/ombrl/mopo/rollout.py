@@ -51,8 +51,8 @@ class ModelBuffer(NamedTuple):
             return buf.at[idx].set(x, mode="drop")
 
         return ModelBuffer(put(self.obs, t.obs), put(self.actions, t.actions), put(self.rewards, t.rewards),
-                           put(self.next_obs, t.next_obs), put(self.dones, t.dones), (self.ptr + n - skip) % cap,
-                           jnp.minimum(self.size + n, cap))
+                           put(self.next_obs, t.next_obs), put(self.dones, t.dones),
+                           (self.ptr + n - skip) % cap, jnp.minimum(self.size + n, cap))
 
     def sample(self, key, n: int) -> Batch:
         idx = jax.random.randint(key, (n,), 0, jnp.maximum(self.size, 1))
@@ -61,7 +61,8 @@ class ModelBuffer(NamedTuple):
 
 def penalized_step(model: FittedModel, key, obs, actions, penalty: float, heuristic: str,
                    disagreement_on_reward: bool = False):
-    """One step of the P-MDP: (s', r - lambda u(s, a), u) sampled from the model. obs [B, ds], actions [B, da]."""
+    """One step of the P-MDP: (s', r - lambda u(s, a), u) sampled from the model. obs [B, ds], actions [B,
+    da]."""
     next_obs, reward, u = model.sample(key, obs, actions, heuristic, disagreement_on_reward)
     return next_obs, reward - penalty * u, u
 
@@ -92,7 +93,8 @@ def rollout(sac: SAC, actor, model: FittedModel, termination_fn, key, start_obs,
 
 def policy_return_in_model(sac: SAC, actor, model: FittedModel, termination_fn, key, start_obs, horizon: int,
                            penalty: float, heuristic: str, gamma: float = 1.0,
-                           disagreement_on_reward: bool = False) -> tuple[jnp.ndarray, jnp.ndarray, jnp.ndarray]:
+                           disagreement_on_reward: bool = False) -> tuple[jnp.ndarray, jnp.ndarray,
+                                                                          jnp.ndarray]:
     """Return (discounted by `gamma`; undiscounted by default) of the deterministic policy in the model from
     start_obs [B, ds], over at most `horizon` steps, stopping at termination: (model return [B], penalized
     return [B], episode length [B]).
@@ -106,7 +108,8 @@ def policy_return_in_model(sac: SAC, actor, model: FittedModel, termination_fn, 
         next_obs, r, u = penalized_step(model, k, obs, a, penalty, heuristic, disagreement_on_reward)
         done = termination_fn(obs, a, next_obs)
         w = alive * disc
-        carry = (next_obs, alive & ~done, disc * gamma, ret + w * (r + penalty * u), pen + w * r, length + alive)
+        carry = (next_obs, alive & ~done, disc * gamma, ret + w * (r + penalty * u), pen + w * r,
+                 length + alive)
         return carry, None
 
     B = start_obs.shape[0]

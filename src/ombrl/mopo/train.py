@@ -55,7 +55,8 @@ class MOPOConfig:
     """The model buffer holds the last this many rounds: retain_rounds x rollout_batch x horizon transitions
     (MOPO's size; 25M, about 2.7 GB, at h = 100)."""
     max_buffer: int = 0
-    """Cap on the model buffer's transitions (0 = no cap, MOPO's size); a smaller buffer keeps the newest rows."""
+    """Cap on the model buffer's transitions (0 = no cap, MOPO's size); a smaller buffer keeps the newest
+    rows."""
     real_ratio: float = 0.05
     """Share of each SAC batch drawn from the real dataset."""
     n_updates: int = 1_000_000
@@ -78,7 +79,8 @@ class MOPOConfig:
         if not 0.0 <= self.real_ratio <= 1.0:
             raise ConfigError(f"real_ratio must be in [0, 1], got {self.real_ratio}")
         if min(self.horizon, self.rollout_batch, self.rollout_every, self.n_updates, self.retain_rounds) < 1:
-            raise ConfigError("horizon, rollout_batch, rollout_every, retain_rounds and n_updates must be >= 1")
+            raise ConfigError("horizon, rollout_batch, rollout_every, retain_rounds and n_updates must be "
+                              ">= 1")
         if self.max_buffer < 0:
             raise ConfigError(f"max_buffer must be >= 0 (0 = no cap), got {self.max_buffer}")
 
@@ -108,12 +110,13 @@ def check_buffer_fits(cfg: MOPOConfig, obs_dim: int, action_dim: int, available:
 
     The buffer needs about twice its size at peak (a round's insert and a checkpoint each hold a copy)."""
     need = ModelBuffer.nbytes(cfg.capacity, obs_dim, action_dim)
-    line = (f"model buffer: {cfg.capacity:,} transitions ({cfg.retain_rounds} rounds x {cfg.rollout_batch:,} starts x "
-            f"h {cfg.horizon}{', capped' if cfg.max_buffer else ''}), {need / 2**30:.2f} GiB")
+    line = (f"model buffer: {cfg.capacity:,} transitions ({cfg.retain_rounds} rounds x "
+            f"{cfg.rollout_batch:,} starts x h {cfg.horizon}{', capped' if cfg.max_buffer else ''}), "
+            f"{need / 2**30:.2f} GiB")
     if available is not None and 2 * need > available:
         fits = available // (2 * ModelBuffer.nbytes(1, obs_dim, action_dim))
-        raise ConfigError(f"{line} cannot be allocated: {available / 2**30:.2f} GiB free, about twice the buffer "
-                          "is needed", f"pass --max-buffer {fits} (or fewer) to cap it, or a smaller "
+        raise ConfigError(f"{line} cannot be allocated: {available / 2**30:.2f} GiB free, about twice the "
+                          "buffer is needed", f"pass --max-buffer {fits} (or fewer) to cap it, or a smaller "
                           "--rollout-batch or --retain-rounds")
     return line
 
@@ -146,7 +149,8 @@ def _round(sac: SAC, cfg: MOPOConfig, termination_fn, model: FittedModel, sac_st
     info["q_max"] = jnp.max(infos["q_max"])
     info.update(_diagnostics(t, valid, u, buffer, data, sac.cfg.gamma, n_real > 0))
     # a soft Q also collects -alpha log pi, at most alpha * da * log 2 a step (uniform actions on [-1, 1]^da)
-    info["q_bound_soft"] = info["q_bound"] + info["alpha"] * sac.action_dim * jnp.log(2.0) / (1.0 - sac.cfg.gamma)
+    entropy_max = info["alpha"] * sac.action_dim * jnp.log(2.0)
+    info["q_bound_soft"] = info["q_bound"] + entropy_max / (1.0 - sac.cfg.gamma)
     return sac_state, buffer, info
 
 
@@ -171,8 +175,8 @@ def _diagnostics(t: Batch, valid, u, buffer: ModelBuffer, data: Batch, gamma: fl
 @partial(jax.jit, static_argnums=(0, 3, 6, 8, 9, 10))
 def _model_return(sac: SAC, actor, model: FittedModel, termination_fn, key, start_obs, horizon: int, penalty,
                   heuristic: str, gamma: float, on_reward: bool):
-    return policy_return_in_model(sac, actor, model, termination_fn, key, start_obs, horizon, penalty, heuristic,
-                                  gamma, on_reward)
+    return policy_return_in_model(sac, actor, model, termination_fn, key, start_obs, horizon, penalty,
+                                  heuristic, gamma, on_reward)
 
 
 @partial(jax.jit, static_argnums=0)
@@ -204,7 +208,8 @@ def train_mopo(model: FittedModel, data: Transitions, env: EnvSpec, run: Path, c
     was trained from (model run, dataset and their hashes); with the configs it is the run's identity, so a
     rerun into `run` resumes only the same run and refuses another one unless `overwrite`."""
     if model.config.kind != "ens" and cfg.heuristic in ("mpd", "esd"):
-        raise ConfigError(f"heuristic {cfg.heuristic!r} needs an ensemble; {model.config.kind} has one member",
+        raise ConfigError(f"heuristic {cfg.heuristic!r} needs an ensemble; {model.config.kind} has one "
+                          "member",
                           "use --heuristic std (or ma) with single models")
     logger.info(check_buffer_fits(cfg, env.obs_dim, env.action_dim, available_memory()))
     inputs = inputs if inputs is not None else {"model": model.config.to_dict(), "n_data": len(data)}
