@@ -332,11 +332,14 @@ class Demo:
     """Training epochs of each dynamics model."""
     mopo_updates: int = 2000
     """SAC updates of each demo MOPO agent (evaluated every 1000, and at the end)."""
+    overwrite: bool = False
+    """Replace the runs in --out made with other settings (without it, rerunning with other settings is
+    refused; with the same settings the finished stages are reused)."""
 
     def run(self) -> None:
         from ombrl.experiments.demo import run_demo
 
-        run_demo(self.out, self.steps, self.seed, self.epochs, self.mopo_updates)
+        run_demo(self.out, self.steps, self.seed, self.epochs, self.mopo_updates, self.overwrite)
 
 
 COMMANDS: dict[str, type | dict[str, type]] = {

@@ -37,8 +37,12 @@ DEMO_MOPO = MOPOConfig(horizon=5, penalty=1.0, rollout_batch=5000, rollout_every
 DEMO_HEURISTIC = {"darmdn": "std", "dmdn": "std", "ens": "esd"}
 
 
-def run_demo(out: Path, steps: int, seed: int, epochs: int = 15, mopo_updates: int = 2000) -> Path:
-    """Run every available stage into `out` and write `out/report.md`; returns the report path."""
+def run_demo(out: Path, steps: int, seed: int, epochs: int = 15, mopo_updates: int = 2000,
+             overwrite: bool = False) -> Path:
+    """Run every available stage into `out` and write `out/report.md`; returns the report path.
+
+    Rerunning with the same settings reuses the finished stages; other settings into the same `out` are
+    refused by the first stage that differs, unless `overwrite`."""
     out.mkdir(parents=True, exist_ok=True)
     spec = get_env_spec("hopper")
     console.rule("1. generate hopper-random (D4RL protocol: a randomly initialized SAC actor) on Hopper-v5")
@@ -53,16 +57,18 @@ def run_demo(out: Path, steps: int, seed: int, epochs: int = 15, mopo_updates: i
     for i, (name, cfg) in enumerate(DEMO_MODELS.items()):
         console.rule(f"{3 + i}. train and evaluate {name}")
         run = out / "models" / name
-        train_model(path, run, cfg, TrainConfig(max_epochs=epochs, seed=seed))
-        results[name] = evaluate_run(run, max_horizon=10, n_samples=50, n_starts=100, seed=seed)
+        train_model(path, run, cfg, TrainConfig(max_epochs=epochs, seed=seed), overwrite=overwrite)
+        results[name] = evaluate_run(run, max_horizon=10, n_samples=50, n_starts=100, seed=seed,
+                                     overwrite=overwrite)
     plot_long_horizon({k: v["long_horizon"] for k, v in results.items()}, out / "long_horizon.png")
     agents = {}
     for name in DEMO_MODELS:
         console.rule(f"MOPO on {name} ({mopo_updates} SAC updates, real-env evaluation)")
         cfg = MOPOConfig(**{**DEMO_MOPO.__dict__, "heuristic": DEMO_HEURISTIC[name], "seed": seed,
                             "n_updates": mopo_updates})
-        agents[name] = train_mopo(FittedModel.load(out / "models" / name), loaded, spec, out / "mopo" / name,
-                                  cfg, SACConfig())
+        model = FittedModel.load(out / "models" / name)
+        agents[name] = train_mopo(model, loaded, spec, out / "mopo" / name, cfg, SACConfig(),
+                                  overwrite=overwrite)
     summary = summarize(loaded, spec)
     lines = ["# ombrl demo report", "",
              f"Dataset `{path}`: hopper-random (a randomly initialized SAC actor) on Hopper-v5, seed "
