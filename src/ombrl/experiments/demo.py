@@ -76,7 +76,7 @@ def run_demo(out: Path, steps: int, seed: int, epochs: int = 15, mopo_updates: i
              "| quantity | value |", "|---|---|"]
     lines += [f"| {k} | {v:.2f} |" if isinstance(v, float) else f"| {k} | {v} |" for k, v in summary.items()]
     lines += ["", f"Round trip write/read identical: {same}.", "",
-              f"## Static metrics on the validation split ({epochs} epochs, small nets)", "",
+              f"## Static metrics on the held-out split ({epochs} epochs, small nets)", "",
               markdown_table(results), "",
               "Units as in the paper: OR and R2 x 10^-4, KS x 10^-3. Per-model figures: "
               "`models/<model>/figures/`; long-horizon curves: `long_horizon.png`.", "",
