@@ -58,6 +58,8 @@ def test_demo(tmp_path):
     assert "| darmdn | std |" in report and "| ens | esd |" in report
     for name in ("darmdn", "dmdn", "ens"):
         assert (tmp_path / "mopo" / name / "results.json").exists()
+        info = json.loads((tmp_path / "mopo" / name / "run.json").read_text())  # joins the agent to its model
+        assert info["model_run"].endswith(f"models/{name}") and len(info["dataset_sha256"]) == 64
 
 
 @pytest.fixture(scope="module")

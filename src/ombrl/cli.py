@@ -285,9 +285,9 @@ class Mopo:
 
         from ombrl.data import load_dataset
         from ombrl.experiments.presets import paper_setting
-        from ombrl.experiments.runs import read_run_info
         from ombrl.models import FittedModel
         from ombrl.mopo.train import train_mopo
+        from ombrl.runfolder import read_run_info
 
         info = read_run_info(self.model)
         model = FittedModel.load(self.model)
@@ -305,11 +305,9 @@ class Mopo:
 
         console.print(f"MOPO with {model.config.kind} on {len(data)} transitions -> {out}")
         console.print(check_buffer_fits(m, spec.obs_dim, spec.action_dim, available_memory()))
-        from ombrl.runfolder import file_checksum
+        from ombrl.runfolder import agent_inputs
 
-        dataset = (self.dataset or Path(info["dataset"])).resolve()
-        inputs = {"model_run": str(self.model.resolve()), "model_identity": info.get("identity_hash"),
-                  "dataset": str(dataset), "dataset_sha256": file_checksum(dataset)}
+        inputs = agent_inputs(self.model, self.dataset or Path(info["dataset"]))
         res = train_mopo(model, data, spec, out, m, self.sac, self.progress, inputs=inputs,
                          overwrite=self.overwrite)
         best, last = res["best"], res["last"]

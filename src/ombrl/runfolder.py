@@ -120,3 +120,10 @@ def update_run_info(folder: Path, **fields) -> dict:
     info.update(fields)
     write_json(Path(folder) / RUN_FILE, info)
     return info
+
+
+def agent_inputs(model_run: Path, dataset: Path) -> dict:
+    """What an agent run is trained from, recorded in its run.json so results join to their model later."""
+    model_run, dataset = Path(model_run).resolve(), Path(dataset).resolve()
+    return {"model_run": str(model_run), "model_identity": read_run_info(model_run).get("identity_hash"),
+            "dataset": str(dataset), "dataset_sha256": file_checksum(dataset)}

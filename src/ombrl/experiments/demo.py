@@ -25,6 +25,7 @@ from ombrl.experiments.tables import markdown_table
 from ombrl.experiments.train_model import train_model
 from ombrl.models import FittedModel, ModelConfig, TrainConfig
 from ombrl.mopo.train import MOPOConfig, train_mopo
+from ombrl.runfolder import agent_inputs
 
 console = Console()
 # Small nets and few epochs so the demo ends in about a minute on 2 cores; the paper sizes are the defaults.
@@ -68,7 +69,7 @@ def run_demo(out: Path, steps: int, seed: int, epochs: int = 15, mopo_updates: i
                             "n_updates": mopo_updates})
         model = FittedModel.load(out / "models" / name)
         agents[name] = train_mopo(model, loaded, spec, out / "mopo" / name, cfg, SACConfig(),
-                                  overwrite=overwrite)
+                                  inputs=agent_inputs(out / "models" / name, path), overwrite=overwrite)
     summary = summarize(loaded, spec)
     lines = ["# ombrl demo report", "",
              f"Dataset `{path}`: hopper-random (a randomly initialized SAC actor) on Hopper-v5, seed "

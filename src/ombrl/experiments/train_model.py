@@ -9,8 +9,8 @@ from rich.console import Console
 
 from ombrl.data import load_dataset, split_episodes, subsample
 from ombrl.data.transitions import Transitions
-from ombrl.experiments.runs import claim_run, file_checksum, read_run_info
 from ombrl.models import FittedModel, ModelConfig, TrainConfig, fit
+from ombrl.runfolder import claim_run, file_checksum, read_run_info
 
 console = Console()
 
