@@ -158,7 +158,7 @@ def test_mopo_resume_matches_uninterrupted(tmp_path):
     assert res["best"]["return_mean"] == max(c["return_mean"] for c in res["curve"])
     assert res["best"]["updates"] == max(res["curve"], key=lambda c: c["return_mean"])["updates"]
     assert res["last"] == res["curve"][-1]
-    assert (tmp_path / "b" / "curve.png").exists() and (tmp_path / "b" / "best_actor.msgpack").exists()
+    assert (tmp_path / "b" / "best_actor.msgpack").exists()
 
 
 def test_mopo_config_errors(tmp_path):
@@ -182,6 +182,7 @@ def test_mopo_cli(tmp_path):
           "--hidden", "16", "--batch-size", "32", "--out", str(out), "--no-progress"])
     res = json.loads((out / "results.json").read_text())
     assert res["updates"] == 50 and len((out / "curve.jsonl").read_text().splitlines()) == 2
+    assert (out / "curve.png").stat().st_size > 1000 and (out / "diagnostics.png").stat().st_size > 1000
     assert np.isfinite(res["best"]["normalized"])
 
 

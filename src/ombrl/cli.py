@@ -310,6 +310,10 @@ class Mopo:
         inputs = agent_inputs(self.model, self.dataset or Path(info["dataset"]))
         res = train_mopo(model, data, spec, out, m, self.sac, self.progress, inputs=inputs,
                          overwrite=self.overwrite)
+        from ombrl.experiments.figures import write_agent_figures
+
+        write_agent_figures(out, res, f"MOPO {model.config.kind}, h={m.horizon}, lambda={m.penalty:g}, "
+                                      f"{m.heuristic}, seed {m.seed}")
         best, last = res["best"], res["last"]
         console.print(f"best: return {best['return_mean']:.1f} (normalized {best['normalized']:.1f}) at "
                       f"{best['updates']} updates; last: {last['return_mean']:.1f} (normalized "

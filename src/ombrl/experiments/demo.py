@@ -20,7 +20,7 @@ from ombrl.data.named import make_named
 from ombrl.data.summary import summarize
 from ombrl.envs import get_env_spec
 from ombrl.experiments.evaluate import evaluate_run
-from ombrl.experiments.figures import plot_long_horizon
+from ombrl.experiments.figures import plot_long_horizon, write_agent_figures
 from ombrl.experiments.tables import markdown_table
 from ombrl.experiments.train_model import train_model
 from ombrl.models import FittedModel, ModelConfig, TrainConfig
@@ -70,6 +70,7 @@ def run_demo(out: Path, steps: int, seed: int, epochs: int = 15, mopo_updates: i
         model = FittedModel.load(out / "models" / name)
         agents[name] = train_mopo(model, loaded, spec, out / "mopo" / name, cfg, SACConfig(),
                                   inputs=agent_inputs(out / "models" / name, path), overwrite=overwrite)
+        write_agent_figures(out / "mopo" / name, agents[name], f"demo MOPO on {name}")
     summary = summarize(loaded, spec)
     lines = ["# ombrl demo report", "",
              f"Dataset `{path}`: hopper-random (a randomly initialized SAC actor) on Hopper-v5, seed "

@@ -134,3 +134,9 @@ def plot_mopo_diagnostics(curve: list[dict], rounds: list[dict], path: Path, tit
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
+
+
+def write_agent_figures(run: Path, result: dict, title: str = "") -> None:
+    """curve.png and diagnostics.png of a MOPO run from what `train_mopo` returned."""
+    plot_learning_curve(result["curve"], Path(run) / "curve.png")
+    plot_mopo_diagnostics(result["curve"], result["rounds"], Path(run) / "diagnostics.png", title)

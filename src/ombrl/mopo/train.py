@@ -265,11 +265,6 @@ def train_mopo(model: FittedModel, data: Transitions, env: EnvSpec, run: Path, c
     write_json(run / "results.json", results)
     atomic_write_bytes(run / "curve.jsonl", "".join(json.dumps(c) + "\n" for c in log["curve"]).encode())
     atomic_write_bytes(run / "rounds.jsonl", "".join(json.dumps(r) + "\n" for r in log["rounds"]).encode())
-    from ombrl.experiments.figures import plot_learning_curve, plot_mopo_diagnostics
-
-    plot_learning_curve(log["curve"], run / "curve.png")
-    plot_mopo_diagnostics(log["curve"], log["rounds"], run / "diagnostics.png",
-                          f"MOPO h={cfg.horizon}, lambda={cfg.penalty:g}, {cfg.heuristic}, seed {cfg.seed}")
     return {**results, "curve": log["curve"], "rounds": log["rounds"]}
 
 
