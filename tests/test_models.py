@@ -148,12 +148,16 @@ def test_ens_uncertainty_from_model_matches_formula(data):
 def test_resume_gives_same_model_as_uninterrupted(data, tmp_path):
     train, val = data
     cfg = CONFIGS["darmdn"]
+
     def tc(e):
         return TrainConfig(max_epochs=e, patience=100, batch_size=128)
+
     fit(cfg, train, val, tc(2), tmp_path / "run", progress=False)  # "interrupted" after 2 epochs
-    resumed, hist = fit(cfg, train, val, tc(4), tmp_path / "run", progress=False)
+    seen = []
+    resumed, hist = fit(cfg, train, val, tc(4), tmp_path / "run", progress=False, on_epoch=seen.append)
     straight, hist2 = fit(cfg, train, val, tc(4), progress=False)
     assert [h["val_nll"] for h in hist] == [h["val_nll"] for h in hist2]
+    assert seen == hist[2:]  # the hook sees the epochs this call ran, as they are logged
     assert np.array_equal(resumed.predict(val.obs, val.actions, val.next_obs, val.rewards).means,
                           straight.predict(val.obs, val.actions, val.next_obs, val.rewards).means)
 

@@ -5,7 +5,7 @@ from pathlib import Path
 import tyro
 from dataclasses import dataclass, field
 from ombrl.data import load_dataset
-from ombrl.experiments.runs import read_run_info
+from ombrl.runfolder import read_run_info
 from ombrl.models import FittedModel
 from ombrl.mopo.train import MOPOConfig, train_mopo
 from ombrl.agents.sac import SACConfig

@@ -1,9 +1,9 @@
-import jax, jax.numpy as jnp, numpy as np, json
+import sys, jax, jax.numpy as jnp, numpy as np, json
 from pathlib import Path
 from ombrl.models import FittedModel
 from ombrl.data import load_dataset
-from ombrl.experiments.runs import read_run_info
-run = Path('/tmp/w/darmdn-med'); info = read_run_info(run)
+from ombrl.runfolder import read_run_info
+run = Path(sys.argv[1] if len(sys.argv) > 1 else 'runs/learning-check/darmdn'); info = read_run_info(run)
 model = FittedModel.load(run)
 data, spec = load_dataset(Path(info['dataset']), info['env'], False)
 rng = np.random.default_rng(0); idx = rng.choice(len(data), 20000, replace=False)

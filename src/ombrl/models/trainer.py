@@ -7,6 +7,7 @@ import os
 from dataclasses import asdict, dataclass
 from functools import partial
 from pathlib import Path
+from typing import Callable
 
 import flax.serialization
 import jax
@@ -141,12 +142,14 @@ class _State:
 
 
 def fit(cfg: ModelConfig, train: Transitions, val: Transitions, tcfg: TrainConfig = TrainConfig(),
-        run_dir: str | os.PathLike | None = None, progress: bool = True) -> tuple[FittedModel, list[dict]]:
+        run_dir: str | os.PathLike | None = None, progress: bool = True,
+        on_epoch: Callable[[dict], None] | None = None) -> tuple[FittedModel, list[dict]]:
     """Train a model of `cfg` on `train`, early-stopping on `val`; returns the best epoch's model and the
     history.
 
     With `run_dir`, a resumable state is saved every `checkpoint_every` epochs; calling `fit` again with the
-    same arguments continues from it and ends exactly as an uninterrupted run would.
+    same arguments continues from it and ends exactly as an uninterrupted run would. `on_epoch` gets each
+    epoch's {epoch, train_nll, val_nll} as it is logged (e.g. to report to a sweep and stop early).
     """
     _check_finite("training", train)
     _check_finite("validation", val)
@@ -179,6 +182,8 @@ def fit(cfg: ModelConfig, train: Transitions, val: Transitions, tcfg: TrainConfi
             if val_nll < state.best_val:
                 state.best_val, state.best_epoch, state.best_variables = val_nll, state.epoch, state.variables
             state.history.append({"epoch": state.epoch, "train_nll": float(train_nll), "val_nll": val_nll})
+            if on_epoch is not None:
+                on_epoch(dict(state.history[-1]))
             state.epoch += 1
             advance(1, train=float(train_nll), val=val_nll)
             if ckpt is not None and tcfg.checkpoint_every and state.epoch % tcfg.checkpoint_every == 0:
