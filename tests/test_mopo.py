@@ -233,3 +233,18 @@ def test_mopo_folder_holds_one_run(tmp_path):
     # the diagnostics of every round are kept
     rounds = [json.loads(line) for line in (tmp_path / "rounds.jsonl").read_text().splitlines()]
     assert {"q_mean", "q_max", "q_bound", "rollout_outside_data"} <= set(rounds[0])
+
+
+def test_diagnose_names_exploitation_and_overestimation():
+    from ombrl.mopo.train import diagnose
+
+    # the learning check's last agent and an h = 5 probe's agent (README)
+    exploited = {"return_mean": 220, "length": 92, "model_return": 1117, "model_length": 265, "q_data": 265,
+                 "model_value_data": 271}
+    overestimated = {"return_mean": 171, "length": 87, "model_return": 212, "model_length": 70, "q_data": 181,
+                     "model_value_data": 123}
+    (only,) = diagnose(exploited)
+    assert only.startswith("model exploitation") and "5.1x" in only
+    (only,) = diagnose(overestimated)
+    assert only.startswith("critic overestimation") and "--horizon" in only
+    assert diagnose({"return_mean": 171}) == []  # no model evaluation: nothing to say

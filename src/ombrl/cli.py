@@ -318,6 +318,10 @@ class Mopo:
         console.print(f"best: return {best['return_mean']:.1f} (normalized {best['normalized']:.1f}) at "
                       f"{best['updates']} updates; last: {last['return_mean']:.1f} (normalized "
                       f"{last['normalized']:.1f}); results in {out / 'results.json'}")
+        from ombrl.mopo.train import diagnose
+
+        for line in diagnose(last):
+            console.print(f"[yellow]diagnostics of the last agent:[/] {escape(line)}")
 
 
 @dataclass

@@ -299,3 +299,22 @@ def _evaluate(sac: SAC, state, env: EnvSpec, cfg: MOPOConfig, updates: int, log:
     # both curves: the score of the current agent and of the best agent kept so far
     point["best_normalized"] = log["best"]["normalized"]
     log["curve"].append(point)
+
+
+def diagnose(point: dict, exploit_ratio: float = 1.5, overestimate_ratio: float = 1.3) -> list[str]:
+    """Plain-language warnings from one evaluation point of `curve.jsonl`: the policy exploiting the model
+    (its return in the model well above its real return) and the critic overestimating (its Q(s, pi(s)) on
+    dataset states well above the policy's discounted penalized return in the model from them)."""
+    notes = []
+    real = max(point["return_mean"], 1.0)
+    if "model_return" in point and point["model_return"] > exploit_ratio * real:
+        notes.append(f"model exploitation: the policy's return in the model ({point['model_return']:.0f}, "
+                     f"{point['model_length']:.0f} steps) is {point['model_return'] / real:.1f}x its real "
+                     f"return ({point['return_mean']:.0f}, {point.get('length', float('nan')):.0f} steps); a "
+                     "larger --penalty or a better-calibrated model may help")
+    if "q_data" in point and point["q_data"] > overestimate_ratio * max(point["model_value_data"], 1.0):
+        notes.append(f"critic overestimation: Q(s, pi(s)) on dataset states is {point['q_data']:.0f}, the "
+                     "policy's discounted penalized return in the model from them "
+                     f"{point['model_value_data']:.0f}; longer rollouts (--horizon) let the critic see where "
+                     "the policy goes")
+    return notes
