@@ -51,6 +51,7 @@ def test_errors_are_clean(argv, message, capsys):
     assert message in err.replace("\n", " ") and "Traceback" not in err
 
 
+@pytest.mark.slow  # over 20 s on 2 cores; `pytest -m 'not slow'` skips it
 def test_demo(tmp_path):
     main(["demo", "--out", str(tmp_path), "--steps", "1500", "--epochs", "2", "--mopo-updates", "500"])
     report = (tmp_path / "report.md").read_text()
@@ -69,6 +70,7 @@ def hopper_file(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow  # over 20 s on 2 cores; `pytest -m 'not slow'` skips it
 def test_train_evaluate_compare(hopper_file, tmp_path, capsys):
     runs = []
     for kind in ("darmdn", "ens"):
@@ -141,6 +143,7 @@ def test_every_model_of_a_dataset_is_scored_on_the_same_held_out_episodes(hopper
     assert vals[0].shape == vals[1].shape and (vals[0] == vals[1]).all()
 
 
+@pytest.mark.slow  # over 20 s on 2 cores; `pytest -m 'not slow'` skips it
 def test_paper_presets_fill_what_is_not_given(hopper_file, tmp_path, capsys):
     run = tmp_path / "hopper-random-darmdn"
     main(["train-model", "--dataset", str(hopper_file), "--model", "darmdn", "--preset", "paper", "--hidden",

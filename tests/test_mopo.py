@@ -138,6 +138,7 @@ def _tiny_data(n=600):
                                    np.zeros(n), np.r_[ids[1:] != ids[:-1], True], ids)
 
 
+@pytest.mark.slow  # over 20 s on 2 cores; `pytest -m 'not slow'` skips it
 def test_mopo_resume_matches_uninterrupted(tmp_path):
     spec = get_env_spec("hopper")
     model, _ = random_walk_model(0.02, obs_dim=11, action_dim=3)
@@ -169,6 +170,7 @@ def test_mopo_config_errors(tmp_path):
         MOPOConfig(heuristic="max")
 
 
+@pytest.mark.slow  # over 20 s on 2 cores; `pytest -m 'not slow'` skips it
 def test_mopo_cli(tmp_path):
     data = tmp_path / "hopper-random.hdf5"
     main(["data", "make", "hopper-random", "--steps", "2000", "--out", str(data), "--no-progress"])

@@ -101,8 +101,11 @@ def test_ship_policies_cli(tmp_path):
     run = tmp_path / "run"
     online = OnlineConfig(total_steps=300, learning_starts=100, eval_every=100, eval_episodes=1,
                           checkpoint_every=0, buffer_size=300)
-    train_online(get_env_spec("hopper"), run, online, SACConfig(hidden=16, batch_size=32), progress=False)
+    seen = []
+    train_online(get_env_spec("hopper"), run, online, SACConfig(hidden=16, batch_size=32), progress=False,
+                 on_eval=seen.append)
     curve = json.loads((run / "curve.json").read_text())
+    assert seen == curve["curve"] and [c["step"] for c in seen] == [100, 200, 300]  # the hook saw each point
     curve["curve"] = [dict(c, return_mean=r) for c, r in zip(curve["curve"], (400.0, 1000.0, 60.0))]
     (run / "curve.json").write_text(json.dumps(curve))  # make the band non-empty whatever the tiny run did
     main(["data", "ship-policies", str(run), "--dest", str(tmp_path / "ship")])

@@ -11,6 +11,7 @@ import json
 import shutil
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Callable
 
 import flax.serialization
 import gymnasium as gym
@@ -118,11 +119,13 @@ def _legacy_identity(run: Path) -> dict | None:
 
 
 def train_online(env_spec: EnvSpec, run: Path, cfg: OnlineConfig = OnlineConfig(),
-                 sac_cfg: SACConfig = SACConfig(), progress: bool = True, overwrite: bool = False) -> dict:
+                 sac_cfg: SACConfig = SACConfig(), progress: bool = True, overwrite: bool = False,
+                 on_eval: Callable[[dict], None] | None = None) -> dict:
     """Train SAC online into `run` (resuming from its latest checkpoint); returns the learning curve.
 
     A folder holding a run of another configuration is refused unless `overwrite`; a longer `total_steps`
-    extends the same run."""
+    extends the same run. `on_eval` gets each evaluation point {step, return_mean, return_std, normalized}
+    as it is logged."""
     claim_run(run, "behavior", _identity(env_spec, cfg, sac_cfg), overwrite, legacy=_legacy_identity(run))
     sac = SAC(env_spec.obs_dim, env_spec.action_dim, sac_cfg)
     key = jax.random.PRNGKey(cfg.seed)
@@ -170,9 +173,11 @@ def train_online(env_spec: EnvSpec, run: Path, cfg: OnlineConfig = OnlineConfig(
                                      "return_std": float(rets.std()),
                                      "normalized": float(env_spec.normalized_score(rets.mean()))})
                 save_actor(policies / f"actor-{step}.msgpack", sac, state.actor, log["curve"][-1])
-                atomic_write_bytes(run / "curve.json", json.dumps(log,
-                                                                  indent=2).encode())  # watchable progress
+                # watchable progress
+                atomic_write_bytes(run / "curve.json", json.dumps(log, indent=2).encode())
                 advance(0, eval_return=float(rets.mean()))
+                if on_eval is not None:
+                    on_eval(dict(log["curve"][-1]))
             if cfg.checkpoint_every and step % cfg.checkpoint_every == 0:
                 _save_checkpoint(run, step, state, buffer, env, key, rng, log)
             advance(1)
