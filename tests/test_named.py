@@ -106,6 +106,10 @@ def test_ship_policies_cli(tmp_path):
                  on_eval=seen.append)
     curve = json.loads((run / "curve.json").read_text())
     assert seen == curve["curve"] and [c["step"] for c in seen] == [100, 200, 300]  # the hook saw each point
+    from ombrl.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=r"sac.hidden: 16 -> 32"):  # a folder holds one behavior run
+        train_online(get_env_spec("hopper"), run, online, SACConfig(hidden=32, batch_size=32), progress=False)
     curve["curve"] = [dict(c, return_mean=r) for c, r in zip(curve["curve"], (400.0, 1000.0, 60.0))]
     (run / "curve.json").write_text(json.dumps(curve))  # make the band non-empty whatever the tiny run did
     main(["data", "ship-policies", str(run), "--dest", str(tmp_path / "ship")])
