@@ -67,8 +67,7 @@ class DataMake:
 
     name: Annotated[str, tyro.conf.Positional, tyro.conf.arg(metavar="NAME")]
     """<env>-<level>: env hopper|walker2d|halfcheetah; level random (a randomly initialized SAC actor),
-    medium,
-    medium-replay, expert, medium-expert (medium then expert)."""
+    medium, medium-replay, expert, medium-expert (medium then expert)."""
     steps: int | None = None
     """Number of transitions; default 1M (2M for medium-expert, the whole shipped buffer for
     medium-replay)."""
@@ -175,8 +174,8 @@ class TrainModel:
     """Drop dataset rows with NaN/inf instead of refusing the dataset."""
     preset: Literal["none", "paper"] = "none"
     """paper: the learning rate, units and layers of the paper's Table 4 for this dataset's level (random,
-    medium,
-    medium-replay, medium-expert) and model; --lr, --hidden and --n-layers given explicitly still win."""
+    medium, medium-replay, medium-expert) and model; --lr, --hidden and --n-layers given explicitly still
+    win."""
     progress: bool = True
     """Show a progress bar."""
     overwrite: bool = False

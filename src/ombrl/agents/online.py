@@ -103,9 +103,10 @@ def _save_checkpoint(run: Path, step: int, sac_state, buffer: ReplayBuffer, env:
             shutil.rmtree(old)
 
 
-def _identity(env_spec: EnvSpec, cfg: OnlineConfig, sac_cfg: SACConfig) -> dict:
-    online = {k: v for k, v in asdict(cfg).items() if k not in ("total_steps", "checkpoint_every")}
-    return {"env": env_spec.name, "online": online, "sac": asdict(sac_cfg)}
+def _identity(env: str | None, online: dict, sac: dict | None) -> dict:
+    """A behavior run's identity; the budget and checkpoint spacing may change on a rerun (same run)."""
+    kept = {k: v for k, v in online.items() if k not in ("total_steps", "checkpoint_every")}
+    return {"env": env, "online": kept, "sac": sac}
 
 
 def _legacy_identity(run: Path) -> dict | None:
@@ -114,8 +115,7 @@ def _legacy_identity(run: Path) -> dict | None:
     if (Path(run) / "run.json").is_file() or not path.is_file():
         return None
     c = json.loads(path.read_text())
-    online = {k: v for k, v in c.get("online", {}).items() if k not in ("total_steps", "checkpoint_every")}
-    return {"env": c.get("env"), "online": online, "sac": c.get("sac")}
+    return _identity(c.get("env"), c.get("online", {}), c.get("sac"))
 
 
 def train_online(env_spec: EnvSpec, run: Path, cfg: OnlineConfig = OnlineConfig(),
@@ -126,7 +126,8 @@ def train_online(env_spec: EnvSpec, run: Path, cfg: OnlineConfig = OnlineConfig(
     A folder holding a run of another configuration is refused unless `overwrite`; a longer `total_steps`
     extends the same run. `on_eval` gets each evaluation point {step, return_mean, return_std, normalized}
     as it is logged."""
-    claim_run(run, "behavior", _identity(env_spec, cfg, sac_cfg), overwrite, legacy=_legacy_identity(run))
+    claim_run(run, "behavior", _identity(env_spec.name, asdict(cfg), asdict(sac_cfg)), overwrite,
+              legacy=_legacy_identity(run))
     sac = SAC(env_spec.obs_dim, env_spec.action_dim, sac_cfg)
     key = jax.random.PRNGKey(cfg.seed)
     key, k_init = jax.random.split(key)

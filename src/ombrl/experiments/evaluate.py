@@ -37,8 +37,7 @@ def evaluate_run(run: Path, max_horizon: int = 20, n_samples: int = 100, n_start
 
     `target` "next" scores (s', r), as the paper does, whatever the model predicts internally; "delta" scores
     (s' - s, r). The long-horizon metrics always score the absolute state. An evaluation with the same
-    settings
-    already in `run` is returned as it is; one with other settings is refused unless `overwrite`."""
+    settings already in `run` is returned as it is; one with other settings is refused unless `overwrite`."""
     if target not in TARGET_NAMES:
         raise ConfigError(f"unknown target {target!r}", "use --target next (the paper's) or --target delta")
     identity = {"model_identity": read_run_info(run).get("identity_hash"), "max_horizon": max_horizon,

@@ -81,8 +81,7 @@ class FittedModel:
 
     def targets(self, obs, next_obs, reward, target: str = "model"):
         """[N, d] raw targets: the model's own (s' - s or s', r) by default, else (s', r) for target "next"
-        and
-        (s' - s, r) for target "delta"."""
+        and (s' - s, r) for target "delta"."""
         state = next_obs - obs if self.config.delta else next_obs
         own = jnp.concatenate([jnp.asarray(state), jnp.asarray(reward).reshape(-1, 1)], axis=1)
         return own + self._offset(obs, target)
@@ -90,8 +89,7 @@ class FittedModel:
     def predict(self, obs, action, next_obs=None, reward=None, target: str = "model") -> Mixture:
         """Per-sample, per-dim raw-unit mixtures [N, d, C] of the targets (see `targets`; a delta model's
         mixture of s' is its mixture of s' - s shifted by s). DARMDN conditions dim j on the true previous
-        dims,
-        so it needs `next_obs` and `reward`; other models ignore them."""
+        dims, so it needs `next_obs` and `reward`; other models ignore them."""
         x = self._check(obs, action)
         if next_obs is None:
             if self.config.kind == "darmdn":
