@@ -82,7 +82,7 @@ def online_steps_per_s(total: int, starts: int) -> tuple[float, float | None]:
     import tempfile
     from pathlib import Path
 
-    from ombrl.agents.online import OnlineConfig, train_online
+    from ombrl.behavior.online import OnlineConfig, train_online
 
     spec = get_env_spec("hopper")
     cfg = OnlineConfig(total_steps=total, learning_starts=starts, eval_every=0, checkpoint_every=0,

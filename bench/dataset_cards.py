@@ -9,8 +9,9 @@ from __future__ import annotations
 
 import argparse
 
+from ombrl.behavior.named import LEVELS, cached_dataset
 from ombrl.data import load_dataset
-from ombrl.data.named import LEVELS, cache_dir, cached_dataset
+from ombrl.data.cache import cache_dir
 from ombrl.data.summary import summarize
 
 

@@ -29,6 +29,11 @@ SIZES = {"DMDN 3x500": ModelConfig(kind="dmdn", hidden=500, n_layers=3),
          "ENS 7 x 3x500": ModelConfig(kind="ens", hidden=500, n_layers=3, n_members=7)}
 
 
+def autoregressive(cfg: ModelConfig) -> bool:
+    """Whether the family's net conditions each dim on the previous ones (one net per dim, like DARMDN)."""
+    return build_net(cfg, IN, OUT).conditions_on_targets
+
+
 def mlp_flops(in_dim: int, cfg: ModelConfig, heads: tuple[int, ...]) -> int:
     """Forward multiply-adds x 2 of one net on one sample (common layers + tanh heads)."""
     h, f = cfg.hidden, 0
@@ -43,7 +48,7 @@ def train_flops_per_row(cfg: ModelConfig) -> float:
     """Forward + backward (about 3x forward) FLOPs for one training row through every stacked net."""
     cfg = cfg.resolve()
     D = cfg.n_components
-    if cfg.kind == "darmdn":
+    if autoregressive(cfg):
         return 3 * OUT * mlp_flops(IN + OUT, cfg, (D, D, D))
     return 3 * cfg.n_members * mlp_flops(IN, cfg, (D, D * OUT, D * OUT))
 
@@ -65,7 +70,7 @@ def time_epochs(net, x, y, epochs: int) -> float:
 def loop_nets(cfg: ModelConfig):
     """The baseline's separate nets: K single DMDNs, or one univariate net per DARMDN dim."""
     cfg = cfg.resolve()
-    if cfg.kind == "darmdn":
+    if autoregressive(cfg):
         single = ModelConfig(kind="dmdn", hidden=cfg.hidden, n_layers=cfg.n_layers, lr=cfg.lr)
         return [(build_net(single, IN + j, 1), j) for j in range(OUT)]
     single = ModelConfig(kind="dmdn", hidden=cfg.hidden, n_layers=cfg.n_layers, lr=cfg.lr)
@@ -78,9 +83,10 @@ def _torch_nets(cfg: ModelConfig):
     import torch
 
     cfg = cfg.resolve()
-    S = OUT if cfg.kind == "darmdn" else cfg.n_members
-    in_dim = IN + OUT if cfg.kind == "darmdn" else IN
-    out = 1 if cfg.kind == "darmdn" else OUT
+    ar = autoregressive(cfg)
+    S = OUT if ar else cfg.n_members
+    in_dim = IN + OUT if ar else IN
+    out = 1 if ar else OUT
     h = cfg.hidden
 
     def layer(i, o):
@@ -140,7 +146,7 @@ def torch_samples_per_s(cfg: ModelConfig, n: int) -> float | None:
 
     @torch.no_grad()
     def sample():
-        if cfg.kind == "darmdn":
+        if autoregressive(cfg):
             y = torch.zeros(n, OUT)
             for j in range(OUT):  # only net j runs at step j
                 mu, ls = forward(torch.cat([x, y], 1)[None], slice(j, j + 1))
@@ -176,13 +182,15 @@ def sampling_rates(cfg: ModelConfig, n: int) -> tuple[float, float]:
         return Normalizer(np.zeros(d, np.float32), np.ones(d, np.float32))
     model = FittedModel(net, net.init(jax.random.PRNGKey(0)), ident(IN), ident(OUT), OUT - 1)
     x = jnp.asarray(np.random.default_rng(0).normal(size=(n, IN)), jnp.float32)
-    ours = n / time_call(lambda k: _sample(net, model.variables, model.x_norm, model.y_norm, k, x, "std"),
-                         jax.random.PRNGKey(1))
+    def ours_call(k):
+        return _sample(net, model.variables, model.x_norm, model.y_norm, k, x, "std", None)
+
+    ours = n / time_call(ours_call, jax.random.PRNGKey(1))
     subs = [(sub, sub.init(jax.random.PRNGKey(i))) for i, (sub, _) in enumerate(loop_nets(cfg))]
     samplers = [jax.jit(sub.sample) for sub, _ in subs]
 
     def loop(key):
-        if cfg.kind == "darmdn":  # each dim's net sees x and the dims sampled so far
+        if net.conditions_on_targets:  # each dim's net sees x and the dims sampled so far
             ys = []
             for j, ((sub, v), f) in enumerate(zip(subs, samplers)):
                 ys.append(f(v, jax.random.fold_in(key, j), jnp.concatenate([x] + ys, 1))[0])

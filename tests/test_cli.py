@@ -158,7 +158,7 @@ def test_paper_presets_fill_what_is_not_given(hopper_file, tmp_path, capsys):
     cfg = json.loads((out / "config.json").read_text())["mopo"]
     assert (cfg["horizon"], cfg["penalty"], cfg["heuristic"]) == (100, 1.0, "std")
     assert json.loads((out / "results.json").read_text())["updates"] == 50
-    assert "model buffer: 10,000 transitions" in capsys.readouterr().out
+    assert "model buffer: 10,000 transitions" in capsys.readouterr().err  # logged by the library
     main(["mopo", "--model", str(run), "--preset", "paper", "--horizon", "3", "--rollout-batch", "20",
           "--rollout-every", "25", "--n-updates", "25", "--eval-every", "25", "--eval-episodes", "1",
           "--hidden", "16",

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ombrl.behavior.generate import generate, random_policy
 from ombrl.data import read_d4rl, write_d4rl
-from ombrl.data.generate import generate, random_policy
 from ombrl.envs import get_env_spec
 
 

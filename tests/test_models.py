@@ -11,7 +11,15 @@ from ombrl.data import Transitions, split_episodes
 from ombrl.errors import ConfigError, DatasetError
 from ombrl.models import FittedModel, ModelConfig, TrainConfig, fit
 from ombrl.models.mixture import mixture_logpdf, mixture_mean, mixture_std
-from ombrl.models.uncertainty import ensemble_std, max_aleatory, max_pairwise_difference, uncertainty
+from ombrl.models.nets import build_net
+from ombrl.models.registry import FAMILIES, KINDS, DynamicsNet
+from ombrl.models.uncertainty import (
+    HEURISTICS,
+    ensemble_std,
+    max_aleatory,
+    max_pairwise_difference,
+    uncertainty,
+)
 
 
 def synthetic(n=4000, noise=0.1, coupled=False, seed=0) -> Transitions:
@@ -40,15 +48,19 @@ def data():
 
 
 SMALL = dict(hidden=32, n_layers=2)
-CONFIGS = {
-    "dmdn": ModelConfig(kind="dmdn", **SMALL),
-    "dmdn3": ModelConfig(kind="dmdn", n_components=3, **SMALL),
-    "darmdn": ModelConfig(kind="darmdn", **SMALL),
-    "darmdn2-reordered": ModelConfig(kind="darmdn", n_components=2, order=(2, 0, 1), **SMALL),
-    "ens": ModelConfig(kind="ens", n_members=3, **SMALL),
-    "ens-bootstrap-bn-dropout": ModelConfig(kind="ens", n_members=2, bootstrap=True, batch_norm=True,
-                                            dropout=0.1, **SMALL),
-}
+# Every registered family with each of the variants it registers: a new family is tested by registering it.
+CONFIGS = {f"{fam.name}{'-' + v if v else ''}": ModelConfig(kind=fam.name, **{**SMALL, **over})
+           for fam in FAMILIES.values() for v, over in (fam.test_variants or {"": {}}).items()}
+
+
+def test_registry_is_the_only_source_of_families():
+    assert set(KINDS) == {"darmdn", "dmdn", "ens"} and len(CONFIGS) >= len(KINDS)
+    for fam in FAMILIES.values():
+        net = build_net(ModelConfig(kind=fam.name), 3, 4)
+        assert isinstance(net, DynamicsNet)
+        assert net.cfg.hidden == fam.hidden and net.cfg.n_layers == fam.n_layers and net.cfg.lr == fam.lr
+        assert (net.n_members > 1) == fam.ensemble
+        assert fam.heuristic in HEURISTICS
 
 
 @pytest.mark.parametrize("name", list(CONFIGS))
@@ -66,6 +78,12 @@ def test_contract(name, data, tmp_path):
     assert mix.means.shape == mix.stds.shape == mix.log_weights.shape == (n, d, C)
     assert np.allclose(jax.nn.logsumexp(mix.log_weights, -1), 0, atol=1e-5)
     assert np.isfinite(np.asarray(mix.means)).all() and (np.asarray(mix.stds) > 0).all()
+    # a net that conditions on the true previous dims needs them; the others ignore them
+    if model.net.conditions_on_targets:
+        with pytest.raises(ConfigError, match="condition on the true previous dims"):
+            model.predict(val.obs, val.actions)
+    else:
+        assert np.array_equal(model.predict(val.obs, val.actions).means, mix.means)
     key = jax.random.PRNGKey(1)
     next_obs, reward, u = model.sample(key, val.obs, val.actions)
     assert next_obs.shape == (n, 2) and reward.shape == (n,) and u.shape == (n,)

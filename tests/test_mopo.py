@@ -164,7 +164,7 @@ def test_mopo_resume_matches_uninterrupted(tmp_path):
 
 def test_mopo_config_errors(tmp_path):
     model, _ = random_walk_model(0.02, obs_dim=11, action_dim=3)
-    with pytest.raises(ConfigError, match="needs an ensemble"):
+    with pytest.raises(ConfigError, match="disagreement of ensemble members"):
         train_mopo(model, _tiny_data(), get_env_spec("hopper"), tmp_path, MOPOConfig(heuristic="mpd"))
     with pytest.raises(ConfigError, match="unknown uncertainty"):
         MOPOConfig(heuristic="max")
@@ -235,6 +235,26 @@ def test_mopo_folder_holds_one_run(tmp_path):
     # the diagnostics of every round are kept
     rounds = [json.loads(line) for line in (tmp_path / "rounds.jsonl").read_text().splitlines()]
     assert {"q_mean", "q_max", "q_bound", "rollout_outside_data"} <= set(rounds[0])
+
+
+def test_other_lambdas_and_seeds_reuse_one_compiled_round(tmp_path):
+    from ombrl.mopo import train as mopo_train
+
+    spec = get_env_spec("hopper")
+    model, _ = random_walk_model(0.02, obs_dim=11, action_dim=3)
+    small = SACConfig(hidden=16, batch_size=32)
+    cfg = MOPOConfig(horizon=2, rollout_batch=32, rollout_every=20, n_updates=20, eval_every=10**6,
+                     eval_episodes=1, model_eval_starts=0)
+    train_mopo(model, _tiny_data(), spec, tmp_path / "a", cfg, small, progress=False)
+    compiled = mopo_train._round._cache_size()
+    for i, (lam, seed) in enumerate([(5.0, 0), (0.1, 3)]):
+        cfg_i = MOPOConfig(**{**cfg.__dict__, "penalty": lam, "seed": seed})
+        train_mopo(model, _tiny_data(), spec, tmp_path / f"b{i}", cfg_i, small, progress=False)
+    assert mopo_train._round._cache_size() == compiled
+    # a new horizon changes the rollout's shapes: that one compiles anew
+    train_mopo(model, _tiny_data(), spec, tmp_path / "c", MOPOConfig(**{**cfg.__dict__, "horizon": 3}), small,
+               progress=False)
+    assert mopo_train._round._cache_size() == compiled + 1
 
 
 def test_diagnose_names_exploitation_and_overestimation():

@@ -8,7 +8,8 @@ import pytest
 
 from ombrl.agents.io import save_actor
 from ombrl.agents.sac import SAC
-from ombrl.data import load_dataset, named, validate
+from ombrl.behavior import named
+from ombrl.data import load_dataset, validate
 from ombrl.envs import get_env_spec
 from ombrl.errors import ConfigError, DatasetError
 from ombrl.evaluation import evaluate_policy
@@ -80,7 +81,7 @@ def test_missing_levels_explain_themselves(tmp_path, monkeypatch):
 
 
 def test_select_policies_by_the_d4rl_band():
-    from ombrl.agents.select import select_policies
+    from ombrl.behavior.select import select_policies
 
     curve = [{"step": s, "return_mean": r} for s, r in ((10, 5.0), (20, 900.0), (30, 1250.0), (40, 3000.0),
                                                          (50, 1100.0), (60, 2900.0))]
@@ -94,8 +95,8 @@ def test_select_policies_by_the_d4rl_band():
 def test_ship_policies_cli(tmp_path):
     import json
 
-    from ombrl.agents.online import OnlineConfig, train_online
     from ombrl.agents.sac import SACConfig
+    from ombrl.behavior.online import OnlineConfig, train_online
     from ombrl.cli import main
 
     run = tmp_path / "run"

@@ -8,8 +8,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ombrl.agents.online import OnlineConfig, train_online
 from ombrl.agents.sac import SAC, Batch, SACConfig, act, update, update_many
+from ombrl.behavior.online import OnlineConfig, train_online
 from ombrl.envs import get_env_spec
 from ombrl.evaluation import evaluate_policy
 

@@ -13,9 +13,9 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
-from ombrl.agents.online import OnlineConfig
 from ombrl.agents.sac import SACConfig
-from ombrl.data.named import cache_dir
+from ombrl.behavior.online import OnlineConfig
+from ombrl.data.cache import cache_dir
 from ombrl.errors import ConfigError, DatasetError, OmbrlError
 from ombrl.models.config import ModelConfig
 from ombrl.models.trainer import TrainConfig
@@ -46,7 +46,7 @@ class DataInfo:
 
     def run(self) -> None:
         from ombrl.data import load_dataset
-        from ombrl.data.named import verify_checksum
+        from ombrl.data.cache import verify_checksum
         from ombrl.data.summary import summarize
 
         if self.path.is_file() and verify_checksum(self.path) is False:
@@ -82,13 +82,13 @@ class DataMake:
     """Show a progress bar."""
 
     def run(self) -> Path:
-        from ombrl.data.named import cached_dataset, make_named, write_with_checksum
+        from ombrl.behavior.named import cached_dataset, make_named
+        from ombrl.data.cache import write_with_checksum
 
         if (self.steps is not None and self.steps <= 0) or self.n_envs <= 0:
             raise ConfigError(f"--steps and --n-envs must be positive (got {self.steps}, {self.n_envs})")
         if self.out is None:
-            out = cached_dataset(self.name, self.steps, self.seed, cache_dir(), self.n_envs, self.progress,
-                                 console)
+            out = cached_dataset(self.name, self.steps, self.seed, cache_dir(), self.n_envs, self.progress)
         else:
             out = write_with_checksum(self.out, make_named(self.name, self.steps, self.seed, self.n_envs,
                                                            self.progress))
@@ -113,7 +113,7 @@ class TrainBehavior:
     """Show a progress bar."""
 
     def run(self) -> None:
-        from ombrl.agents.online import train_online
+        from ombrl.behavior.online import train_online
         from ombrl.envs import get_env_spec
 
         out = self.out or cache_dir() / "behavior" / f"{self.env}-sac-s{self.online.seed}"
@@ -137,8 +137,8 @@ class ShipPolicies:
     """Destination folder; default the package's policies/<env>/ (what `ombrl data make` reads)."""
 
     def run(self) -> None:
-        from ombrl.agents.select import ship_policies
-        from ombrl.data.named import POLICY_DIR
+        from ombrl.behavior.named import POLICY_DIR
+        from ombrl.behavior.select import ship_policies
         from ombrl.envs import get_env_spec
 
         spec = get_env_spec(self.env)
@@ -300,10 +300,7 @@ class Mopo:
             console.print(f"paper preset: h {m.horizon}, lambda {m.penalty:g}, heuristic {m.heuristic}")
         name = f"{self.model.name}-h{m.horizon}-lam{m.penalty:g}-{m.heuristic}-s{m.seed}"
         out = self.out or Path("runs/mopo") / name
-        from ombrl.mopo.train import available_memory, check_buffer_fits
-
         console.print(f"MOPO with {model.config.kind} on {len(data)} transitions -> {out}")
-        console.print(check_buffer_fits(m, spec.obs_dim, spec.action_dim, available_memory()))
         from ombrl.runfolder import agent_inputs
 
         inputs = agent_inputs(self.model, self.dataset or Path(info["dataset"]))
@@ -388,8 +385,21 @@ def _given(argv: tuple[str, ...]) -> set[str]:
     return {a[2:].split("=")[0].replace("-", "_") for a in argv if a.startswith("--")}
 
 
+def _log_to_console() -> None:
+    """Show the library's `logging` messages (warnings and info) on stderr, once."""
+    import logging
+
+    from rich.logging import RichHandler
+
+    lib = logging.getLogger("ombrl")
+    if not any(isinstance(h, RichHandler) for h in lib.handlers):
+        lib.addHandler(RichHandler(console=Console(stderr=True), show_time=False, show_path=False))
+        lib.setLevel(logging.INFO)
+
+
 def main(argv: list[str] | None = None) -> None:
     """Entry point of the `ombrl` command."""
+    _log_to_console()
     try:
         _dispatch(sys.argv[1:] if argv is None else list(argv), COMMANDS, "ombrl")
     except OmbrlError as e:

@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from ombrl.models.layers import StackedMLP, torch_uniform
+from ombrl.nn import StackedMLP, torch_uniform
 
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0  # SB3's clamp of the actor's log-std
 

@@ -15,8 +15,8 @@ from rich.console import Console
 from rich.table import Table
 
 from ombrl.agents.sac import SACConfig
+from ombrl.behavior.named import make_named
 from ombrl.data import load_dataset, write_d4rl
-from ombrl.data.named import make_named
 from ombrl.data.summary import summarize
 from ombrl.envs import get_env_spec
 from ombrl.experiments.evaluate import evaluate_run

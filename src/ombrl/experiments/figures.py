@@ -76,23 +76,6 @@ def plot_learning_curve(curve: list[dict], path: Path) -> None:
     plt.close(fig)
 
 
-def plot_behavior_curve(curve: list[dict], chosen: dict[str, dict], path: Path) -> None:
-    """Evaluation return (mean ± std) of an online SAC run against env steps, with the shipped levels
-    marked."""
-    fig, ax = plt.subplots(figsize=(6, 3.5))
-    x = np.array([c["step"] for c in curve])
-    m, s = np.array([c["return_mean"] for c in curve]), np.array([c["return_std"] for c in curve])
-    ax.plot(x, m, marker=".", label="deterministic evaluation")
-    ax.fill_between(x, m - s, m + s, alpha=0.25)
-    for level, p in chosen.items():
-        ax.scatter([p["step"]], [p["return_mean"]], s=80, zorder=3, label=f"{level}: step {p['step']}")
-    ax.set(xlabel="env steps (one SAC update each)", ylabel="episode return")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-
-
 def plot_mopo_diagnostics(curve: list[dict], rounds: list[dict], path: Path, title: str = "") -> None:
     """What shows model exploitation and critic overestimation in a MOPO run, against SAC updates:
     (1) the real-env score; (2) the critic's mean and max Q beside the bound r_max / (1 - gamma);

@@ -9,9 +9,12 @@ import tyro
 
 from ombrl.errors import ConfigError
 
-KINDS = ("darmdn", "dmdn", "ens")
-# Best hyperparameters of the paper (appendix A, D4RL random): (hidden units, common layers, learning rate).
-PAPER_DEFAULTS = {"darmdn": (200, 2, 1e-3), "dmdn": (500, 3, 3e-4), "ens": (500, 3, 3e-4)}
+
+def _family(name: str):
+    # imported here: the registry imports the nets, which import this module
+    from ombrl.models.registry import family
+
+    return family(name)
 
 
 @dataclass(frozen=True)
@@ -51,8 +54,7 @@ class ModelConfig:
     """ens: members train on bootstrap resamples instead of independently shuffled copies."""
 
     def __post_init__(self) -> None:
-        if self.kind not in KINDS:
-            raise ConfigError(f"unknown model {self.kind!r}", f"use one of: {', '.join(KINDS)}")
+        _family(self.kind)
         object.__setattr__(self, "order", tuple(int(i) for i in self.order))
         if min(self.n_components, self.n_members) < 1 or min(self.hidden, self.n_layers, self.lr) < 0:
             raise ConfigError("n_components and n_members must be >= 1; hidden, n_layers and lr >= 0")
@@ -62,10 +64,11 @@ class ModelConfig:
             raise ConfigError("min_logstd must be below max_logstd")
 
     def resolve(self) -> "ModelConfig":
-        """This config with the paper's defaults filled in for 0 fields, and one member unless ens."""
-        hidden, layers, lr = PAPER_DEFAULTS[self.kind]
-        return replace(self, hidden=self.hidden or hidden, n_layers=self.n_layers or layers, lr=self.lr or lr,
-                       n_members=self.n_members if self.kind == "ens" else 1)
+        """This config with its family's paper defaults filled in for 0 fields, and one member unless an
+        ensemble."""
+        f = _family(self.kind)
+        return replace(self, hidden=self.hidden or f.hidden, n_layers=self.n_layers or f.n_layers,
+                       lr=self.lr or f.lr, n_members=self.n_members if f.ensemble else 1)
 
     def to_dict(self) -> dict:
         return asdict(self)

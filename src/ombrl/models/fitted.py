@@ -18,7 +18,8 @@ from ombrl.data.normalize import Normalizer
 from ombrl.errors import ConfigError, DatasetError
 from ombrl.models.config import ModelConfig
 from ombrl.models.mixture import Mixture, affine
-from ombrl.models.nets import _Net, build_net
+from ombrl.models.nets import build_net
+from ombrl.models.registry import DynamicsNet
 from ombrl.models.uncertainty import uncertainty
 
 CONFIG_FILE, PARAMS_FILE = "model.json", "model.msgpack"
@@ -27,13 +28,13 @@ TARGETS = ("model", "next", "delta")
 
 
 @partial(jax.jit, static_argnums=0)
-def _mixture(net: _Net, variables, x_norm, y_norm, x, y):
+def _mixture(net: DynamicsNet, variables, x_norm, y_norm, x, y):
     m = net.mixture(variables, (x - x_norm.mean) / x_norm.std, (y - y_norm.mean) / y_norm.std)
     return affine(m, y_norm.mean, y_norm.std)
 
 
 @partial(jax.jit, static_argnums=(0, 6, 7))
-def _sample(net: _Net, variables, x_norm, y_norm, key, x, heuristic: str, state_dims: int | None):
+def _sample(net: DynamicsNet, variables, x_norm, y_norm, key, x, heuristic: str, state_dims: int | None):
     y, means, stds = net.sample(variables, key, (x - x_norm.mean) / x_norm.std)
 
     def raw(a: jnp.ndarray) -> jnp.ndarray:
@@ -46,7 +47,7 @@ def _sample(net: _Net, variables, x_norm, y_norm, key, x, heuristic: str, state_
 class FittedModel:
     """`net` with trained `variables` and the training data's normalizers. Users pass raw arrays."""
 
-    net: _Net
+    net: DynamicsNet
     variables: dict
     x_norm: Normalizer
     """Standardization of inputs (s, a)."""
@@ -88,13 +89,13 @@ class FittedModel:
 
     def predict(self, obs, action, next_obs=None, reward=None, target: str = "model") -> Mixture:
         """Per-sample, per-dim raw-unit mixtures [N, d, C] of the targets (see `targets`; a delta model's
-        mixture of s' is its mixture of s' - s shifted by s). DARMDN conditions dim j on the true previous
-        dims, so it needs `next_obs` and `reward`; other models ignore them."""
+        mixture of s' is its mixture of s' - s shifted by s). An autoregressive model (DARMDN) conditions
+        dim j on the true previous dims, so it needs `next_obs` and `reward`; other models ignore them."""
         x = self._check(obs, action)
         if next_obs is None:
-            if self.config.kind == "darmdn":
-                raise ConfigError("DARMDN predictions condition on the true previous dims: pass next_obs "
-                                  "and reward")
+            if self.net.conditions_on_targets:
+                raise ConfigError(f"{self.config.kind} predictions condition on the true previous dims: pass "
+                                  "next_obs and reward")
             y = jnp.zeros((x.shape[0], self.net.out_dim))
         else:
             y = self.targets(jnp.asarray(obs), jnp.asarray(next_obs), jnp.asarray(reward))

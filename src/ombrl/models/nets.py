@@ -1,15 +1,9 @@
-"""The two network families behind the three models, sharing one contract.
+"""The two networks behind the three registered families; both implement `registry.DynamicsNet`.
 
 `MixtureNet` is DMDN (one member) and ENS (K members stacked on a leading axis); `AutoregressiveNet` is
 DARMDN (one net per output dim, stacked likewise). Both work in standardized units; `FittedModel` maps
 raw arrays in and out. Shapes: S = parallel data streams (K for ENS, 1 otherwise), B batch, d output dims,
 D components.
-
-Contract:
-- `init(key) -> variables`
-- `loss(variables, key, x [S,B,in], y [S,B,d], train) -> (mean NLL per sample, new batch stats)`
-- `mixture(variables, x [B,in], y [B,d]) -> Mixture [B,d,C]` (DARMDN conditions dim j on the given y_<j)
-- `sample(variables, key, x [B,in]) -> (y [B,d], member means [M,B,d], member stds [M,B,d])`
 """
 
 from __future__ import annotations
@@ -22,7 +16,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from ombrl.models.config import ModelConfig
-from ombrl.models.layers import StackedMLP
 from ombrl.models.mixture import (
     Mixture,
     equal_mixture,
@@ -31,6 +24,7 @@ from ombrl.models.mixture import (
     mixture_mean,
     mixture_std,
 )
+from ombrl.nn import StackedMLP
 
 
 def soft_clamp(x, lo: float, hi: float):
@@ -77,6 +71,14 @@ class MixtureNet(_Net):
     @property
     def n_streams(self) -> int:
         return self.cfg.n_members
+
+    @property
+    def n_members(self) -> int:
+        return self.cfg.n_members
+
+    @property
+    def conditions_on_targets(self) -> bool:
+        return False
 
     @property
     def net_in_dim(self) -> int:
@@ -141,6 +143,14 @@ class AutoregressiveNet(_Net):
         return 1
 
     @property
+    def n_members(self) -> int:
+        return 1
+
+    @property
+    def conditions_on_targets(self) -> bool:
+        return True
+
+    @property
     def net_in_dim(self) -> int:
         return self.in_dim + self.out_dim
 
@@ -202,7 +212,10 @@ class AutoregressiveNet(_Net):
         return y[:, inv], means.T[None][:, :, inv], stds.T[None][:, :, inv]
 
 
-def build_net(cfg: ModelConfig, in_dim: int, out_dim: int) -> _Net:
-    """The network of `cfg.kind` for inputs of `in_dim` and targets of `out_dim` dims."""
+def build_net(cfg: ModelConfig, in_dim: int, out_dim: int):
+    """The registered family `cfg.kind`'s net (a `registry.DynamicsNet`) for `in_dim` inputs and `out_dim`
+    targets."""
+    from ombrl.models.registry import family  # the registry imports this module's classes
+
     cfg = cfg.resolve()
-    return (AutoregressiveNet if cfg.kind == "darmdn" else MixtureNet)(in_dim, out_dim, cfg)
+    return family(cfg.kind).build(in_dim, out_dim, cfg)

@@ -22,7 +22,8 @@ from ombrl.data.validate import nonfinite_rows
 from ombrl.errors import DatasetError
 from ombrl.models.config import ModelConfig
 from ombrl.models.fitted import FittedModel
-from ombrl.models.nets import _Net, build_net
+from ombrl.models.nets import build_net
+from ombrl.models.registry import DynamicsNet
 from ombrl.progress import progress_bar
 
 CHECKPOINT = "train_state.msgpack"
@@ -63,7 +64,7 @@ def _epoch_batches(key, n: int, streams: int, batch: int, bootstrap: bool):
 
 
 @partial(jax.jit, static_argnums=(0, 1, 2))
-def _train_epoch(net: _Net, opt, batch: int, variables, opt_state, key, x, y):
+def _train_epoch(net: DynamicsNet, opt, batch: int, variables, opt_state, key, x, y):
     """One pass over (x [N,in], y [N,d]) standardized; returns new state and the mean training NLL."""
     k_perm, k_steps = jax.random.split(key)
     idx = _epoch_batches(k_perm, x.shape[0], net.n_streams, batch, net.cfg.bootstrap)
@@ -87,14 +88,14 @@ def _train_epoch(net: _Net, opt, batch: int, variables, opt_state, key, x, y):
 
 
 @partial(jax.jit, static_argnums=0)
-def _eval_nll(net: _Net, variables, x, y):
+def _eval_nll(net: DynamicsNet, variables, x, y):
     """Validation NLL of a chunk: the training objective without dropout or batch-stat updates."""
     xs = jnp.broadcast_to(x, (net.n_streams,) + x.shape)
     ys = jnp.broadcast_to(y, (net.n_streams,) + y.shape)
     return net.loss(variables, jax.random.PRNGKey(0), xs, ys, train=False)[0]
 
 
-def validation_nll(net: _Net, variables, x, y, chunk: int) -> float:
+def validation_nll(net: DynamicsNet, variables, x, y, chunk: int) -> float:
     """Mean per-sample NLL (standardized units) over all rows, in chunks."""
     total = 0.0
     for i in range(0, len(x), chunk):

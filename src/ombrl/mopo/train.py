@@ -27,7 +27,7 @@ from ombrl.envs import EnvSpec
 from ombrl.errors import ConfigError
 from ombrl.evaluation import evaluate_policy
 from ombrl.models.fitted import FittedModel
-from ombrl.models.uncertainty import HEURISTICS
+from ombrl.models.uncertainty import DISAGREEMENT, HEURISTICS
 from ombrl.mopo.rollout import ModelBuffer, policy_return_in_model, rollout
 from ombrl.progress import progress_bar
 from ombrl.runfolder import claim_run, write_json
@@ -126,14 +126,39 @@ def _real_batch(data: Batch, key, n: int) -> Batch:
     return jax.tree_util.tree_map(lambda a: a[idx], data)
 
 
+@dataclass(frozen=True)
+class RoundShape:
+    """What shapes (or branches) the jitted MOPO round: its static part. The penalty and the seed are not in
+    it, so other lambdas and seeds reuse one compilation (and can be vmapped)."""
+
+    horizon: int
+    """h, model rollout length (the rollout scan's length)."""
+    rollout_batch: int
+    """Start states per round (the rollout's batch)."""
+    rollout_every: int
+    """SAC updates per round (the update scan's length)."""
+    heuristic: str
+    """u(s, a) by name (a different computation each)."""
+    disagreement_on_reward: bool
+    """mpd/esd over the reward too (a different slice)."""
+    real_ratio: float
+    """Share of real rows in a SAC batch: it splits the batch into two gathers of fixed sizes."""
+
+    @staticmethod
+    def of(cfg: MOPOConfig) -> "RoundShape":
+        return RoundShape(cfg.horizon, cfg.rollout_batch, cfg.rollout_every, cfg.heuristic,
+                          cfg.disagreement_on_reward, cfg.real_ratio)
+
+
 @partial(jax.jit, static_argnums=(0, 1, 2))
-def _round(sac: SAC, cfg: MOPOConfig, termination_fn, model: FittedModel, sac_state,
-           buffer: ModelBuffer, data: Batch, key):
-    """One MOPO round: rollouts into the buffer, then `rollout_every` SAC updates."""
+def _round(sac: SAC, cfg: RoundShape, termination_fn, model: FittedModel, sac_state,
+           buffer: ModelBuffer, data: Batch, key, penalty):
+    """One MOPO round: rollouts into the buffer, then `rollout_every` SAC updates. `penalty` (lambda) is a
+    traced scalar."""
     k_start, k_roll, k_upd = jax.random.split(key, 3)
     starts = jax.random.randint(k_start, (cfg.rollout_batch,), 0, data.rewards.shape[0])
     t, valid, u = rollout(sac, sac_state.actor, model, termination_fn, k_roll, data.obs[starts], cfg.horizon,
-                          cfg.penalty, cfg.heuristic, cfg.disagreement_on_reward)
+                          penalty, cfg.heuristic, cfg.disagreement_on_reward)
     buffer = buffer.insert(t, valid)
     n_real = int(round(cfg.real_ratio * sac.cfg.batch_size))
     n_model = sac.cfg.batch_size - n_real
@@ -207,9 +232,9 @@ def train_mopo(model: FittedModel, data: Transitions, env: EnvSpec, run: Path, c
     `on_eval` each evaluation point (real and model return), as they are logged. `inputs` names what the agent
     was trained from (model run, dataset and their hashes); with the configs it is the run's identity, so a
     rerun into `run` resumes only the same run and refuses another one unless `overwrite`."""
-    if model.config.kind != "ens" and cfg.heuristic in ("mpd", "esd"):
-        raise ConfigError(f"heuristic {cfg.heuristic!r} needs an ensemble; {model.config.kind} has one "
-                          "member",
+    if model.net.n_members < 2 and cfg.heuristic in DISAGREEMENT:
+        raise ConfigError(f"heuristic {cfg.heuristic!r} measures the disagreement of ensemble members; this "
+                          f"{model.config.kind} model has one member",
                           "use --heuristic std (or ma) with single models")
     logger.info(check_buffer_fits(cfg, env.obs_dim, env.action_dim, available_memory()))
     inputs = inputs if inputs is not None else {"model": model.config.to_dict(), "n_data": len(data)}
@@ -239,11 +264,13 @@ def train_mopo(model: FittedModel, data: Transitions, env: EnvSpec, run: Path, c
     rounds_per_eval = max(1, -(-cfg.eval_every // cfg.rollout_every))
     rounds_per_ckpt = max(1, -(-cfg.checkpoint_every // cfg.rollout_every))
     n_rounds = -(-cfg.n_updates // cfg.rollout_every)
+    shape, penalty = RoundShape.of(cfg), jnp.float32(cfg.penalty)
     with progress_bar(n_rounds * cfg.rollout_every, "MOPO", progress) as advance:
         advance(done_updates)
         for r in range(done_updates // cfg.rollout_every, n_rounds):
             key, k = jax.random.split(key)
-            state, buffer, info = _round(sac, cfg, env.termination_fn, model, state, buffer, data_b, k)
+            state, buffer, info = _round(sac, shape, env.termination_fn, model, state, buffer, data_b, k,
+                                         penalty)
             done_updates += cfg.rollout_every
             log["rounds"].append({"updates": done_updates, **{k: float(v) for k, v in info.items()}})
             if on_round is not None:

@@ -14,7 +14,6 @@ from ombrl.agents.io import load_actor, save_actor
 from ombrl.data.packed import write_packed
 from ombrl.data.transitions import Transitions, episode_ids_from_ends
 from ombrl.errors import DatasetError
-from ombrl.experiments.figures import plot_behavior_curve
 
 
 def select_policies(curve: list[dict], lo: float = 1 / 3, hi: float = 1 / 2) -> dict:
@@ -79,3 +78,25 @@ def ship_policies(run: Path, dest: Path) -> dict:
     plot_behavior_curve(curve, chosen, dest / "curve.png")
     write_packed(dest / "medium-replay.h5", replay)
     return chosen
+
+
+def plot_behavior_curve(curve: list[dict], chosen: dict[str, dict], path: Path) -> None:
+    """Evaluation return (mean ± std) of an online SAC run against env steps, with the shipped levels
+    marked."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    x = np.array([c["step"] for c in curve])
+    m, s = np.array([c["return_mean"] for c in curve]), np.array([c["return_std"] for c in curve])
+    ax.plot(x, m, marker=".", label="deterministic evaluation")
+    ax.fill_between(x, m - s, m + s, alpha=0.25)
+    for level, p in chosen.items():
+        ax.scatter([p["step"]], [p["return_mean"]], s=80, zorder=3, label=f"{level}: step {p['step']}")
+    ax.set(xlabel="env steps (one SAC update each)", ylabel="episode return")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

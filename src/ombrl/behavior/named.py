@@ -13,20 +13,18 @@ truncated or corrupted cache file is detected and regenerated.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
-import os
+import logging
 from pathlib import Path
 from typing import Callable
 
 import jax
 import numpy as np
-from rich.console import Console
 
 from ombrl.agents.io import batch_policy, load_actor
 from ombrl.agents.sac import SAC
-from ombrl.atomic import atomic_write_bytes
-from ombrl.data.d4rl import read_d4rl, write_d4rl
-from ombrl.data.generate import generate
+from ombrl.behavior.generate import generate
+from ombrl.data.cache import verify_checksum, write_with_checksum
+from ombrl.data.d4rl import read_d4rl
 from ombrl.data.packed import read_packed
 from ombrl.data.transitions import Transitions
 from ombrl.envs import EnvSpec, get_env_spec
@@ -34,6 +32,8 @@ from ombrl.errors import ConfigError, DatasetError
 
 LEVELS = ("random", "medium", "medium-replay", "expert", "medium-expert")
 POLICY_DIR = Path(__file__).resolve().parent.parent / "policies"
+"""Where the shipped behavior policies and replay buffers live (package data)."""
+logger = logging.getLogger(__name__)
 
 
 def default_steps(level: str) -> int | None:
@@ -108,34 +108,8 @@ def make_named(name: str, steps: int | None = None, seed: int = 0, n_envs: int =
     return t
 
 
-def sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
-def checksum_path(path: Path) -> Path:
-    return path.with_name(path.name + ".sha256")
-
-
-def write_with_checksum(path: Path, t: Transitions) -> Path:
-    write_d4rl(path, t)
-    atomic_write_bytes(checksum_path(path), (sha256(path) + "\n").encode())
-    return path
-
-
-def verify_checksum(path: Path) -> bool | None:
-    """True/False when a checksum sidecar exists and matches/does not; None without one."""
-    side = checksum_path(path)
-    if not side.is_file():
-        return None
-    return side.read_text().strip() == sha256(path)
-
-
 def cached_dataset(name: str, steps: int | None, seed: int, cache: Path, n_envs: int = 8,
-                   progress: bool = True, console: Console | None = None) -> Path:
+                   progress: bool = True) -> Path:
     """The cache file of (name, steps, seed), generated if absent or failing its checksum."""
     spec, level = parse_name(name)
     steps = steps or default_steps(level) or len(medium_replay(spec))
@@ -143,15 +117,10 @@ def cached_dataset(name: str, steps: int | None, seed: int, cache: Path, n_envs:
     ok = verify_checksum(path) if path.is_file() else None
     if ok:
         return path
-    if ok is False and console is not None:
-        console.print(f"[yellow]cached {path} fails its checksum (truncated or corrupt): regenerating[/]")
+    if ok is False:
+        logger.warning(f"cached {path} fails its checksum (truncated or corrupt): regenerating")
 
     def part(part_name: str, n: int) -> Transitions:
-        return read_d4rl(cached_dataset(part_name, n, seed, cache, n_envs, progress, console))
+        return read_d4rl(cached_dataset(part_name, n, seed, cache, n_envs, progress))
 
     return write_with_checksum(path, make_named(name, steps, seed, n_envs, progress, part))
-
-
-def cache_dir() -> Path:
-    """$OMBRL_DATA, else ~/.cache/ombrl/datasets."""
-    return Path(os.environ.get("OMBRL_DATA", Path.home() / ".cache" / "ombrl" / "datasets")).expanduser()
