@@ -259,6 +259,32 @@ class Compare:
 
 
 @dataclass
+class Report:
+    """Build the paper's tables 1-4, the static-vs-dynamic correlation study and figures from run folders."""
+
+    runs: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="RUNS_DIR")]
+    """Folder searched (recursively) for model runs (`ombrl train-model`, scored by `ombrl evaluate`) and
+    MOPO runs (`ombrl mopo`); agents join their model by its recorded identity."""
+    out: Path = Path("report")
+    """Folder for report.md, index.html (self-contained), tables.tex, report.json and figures/."""
+    figures: bool = True
+    """Draw the correlation and learning-curve figures (and link the models' own figures)."""
+
+    def run(self) -> None:
+        from ombrl.experiments.report import build_report
+
+        res = build_report(self.runs, self.out, self.figures)
+        for row in res["table2"]:
+            console.print(f"{row['dataset']} {row['model']}: best agent {row['best_mean']:.1f} "
+                          f"(+- {row['best_ci90']:.1f}, {len(row['best'])} seed(s)), last "
+                          f"{row['last_mean']:.1f}")
+        if res["not_reported"]:
+            console.print(f"[yellow]{len(res['not_reported'])} agent run(s) not reported[/] (unfinished, or "
+                          "their model run is not under the folder): see report.md")
+        console.print(f"wrote {self.out / 'report.md'}, index.html, tables.tex, report.json")
+
+
+@dataclass
 class Mopo:
     """Train a MOPO agent (SAC on uncertainty-penalized model rollouts), evaluated in the real env."""
 
@@ -351,6 +377,7 @@ COMMANDS: dict[str, type | dict[str, type]] = {
     "evaluate": Evaluate,
     "mopo": Mopo,
     "compare": Compare,
+    "report": Report,
     "demo": Demo,
 }
 
@@ -400,8 +427,14 @@ def _log_to_console() -> None:
 def main(argv: list[str] | None = None) -> None:
     """Entry point of the `ombrl` command."""
     _log_to_console()
+    args = sys.argv[1:] if argv is None else list(argv)
+    import shlex
+
+    from ombrl import runfolder
+
+    runfolder.COMMAND = shlex.join(["ombrl", *args])  # recorded in the run folders this command makes
     try:
-        _dispatch(sys.argv[1:] if argv is None else list(argv), COMMANDS, "ombrl")
+        _dispatch(args, COMMANDS, "ombrl")
     except OmbrlError as e:
         err = Console(stderr=True, soft_wrap=True)  # never break a message (or a path in it) across lines
         err.print(f"[bold red]error:[/] {escape(e.message)}", highlight=False)

@@ -17,6 +17,8 @@ from ombrl.atomic import atomic_write_bytes
 from ombrl.errors import ConfigError, DatasetError
 
 RUN_FILE = "run.json"
+COMMAND: str | None = None
+"""The command line being run (set by the CLI): recorded in the run folders it creates."""
 
 
 def write_json(path: Path, obj) -> None:
@@ -110,7 +112,10 @@ def claim_run(folder: Path, stage: str, identity: dict, overwrite: bool = False,
                               "pass --overwrite to replace it, or choose another --out")
         shutil.rmtree(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    write_json(info_path, {"stage": stage, "identity_hash": new_hash, "identity": identity, **(info or {})})
+    record = {"stage": stage, "identity_hash": new_hash, "identity": identity, **(info or {})}
+    if COMMAND:
+        record["command"] = COMMAND
+    write_json(info_path, record)
     return False
 
 

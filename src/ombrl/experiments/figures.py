@@ -123,3 +123,54 @@ def write_agent_figures(run: Path, result: dict, title: str = "") -> None:
     """curve.png and diagnostics.png of a MOPO run from what `train_mopo` returned."""
     plot_learning_curve(result["curve"], Path(run) / "curve.png")
     plot_mopo_diagnostics(result["curve"], result["rounds"], Path(run) / "diagnostics.png", title)
+
+
+def plot_correlations(points: list[tuple[str, dict, float]], signs: dict[str, float], path: Path) -> None:
+    """One panel per static metric: the metric (negated where lower is better) against the dynamic score,
+    one point per model run, coloured by dataset, with Spearman rho and Pearson r of all points."""
+    from scipy import stats
+
+    names = list(signs)
+    cols = 4
+    rows = -(-len(names) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.8 * rows), squeeze=False)
+    datasets = sorted({p[0] for p in points})
+    for ax, name in zip(axes.flat, names):
+        xs, ys = [], []
+        for i, ds in enumerate(datasets):
+            pts = [(signs[name] * st[name], s) for d, st, s in points if d == ds and st.get(name) is not None]
+            if pts:
+                ax.scatter(*zip(*pts), color=f"C{i}", label=ds, s=25)
+                xs += [p[0] for p in pts]
+                ys += [p[1] for p in pts]
+        title = ("-" if signs[name] < 0 else "") + name
+        if len(xs) >= 3 and np.ptp(xs) > 0 and np.ptp(ys) > 0:
+            title += (f"  rho {stats.spearmanr(xs, ys).statistic:.2f}, "
+                      f"r {stats.pearsonr(xs, ys).statistic:.2f}")
+        ax.set_title(title, fontsize=9)
+        ax.set_ylabel("normalized score", fontsize=8)
+    for ax in list(axes.flat)[len(names):]:
+        ax.axis("off")
+    axes.flat[0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def plot_seed_curves(curves: list[list[dict]], title: str, path: Path) -> None:
+    """Normalized score against SAC updates over seeds: the mean over the seeds' common evaluation points
+    with the min-max band, and each seed faintly."""
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    for c in curves:
+        ax.plot([p["updates"] for p in c], [p["normalized"] for p in c], color="C0", alpha=0.25, lw=1)
+    common = sorted(set.intersection(*(set(p["updates"] for p in c) for c in curves))) if curves else []
+    if common:
+        grid = np.array([[{p["updates"]: p["normalized"] for p in c}[u] for u in common] for c in curves])
+        ax.plot(common, grid.mean(0), color="C0", lw=2, label=f"mean of {len(curves)} seed(s)")
+        ax.fill_between(common, grid.min(0), grid.max(0), color="C0", alpha=0.2, label="min-max")
+    ax.set(xlabel="SAC updates", ylabel="D4RL normalized score", title=title)
+    ax.title.set_fontsize(9)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

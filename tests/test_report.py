@@ -1,0 +1,100 @@
+"""`ombrl report` on fixture run folders in the real layouts: joins, the interval formulas, the rank
+correlation on a known case, the outputs, and the CLI."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from ombrl.cli import main
+from ombrl.errors import DatasetError
+from ombrl.experiments.report import build_report, gaussian_ci90, t_ci90
+from ombrl.runfolder import claim_run, write_json
+
+DATASET = "/data/hopper-medium-n1000-s0.hdf5"
+
+
+def _model(root, name, kind, lr_metric, ks):
+    run = root / name
+    cfg = {"kind": kind, "hidden": 200, "n_layers": 1, "lr": 1e-3, "n_members": 3 if kind == "ens" else 1}
+    claim_run(run, "model", {"model": cfg, "dataset_sha256": "d" * 8, "name": name},
+              info={"dataset": DATASET, "env": "hopper"})
+    lh = {"L": list(range(1, 11)), "R2": [0.99 - 0.01 * i for i in range(10)], "KS": [ks] * 10}
+    write_json(run / "static_metrics.json", {"target": "next", "aggregate": {"LR": lr_metric, "OR": 1e-4,
+                                                                            "R2": 0.999, "KS": ks},
+                                             "long_horizon": lh})
+    return json.loads((run / "run.json").read_text())["identity_hash"]
+
+
+def _agent(root, name, model_id, seed, best, last, penalty=1.0, finished=True):
+    run = root / name
+    mopo = {"horizon": 5, "penalty": penalty, "heuristic": "std", "seed": seed}
+    claim_run(run, "mopo", {"env": "hopper", "inputs": {"model_identity": model_id}, "mopo": mopo,
+                            "sac": {"hidden": 256}})
+    curve = [{"updates": 1000, "normalized": best / 2}, {"updates": 2000, "normalized": best},
+             {"updates": 3000, "normalized": last}]
+    (run / "curve.jsonl").write_text("".join(json.dumps(c) + "\n" for c in curve))
+    if finished:
+        write_json(run / "results.json", {"best": {"normalized": best}, "last": {"normalized": last},
+                                          "updates": 3000})
+
+
+@pytest.fixture()
+def runs(tmp_path):
+    root = tmp_path / "runs"
+    ids = {"darmdn": _model(root, "m-darmdn", "darmdn", 1000.0, 0.05),
+           "dmdn": _model(root, "m-dmdn", "dmdn", 800.0, 0.10),
+           "ens": _model(root, "m-ens", "ens", 300.0, 0.20)}
+    scores = {"darmdn": ([60, 70, 80], [50, 55, 66]), "dmdn": ([30, 33, 36], [20, 30, 31]),
+              "ens": ([10, 14, 18], [5, 6, 7])}
+    for kind, (best, last) in scores.items():
+        for seed, (b, la) in enumerate(zip(best, last)):
+            _agent(root, f"a-{kind}-s{seed}", ids[kind], seed, b, la)
+    _agent(root, "a-darmdn-lam25", ids["darmdn"], 0, 5.0, 1.0, penalty=25.0)  # a worse configuration
+    _agent(root, "a-unfinished", ids["dmdn"], 9, 0, 0, finished=False)
+    _agent(root, "a-orphan", "no-such-model", 0, 99, 99)
+    return root
+
+
+def test_interval_formulas():
+    x = np.array([60.0, 70.0, 80.0])
+    assert gaussian_ci90(x) == pytest.approx(1.6448536 * 10 / math.sqrt(3))
+    y = np.array([50.0, 55.0, 66.0])
+    assert t_ci90(y) == pytest.approx(2.9199856 * math.sqrt(67) / math.sqrt(3), rel=1e-6)
+    assert math.isnan(gaussian_ci90(np.array([1.0]))) and math.isnan(t_ci90(np.array([1.0])))
+
+
+def test_report_tables_and_correlations(runs, tmp_path):
+    out = tmp_path / "report"
+    res = build_report(runs, out)
+    t2 = {r["model"]: r for r in res["table2"]}
+    assert t2["darmdn"]["best"] == [60, 70, 80] and t2["darmdn"]["mopo"]["penalty"] == 1.0  # best config
+    assert t2["darmdn"]["best_mean"] == pytest.approx(70.0)
+    assert t2["darmdn"]["last_mean"] == pytest.approx(57.0)
+    md = (out / "report.md").read_text()
+    assert "| darmdn | 70.0 ± 9.5 | 57.0 ± 13.8 | 3 |" in md
+    assert "66.9 ± 5.1" in md  # the paper's row beside ours (Table 3)
+    assert sorted(res["not_reported"]) == sorted(str(runs / n) for n in ("a-orphan", "a-unfinished"))
+    # LR and -KS rank the three models as their scores do; Pearson equals scipy's on the same points
+    corr = res["correlations"]["hopper-medium-n1000-s0"]
+    assert corr["LR"]["rho"] == pytest.approx(1.0) and corr["KS"]["rho"] == pytest.approx(1.0)
+    assert corr["LR"]["r"] == pytest.approx(stats.pearsonr([1000, 800, 300], [70, 33, 14]).statistic)
+    assert corr["OR"]["rho"] is None  # constant across models: not computed
+    html = (out / "index.html").read_text()
+    assert "data:image/png;base64," in html and "<table>" in html and 'src="figures' not in html
+    assert "\\begin{tabular}" in (out / "tables.tex").read_text()
+    assert (out / "figures" / "correlations.png").stat().st_size > 0
+
+
+def test_report_cli_and_errors(runs, tmp_path, capsys):
+    main(["report", str(runs), "--out", str(tmp_path / "r"), "--no-figures"])
+    assert "darmdn: best agent 70.0" in capsys.readouterr().out
+    assert (tmp_path / "r" / "report.md").is_file()
+    with pytest.raises(DatasetError, match="no model run folders"):
+        build_report(tmp_path / "r", tmp_path / "r2")
+    with pytest.raises(SystemExit):
+        main(["report", str(tmp_path / "missing")])
