@@ -250,11 +250,48 @@ def test_other_lambdas_and_seeds_reuse_one_compiled_round(tmp_path):
     for i, (lam, seed) in enumerate([(5.0, 0), (0.1, 3)]):
         cfg_i = MOPOConfig(**{**cfg.__dict__, "penalty": lam, "seed": seed})
         train_mopo(model, _tiny_data(), spec, tmp_path / f"b{i}", cfg_i, small, progress=False)
+    # and so do other SAC learning rates (they live in the optimizer states)
+    faster = SACConfig(hidden=16, batch_size=32, lr=1e-3, actor_lr=5e-4)
+    train_mopo(model, _tiny_data(), spec, tmp_path / "lr", cfg, faster, progress=False)
     assert mopo_train._round._cache_size() == compiled
     # a new horizon changes the rollout's shapes: that one compiles anew
     train_mopo(model, _tiny_data(), spec, tmp_path / "c", MOPOConfig(**{**cfg.__dict__, "horizon": 3}), small,
                progress=False)
     assert mopo_train._round._cache_size() == compiled + 1
+
+
+def test_learning_rates_are_read_from_the_optimizer_state():
+    sac = SAC(11, 3, SACConfig(hidden=16, batch_size=8))
+    state = sac.init(jax.random.PRNGKey(0))
+    assert float(state.critic_opt.hyperparams["learning_rate"]) == pytest.approx(3e-4)
+    frozen = SAC(11, 3, SACConfig(hidden=16, batch_size=8, lr=0.0))
+    assert frozen == sac and hash(frozen) == hash(sac)  # one compilation for both
+    rng = np.random.default_rng(0)
+    batch = Batch(*(jnp.asarray(rng.normal(size=s), jnp.float32) for s in ((8, 11), (8, 3), (8,), (8, 11))),
+                  jnp.zeros(8))
+    moved, _ = sac.update(state, batch, jax.random.PRNGKey(1))
+    still, _ = frozen.update(frozen.init(jax.random.PRNGKey(0)), batch, jax.random.PRNGKey(1))
+    leaves = jax.tree_util.tree_leaves
+    assert all(np.array_equal(a, b) for a, b in zip(leaves(still.critic), leaves(state.critic)))
+    assert not all(np.array_equal(a, b) for a, b in zip(leaves(moved.critic), leaves(state.critic)))
+
+
+def test_a_checkpoint_of_another_layout_is_refused_with_advice(tmp_path):
+    import flax.serialization
+
+    spec = get_env_spec("hopper")
+    model, _ = random_walk_model(0.02, obs_dim=11, action_dim=3)
+    small = SACConfig(hidden=16, batch_size=32)
+    cfg = MOPOConfig(horizon=2, rollout_batch=32, rollout_every=20, n_updates=40, eval_every=10**6,
+                     eval_episodes=1, model_eval_starts=0, checkpoint_every=20)
+    train_mopo(model, _tiny_data(), spec, tmp_path, MOPOConfig(**{**cfg.__dict__, "n_updates": 20}), small,
+               progress=False)
+    ckpt = tmp_path / "checkpoint.msgpack"
+    raw = flax.serialization.msgpack_restore(ckpt.read_bytes())
+    raw["state"] = {"actor": raw["state"]["actor"]}  # as if written with other optimizer states
+    ckpt.write_bytes(flax.serialization.msgpack_serialize(raw))
+    with pytest.raises(ConfigError, match="another layout"):
+        train_mopo(model, _tiny_data(), spec, tmp_path, cfg, small, progress=False)
 
 
 def test_diagnose_names_exploitation_and_overestimation():

@@ -259,6 +259,179 @@ class Compare:
 
 
 @dataclass
+class _SweepEngine:
+    """Where the trials of a sweep run."""
+
+    ray: bool = True
+    """Run the trials on Ray Tune; --no-ray runs the same trials one after another in this process
+    (same results; for debugging)."""
+    address: str | None = None
+    """Address of an existing Ray cluster (e.g. ray://head:10001 or auto); default: a local Ray on this
+    machine."""
+    cpus_per_trial: int = 1
+    """CPUs each trial holds (and the cores it is pinned to): a 2-core machine runs 2 one-CPU trials at a
+    time."""
+    retries: int = 1
+    """Times a trial that raises is retried before it is reported as failed."""
+
+    def engine_args(self) -> dict:
+        if self.cpus_per_trial < 1 or self.retries < 0:
+            raise ConfigError("--cpus-per-trial must be >= 1 and --retries >= 0")
+        return {"engine": "ray" if self.ray else "sequential", "address": self.address,
+                "cpus_per_trial": self.cpus_per_trial, "retries": self.retries, "on_done": _print_outcome}
+
+
+def _print_outcome(o) -> None:
+    if o.result is None:
+        console.print(f"[red]failed[/] {o.trial.name} after {o.attempts} attempt(s): "
+                      f"{escape((o.error or '').strip().splitlines()[-1] if o.error else '')}")
+    else:
+        shown = {k: v for k, v in o.result.items() if k in ("LR", "KS", "R2", "best", "last")}
+        console.print(f"{'reused' if o.reused else 'done'} {o.trial.name}: "
+                      + ", ".join(f"{k} {v:.4g}" for k, v in shown.items()))
+
+
+def _report_failures(summary: dict) -> None:
+    if summary["failures"]:
+        for f in summary["failures"]:
+            console.print(f"[red]failed trial[/] {f['trial']} ({f['folder']}), {f['attempts']} attempt(s):\n"
+                          f"{escape(f['error'] or '')}")
+        raise SystemExit(1)
+
+
+@dataclass(kw_only=True)
+class SweepModels(_SweepEngine):
+    """The paper's model HPO: every grid point on a training subset, scored by the static metrics on a
+    held-out split; each family's best retrained on 90% of the data; ENS = K copies of the best DMDN."""
+
+    dataset: Path
+    """D4RL HDF5 file or Minari dataset."""
+    grid: str = "paper"
+    """paper (appendix A: DARMDN lr {1e-3, 3e-4} x units {50, 100, 200} x layers {1, 2}; DMDN lr x units
+    {100, 200, 500} x layers {2, 3, 4}) or a JSON/YAML file mapping families to lists of fields, e.g.
+    {"darmdn": {"hidden": [50, 100]}}."""
+    out: Path = Path("runs/sweep")
+    """Sweep folder: hpo/<trial>/, final/<family>/, models.json, ray/ (Ray Tune's records, TensorBoard)."""
+    train_subset: int = 50_000
+    """Training transitions of each HPO trial (the paper's 50K)."""
+    hpo_val_fraction: float = 0.5
+    """Held-out share scoring the HPO trials (the paper: 500K validation points of 1M)."""
+    max_epochs: int = 200
+    """Upper bound on epochs of each HPO trial (early stopping ends most before)."""
+    final_epochs: int = 0
+    """Upper bound on epochs of the final models; 0 = --max-epochs."""
+    final: bool = True
+    """Retrain each family's best on all but --final-val-fraction of the data."""
+    final_val_fraction: float = 0.1
+    """Held-out share of the final models (the paper's 10%)."""
+    ens_members: int = 3
+    """K of the final ensemble (copies of the best DMDN configuration)."""
+    seed: int = 0
+    """Training seed of every model."""
+    max_horizon: int = 10
+    """Largest L of the long-horizon metrics each trial is scored with."""
+    n_samples: int = 50
+    """Sampled trajectories per start for the long-horizon metrics."""
+    n_starts: int = 100
+    """Start points of the long-horizon metrics."""
+
+    def run(self) -> None:
+        from ombrl.experiments.grids import PAPER_MODEL_GRID, load_grid
+        from ombrl.experiments.protocol import sweep_models
+
+        if not self.dataset.exists():
+            raise DatasetError(f"dataset {self.dataset} does not exist", "pass --dataset PATH")
+        grid = load_grid(self.grid, PAPER_MODEL_GRID)
+        summary = sweep_models(self.dataset, self.out, grid, train_subset=self.train_subset,
+                               hpo_val_fraction=self.hpo_val_fraction, max_epochs=self.max_epochs,
+                               final=self.final, final_epochs=self.final_epochs or None,
+                               final_val_fraction=self.final_val_fraction, ens_members=self.ens_members,
+                               seed=self.seed, evaluate={"max_horizon": self.max_horizon,
+                                                         "n_samples": self.n_samples,
+                                                         "n_starts": self.n_starts, "seed": 0},
+                               **self.engine_args())
+        for fam, b in summary["best"].items():
+            console.print(f"best {fam}: {b['trial']} (LR {b['result']['LR']:.1f}, KS "
+                          f"{b['result']['KS']:.3f})")
+        for fam, f in summary["final"].items():
+            console.print(f"final {fam}: {f['folder']}")
+        console.print(f"wrote {self.out / 'models.json'}")
+        _report_failures(summary)
+
+
+@dataclass(kw_only=True)
+class SweepAgents(_SweepEngine):
+    """The paper's agent HPO: MOPO over h x lambda (x heuristic for ensembles) on each model, seed 0; the best
+    point by its best-agent score is rerun with --seeds seeds."""
+
+    model: Annotated[tuple[Path, ...], tyro.conf.arg(metavar="RUN")]
+    """Model run folders (from `ombrl train-model` or `ombrl sweep models`)."""
+    grid: str = "paper"
+    """paper (h {1, 5, 50, 100} x lambda {0.1, 1, 5, 25} x heuristic {ma, mpd, esd} for ensembles) or a
+    JSON/YAML file mapping MOPO fields to lists, e.g. {"horizon": [5, 20], "penalty": [1, 5]}."""
+    seeds: int = 3
+    """Seeds of the selected point (the paper: 3)."""
+    out: Path = Path("runs/sweep/agents")
+    """Sweep folder: <model>/<point>-s<seed>/ (MOPO run folders), agents.json, ray/."""
+    mopo: Annotated[MOPOConfig, tyro.conf.OmitArgPrefixes] = field(default_factory=MOPOConfig)
+    sac: Annotated[SACConfig, tyro.conf.OmitArgPrefixes] = field(default_factory=SACConfig)
+
+    def run(self) -> None:
+        from ombrl.experiments.grids import PAPER_AGENT_GRID, load_grid
+        from ombrl.experiments.protocol import sweep_agents
+
+        if not self.model:
+            raise ConfigError("no model runs given", "pass --model RUN [RUN ...]")
+        grid = load_grid(self.grid, PAPER_AGENT_GRID)
+        summary = sweep_agents(list(self.model), self.out, grid, self.mopo, self.sac, seeds=self.seeds,
+                               **self.engine_args())
+        for tag, m in summary["models"].items():
+            if m["best"]:
+                b = m["best"]
+                console.print(f"{tag}: best point {b['point']}: best-agent {b['best_mean']:.1f} over "
+                              f"{len(b['best'])} seed(s), last {b['last_mean']:.1f}")
+        console.print(f"wrote {self.out / 'agents.json'}")
+        _report_failures(summary)
+
+
+@dataclass(kw_only=True)
+class Reproduce(_SweepEngine):
+    """The paper's protocol in one command: datasets -> model sweeps -> best models -> static metrics ->
+    agent sweeps -> seeds -> report; every stage resumes where it stopped."""
+
+    preset: Literal["quick", "paper", "smoke"] = "quick"
+    """quick: every stage at small budgets on hopper-random (about an hour on 2 cores; the report says what
+    was cut); paper: the paper's grids, budgets and seeds on the four Hopper datasets (prints its compute
+    estimate first); smoke: toy budgets (minutes) that check an installation runs every stage."""
+    datasets: tuple[str, ...] = ()
+    """Named datasets to run instead of the preset's (e.g. hopper-medium hopper-random)."""
+    models: tuple[str, ...] = ()
+    """Model families to run (darmdn dmdn ens); default all (ens needs the dmdn sweep)."""
+    seeds: int = 0
+    """Seeds of each selected agent configuration; 0 = the preset's (3)."""
+    out: Path = Path("runs/reproduce")
+    """Folder of every run, and of report/ (report.md, index.html, tables.tex, figures)."""
+    seed: int = 0
+    """Seed of the datasets and of the model training."""
+    dry_run: bool = False
+    """Only print the compute estimate."""
+
+    def run(self) -> None:
+        from ombrl.experiments.reproduce import reproduce
+
+        res = reproduce(self.preset, self.out, self.datasets, self.models, self.seeds, self.seed,
+                        self.engine_args(), self.dry_run)
+        if self.dry_run:
+            return
+        for row in res["table2"]:
+            console.print(f"{row['dataset']} {row['model']}: best agent {row['best_mean']:.1f} "
+                          f"(+- {row['best_ci90']:.1f}, {len(row['best'])} seeds), last "
+                          f"{row['last_mean']:.1f}")
+        console.print(f"report: {self.out / 'report' / 'report.md'}")
+        _report_failures(res)
+
+
+@dataclass
 class Report:
     """Build the paper's tables 1-4, the static-vs-dynamic correlation study and figures from run folders."""
 
@@ -378,6 +551,8 @@ COMMANDS: dict[str, type | dict[str, type]] = {
     "mopo": Mopo,
     "compare": Compare,
     "report": Report,
+    "sweep": {"models": SweepModels, "agents": SweepAgents},
+    "reproduce": Reproduce,
     "demo": Demo,
 }
 

@@ -93,13 +93,34 @@ class Actor(nn.Module):
         return mean, log_std
 
 
+def _adam(lr: float):
+    # the learning rate lives in the optimizer state (a traced array), not in the program
+    return optax.inject_hyperparams(optax.adam)(learning_rate=lr)
+
+
 @dataclass(frozen=True)
 class SAC:
-    """SAC for `obs_dim` observations and `action_dim` actions in [-1, 1]."""
+    """SAC for `obs_dim` observations and `action_dim` actions in [-1, 1].
+
+    The learning rates are set in the optimizer states by `init` and read from them by `update`, so they are
+    not part of what the jitted functions specialize on: SACs that differ only in learning rates compare
+    and hash equal and share one compilation."""
 
     obs_dim: int
     action_dim: int
     cfg: SACConfig = SACConfig()
+
+    def _program(self) -> tuple:
+        """What shapes the jitted programs: everything but the learning rates."""
+        from dataclasses import replace
+
+        return self.obs_dim, self.action_dim, replace(self.cfg, lr=0.0, actor_lr=None, alpha_lr=None)
+
+    def __hash__(self) -> int:
+        return hash(self._program())
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, SAC) and self._program() == other._program()
 
     @property
     def actor_net(self) -> Actor:
@@ -118,15 +139,15 @@ class SAC:
     @property
     def opt(self):
         """The critics' optimizer."""
-        return optax.adam(self.cfg.lr)
+        return _adam(self.cfg.lr)
 
     @property
     def actor_opt(self):
-        return optax.adam(self.cfg.lr if self.cfg.actor_lr is None else self.cfg.actor_lr)
+        return _adam(self.cfg.lr if self.cfg.actor_lr is None else self.cfg.actor_lr)
 
     @property
     def alpha_opt(self):
-        return optax.adam(self.cfg.lr if self.cfg.alpha_lr is None else self.cfg.alpha_lr)
+        return _adam(self.cfg.lr if self.cfg.alpha_lr is None else self.cfg.alpha_lr)
 
     def init(self, key) -> SACState:
         k1, k2 = jax.random.split(key)

@@ -24,6 +24,7 @@ from ombrl.agents.io import batch_policy, save_actor
 from ombrl.agents.sac import SAC, SACConfig, act, update
 from ombrl.atomic import atomic_write_bytes
 from ombrl.envs import EnvSpec
+from ombrl.errors import ConfigError
 from ombrl.evaluation import evaluate_policy
 from ombrl.progress import progress_bar
 from ombrl.runfolder import claim_run, write_json
@@ -140,7 +141,12 @@ def train_online(env_spec: EnvSpec, run: Path, cfg: OnlineConfig = OnlineConfig(
     if (run / "latest").is_file():
         step = int((run / "latest").read_text())
         ck = run / f"ckpt-{step}"
-        state = flax.serialization.from_bytes(state, (ck / "sac.msgpack").read_bytes())
+        try:
+            state = flax.serialization.from_bytes(state, (ck / "sac.msgpack").read_bytes())
+        except (ValueError, KeyError, TypeError):
+            raise ConfigError(f"{ck} holds a checkpoint in another layout (written by an older ombrl, whose "
+                              "optimizer states held no learning rate), so this run cannot be resumed",
+                              "pass --overwrite to restart it from scratch") from None
         buffer.load(ck / "buffer.npz")
         meta = json.loads((ck / "trainer.json").read_text())
         env.restore(meta["env"])

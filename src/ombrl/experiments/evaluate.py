@@ -32,12 +32,14 @@ TARGET_NAMES = {"next": "next state s' and reward r (the paper's)",
 
 
 def evaluate_run(run: Path, max_horizon: int = 20, n_samples: int = 100, n_starts: int = 200, seed: int = 0,
-                 figures: bool = True, target: str = "next", overwrite: bool = False) -> dict:
+                 figures: bool = True, target: str = "next", overwrite: bool = False,
+                 show: bool = True) -> dict:
     """All static metrics of the model in `run` on its held-out split; writes run/static_metrics.json.
 
     `target` "next" scores (s', r), as the paper does, whatever the model predicts internally; "delta" scores
     (s' - s, r). The long-horizon metrics always score the absolute state. An evaluation with the same
-    settings already in `run` is returned as it is; one with other settings is refused unless `overwrite`."""
+    settings already in `run` is returned as it is; one with other settings is refused unless `overwrite`.
+    `show` prints the tables."""
     if target not in TARGET_NAMES:
         raise ConfigError(f"unknown target {target!r}", "use --target next (the paper's) or --target delta")
     identity = {"model_identity": read_run_info(run).get("identity_hash"), "max_horizon": max_horizon,
@@ -46,7 +48,8 @@ def evaluate_run(run: Path, max_horizon: int = 20, n_samples: int = 100, n_start
     if path.is_file() and not overwrite:
         old = json.loads(path.read_text())
         if old.get("identity") == identity:
-            print_static_table(old)
+            if show:
+                print_static_table(old)
             return old
         diff = differing_fields(old.get("identity", {}), identity)
         raise ConfigError(f"{run} was already evaluated with other settings. Differing: " + "; ".join(diff),
@@ -69,7 +72,8 @@ def evaluate_run(run: Path, max_horizon: int = 20, n_samples: int = 100, n_start
         plot_per_dim(result, fig_dir / "per_dim_metrics.png")
         plot_pit_histograms(pit, names, result["per_dim"]["KS"], fig_dir / "pit_histograms.png")
         plot_long_horizon({run.name: long}, fig_dir / "long_horizon.png")
-    print_static_table(result)
+    if show:
+        print_static_table(result)
     return result
 
 

@@ -7,8 +7,9 @@ a folder is read; agents join their model by the model's identity hash, so moved
 - Table 2: dynamic scores per dataset and model family: the best-agent normalized score, mean +- 90%
   Gaussian CI over seeds (1.645 s / sqrt(n), s the sample std: the paper's form), and the last agent's,
   mean +- 90% Student-t interval (t_0.95,n-1 s / sqrt(n): the honest one for 3 seeds). For each model run
-  the agent configuration (all MOPO/SAC settings but the seed) with the highest mean best-agent score is
-  the one reported; every configuration is listed in the appendix table.
+  the agent configuration (all MOPO/SAC settings but the seed) run with the most seeds (the one a sweep
+  selected and reran), then with the highest mean best-agent score, is the one reported; every
+  configuration is listed in the appendix table.
 - Table 3: ours beside the literature rows the paper quotes (its Table 3).
 - Table 4: the hyperparameters of the reported models and agents.
 - Correlations: Spearman rho and Pearson r of each static metric (negated where lower is better) against
@@ -176,11 +177,12 @@ def agent_groups(models: list[ModelRun], agents: list[AgentRun]) -> tuple[list[A
 
 
 def best_groups(groups: list[AgentGroup]) -> dict[str, AgentGroup]:
-    """Per model run (identity): its agent configuration with the highest mean best-agent score."""
+    """Per model run (identity): the agent configuration run with the most seeds (a sweep's selected one),
+    and among those the highest mean best-agent score."""
     out: dict[str, AgentGroup] = {}
     for g in groups:
         cur = out.get(g.model.identity)
-        if cur is None or np.mean(g.best) > np.mean(cur.best):
+        if cur is None or (len(g.runs), np.mean(g.best)) > (len(cur.runs), np.mean(cur.best)):
             out[g.model.identity] = g
     return out
 
@@ -248,9 +250,9 @@ def _level(dataset: str) -> str | None:
     return None
 
 
-def build_report(root: Path, out: Path, figures: bool = True) -> dict:
+def build_report(root: Path, out: Path, figures: bool = True, note: str = "") -> dict:
     """Write report.md, index.html, tables.tex, report.json (and figures/) into `out`; returns report.json's
-    content."""
+    content. `note` (what made the runs, what was cut) goes under the title."""
     root, out = Path(root), Path(out)
     models, agents = collect(root)
     if not models:
@@ -330,7 +332,7 @@ def build_report(root: Path, out: Path, figures: bool = True) -> dict:
                         m.path / "figures" / f, out)
 
     md = ["# ombrl report", "", f"Built by `ombrl report {root}` from {len(models)} model run(s) and "
-          f"{len(agents)} agent run(s).", ""]
+          f"{len(agents)} agent run(s).", ""] + ([note, ""] if note else [])
     md += ["## Table 1: static metrics (held-out split)", "",
            "Units as in the paper: KS x 1e-3, OR and R2 x 1e-4, LR plain. One-step metrics score "
            + (", ".join(targets) if targets else "-") + " (`next` = (s', r), the paper's).", "",
@@ -338,7 +340,8 @@ def build_report(root: Path, out: Path, figures: bool = True) -> dict:
     md += ["## Table 2: dynamic scores (D4RL normalized)", "",
            "Best agent: mean ± 90% Gaussian CI over seeds (1.645 s/sqrt(n), the paper's form); last agent: "
            "mean ± 90% Student-t interval. Per dataset and family, the model run and agent configuration "
-           "with the highest mean best-agent score.", "",
+           "run with the most seeds (a sweep's selected one), then with the highest mean best-agent score.",
+           "",
            _md_table(["Dataset", "Model", "best agent", "last agent", "seeds", "runs"], t2_rows)
            if t2_rows else "No finished agent runs joined to these models.", ""]
     md += ["## Table 3: beside the literature the paper quotes", "",

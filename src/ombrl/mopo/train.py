@@ -257,7 +257,12 @@ def train_mopo(model: FittedModel, data: Transitions, env: EnvSpec, run: Path, c
         raw = flax.serialization.msgpack_restore(ckpt.read_bytes())
         log = json.loads(raw.pop("log"))
         done_updates = log["updates"]
-        restored = flax.serialization.from_state_dict(template, raw)
+        try:
+            restored = flax.serialization.from_state_dict(template, raw)
+        except (ValueError, KeyError, TypeError):
+            raise ConfigError(f"{ckpt} holds a checkpoint in another layout (written by an older ombrl, "
+                              "whose optimizer states held no learning rate), so this run cannot be resumed",
+                              "pass --overwrite to restart it from scratch") from None
         state, buffer, key = restored["state"], restored["buffer"], jnp.asarray(restored["key"])
     write_json(run / "config.json", {"env": env.name, "model": model.config.to_dict(), "mopo": asdict(cfg),
                                      "sac": asdict(sac_cfg)})

@@ -1,0 +1,159 @@
+"""The paper's protocol as sweeps: model HPO -> best models retrained -> agent HPO -> seeds (appendix A).
+
+Model selection. The paper picks the best model "in terms of the aggregate validation static metrics"
+without spelling the aggregate out. Ours: within a family, each trial is ranked on each one-step validation
+metric (LR and R2 higher is better, OR and KS lower), and the trial with the lowest mean rank wins; ties go
+to the lower early-stopping NLL. Ranks, unlike a sum of raw metrics, do not let one metric's scale dominate.
+
+Agent selection: the grid point with the highest best-agent normalized score (seed 0; the paper's protocol),
+then rerun with seeds 1..N-1.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, replace
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+from scipy import stats
+
+from ombrl.errors import ConfigError
+from ombrl.experiments.grids import agent_points, model_points, point_name
+from ombrl.experiments.sweep import Trial, TrialOutcome, run_trials
+from ombrl.runfolder import write_json
+
+RANKED = (("LR", -1.0), ("R2", -1.0), ("OR", 1.0), ("KS", 1.0))
+"""One-step metrics of the model-selection aggregate, with the sign that makes lower better."""
+
+
+def mean_ranks(results: list[dict]) -> list[float]:
+    """Each result's mean rank over RANKED (1 = best; ties share their average rank)."""
+    ranks = [stats.rankdata([sign * r[m] for r in results]) for m, sign in RANKED]
+    return np.mean(ranks, axis=0).tolist()
+
+
+def _failures(outcomes: list[TrialOutcome]) -> list[dict]:
+    return [{"trial": o.trial.name, "folder": o.trial.folder, "error": o.error, "attempts": o.attempts}
+            for o in outcomes if o.result is None]
+
+
+def _model_trial(name: str, folder: Path, dataset: Path, cfg: dict, train: dict, val_fraction: float,
+                 train_subset: int, split_seed: int, evaluate: dict) -> Trial:
+    return Trial(name, "model", str(folder.resolve()),
+                 {"dataset": str(dataset.resolve()), "model": cfg, "train": train,
+                  "val_fraction": val_fraction,
+                  "train_subset": train_subset, "split_seed": split_seed, "stop_fraction": 0.1,
+                  "evaluate": evaluate})
+
+
+def sweep_models(dataset: Path, out: Path, grid: dict, *, train_subset: int = 50_000,
+                 hpo_val_fraction: float = 0.5, max_epochs: int = 200, patience: int = 10,
+                 final: bool = True, final_epochs: int | None = None, final_val_fraction: float = 0.1,
+                 ens_members: int = 3, seed: int = 0, split_seed: int = 0, evaluate: dict | None = None,
+                 engine: str = "ray", address: str | None = None, cpus_per_trial: int = 1, retries: int = 1,
+                 on_done: Callable[[TrialOutcome], None] | None = None) -> dict:
+    """Model HPO on `dataset` into `out`: every grid point on a `train_subset` fit split, scored on a
+    `hpo_val_fraction` held-out split; then each family's best retrained on all but `final_val_fraction`
+    (and ENS = `ens_members` copies of the best DMDN). Writes and returns `out/models.json`."""
+    from ombrl.models.config import ModelConfig
+    from ombrl.models.registry import FAMILIES
+
+    evaluate = evaluate or {"max_horizon": 10, "n_samples": 50, "n_starts": 100, "seed": 0}
+    train = {"batch_size": 256, "max_epochs": max_epochs, "patience": patience, "seed": seed}
+    trials, points = [], {}
+    for fam, over in model_points(grid):
+        name = f"{fam}-{point_name(over)}"
+        cfg = ModelConfig(kind=fam, **over).resolve().to_dict()
+        points[name] = (fam, over)
+        trials.append(_model_trial(name, out / "hpo" / name, dataset, cfg, train, hpo_val_fraction,
+                                   train_subset, split_seed, evaluate))
+    outcomes = run_trials(trials, out / "ray", "models-hpo", engine, address, cpus_per_trial, retries,
+                          on_done)
+    summary: dict = {"dataset": str(dataset), "grid": grid, "trials": [], "best": {}, "final": {},
+                     "failures": _failures(outcomes),
+                     "aggregate": "lowest mean rank over LR, R2 (higher better), OR, KS (lower better) "
+                                  "within a family; ties to the lower early-stopping NLL"}
+    by_family: dict[str, list[TrialOutcome]] = {}
+    for o in outcomes:
+        fam, over = points[o.trial.name]
+        summary["trials"].append({"name": o.trial.name, "folder": o.trial.folder, "family": fam,
+                                  "params": over, "result": o.result, "error": o.error})
+        if o.result is not None:
+            by_family.setdefault(points[o.trial.name][0], []).append(o)
+    for fam, outs in by_family.items():
+        ranks = mean_ranks([o.result for o in outs])
+        for o, r in zip(outs, ranks):
+            next(t for t in summary["trials"] if t["name"] == o.trial.name)["mean_rank"] = r
+        best = min(zip(outs, ranks), key=lambda p: (p[1], p[0].result["stop_nll"]))[0]
+        summary["best"][fam] = {"trial": best.trial.name, "params": points[best.trial.name][1],
+                                "model": best.trial.params["model"], "result": best.result}
+    if final and summary["best"]:
+        finals = []
+        tfinal = {**train, "max_epochs": final_epochs or max_epochs}
+        for fam, b in summary["best"].items():
+            finals.append(_model_trial(fam, out / "final" / fam, dataset, b["model"], tfinal,
+                                       final_val_fraction, 0, split_seed, evaluate))
+        ens = [f for f in FAMILIES.values() if f.ensemble]
+        if "dmdn" in summary["best"] and ens:
+            cfg = replace(ModelConfig.from_dict(summary["best"]["dmdn"]["model"]), kind=ens[0].name,
+                          n_members=ens_members).resolve().to_dict()
+            finals.append(_model_trial(ens[0].name, out / "final" / ens[0].name, dataset, cfg, tfinal,
+                                       final_val_fraction, 0, split_seed, evaluate))
+        fin = run_trials(finals, out / "ray", "models-final", engine, address, cpus_per_trial, retries,
+                         on_done)
+        summary["failures"] += _failures(fin)
+        summary["final"] = {o.trial.name: {"folder": o.trial.folder, "model": o.trial.params["model"],
+                                           "result": o.result, "error": o.error} for o in fin}
+    write_json(out / "models.json", summary)
+    return summary
+
+
+def sweep_agents(model_runs: list[Path], out: Path, grid: dict, base, sac, *, seeds: int = 3,
+                 engine: str = "ray", address: str | None = None, cpus_per_trial: int = 1, retries: int = 1,
+                 on_done: Callable[[TrialOutcome], None] | None = None) -> dict:
+    """MOPO HPO on each model run (seed 0), then the best point per model rerun with seeds 1..seeds-1.
+    `base` (MOPOConfig) and `sac` (SACConfig) set everything the grid does not. Writes `out/agents.json`."""
+    from ombrl.models.config import ModelConfig
+    from ombrl.models.registry import family
+    from ombrl.runfolder import read_run_info
+
+    if seeds < 1:
+        raise ConfigError(f"--seeds must be >= 1, got {seeds}")
+    summary: dict = {"grid": grid, "seeds": seeds, "models": {}, "failures": []}
+    for run in model_runs:
+        info = read_run_info(run)
+        if info.get("stage") != "model":
+            raise ConfigError(f"{run} is not a model run (its run.json says stage {info.get('stage')!r})",
+                              "pass folders written by `ombrl train-model` or `ombrl sweep models`")
+        kind = ModelConfig.from_dict(info["model"]).kind
+        ensemble = family(kind).ensemble
+        tag = Path(run).name
+        pts = agent_points(grid, ensemble)
+
+        def trial(point: dict, s: int) -> Trial:
+            mopo = {**asdict(base), **point, "seed": s}
+            return Trial(f"{tag}-{point_name(point)}-s{s}", "agent",
+                         str((out / tag / f"{point_name(point)}-s{s}").resolve()),
+                         {"model_run": str(Path(run).resolve()), "mopo": mopo, "sac": asdict(sac)})
+
+        hpo = run_trials([trial(p, 0) for p in pts], out / "ray", f"agents-{tag}-hpo", engine, address,
+                         cpus_per_trial, retries, on_done)
+        summary["failures"] += _failures(hpo)
+        grid_rows = [{"point": p, "folder": o.trial.folder, "result": o.result, "error": o.error}
+                     for p, o in zip(pts, hpo)]
+        ok = [(p, o) for p, o in zip(pts, hpo) if o.result is not None]
+        entry = {"run": str(run), "kind": kind, "grid": grid_rows, "best": None}
+        if ok:
+            best_point, best_o = max(ok, key=lambda po: po[1].result["best"])
+            rest = run_trials([trial(best_point, s) for s in range(1, seeds)], out / "ray",
+                              f"agents-{tag}-seeds", engine, address, cpus_per_trial, retries, on_done)
+            summary["failures"] += _failures(rest)
+            runs = [best_o] + [o for o in rest if o.result is not None]
+            b = np.array([o.result["best"] for o in runs])
+            la = np.array([o.result["last"] for o in runs])
+            entry["best"] = {"point": best_point, "seeds": [o.trial.folder for o in runs], "best": b.tolist(),
+                             "last": la.tolist(), "best_mean": float(b.mean()), "last_mean": float(la.mean())}
+        summary["models"][tag] = entry
+    write_json(out / "agents.json", summary)
+    return summary

@@ -1,0 +1,188 @@
+"""`ombrl reproduce`: datasets -> model sweeps -> best models -> static metrics -> agent sweeps -> seeds ->
+report, every stage resumable (datasets are cached with checksums, trials are run folders, the report is
+rebuilt from the folders)."""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Callable
+
+from rich.console import Console
+
+from ombrl.errors import ConfigError
+from ombrl.experiments.grids import PAPER_AGENT_GRID, PAPER_MODEL_GRID
+
+console = Console()
+
+
+@dataclass(frozen=True)
+class ReproducePreset:
+    """The budgets of one `reproduce` preset."""
+
+    datasets: tuple[str, ...]
+    """Named datasets (D4RL protocol), generated and cached on first use."""
+    steps: int | None
+    """Transitions per dataset; None = D4RL's sizes."""
+    model_grid: dict
+    """Model HPO grid (family -> field -> values)."""
+    train_subset: int
+    """Training transitions of each model HPO trial."""
+    hpo_val_fraction: float
+    """Held-out share scoring the model HPO trials."""
+    max_epochs: int
+    """Epoch bound of the HPO trials."""
+    final_epochs: int
+    """Epoch bound of the final models."""
+    agent_grid: dict
+    """Agent HPO grid (MOPO field -> values; heuristic only for ensembles)."""
+    seeds: int
+    """Seeds of each model's selected agent configuration."""
+    mopo: dict = field(default_factory=dict)
+    """MOPOConfig fields every agent uses (budget, rollout batch, evaluation)."""
+    cut: str = ""
+    """What this preset cuts from the paper's protocol, said in the report."""
+    evaluate: dict = field(default_factory=lambda: {"max_horizon": 10, "n_samples": 50, "n_starts": 100,
+                                                    "seed": 0})
+    """Settings of the static metrics every model is scored with."""
+
+
+PRESETS: dict[str, ReproducePreset] = {
+    "paper": ReproducePreset(
+        ("hopper-random", "hopper-medium", "hopper-medium-replay", "hopper-medium-expert"), None,
+        PAPER_MODEL_GRID, 50_000, 0.5, 200, 200, PAPER_AGENT_GRID, 3, {"n_updates": 1_000_000},
+        "nothing: the paper's grids, budgets and seeds"),
+    "quick": ReproducePreset(
+        ("hopper-random",), 100_000,
+        {"darmdn": {"hidden": [64, 128], "n_layers": [1, 2]},
+         "dmdn": {"hidden": [128, 256], "n_layers": [2]}},
+        20_000, 0.2, 15, 15, {"horizon": [5], "penalty": [1.0, 5.0], "heuristic": ["ma", "esd"]}, 3,
+        {"n_updates": 15_000, "rollout_batch": 5000, "eval_every": 5000, "eval_episodes": 5},
+        "one dataset (hopper-random, 100K transitions instead of 1M); model grids of 4 DARMDN and 2 DMDN "
+        "points on 20K-transition subsets, 15 epochs; agent grid h {5} x lambda {1, 5} (x heuristic "
+        "{ma, esd} for ENS) instead of 4 x 4 (x 3); 15K SAC updates per agent with 5K start states a "
+        "round instead of 1M with 50K; 3 seeds as in the paper"),
+    "smoke": ReproducePreset(
+        ("hopper-random",), 3000,
+        {"darmdn": {"hidden": [16], "n_layers": [1]}, "dmdn": {"hidden": [16, 32], "n_layers": [1]}},
+        1000, 0.2, 2, 2, {"horizon": [2], "penalty": [1.0], "heuristic": ["ma", "esd"]}, 2,
+        {"n_updates": 200, "rollout_batch": 64, "rollout_every": 100, "eval_every": 100, "eval_episodes": 1,
+         "model_eval_starts": 2},
+        "everything: toy budgets (3K transitions, 2 epochs, 200 SAC updates) that check an installation "
+        "runs every stage; its numbers mean nothing",
+        {"max_horizon": 3, "n_samples": 5, "n_starts": 10, "seed": 0}),
+}
+
+
+def sac_updates_per_second(seconds: float = 3.0) -> float:
+    """This machine's rate of jitted SAC updates (256x256 nets, batch 256, Hopper sizes)."""
+    import jax
+    import jax.numpy as jnp
+
+    from ombrl.agents.sac import SAC, Batch, update_many
+
+    sac = SAC(11, 3)
+    state = sac.init(jax.random.PRNGKey(0))
+    n = 200
+    batches = Batch(jnp.zeros((n, 256, 11)), jnp.zeros((n, 256, 3)), jnp.zeros((n, 256)),
+                    jnp.zeros((n, 256, 11)), jnp.zeros((n, 256)))
+    state, _ = update_many(sac, state, batches, jax.random.PRNGKey(1))
+    jax.block_until_ready(state)
+    done, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        state, _ = update_many(sac, state, batches, jax.random.PRNGKey(done))
+        jax.block_until_ready(state)
+        done += n
+    return done / (time.perf_counter() - t0)
+
+
+def agent_trials(preset: ReproducePreset, n_models: dict[str, bool]) -> int:
+    """MOPO runs per dataset: each model's grid points, plus seeds - 1 reruns of its selected point."""
+    from ombrl.experiments.grids import agent_points
+
+    return sum(len(agent_points(preset.agent_grid, ens)) + preset.seeds - 1 for ens in n_models.values())
+
+
+def estimate(preset: ReproducePreset, families: dict[str, bool], rate: float, parallel: int) -> str:
+    """A line on the agent compute: runs x updates at this machine's measured SAC rate."""
+    from ombrl.mopo.train import MOPOConfig
+
+    updates = MOPOConfig(**preset.mopo).n_updates
+    runs = agent_trials(preset, families) * len(preset.datasets)
+    hours = runs * updates / rate / parallel / 3600
+    return (f"compute estimate: {runs} MOPO runs x {updates:,} SAC updates at {rate:.0f} updates/s measured "
+            f"here, {parallel} at a time: about {hours:.1f} h for the agents (model sweeps come on top)")
+
+
+def reproduce(preset_name: str, out: Path, datasets: tuple[str, ...] = (), models: tuple[str, ...] = (),
+              seeds: int = 0, seed: int = 0, engine_args: dict | None = None, dry_run: bool = False,
+              on_stage: Callable[[str], None] | None = None, preset: ReproducePreset | None = None) -> dict:
+    """Run the protocol of `preset_name` (or `preset`) into `out`; returns the report's content.
+
+    `datasets`, `models` (families) and `seeds` narrow or change the preset; a rerun resumes every stage."""
+    from ombrl.agents.sac import SACConfig
+    from ombrl.behavior.named import cached_dataset
+    from ombrl.data.cache import cache_dir
+    from ombrl.experiments.protocol import sweep_agents, sweep_models
+    from ombrl.experiments.report import build_report
+    from ombrl.models.registry import FAMILIES
+    from ombrl.mopo.train import MOPOConfig
+    from ombrl.runfolder import write_json
+
+    if preset is None:
+        if preset_name not in PRESETS:
+            raise ConfigError(f"unknown preset {preset_name!r}", f"use one of: {', '.join(PRESETS)}")
+        preset = PRESETS[preset_name]
+    if datasets:
+        preset = replace(preset, datasets=tuple(datasets))
+    if seeds:
+        preset = replace(preset, seeds=seeds)
+    ensembles = {f.name for f in FAMILIES.values() if f.ensemble}
+    wanted = set(models) if models else set(preset.model_grid) | ensembles
+    unknown = wanted - set(FAMILIES)
+    if unknown:
+        raise ConfigError(f"unknown model families {sorted(unknown)}", f"use some of: {', '.join(FAMILIES)}")
+    grid = {k: v for k, v in preset.model_grid.items()
+            if k in wanted or (k == "dmdn" and any(FAMILIES[w].ensemble for w in wanted))}
+    families = {w: FAMILIES[w].ensemble for w in wanted}
+    engine_args = engine_args or {"engine": "sequential"}
+    cores = len(os.sched_getaffinity(0))
+    parallel = (1 if engine_args.get("engine") == "sequential"
+                else max(1, cores // engine_args.get("cpus_per_trial", 1)))
+    line = estimate(preset, families, sac_updates_per_second(), parallel)
+    console.print(line)
+    if dry_run:
+        return {"estimate": line}
+    out.mkdir(parents=True, exist_ok=True)
+    write_json(out / "reproduce.json", {"preset": preset_name, "datasets": preset.datasets,
+                                        "families": sorted(wanted), "seeds": preset.seeds, "cut": preset.cut,
+                                        "estimate": line})
+    failures: list[dict] = []
+
+    def stage(msg: str) -> None:
+        console.rule(msg)
+        if on_stage is not None:
+            on_stage(msg)
+
+    for name in preset.datasets:
+        stage(f"{name}: dataset")
+        path = cached_dataset(name, preset.steps, seed, cache_dir(), progress=False)
+        ds_out = out / name
+        stage(f"{name}: model sweep ({', '.join(grid)})")
+        ms = sweep_models(path, ds_out / "models", grid, train_subset=preset.train_subset,
+                          hpo_val_fraction=preset.hpo_val_fraction, max_epochs=preset.max_epochs,
+                          final_epochs=preset.final_epochs, seed=seed, evaluate=preset.evaluate,
+                          **engine_args)
+        failures += ms["failures"]
+        finals = [Path(f["folder"]) for fam, f in ms["final"].items() if fam in wanted and f["result"]]
+        stage(f"{name}: agent sweeps on {', '.join(p.name for p in finals)}")
+        ag = sweep_agents(finals, ds_out / "agents", preset.agent_grid, MOPOConfig(**preset.mopo),
+                          SACConfig(), seeds=preset.seeds, **engine_args)
+        failures += ag["failures"]
+    stage("report")
+    note = (f"Made by `ombrl reproduce --preset {preset_name}`. Cut from the paper's protocol: {preset.cut}. "
+            f"{line}.")
+    res = build_report(out, out / "report", note=note)
+    return {**res, "failures": failures}

@@ -1,0 +1,247 @@
+"""Sweeps: the paper's model and agent grids as trials, each an ombrl run folder, run by Ray Tune or here.
+
+A trial is a name, a folder and JSON parameters. `execute_trial` runs one (model: train + static metrics;
+agent: MOPO) and writes `trial.json` with its parameters and result when it ends; a trial whose folder holds
+a `trial.json` of the same parameters is returned without running, and an interrupted one resumes from its
+run folder's checkpoint. So rerunning a killed sweep redoes nothing that finished.
+
+Engines: Ray Tune (`engine="ray"`: a local Ray by default, an existing cluster with `address`), each trial an
+actor process holding `cpus_per_trial` CPUs and pinned to that many cores of its machine, so JAX does not
+oversubscribe them; or `engine="sequential"`, the same trials in this process one after another (debugging).
+A trial that raises is retried `retries` times and then reported with its error, never dropped.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import json
+import os
+import time
+import traceback
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+from ombrl.errors import ConfigError
+from ombrl.runfolder import identity_hash, write_json
+
+TRIAL_FILE = "trial.json"
+
+
+def attempts_log(folder: str | os.PathLike) -> Path:
+    """<folder>.attempts.log, beside a trial's run folder: a line for every start of the trial."""
+    return Path(folder).with_name(Path(folder).name + ".attempts.log")
+
+
+@dataclass(frozen=True)
+class Trial:
+    """One run of a sweep."""
+
+    name: str
+    """Unique within the sweep; also the folder's name."""
+    kind: str
+    """"model" (train, then static metrics) or "agent" (MOPO)."""
+    folder: str
+    """Run folder (absolute path)."""
+    params: dict
+    """Everything the run needs, JSON-able."""
+
+
+@dataclass
+class TrialOutcome:
+    """What came of a trial: its result, or the error of its last attempt."""
+
+    trial: Trial
+    result: dict | None
+    error: str | None = None
+    attempts: int = 0
+    reused: bool = False
+    """True when the trial had finished before and was not run again."""
+
+
+def finished_result(trial: Trial) -> dict | None:
+    """The recorded result of a finished trial with these parameters, else None."""
+    path = Path(trial.folder) / TRIAL_FILE
+    if not path.is_file():
+        return None
+    try:
+        rec = json.loads(path.read_text())
+    except ValueError:
+        return None
+    return rec["result"] if rec.get("params_hash") == identity_hash(trial.params) else None
+
+
+def _run_model_trial(p: dict, folder: Path) -> dict:
+    from ombrl.experiments.evaluate import evaluate_run
+    from ombrl.experiments.train_model import train_model
+    from ombrl.models import ModelConfig, TrainConfig
+
+    train_model(Path(p["dataset"]), folder, ModelConfig.from_dict(p["model"]), TrainConfig(**p["train"]),
+                p.get("env"), p["val_fraction"], p["train_subset"], False, False, p["split_seed"],
+                p["stop_fraction"])
+    ev = p["evaluate"]
+    res = evaluate_run(folder, ev["max_horizon"], ev["n_samples"], ev["n_starts"], ev["seed"],
+                       figures=ev.get("figures", False), show=False)
+    lh = res["long_horizon"]
+    out = dict(res["aggregate"])
+    for name, i in (("R2(1)", 0), ("KS(1)", 0), ("R2(10)", 9), ("KS(10)", 9)):
+        if len(lh["L"]) > i:
+            out[name] = lh[name[:2]][i]
+    history = [json.loads(line) for line in (folder / "metrics.jsonl").read_text().splitlines()]
+    out["stop_nll"] = min(h["val_nll"] for h in history)
+    out["epochs"] = len(history)
+    return out
+
+
+def _run_agent_trial(p: dict, folder: Path) -> dict:
+    from ombrl.agents.sac import SACConfig
+    from ombrl.data import load_dataset
+    from ombrl.models import FittedModel
+    from ombrl.mopo.train import MOPOConfig, train_mopo
+    from ombrl.runfolder import agent_inputs, read_run_info
+
+    info = read_run_info(p["model_run"])
+    model = FittedModel.load(p["model_run"])
+    dataset = Path(p.get("dataset") or info["dataset"])
+    data, spec = load_dataset(dataset, info["env"], info["drop_nonfinite"])
+    res = train_mopo(model, data, spec, folder, MOPOConfig(**p["mopo"]), SACConfig(**p["sac"]),
+                     progress=False, inputs=agent_inputs(Path(p["model_run"]), dataset))
+    return {"best": res["best"]["normalized"], "last": res["last"]["normalized"],
+            "best_updates": res["best"]["updates"], "updates": res["updates"]}
+
+
+RUNNERS: dict[str, Callable[[dict, Path], dict]] = {"model": _run_model_trial, "agent": _run_agent_trial}
+
+
+def execute_trial(trial: Trial) -> dict:
+    """Run `trial` (or return its recorded result) and record the result in its folder's trial.json."""
+    done = finished_result(trial)
+    if done is not None:
+        return done
+    folder = Path(trial.folder)
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    with open(attempts_log(trial.folder), "a") as f:  # one line per start, beside the run folder
+        f.write(f"{time.strftime('%Y-%m-%dT%H:%M:%S')} pid {os.getpid()}\n")
+    if os.environ.get("OMBRL_TEST_FAIL_TRIAL") == trial.name:  # lets the tests make one trial raise
+        raise RuntimeError(f"trial {trial.name} failed on purpose (OMBRL_TEST_FAIL_TRIAL)")
+    result = RUNNERS[trial.kind](trial.params, folder)
+    write_json(folder / TRIAL_FILE, {"name": trial.name, "kind": trial.kind, "params": trial.params,
+                                     "params_hash": identity_hash(trial.params), "result": result})
+    return result
+
+
+def _run_sequential(trials: list[Trial], retries: int, on_done: Callable[[TrialOutcome], None] | None
+                    ) -> list[TrialOutcome]:
+    out = []
+    for t in trials:
+        outcome = TrialOutcome(t, None)
+        for attempt in range(retries + 1):
+            outcome.attempts = attempt + 1
+            try:
+                outcome.result, outcome.error = execute_trial(t), None
+                break
+            except Exception:  # a trial's failure is recorded and reported, never fatal to the sweep
+                outcome.error = traceback.format_exc(limit=4)
+        out.append(outcome)
+        if on_done is not None:
+            on_done(outcome)
+    return out
+
+
+def claim_cores(n: int, lock_dir: Path = Path("/tmp/ombrl-cores")) -> tuple[list[int], list]:
+    """Pin this process to `n` cores no other pinned trial on this machine holds (file locks), or to any
+    `n` when all are taken; returns the cores and the open lock files (held until the process ends)."""
+    lock_dir.mkdir(parents=True, exist_ok=True)
+    cores = sorted(os.sched_getaffinity(0))
+    got, handles = [], []
+    for c in cores:
+        if len(got) == n:
+            break
+        fh = open(lock_dir / f"core-{c}.lock", "w")
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            fh.close()
+            continue
+        got.append(c)
+        handles.append(fh)
+    got += [c for c in cores if c not in got][: n - len(got)]
+    os.sched_setaffinity(0, got)
+    return got, handles
+
+
+def _ray_trainable(config: dict) -> None:
+    """A Ray Tune function trainable: pin to the trial's cores before JAX starts, run it, report it."""
+    from ray import tune
+
+    trial = Trial(**config["trial"])
+    cores, _locks = claim_cores(int(config["cpus"]))
+    os.environ["OMBRL_TRIAL_CORES"] = ",".join(map(str, cores))
+    result = execute_trial(trial)
+    tune.report({**{k: v for k, v in result.items() if isinstance(v, (int, float))}, "trial_name": trial.name,
+                 "cores": len(cores)})
+
+
+def _trial_dirname(t) -> str:
+    """Ray's folder for a trial: the trial's own name (its run folder's), not Ray's long config string."""
+    return t.config["trial"]["name"]
+
+
+def _run_ray(trials: list[Trial], storage: Path, name: str, address: str | None, cpus_per_trial: int,
+             retries: int) -> list[TrialOutcome]:
+    try:
+        import ray
+        from ray import tune
+    except ImportError:
+        raise ConfigError("Ray Tune is not installed", "pip install 'ombrl[sweep]' (ray[tune]), or pass "
+                          "--no-ray to run the trials in this process") from None
+    os.environ.setdefault("RAY_AIR_NEW_OUTPUT", "0")
+    if not ray.is_initialized():
+        ray.init(address=address, include_dashboard=False, log_to_driver=False, logging_level="ERROR",
+                 **({} if address else {"num_cpus": len(os.sched_getaffinity(0))}))
+    by_name = {t.name: t for t in trials}
+    tuner = tune.Tuner(
+        tune.with_resources(_ray_trainable, {"cpu": cpus_per_trial}),
+        param_space={"trial": tune.grid_search([t.__dict__ for t in trials]), "cpus": cpus_per_trial},
+        tune_config=tune.TuneConfig(trial_dirname_creator=_trial_dirname, trial_name_creator=_trial_dirname),
+        run_config=tune.RunConfig(name=name, storage_path=str(storage.resolve()), verbose=0,
+                                  failure_config=tune.FailureConfig(max_failures=retries)))
+    grid = tuner.fit()
+    out = {}
+    for res in grid:
+        t = by_name[res.config["trial"]["name"]]
+        if res.error is None:
+            out[t.name] = TrialOutcome(t, finished_result(t), attempts=1)
+        else:
+            out[t.name] = TrialOutcome(t, None, error=str(res.error)[-2000:], attempts=retries + 1)
+    return [out.get(t.name, TrialOutcome(t, None, error="Ray Tune returned no result for this trial"))
+            for t in trials]
+
+
+def run_trials(trials: list[Trial], storage: Path, name: str, engine: str = "ray", address: str | None = None,
+               cpus_per_trial: int = 1, retries: int = 1,
+               on_done: Callable[[TrialOutcome], None] | None = None) -> list[TrialOutcome]:
+    """Run every trial that has not finished before; returns an outcome per trial, in order.
+
+    `storage` keeps Ray Tune's own records (results, TensorBoard event files) under `storage/name`."""
+    if len({t.name for t in trials}) != len(trials):
+        raise ConfigError("two trials of the sweep share a name", "give every grid point its own name")
+    if engine not in ("ray", "sequential"):
+        raise ConfigError(f"unknown sweep engine {engine!r}", "use ray or sequential")
+    done = {t.name: finished_result(t) for t in trials}
+    pending = [t for t in trials if done[t.name] is None]
+    outcomes = {t.name: TrialOutcome(t, done[t.name], reused=True) for t in trials
+                if done[t.name] is not None}
+    for o in outcomes.values():
+        if on_done is not None:
+            on_done(o)
+    if pending:
+        if engine == "sequential":
+            new = _run_sequential(pending, retries, on_done)
+        else:
+            new = _run_ray(pending, storage, name, address, cpus_per_trial, retries)
+            for o in new:
+                if on_done is not None:
+                    on_done(o)
+        outcomes.update({o.trial.name: o for o in new})
+    return [outcomes[t.name] for t in trials]

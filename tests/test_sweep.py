@@ -1,0 +1,134 @@
+"""Sweeps and `reproduce`: grids, the selection aggregate, a killed driver resuming with every finished trial
+run once, a failing trial retried and reported, Ray Tune and the sequential engine agreeing."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from ombrl.behavior.named import make_named
+from ombrl.data.cache import write_with_checksum
+from ombrl.errors import ConfigError
+from ombrl.experiments.grids import PAPER_AGENT_GRID, PAPER_MODEL_GRID, agent_points, load_grid, model_points
+from ombrl.experiments.protocol import mean_ranks, sweep_models
+from ombrl.experiments.sweep import attempts_log
+
+TINY = ["--train-subset", "1000", "--max-epochs", "2", "--max-horizon", "3", "--n-samples", "5",
+        "--n-starts", "10"]
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    path = tmp_path_factory.mktemp("data") / "hopper-random-tiny.hdf5"
+    return write_with_checksum(path, make_named("hopper-random", 3000, 0, 4, False))
+
+
+def _grid(tmp_path, grid) -> Path:
+    path = tmp_path / "grid.json"
+    path.write_text(json.dumps(grid))
+    return path
+
+
+def test_paper_grids_and_files(tmp_path):
+    assert len(model_points(PAPER_MODEL_GRID)) == 12 + 18  # appendix A
+    assert len(agent_points(PAPER_AGENT_GRID, ensemble=False)) == 16
+    assert len(agent_points(PAPER_AGENT_GRID, ensemble=True)) == 48
+    assert load_grid(str(_grid(tmp_path, {"darmdn": {"hidden": [8]}})), {}) == {"darmdn": {"hidden": [8]}}
+    with pytest.raises(ConfigError, match="unknown field 'width'"):
+        model_points({"darmdn": {"width": [8]}})
+    with pytest.raises(ConfigError, match="unknown model"):
+        model_points({"gp": {"hidden": [8]}})
+    with pytest.raises(ConfigError, match="neither 'paper' nor a file"):
+        load_grid("nope.json", {})
+    (tmp_path / "bad.json").write_text("{")
+    with pytest.raises(ConfigError, match="does not parse"):
+        load_grid(str(tmp_path / "bad.json"), {})
+
+
+def test_selection_aggregate_is_the_mean_rank():
+    a = {"LR": 10.0, "R2": 0.99, "OR": 0.0, "KS": 0.05}  # best on every metric
+    b = {"LR": 5.0, "R2": 0.98, "OR": 0.0, "KS": 0.10}
+    c = {"LR": 7.0, "R2": 0.97, "OR": 0.0, "KS": 0.20}
+    assert mean_ranks([a, b, c]) == pytest.approx([(1 + 1 + 2 + 1) / 4, (3 + 2 + 2 + 2) / 4,
+                                                   (2 + 3 + 2 + 3) / 4])
+
+
+def _sweep_cmd(tiny, grid, out, *extra):
+    return [sys.executable, "-m", "ombrl.cli", "sweep", "models", "--dataset", str(tiny), "--grid", str(grid),
+            "--out", str(out), "--no-final", *TINY, *extra]
+
+
+@pytest.mark.slow  # over 20 s on 2 cores; `pytest -m 'not slow'` skips it
+def test_killed_sweep_resumes_and_runs_each_finished_trial_once(tiny, tmp_path):
+    grid = _grid(tmp_path, {"darmdn": {"hidden": [8, 12, 16], "n_layers": [1]}})
+    out = tmp_path / "sweep"
+    proc = subprocess.Popen(_sweep_cmd(tiny, grid, out, "--no-ray"), stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, env={**os.environ, "JAX_PLATFORMS": "cpu"})
+    first = out / "hpo" / "darmdn-hidden8-n_layers1" / "trial.json"
+    deadline = time.time() + 120
+    while not first.is_file() and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.2)
+    proc.kill()  # the driver dies mid-sweep
+    proc.wait()
+    assert first.is_file()
+    done_before = {p.parent.name for p in (out / "hpo").glob("*/trial.json")}
+    subprocess.run(_sweep_cmd(tiny, grid, out, "--no-ray"), check=True, capture_output=True,
+                   env={**os.environ, "JAX_PLATFORMS": "cpu"})
+    summary = json.loads((out / "models.json").read_text())
+    assert [t["result"] is not None for t in summary["trials"]] == [True] * 3 and not summary["failures"]
+    for t in summary["trials"]:
+        starts = attempts_log(t["folder"]).read_text().splitlines()
+        # a trial finished before the kill never starts again; the one killed mid-run resumed once
+        assert len(starts) == (1 if Path(t["folder"]).name in done_before else len(starts))
+        assert len(starts) <= 2
+    assert summary["best"]["darmdn"]["trial"] in {t["name"] for t in summary["trials"]}
+
+
+def test_a_failing_trial_is_retried_then_reported(tiny, tmp_path, monkeypatch):
+    monkeypatch.setenv("OMBRL_TEST_FAIL_TRIAL", "darmdn-hidden8-n_layers1")
+    summary = sweep_models(tiny, tmp_path / "s", {"darmdn": {"hidden": [8, 12], "n_layers": [1]}},
+                           train_subset=1000, max_epochs=1, final=False, engine="sequential", retries=1,
+                           evaluate={"max_horizon": 2, "n_samples": 3, "n_starts": 4, "seed": 0})
+    assert [f["trial"] for f in summary["failures"]] == ["darmdn-hidden8-n_layers1"]
+    assert summary["failures"][0]["attempts"] == 2 and "failed on purpose" in summary["failures"][0]["error"]
+    ok = [t for t in summary["trials"] if t["result"] is not None]
+    assert [t["name"] for t in ok] == ["darmdn-hidden12-n_layers1"]  # the others still ran
+    assert summary["best"]["darmdn"]["trial"] == "darmdn-hidden12-n_layers1"
+
+
+@pytest.mark.slow  # starts a local Ray
+def test_ray_tune_and_sequential_give_the_same_results(tiny, tmp_path):
+    pytest.importorskip("ray")
+    grid = _grid(tmp_path, {"dmdn": {"hidden": [8, 16], "n_layers": [1]}})
+    for engine, out in (("--no-ray", tmp_path / "seq"), ("--ray", tmp_path / "ray")):
+        subprocess.run(_sweep_cmd(tiny, grid, out, engine), check=True, capture_output=True,
+                       env={**os.environ, "JAX_PLATFORMS": "cpu"})
+    seq, ray = (json.loads((tmp_path / d / "models.json").read_text()) for d in ("seq", "ray"))
+    assert [t["result"] for t in seq["trials"]] == [t["result"] for t in ray["trials"]]
+    # Ray's own records, TensorBoard event files included, are kept in the sweep folder
+    assert list((tmp_path / "ray" / "ray" / "models-hpo").rglob("events.out.tfevents*"))
+
+
+@pytest.mark.slow  # every stage of the protocol, twice
+def test_reproduce_smoke_runs_every_stage_and_a_rerun_does_no_work(tmp_path, monkeypatch, capsys):
+    from ombrl.cli import main
+
+    monkeypatch.setenv("OMBRL_DATA", str(tmp_path / "cache"))
+    out = tmp_path / "rep"
+    main(["reproduce", "--preset", "smoke", "--out", str(out), "--no-ray"])
+    report = json.loads((out / "report" / "report.json").read_text())
+    assert sorted(r["model"] for r in report["table2"]) == ["darmdn", "dmdn", "ens"]
+    assert all(len(r["best"]) == 2 for r in report["table2"])  # the smoke preset's 2 seeds
+    for f in ("report.md", "index.html", "tables.tex"):
+        assert (out / "report" / f).stat().st_size > 0
+    logs = sorted(out.rglob("*.attempts.log"))
+    assert logs and all(len(p.read_text().splitlines()) == 1 for p in logs)
+    main(["reproduce", "--preset", "smoke", "--out", str(out), "--no-ray"])
+    assert all(len(p.read_text().splitlines()) == 1 for p in logs)  # nothing ran twice
+    assert "reused" in capsys.readouterr().out
