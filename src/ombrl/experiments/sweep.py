@@ -188,24 +188,38 @@ def _trial_dirname(t) -> str:
 
 
 def _run_ray(trials: list[Trial], storage: Path, name: str, address: str | None, cpus_per_trial: int,
-             retries: int) -> list[TrialOutcome]:
+             retries: int, on_done: Callable[[TrialOutcome], None] | None = None) -> list[TrialOutcome]:
     try:
         import ray
         from ray import tune
     except ImportError:
         raise ConfigError("Ray Tune is not installed", "pip install 'ombrl[sweep]' (ray[tune]), or pass "
                           "--no-ray to run the trials in this process") from None
+    import warnings
+
+    # Ray starts its processes by fork + exec, which is safe; JAX's generic fork warning would only alarm
+    warnings.filterwarnings("ignore", message=r"os\.fork\(\) was called")
     os.environ.setdefault("RAY_AIR_NEW_OUTPUT", "0")
     if not ray.is_initialized():
         ray.init(address=address, include_dashboard=False, log_to_driver=False, logging_level="ERROR",
                  **({} if address else {"num_cpus": len(os.sched_getaffinity(0))}))
     by_name = {t.name: t for t in trials}
+
+    class _Progress(tune.Callback):
+        """Passes each trial's outcome on as it completes (the sweep prints it)."""
+
+        def on_trial_complete(self, iteration, trials, trial, **info):
+            t = by_name[trial.config["trial"]["name"]]
+            if on_done is not None:
+                on_done(TrialOutcome(t, finished_result(t), attempts=1))
+
     tuner = tune.Tuner(
         tune.with_resources(_ray_trainable, {"cpu": cpus_per_trial}),
         param_space={"trial": tune.grid_search([t.__dict__ for t in trials]), "cpus": cpus_per_trial},
         tune_config=tune.TuneConfig(trial_dirname_creator=_trial_dirname, trial_name_creator=_trial_dirname),
         run_config=tune.RunConfig(name=name, storage_path=str(storage.resolve()), verbose=0,
-                                  failure_config=tune.FailureConfig(max_failures=retries)))
+                                  failure_config=tune.FailureConfig(max_failures=retries),
+                                  callbacks=[_Progress()]))
     grid = tuner.fit()
     out = {}
     for res in grid:
@@ -214,6 +228,8 @@ def _run_ray(trials: list[Trial], storage: Path, name: str, address: str | None,
             out[t.name] = TrialOutcome(t, finished_result(t), attempts=1)
         else:
             out[t.name] = TrialOutcome(t, None, error=str(res.error)[-2000:], attempts=retries + 1)
+            if on_done is not None:
+                on_done(out[t.name])
     return [out.get(t.name, TrialOutcome(t, None, error="Ray Tune returned no result for this trial"))
             for t in trials]
 
@@ -239,9 +255,6 @@ def run_trials(trials: list[Trial], storage: Path, name: str, engine: str = "ray
         if engine == "sequential":
             new = _run_sequential(pending, retries, on_done)
         else:
-            new = _run_ray(pending, storage, name, address, cpus_per_trial, retries)
-            for o in new:
-                if on_done is not None:
-                    on_done(o)
+            new = _run_ray(pending, storage, name, address, cpus_per_trial, retries, on_done)
         outcomes.update({o.trial.name: o for o in new})
     return [outcomes[t.name] for t in trials]

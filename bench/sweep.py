@@ -1,0 +1,67 @@
+"""Sweep engine overhead: the same model trials back to back in one process against Ray Tune running them
+2 at a time (1 CPU each, pinned), in the same run, with each core's busy share during the Ray sweep.
+
+    python bench/sweep.py            # 4 DMDN trials on a 20K-transition hopper-random
+    python bench/sweep.py --quick    # 2 smaller trials
+
+Cost = wall time x cores the sweep held, against the back-to-back wall time: within 10% means the engine
+adds little beyond what the trials compute."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from machine import print_machine
+from ombrl.behavior.named import make_named
+from ombrl.data.cache import write_with_checksum
+from ombrl.experiments.protocol import sweep_models
+
+
+def cpu_times() -> list[tuple[float, float]]:
+    """(busy, total) jiffies of every core from /proc/stat."""
+    out = []
+    for line in Path("/proc/stat").read_text().splitlines():
+        if line.startswith("cpu") and line[3].isdigit():
+            v = [float(x) for x in line.split()[1:]]
+            idle = v[3] + v[4]
+            out.append((sum(v) - idle, sum(v)))
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--quick", action="store_true", help="2 smaller trials")
+    args = ap.parse_args()
+    print_machine()
+    hidden = [32, 64] if args.quick else [64, 96, 128, 160]
+    steps, subset, epochs = (8000, 4000, 3) if args.quick else (20_000, 10_000, 8)
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        data = write_with_checksum(tmp / "hopper-random.hdf5",
+                                   make_named("hopper-random", steps, 0, 4, False))
+        grid = {"dmdn": {"hidden": hidden, "n_layers": [2]}}
+        common = dict(train_subset=subset, max_epochs=epochs, final=False,
+                      evaluate={"max_horizon": 5, "n_samples": 20, "n_starts": 40, "seed": 0})
+        t = time.perf_counter()
+        sweep_models(data, tmp / "seq", grid, engine="sequential", **common)
+        seq = time.perf_counter() - t
+        before, t = cpu_times(), time.perf_counter()
+        sweep_models(data, tmp / "ray", grid, engine="ray", cpus_per_trial=1, **common)
+        ray_wall = time.perf_counter() - t
+        after = cpu_times()
+    busy = [(a[0] - b[0]) / max(a[1] - b[1], 1) for a, b in zip(after, before)]
+    cores = len(busy)
+    print(f"{len(hidden)} DMDN trials ({subset} rows, {epochs} epochs each)")
+    print(f"back to back, one process:   {seq:7.1f} s")
+    print(f"Ray Tune, 1 CPU per trial:   {ray_wall:7.1f} s on {cores} cores "
+          f"(cost {ray_wall * cores / seq:.2f}x the back-to-back wall time; speed-up {seq / ray_wall:.2f}x)")
+    print("busy share of each core during the Ray sweep: " + ", ".join(f"{b:.0%}" for b in busy))
+    sys.stdout.flush()
+
+
+if __name__ == "__main__":
+    main()
