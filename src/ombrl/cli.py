@@ -80,13 +80,32 @@ class DataMake:
     """Number of environments stepped together (Gymnasium vector env)."""
     progress: bool = True
     """Show a progress bar."""
+    format: Literal["d4rl", "minari"] = "d4rl"
+    """d4rl: a D4RL HDF5 file (cached, or --out); minari: a Minari dataset written with the minari package
+    under $MINARI_DATASETS_PATH (else ~/.minari/datasets), with the env spec and D4RL's reference scores in
+    its metadata, so `minari.load_dataset(ID)` and `minari.get_normalized_score` work on it."""
+    minari_id: str | None = None
+    """--format minari: the dataset id; default ombrl/<env>/<level>-v0."""
+    overwrite: bool = False
+    """--format minari: replace an existing dataset of that id."""
 
     def run(self) -> Path:
-        from ombrl.behavior.named import cached_dataset, make_named
+        from ombrl.behavior.named import cached_dataset, make_named, parse_name
+        from ombrl.data import read_d4rl, write_minari
         from ombrl.data.cache import write_with_checksum
 
         if (self.steps is not None and self.steps <= 0) or self.n_envs <= 0:
             raise ConfigError(f"--steps and --n-envs must be positive (got {self.steps}, {self.n_envs})")
+        if self.format == "minari":
+            spec, level = parse_name(self.name)
+            t = read_d4rl(cached_dataset(self.name, self.steps, self.seed, cache_dir(), self.n_envs,
+                                         self.progress))
+            dataset_id = self.minari_id or f"ombrl/{spec.name}/{level}-v0"
+            out = write_minari(dataset_id, t, spec.gym_id, spec.ref_min_score, spec.ref_max_score,
+                               f"{self.name} by the D4RL protocol (ombrl), {len(t)} transitions, seed "
+                               f"{self.seed}", self.overwrite)
+            console.print(f"Minari dataset {dataset_id}: {out}")
+            return out
         if self.out is None:
             out = cached_dataset(self.name, self.steps, self.seed, cache_dir(), self.n_envs, self.progress)
         else:
@@ -336,13 +355,15 @@ class SweepModels(_SweepEngine):
     """Start points of the long-horizon metrics."""
 
     def run(self) -> None:
+        from ombrl.data import resolve_dataset_path
         from ombrl.experiments.grids import PAPER_MODEL_GRID, load_grid
         from ombrl.experiments.protocol import sweep_models
 
-        if not self.dataset.exists():
-            raise DatasetError(f"dataset {self.dataset} does not exist", "pass --dataset PATH")
+        dataset = resolve_dataset_path(self.dataset)
+        if not dataset.exists():
+            raise DatasetError(f"dataset {self.dataset} does not exist", "pass --dataset PATH or a Minari id")
         grid = load_grid(self.grid, PAPER_MODEL_GRID)
-        summary = sweep_models(self.dataset, self.out, grid, train_subset=self.train_subset,
+        summary = sweep_models(dataset, self.out, grid, train_subset=self.train_subset,
                                hpo_val_fraction=self.hpo_val_fraction, max_epochs=self.max_epochs,
                                final=self.final, final_epochs=self.final_epochs or None,
                                final_val_fraction=self.final_val_fraction, ens_members=self.ens_members,
@@ -500,9 +521,11 @@ class Mopo:
         name = f"{self.model.name}-h{m.horizon}-lam{m.penalty:g}-{m.heuristic}-s{m.seed}"
         out = self.out or Path("runs/mopo") / name
         console.print(f"MOPO with {model.config.kind} on {len(data)} transitions -> {out}")
+        from ombrl.data import resolve_dataset_path
         from ombrl.runfolder import agent_inputs
 
-        inputs = agent_inputs(self.model, self.dataset or Path(info["dataset"]))
+        inputs = agent_inputs(self.model, resolve_dataset_path(self.dataset) if self.dataset
+                              else Path(info["dataset"]))
         res = train_mopo(model, data, spec, out, m, self.sac, self.progress, inputs=inputs,
                          overwrite=self.overwrite)
         from ombrl.experiments.figures import write_agent_figures

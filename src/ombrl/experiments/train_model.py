@@ -7,7 +7,7 @@ from pathlib import Path
 
 from rich.console import Console
 
-from ombrl.data import load_dataset, split_episodes, subsample
+from ombrl.data import load_dataset, resolve_dataset_path, split_episodes, subsample
 from ombrl.data.transitions import Transitions
 from ombrl.models import FittedModel, ModelConfig, TrainConfig, fit
 from ombrl.runfolder import claim_run, file_checksum, read_run_info
@@ -39,6 +39,7 @@ def train_model(dataset: Path, out: Path, cfg: ModelConfig, tcfg: TrainConfig, e
     training episodes (split by the training seed), as rl_simulator does. `train_subset` then subsamples the
     rest for fitting (the paper's HPO: 50K training points). A folder holding a run of another configuration
     or dataset is refused unless `overwrite`."""
+    dataset = resolve_dataset_path(dataset)  # a Minari id names its folder
     train, val, env_name = dataset_split(dataset, env, val_fraction, split_seed, drop_nonfinite)
     fit_part, stop = stopping_split(train, stop_fraction, tcfg.seed)
     if train_subset:
