@@ -453,6 +453,42 @@ class Reproduce(_SweepEngine):
 
 
 @dataclass
+class Play:
+    """Evaluate a saved agent in the real env: per-episode returns, the normalized score, optionally a
+    video."""
+
+    agent: Path
+    """A MOPO run folder (its --which actor), or an actor .msgpack (e.g. a shipped behavior policy,
+    ombrl/policies/hopper/medium.msgpack)."""
+    episodes: int = 10
+    """Episodes to run (deterministic policy)."""
+    seed: int = 0
+    """Seed of the env resets (the evaluation of a behavior policy at step k used 10000 + k)."""
+    env: str | None = None
+    """Environment; default: recorded with the agent, else from its dims."""
+    which: Literal["best", "last"] = "best"
+    """Run folders: the best evaluated agent or the last one."""
+    video: Path | None = None
+    """Render one episode offscreen to this .gif (or .mp4 with imageio-ffmpeg); needs EGL or OSMesa."""
+
+    def run(self) -> None:
+        from ombrl.experiments.play import play
+
+        res = play(self.agent, self.episodes, self.seed, self.env, self.which, self.video)
+        t = Table(title=f"{res['agent']} on {res['env']}, seed {self.seed}")
+        for col in ("episode", "return", "length"):
+            t.add_column(col, justify="right")
+        for i, (r, n) in enumerate(zip(res["returns"], res["lengths"])):
+            t.add_row(str(i), f"{r:.1f}", str(n))
+        console.print(t)
+        recorded = f" (recorded when saved: {res['recorded']:.1f})" if res["recorded"] is not None else ""
+        console.print(f"mean return {res['return_mean']:.1f}, D4RL normalized {res['normalized']:.1f}"
+                      f"{recorded}")
+        if self.video:
+            console.print(f"video: {self.video} ({res['frames']} frames)")
+
+
+@dataclass
 class Report:
     """Build the paper's tables 1-4, the static-vs-dynamic correlation study and figures from run folders."""
 
@@ -574,6 +610,7 @@ COMMANDS: dict[str, type | dict[str, type]] = {
     "mopo": Mopo,
     "compare": Compare,
     "report": Report,
+    "play": Play,
     "sweep": {"models": SweepModels, "agents": SweepAgents},
     "reproduce": Reproduce,
     "demo": Demo,

@@ -1,0 +1,53 @@
+"""`ombrl play`: a shipped policy's returns are reproducible for a seed, the CLI prints them, and a video is
+written where an offscreen OpenGL backend exists (skipped, with the reason, where none does)."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+
+from ombrl.behavior.named import POLICY_DIR
+from ombrl.cli import main
+from ombrl.errors import ConfigError
+from ombrl.experiments.play import play
+
+MEDIUM = POLICY_DIR / "hopper" / "medium.msgpack"
+
+
+def _can_render() -> str | None:
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    try:
+        import gymnasium as gym
+
+        env = gym.make("Hopper-v5", render_mode="rgb_array", width=32, height=32)
+        env.reset(seed=0)
+        env.render()
+        env.close()
+    except Exception as e:
+        return f"{type(e).__name__}: {e}"
+    return None
+
+
+def test_play_is_reproducible_and_refuses_bad_input(tmp_path):
+    a = play(MEDIUM, episodes=2, seed=110_000)
+    b = play(MEDIUM, episodes=2, seed=110_000)
+    assert a["returns"] == b["returns"] and a["env"] == "hopper"
+    # the policy was shipped at its evaluation (mean of 10 episodes, seed 10000 + step): same scale here
+    assert a["return_mean"] == pytest.approx(a["recorded"], rel=0.1)
+    with pytest.raises(ConfigError, match="obs dim 11"):
+        play(MEDIUM, episodes=1, env="halfcheetah")
+    with pytest.raises(ConfigError, match="episodes"):
+        play(MEDIUM, episodes=0)
+
+
+def test_play_cli_and_video(tmp_path, capsys):
+    reason = _can_render()
+    video = tmp_path / "clip.gif"
+    args = ["play", "--agent", str(MEDIUM), "--episodes", "1", "--seed", "3"]
+    main(args + (["--video", str(video)] if reason is None else []))
+    out = capsys.readouterr().out
+    assert "D4RL normalized" in out and "recorded when saved" in out
+    if reason is not None:
+        pytest.skip(f"no offscreen rendering here ({reason}); the returns were checked")
+    assert video.stat().st_size > 1000 and video.read_bytes()[:6] in (b"GIF89a", b"GIF87a")
