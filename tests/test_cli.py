@@ -7,6 +7,7 @@ import json
 import pytest
 
 from ombrl.cli import main
+from ombrl.tblog import read_scalars
 
 
 def test_top_level_help(capsys):
@@ -78,6 +79,11 @@ def test_train_evaluate_compare(hopper_file, tmp_path, capsys):
         main(["train-model", "--dataset", str(hopper_file), "--model", kind, "--hidden", "16", "--n-layers",
               "1", "--max-epochs", "2", "--out", str(run), "--no-progress"])
         assert (run / "model.msgpack").exists() and (run / "metrics.jsonl").exists()
+        # TensorBoard event files hold every epoch's NLLs, as metrics.jsonl does
+        scalars = read_scalars(run)
+        history = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+        assert [v for _, v in scalars["model/val_nll"]] == pytest.approx([h["val_nll"] for h in history])
+        assert [s for s, _ in scalars["model/train_nll"]] == [h["epoch"] for h in history]
         main(["evaluate", "--model", str(run), "--max-horizon", "10", "--n-samples", "8", "--n-starts", "20"])
         result = json.loads((run / "static_metrics.json").read_text())
         assert result["dims"][-1] == "reward" and len(result["per_dim"]["KS"]) == 12
@@ -159,6 +165,8 @@ def test_paper_presets_fill_what_is_not_given(hopper_file, tmp_path, capsys):
     assert (cfg["horizon"], cfg["penalty"], cfg["heuristic"]) == (100, 1.0, "std")
     assert json.loads((out / "results.json").read_text())["updates"] == 50
     assert "model buffer: 10,000 transitions" in capsys.readouterr().err  # logged by the library
+    scalars = read_scalars(out)
+    assert [s for s, _ in scalars["eval/normalized"]] == [50] and len(scalars["mopo/q_mean"]) == 2
     main(["mopo", "--model", str(run), "--preset", "paper", "--horizon", "3", "--rollout-batch", "20",
           "--rollout-every", "25", "--n-updates", "25", "--eval-every", "25", "--eval-episodes", "1",
           "--hidden", "16",

@@ -107,6 +107,13 @@ def test_ship_policies_cli(tmp_path):
                  on_eval=seen.append)
     curve = json.loads((run / "curve.json").read_text())
     assert seen == curve["curve"] and [c["step"] for c in seen] == [100, 200, 300]  # the hook saw each point
+    # the CLI writes the same evaluations as TensorBoard scalars
+    from ombrl.tblog import read_scalars
+
+    main(["data", "train-behavior", "--total-steps", "200", "--learning-starts", "100", "--eval-every", "100",
+          "--eval-episodes", "1", "--checkpoint-every", "0", "--buffer-size", "200", "--hidden", "16",
+          "--batch-size", "32", "--out", str(tmp_path / "cli"), "--no-progress"])
+    assert [s for s, _ in read_scalars(tmp_path / "cli")["eval/return_mean"]] == [100, 200]
     from ombrl.errors import ConfigError
 
     with pytest.raises(ConfigError, match=r"sac.hidden: 16 -> 32"):  # a folder holds one behavior run

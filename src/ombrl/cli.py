@@ -131,13 +131,21 @@ class TrainBehavior:
     progress: bool = True
     """Show a progress bar."""
 
+    tensorboard: bool = True
+    """Write TensorBoard event files into the run folder's tensorboard/ (`tensorboard --logdir runs`)."""
+
     def run(self) -> None:
         from ombrl.behavior.online import train_online
         from ombrl.envs import get_env_spec
 
         out = self.out or cache_dir() / "behavior" / f"{self.env}-sac-s{self.online.seed}"
         console.print(f"training SAC on {self.env} into {out} (resumes from its latest checkpoint)")
-        log = train_online(get_env_spec(self.env), out, self.online, self.sac, self.progress, self.overwrite)
+        from ombrl.tblog import EventLog
+
+        tb = EventLog(out, self.tensorboard)
+        log = train_online(get_env_spec(self.env), out, self.online, self.sac, self.progress, self.overwrite,
+                           on_eval=tb.hook("step", "eval"))
+        tb.close()
         if log["curve"]:
             best = max(log["curve"], key=lambda c: c["return_mean"])
             console.print(f"best evaluation: return {best['return_mean']:.1f} at step {best['step']}")
@@ -200,6 +208,9 @@ class TrainModel:
     overwrite: bool = False
     """Replace a run of another configuration in --out (without it, such a folder is refused)."""
 
+    tensorboard: bool = True
+    """Write TensorBoard event files into the run folder's tensorboard/ (`tensorboard --logdir runs`)."""
+
     def run(self) -> None:
         from dataclasses import replace
 
@@ -215,8 +226,13 @@ class TrainModel:
                           f"{arch.n_layers} layers")
         stem = self.dataset.name.removesuffix(".hdf5")
         out = self.out or Path("runs/models") / f"{stem}-{arch.kind}-s{self.train.seed}"
+        from ombrl.tblog import EventLog
+
+        tb = EventLog(out, self.tensorboard)
         train_model(self.dataset, out, arch, self.train, self.env, self.val_fraction, self.train_subset,
-                    self.drop_nonfinite, self.progress, self.split_seed, self.stop_fraction, self.overwrite)
+                    self.drop_nonfinite, self.progress, self.split_seed, self.stop_fraction, self.overwrite,
+                    on_epoch=tb.hook("epoch", "model"))
+        tb.close()
 
 
 @dataclass
@@ -533,6 +549,8 @@ class Mopo:
     """Show a progress bar."""
     overwrite: bool = False
     """Replace a run of another configuration in --out (without it, such a folder is refused)."""
+    tensorboard: bool = True
+    """Write TensorBoard event files into the run folder's tensorboard/ (`tensorboard --logdir runs`)."""
     argv: Annotated[tuple[str, ...], tyro.conf.Suppress] = ()
 
     def run(self) -> None:
@@ -562,8 +580,13 @@ class Mopo:
 
         inputs = agent_inputs(self.model, resolve_dataset_path(self.dataset) if self.dataset
                               else Path(info["dataset"]))
+        from ombrl.tblog import EventLog
+
+        tb = EventLog(out, self.tensorboard)
         res = train_mopo(model, data, spec, out, m, self.sac, self.progress, inputs=inputs,
-                         overwrite=self.overwrite)
+                         overwrite=self.overwrite, on_round=tb.hook("updates", "mopo"),
+                         on_eval=tb.hook("updates", "eval"))
+        tb.close()
         from ombrl.experiments.figures import write_agent_figures
 
         write_agent_figures(out, res, f"MOPO {model.config.kind}, h={m.horizon}, lambda={m.penalty:g}, "

@@ -24,6 +24,7 @@ from typing import Callable
 
 from ombrl.errors import ConfigError
 from ombrl.runfolder import identity_hash, write_json
+from ombrl.tblog import EventLog
 
 TRIAL_FILE = "trial.json"
 
@@ -76,9 +77,11 @@ def _run_model_trial(p: dict, folder: Path) -> dict:
     from ombrl.experiments.train_model import train_model
     from ombrl.models import ModelConfig, TrainConfig
 
+    tb = EventLog(folder)
     train_model(Path(p["dataset"]), folder, ModelConfig.from_dict(p["model"]), TrainConfig(**p["train"]),
                 p.get("env"), p["val_fraction"], p["train_subset"], False, False, p["split_seed"],
-                p["stop_fraction"])
+                p["stop_fraction"], on_epoch=tb.hook("epoch", "model"))
+    tb.close()
     ev = p["evaluate"]
     res = evaluate_run(folder, ev["max_horizon"], ev["n_samples"], ev["n_starts"], ev["seed"],
                        figures=ev.get("figures", False), show=False)
@@ -104,8 +107,11 @@ def _run_agent_trial(p: dict, folder: Path) -> dict:
     model = FittedModel.load(p["model_run"])
     dataset = Path(p.get("dataset") or info["dataset"])
     data, spec = load_dataset(dataset, info["env"], info["drop_nonfinite"])
+    tb = EventLog(folder)
     res = train_mopo(model, data, spec, folder, MOPOConfig(**p["mopo"]), SACConfig(**p["sac"]),
-                     progress=False, inputs=agent_inputs(Path(p["model_run"]), dataset))
+                     progress=False, inputs=agent_inputs(Path(p["model_run"]), dataset),
+                     on_round=tb.hook("updates", "mopo"), on_eval=tb.hook("updates", "eval"))
+    tb.close()
     return {"best": res["best"]["normalized"], "last": res["last"]["normalized"],
             "best_updates": res["best"]["updates"], "updates": res["updates"]}
 

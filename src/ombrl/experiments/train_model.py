@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import asdict
 from pathlib import Path
+from typing import Callable
 
 from rich.console import Console
 
@@ -31,14 +32,14 @@ def stopping_split(train: Transitions, stop_fraction: float, seed: int) -> tuple
 def train_model(dataset: Path, out: Path, cfg: ModelConfig, tcfg: TrainConfig, env: str | None = None,
                 val_fraction: float = 0.1, train_subset: int = 0, drop_nonfinite: bool = False,
                 progress: bool = True, split_seed: int = 0, stop_fraction: float = 0.1,
-                overwrite: bool = False) -> FittedModel:
+                overwrite: bool = False, on_epoch: Callable[[dict], None] | None = None) -> FittedModel:
     """Train `cfg` on `dataset` into `out`; a rerun with the same folder resumes from its checkpoint.
 
     The dataset's episodes are split by `split_seed` (the same for every model of a dataset) into training
     and a held-out `val_fraction` that only the static metrics see; early stopping uses `stop_fraction` of the
     training episodes (split by the training seed), as rl_simulator does. `train_subset` then subsamples the
     rest for fitting (the paper's HPO: 50K training points). A folder holding a run of another configuration
-    or dataset is refused unless `overwrite`."""
+    or dataset is refused unless `overwrite`. `on_epoch` gets each epoch's {epoch, train_nll, val_nll}."""
     dataset = resolve_dataset_path(dataset)  # a Minari id names its folder
     train, val, env_name = dataset_split(dataset, env, val_fraction, split_seed, drop_nonfinite)
     fit_part, stop = stopping_split(train, stop_fraction, tcfg.seed)
@@ -59,7 +60,7 @@ def train_model(dataset: Path, out: Path, cfg: ModelConfig, tcfg: TrainConfig, e
         "model": cfg.to_dict(), "train": tdict})
     console.print(f"training {cfg.kind} on {len(fit_part)} transitions, early stopping on {len(stop)}, "
                   f"{len(val)} held out for evaluation -> {out}")
-    model, hist = fit(cfg, fit_part, stop, tcfg, out, progress)
+    model, hist = fit(cfg, fit_part, stop, tcfg, out, progress, on_epoch)
     best = min(hist, key=lambda h: h["val_nll"])
     console.print(f"best epoch {best['epoch']}: early-stopping NLL {best['val_nll']:.4f}; model saved in "
                   f"{out}")
