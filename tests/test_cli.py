@@ -58,6 +58,9 @@ def test_demo(tmp_path):
     report = (tmp_path / "report.md").read_text()
     assert "Round trip write/read identical: True" in report
     assert "| darmdn | std |" in report and "| ens | esd |" in report
+    # a clip of the best agent, or the reason there is none (no offscreen OpenGL)
+    assert ("![best agent](best_agent.gif)" in report) == (tmp_path / "best_agent.gif").is_file()
+    assert "best agent" in report
     for name in ("darmdn", "dmdn", "ens"):
         assert (tmp_path / "mopo" / name / "results.json").exists()
         info = json.loads((tmp_path / "mopo" / name / "run.json").read_text())  # joins the agent to its model

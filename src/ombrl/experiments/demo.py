@@ -38,6 +38,19 @@ DEMO_MOPO = MOPOConfig(horizon=5, penalty=1.0, rollout_batch=5000, rollout_every
 DEMO_HEURISTIC = {"darmdn": "std", "dmdn": "std", "ens": "esd"}
 
 
+def _best_agent_clip(out: Path, agents: dict, seed: int) -> str:
+    """A short offscreen clip of the demo's best agent, as a Markdown line (or why there is none)."""
+    from ombrl.errors import ConfigError
+    from ombrl.experiments.play import play
+
+    best = max(agents, key=lambda k: agents[k]["best"]["normalized"])
+    try:
+        play(out / "mopo" / best, episodes=1, seed=seed, video=out / "best_agent.gif")
+    except ConfigError as e:
+        return f"No clip of the best agent ({best}): {e.message}"
+    return f"The best agent ({best}, one episode in the real env):\n\n![best agent](best_agent.gif)"
+
+
 def run_demo(out: Path, steps: int, seed: int, epochs: int = 15, mopo_updates: int = 2000,
              overwrite: bool = False) -> Path:
     """Run every available stage into `out` and write `out/report.md`; returns the report path.
@@ -92,6 +105,7 @@ def run_demo(out: Path, steps: int, seed: int, epochs: int = 15, mopo_updates: i
     lines += ["",
               "A demo-sized budget (the paper trains 1M updates): these agents are not expected to be good; "
               "learning curves are in `mopo/<model>/curve.png`."]
+    lines += ["", _best_agent_clip(out, agents, seed)]
     report = out / "report.md"
     report.write_text("\n".join(lines) + "\n")
     console.rule("results")
