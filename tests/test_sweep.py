@@ -59,6 +59,12 @@ def test_selection_aggregate_is_the_mean_rank():
                                                    (2 + 3 + 2 + 3) / 4])
 
 
+def _run(cmd: list[str]) -> None:
+    """Run a CLI subprocess; on failure show its stderr (the reason), not only the exit status."""
+    res = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "JAX_PLATFORMS": "cpu"})
+    assert res.returncode == 0, res.stderr[-3000:]
+
+
 def _sweep_cmd(tiny, grid, out, *extra):
     return [sys.executable, "-m", "ombrl.cli", "sweep", "models", "--dataset", str(tiny), "--grid", str(grid),
             "--out", str(out), "--no-final", *TINY, *extra]
@@ -78,8 +84,7 @@ def test_killed_sweep_resumes_and_runs_each_finished_trial_once(tiny, tmp_path):
     proc.wait()
     assert first.is_file()
     done_before = {p.parent.name for p in (out / "hpo").glob("*/trial.json")}
-    subprocess.run(_sweep_cmd(tiny, grid, out, "--no-ray"), check=True, capture_output=True,
-                   env={**os.environ, "JAX_PLATFORMS": "cpu"})
+    _run(_sweep_cmd(tiny, grid, out, "--no-ray"))
     summary = json.loads((out / "models.json").read_text())
     assert [t["result"] is not None for t in summary["trials"]] == [True] * 3 and not summary["failures"]
     for t in summary["trials"]:
@@ -107,8 +112,7 @@ def test_ray_tune_and_sequential_give_the_same_results(tiny, tmp_path):
     pytest.importorskip("ray")
     grid = _grid(tmp_path, {"dmdn": {"hidden": [8, 16], "n_layers": [1]}})
     for engine, out in (("--no-ray", tmp_path / "seq"), ("--ray", tmp_path / "ray")):
-        subprocess.run(_sweep_cmd(tiny, grid, out, engine), check=True, capture_output=True,
-                       env={**os.environ, "JAX_PLATFORMS": "cpu"})
+        _run(_sweep_cmd(tiny, grid, out, engine))
     seq, ray = (json.loads((tmp_path / d / "models.json").read_text()) for d in ("seq", "ray"))
     assert [t["result"] for t in seq["trials"]] == [t["result"] for t in ray["trials"]]
     # Ray's own records, TensorBoard event files included, are kept in the sweep folder

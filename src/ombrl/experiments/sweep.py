@@ -214,10 +214,17 @@ def _run_ray(trials: list[Trial], storage: Path, name: str, address: str | None,
     class _Progress(tune.Callback):
         """Passes each trial's outcome on as it completes (the sweep prints it)."""
 
+        def __init__(self, report: Callable[[TrialOutcome], None] | None) -> None:
+            self.report = report
+
+        def __getstate__(self) -> dict:
+            # Tune pickles its callbacks for restoring; the printer (a console, its locks) stays here
+            return {"report": None}
+
         def on_trial_complete(self, iteration, trials, trial, **info):
             t = by_name[trial.config["trial"]["name"]]
-            if on_done is not None:
-                on_done(TrialOutcome(t, finished_result(t), attempts=1))
+            if self.report is not None:
+                self.report(TrialOutcome(t, finished_result(t), attempts=1))
 
     tuner = tune.Tuner(
         tune.with_resources(_ray_trainable, {"cpu": cpus_per_trial}),
@@ -225,7 +232,7 @@ def _run_ray(trials: list[Trial], storage: Path, name: str, address: str | None,
         tune_config=tune.TuneConfig(trial_dirname_creator=_trial_dirname, trial_name_creator=_trial_dirname),
         run_config=tune.RunConfig(name=name, storage_path=str(storage.resolve()), verbose=0,
                                   failure_config=tune.FailureConfig(max_failures=retries),
-                                  callbacks=[_Progress()]))
+                                  callbacks=[_Progress(on_done)]))
     grid = tuner.fit()
     out = {}
     for res in grid:
