@@ -3,13 +3,15 @@
 
     python bench/sweep.py            # 4 DMDN trials on a 20K-transition hopper-random
     python bench/sweep.py --quick    # 2 smaller trials
+    python bench/sweep.py --rows 80000 --epochs 30   # longer trials, where per-process costs amortize
 
-Cost = wall time x cores the sweep held, against the back-to-back wall time: within 10% means the engine
-adds little beyond what the trials compute."""
+Cost = the core-seconds the machine was busy (from /proc/stat) during each: within 10% means the engine (Ray's
+processes, one import and compilation per trial process) adds little beyond what the trials compute."""
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import tempfile
 import time
@@ -35,10 +37,12 @@ def cpu_times() -> list[tuple[float, float]]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="2 smaller trials")
+    ap.add_argument("--rows", type=int, default=40_000, help="training rows of each trial")
+    ap.add_argument("--epochs", type=int, default=12, help="epochs of each trial")
     args = ap.parse_args()
     print_machine()
     hidden = [32, 64] if args.quick else [64, 96, 128, 160]
-    steps, subset, epochs = (8000, 4000, 3) if args.quick else (20_000, 10_000, 8)
+    steps, subset, epochs = (8000, 4000, 3) if args.quick else (int(args.rows * 1.5), args.rows, args.epochs)
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         data = write_with_checksum(tmp / "hopper-random.hdf5",
@@ -46,20 +50,25 @@ def main() -> None:
         grid = {"dmdn": {"hidden": hidden, "n_layers": [2]}}
         common = dict(train_subset=subset, max_epochs=epochs, final=False,
                       evaluate={"max_horizon": 5, "n_samples": 20, "n_starts": 40, "seed": 0})
-        t = time.perf_counter()
+        s0, t = cpu_times(), time.perf_counter()
         sweep_models(data, tmp / "seq", grid, engine="sequential", **common)
-        seq = time.perf_counter() - t
-        before, t = cpu_times(), time.perf_counter()
+        seq, s1 = time.perf_counter() - t, cpu_times()
+        t = time.perf_counter()
         sweep_models(data, tmp / "ray", grid, engine="ray", cpus_per_trial=1, **common)
-        ray_wall = time.perf_counter() - t
-        after = cpu_times()
-    busy = [(a[0] - b[0]) / max(a[1] - b[1], 1) for a, b in zip(after, before)]
-    cores = len(busy)
+        ray_wall, s2 = time.perf_counter() - t, cpu_times()
+    hz = os.sysconf("SC_CLK_TCK")
+
+    def busy_s(a, b) -> float:
+        return sum(y[0] - x[0] for x, y in zip(a, b)) / hz
+
+    share = [(b[0] - a[0]) / max(b[1] - a[1], 1) for a, b in zip(s1, s2)]
     print(f"{len(hidden)} DMDN trials ({subset} rows, {epochs} epochs each)")
-    print(f"back to back, one process:   {seq:7.1f} s")
-    print(f"Ray Tune, 1 CPU per trial:   {ray_wall:7.1f} s on {cores} cores "
-          f"(cost {ray_wall * cores / seq:.2f}x the back-to-back wall time; speed-up {seq / ray_wall:.2f}x)")
-    print("busy share of each core during the Ray sweep: " + ", ".join(f"{b:.0%}" for b in busy))
+    print("| engine | wall s | busy core-s | cost vs back to back |\n|---|---|---|---|")
+    print(f"| back to back, one process | {seq:.1f} | {busy_s(s0, s1):.1f} | 1.00x |")
+    print(f"| Ray Tune, 1 CPU per trial | {ray_wall:.1f} | {busy_s(s1, s2):.1f} | "
+          f"{busy_s(s1, s2) / busy_s(s0, s1):.2f}x |")
+    print(f"speed-up {seq / ray_wall:.2f}x; busy share of each core during the Ray sweep: "
+          + ", ".join(f"{b:.0%}" for b in share))
     sys.stdout.flush()
 
 

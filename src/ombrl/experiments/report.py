@@ -259,6 +259,10 @@ def build_report(root: Path, out: Path, figures: bool = True, note: str = "") ->
         raise DatasetError(f"no model run folders under {root}",
                            "train models with `ombrl train-model` (and score them with `ombrl evaluate`)")
     out.mkdir(parents=True, exist_ok=True)
+    made_by = _read_json(root / "reproduce.json")
+    if not note and made_by:  # a `reproduce` folder says what made it and what was cut
+        note = (f"Made by `ombrl reproduce --preset {made_by['preset']}`. Cut from the paper's protocol: "
+                f"{made_by['cut']}. {made_by['estimate']}.")
     groups, left = agent_groups(models, agents)
     best = best_groups(groups)
     link = {m.identity: f"[{_label(m)}]({_rel(m.path, out)})" for m in models}
