@@ -242,12 +242,14 @@ def _tex_table(head: list[str], rows: list[list[str]]) -> str:
 
 
 def _level(dataset: str) -> str | None:
-    from ombrl.experiments.presets import LEVELS
+    """The D4RL level in a dataset's label, None when it names none (the presets' own matching)."""
+    from ombrl.errors import ConfigError
+    from ombrl.experiments.presets import dataset_level
 
-    for level in LEVELS:
-        if f"-{level}" in dataset or dataset.startswith(level):
-            return level
-    return None
+    try:
+        return dataset_level(dataset)
+    except ConfigError:
+        return None
 
 
 def build_report(root: Path, out: Path, figures: bool = True, note: str = "") -> dict:
