@@ -58,11 +58,11 @@ def time_epochs(net, x, y, epochs: int) -> float:
     opt = _optimizer(net.cfg)
     v = net.init(jax.random.PRNGKey(0))
     s = opt.init(v["params"])
-    v, s, loss = _train_epoch(net, opt, BATCH, v, s, jax.random.PRNGKey(1), x, y)
+    v, s, loss, _ = _train_epoch(net, opt, BATCH, v, s, jax.random.PRNGKey(1), x, y)
     loss.block_until_ready()
     t = time.perf_counter()
     for e in range(epochs):
-        v, s, loss = _train_epoch(net, opt, BATCH, v, s, jax.random.PRNGKey(e), x, y)
+        v, s, loss, _ = _train_epoch(net, opt, BATCH, v, s, jax.random.PRNGKey(e), x, y)
     loss.block_until_ready()
     return (time.perf_counter() - t) / epochs
 

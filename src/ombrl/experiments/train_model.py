@@ -49,10 +49,7 @@ def train_model(dataset: Path, out: Path, cfg: ModelConfig, tcfg: TrainConfig, e
     identity = {"dataset_sha256": file_checksum(dataset), "env": env_name, "val_fraction": val_fraction,
                 "split_seed": split_seed, "stop_fraction": stop_fraction, "train_subset": train_subset,
                 "drop_nonfinite": drop_nonfinite, "model": cfg.resolve().to_dict(),
-                # how often it checkpoints and how it chunks validation do not change the model; a larger
-                # max_epochs extends the same run
-                "train": {k: v for k, v in tdict.items() if k not in ("checkpoint_every", "val_batch",
-                                                                      "max_epochs")}}
+                "train": tcfg.identity()}
     claim_run(out, "model", identity, overwrite, info={
         "dataset": str(Path(dataset).resolve()), "env": env_name, "val_fraction": val_fraction,
         "split_seed": split_seed, "stop_fraction": stop_fraction, "train_subset": train_subset,
