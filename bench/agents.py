@@ -20,7 +20,7 @@ from ombrl.agents.sac import SAC, Batch
 from ombrl.data import Normalizer
 from ombrl.envs import get_env_spec
 from ombrl.models import FittedModel, ModelConfig
-from ombrl.models.nets import build_net
+from ombrl.models.registry import build_net
 from ombrl.mopo.rollout import ModelBuffer, rollout
 from ombrl.mopo.train import MOPOConfig, _round
 

@@ -20,7 +20,7 @@ import numpy as np
 
 from machine import print_machine
 from ombrl.models import ModelConfig
-from ombrl.models.nets import build_net
+from ombrl.models.registry import build_net, resolve_config
 from ombrl.models.trainer import _optimizer, _train_epoch
 
 IN, OUT, BATCH = 14, 12, 256  # Hopper: (s, a) in, (delta s, r) out
@@ -46,7 +46,7 @@ def mlp_flops(in_dim: int, cfg: ModelConfig, heads: tuple[int, ...]) -> int:
 
 def train_flops_per_row(cfg: ModelConfig) -> float:
     """Forward + backward (about 3x forward) FLOPs for one training row through every stacked net."""
-    cfg = cfg.resolve()
+    cfg = resolve_config(cfg)
     D = cfg.n_components
     if autoregressive(cfg):
         return 3 * OUT * mlp_flops(IN + OUT, cfg, (D, D, D))
@@ -69,7 +69,7 @@ def time_epochs(net, x, y, epochs: int) -> float:
 
 def loop_nets(cfg: ModelConfig):
     """The baseline's separate nets: K single DMDNs, or one univariate net per DARMDN dim."""
-    cfg = cfg.resolve()
+    cfg = resolve_config(cfg)
     if autoregressive(cfg):
         single = ModelConfig(kind="dmdn", hidden=cfg.hidden, n_layers=cfg.n_layers, lr=cfg.lr)
         return [(build_net(single, IN + j, 1), j) for j in range(OUT)]
@@ -82,7 +82,7 @@ def _torch_nets(cfg: ModelConfig):
     layers."""
     import torch
 
-    cfg = cfg.resolve()
+    cfg = resolve_config(cfg)
     ar = autoregressive(cfg)
     S = OUT if ar else cfg.n_members
     in_dim = IN + OUT if ar else IN
@@ -114,7 +114,7 @@ def torch_rows_per_s(cfg: ModelConfig, n_rows: int) -> float | None:
         return None
     torch.set_num_threads(2)
     forward, params, S, in_dim, out = _torch_nets(cfg)
-    opt = torch.optim.Adam(params, lr=cfg.resolve().lr)
+    opt = torch.optim.Adam(params, lr=resolve_config(cfg).lr)
     x, y = torch.randn(S, BATCH, in_dim), torch.randn(S, BATCH, out)
 
     def step():

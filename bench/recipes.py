@@ -38,6 +38,8 @@ RECIPES: dict[str, dict] = {
     "cosine+ema": dict(lr_schedule="cosine", ema=0.999),
     "plateau+ema": dict(lr_schedule="plateau", ema=0.999),
 }
+DEFAULT_RECIPES = ["constant", "cosine", "plateau", "ema", "cosine+ema"]
+"""The comparison's recipes (plateau+ema is there for a second pass, should plateau win)."""
 SUMMARY_FILES = ("run.json", "metrics.jsonl", "static_metrics.json", "train_config.json")
 SUMMARY_FIGURES = ("pit_histograms.png", "per_dim_metrics.png")
 
@@ -148,10 +150,10 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--dataset", type=Path, help="HDF5 dataset (e.g. the cached hopper-medium-n1000000-s0)")
     ap.add_argument("--kinds", nargs="+", default=["darmdn"])
-    ap.add_argument("--recipes", nargs="+", default=list(RECIPES), choices=list(RECIPES))
+    ap.add_argument("--recipes", nargs="+", default=DEFAULT_RECIPES, choices=list(RECIPES))
     ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     ap.add_argument("--subset", type=int, default=300_000, help="training transitions per run (0 = all)")
-    ap.add_argument("--max-epochs", type=int, default=30)
+    ap.add_argument("--max-epochs", type=int, default=20)
     ap.add_argument("--patience", type=int, default=10)
     ap.add_argument("--max-horizon", type=int, default=10)
     ap.add_argument("--runs", type=Path, default=Path("runs/recipes"))

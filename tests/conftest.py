@@ -72,7 +72,7 @@ def episodes():
 
 
 def random_walk_model(sigma_target: float, obs_dim: int, action_dim: int, kind: str = "dmdn",
-                      n_members: int = 3):
+                      n_members: int = 0):
     """A model whose kernels are all zero: every target dim is N(0, sigma) whatever (s, a) (a random walk).
 
     Returns the FittedModel and the exact sigma (the log-std passes through the model's soft clamp).
@@ -82,7 +82,8 @@ def random_walk_model(sigma_target: float, obs_dim: int, action_dim: int, kind: 
 
     from ombrl.data import Normalizer
     from ombrl.models import FittedModel, ModelConfig
-    from ombrl.models.nets import build_net, soft_clamp
+    from ombrl.models.nets import soft_clamp
+    from ombrl.models.registry import build_net
 
     d = obs_dim + 1
     net = build_net(ModelConfig(kind=kind, hidden=8, n_layers=1, n_members=n_members), obs_dim + action_dim,

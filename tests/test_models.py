@@ -11,8 +11,7 @@ from ombrl.data import Transitions, split_episodes
 from ombrl.errors import ConfigError, DatasetError
 from ombrl.models import FittedModel, ModelConfig, TrainConfig, fit
 from ombrl.models.mixture import mixture_logpdf, mixture_mean, mixture_std
-from ombrl.models.nets import build_net
-from ombrl.models.registry import FAMILIES, KINDS, DynamicsNet
+from ombrl.models.registry import FAMILIES, KINDS, DynamicsNet, build_net, resolve_config
 from ombrl.models.uncertainty import (
     HEURISTICS,
     ensemble_std,
@@ -48,9 +47,15 @@ def data():
 
 
 SMALL = dict(hidden=32, n_layers=2)
-# Every registered family with each of the variants it registers: a new family is tested by registering it.
+# Extra configs the contract test exercises per family (beyond its defaults); a family without an entry is
+# tested at its defaults, so a new family is tested by registering it.
+TEST_VARIANTS = {"darmdn": {"": {}, "2-reordered": {"n_components": 2, "order": (2, 0, 1)}},
+                 "dmdn": {"": {}, "3": {"n_components": 3}},
+                 "ens": {"": {"n_members": 3},
+                         "bootstrap-bn-dropout": {"n_members": 2, "bootstrap": True, "batch_norm": True,
+                                                  "dropout": 0.1}}}
 CONFIGS = {f"{fam.name}{'-' + v if v else ''}": ModelConfig(kind=fam.name, **{**SMALL, **over})
-           for fam in FAMILIES.values() for v, over in (fam.test_variants or {"": {}}).items()}
+           for fam in FAMILIES.values() for v, over in TEST_VARIANTS.get(fam.name, {"": {}}).items()}
 
 
 def test_registry_is_the_only_source_of_families():
@@ -60,7 +65,8 @@ def test_registry_is_the_only_source_of_families():
         assert isinstance(net, DynamicsNet)
         assert net.cfg.hidden == fam.hidden and net.cfg.n_layers == fam.n_layers and net.cfg.lr == fam.lr
         assert (net.n_members > 1) == fam.ensemble
-        assert fam.heuristic in HEURISTICS
+        assert fam.default_heuristic in HEURISTICS
+        assert fam.derived_from is None or fam.derived_from in FAMILIES
 
 
 @pytest.mark.parametrize("name", list(CONFIGS))
@@ -74,7 +80,7 @@ def test_contract(name, data, tmp_path):
     assert min(h["val_nll"] for h in hist) < hist[0]["val_nll"]
     n, d = len(val), 3
     mix = model.predict(val.obs, val.actions, val.next_obs, val.rewards)
-    C = cfg.n_components * cfg.resolve().n_members
+    C = cfg.n_components * resolve_config(cfg).n_members
     assert mix.means.shape == mix.stds.shape == mix.log_weights.shape == (n, d, C)
     assert np.allclose(jax.nn.logsumexp(mix.log_weights, -1), 0, atol=1e-5)
     assert np.isfinite(np.asarray(mix.means)).all() and (np.asarray(mix.stds) > 0).all()
@@ -94,7 +100,7 @@ def test_contract(name, data, tmp_path):
     assert not np.array_equal(next_obs, model.sample(jax.random.PRNGKey(2), val.obs, val.actions)[0])
     # save/load round trip is exact
     loaded = FittedModel.load(tmp_path)
-    assert loaded.config == cfg.resolve()
+    assert loaded.config == resolve_config(cfg)
     back = loaded.predict(val.obs, val.actions, val.next_obs, val.rewards)
     for a, b in zip(mix, back):
         assert np.array_equal(a, b)
@@ -192,7 +198,10 @@ def test_bad_inputs(data):
     with pytest.raises(DatasetError, match="model expects obs dim 2"):
         model.predict(np.zeros((3, 5)), np.zeros((3, 1)))
     with pytest.raises(ConfigError, match="unknown model"):
-        ModelConfig(kind="gp")
+        resolve_config(ModelConfig(kind="gp"))
+    with pytest.raises(ConfigError, match="dmdn is not an ensemble"):  # not silently one member
+        resolve_config(ModelConfig(kind="dmdn", n_members=5))
+    assert resolve_config(ModelConfig(kind="ens")).n_members == 3
     with pytest.raises(ConfigError, match="not a permutation"):
         fit(ModelConfig(kind="darmdn", order=(0, 0, 1), **SMALL), train, val, progress=False)
     dm, _ = fit(CONFIGS["darmdn"], train, val, TrainConfig(max_epochs=1), progress=False)

@@ -13,7 +13,7 @@ import pytest
 from ombrl.data import split_episodes
 from ombrl.errors import ConfigError
 from ombrl.models import ModelConfig, TrainConfig, fit
-from ombrl.models.nets import build_net
+from ombrl.models.registry import build_net, resolve_config
 from ombrl.models.trainer import (
     PLATEAU_ATOL,
     _optimizer,
@@ -83,7 +83,7 @@ def test_ema_matches_a_hand_computation(data):
     x, y = model_inputs(train), model_targets(train, True)
     xs = jax.numpy.asarray(Normalizer.fit(x).apply(x))
     ys = jax.numpy.asarray(Normalizer.fit(y).apply(y))
-    net = build_net(SMALL.resolve(), xs.shape[1], ys.shape[1])
+    net = build_net(resolve_config(SMALL), xs.shape[1], ys.shape[1])
     opt = _optimizer(net.cfg)
     v0 = net.init(jax.random.PRNGKey(0))
     batch = len(xs)  # one update per epoch, so every step's weights are visible

@@ -57,14 +57,14 @@ def sweep_models(dataset: Path, out: Path, grid: dict, *, train_subset: int = 50
     `hpo_val_fraction` held-out split; then each family's best retrained on all but `final_val_fraction`
     (and ENS = `ens_members` copies of the best DMDN). Writes and returns `out/models.json`."""
     from ombrl.models.config import ModelConfig
-    from ombrl.models.registry import FAMILIES
+    from ombrl.models.registry import derived_families, resolve_config
 
     evaluate = evaluate or {"max_horizon": 10, "n_samples": 50, "n_starts": 100, "seed": 0}
     train = {"batch_size": 256, "max_epochs": max_epochs, "patience": patience, "seed": seed}
     trials, points = [], {}
     for fam, over in model_points(grid):
         name = f"{fam}-{point_name(over)}"
-        cfg = ModelConfig(kind=fam, **over).resolve().to_dict()
+        cfg = resolve_config(ModelConfig(kind=fam, **over)).to_dict()
         points[name] = (fam, over)
         trials.append(_model_trial(name, out / "hpo" / name, dataset, cfg, train, hpo_val_fraction,
                                    train_subset, split_seed, evaluate))
@@ -94,12 +94,12 @@ def sweep_models(dataset: Path, out: Path, grid: dict, *, train_subset: int = 50
         for fam, b in summary["best"].items():
             finals.append(_model_trial(fam, out / "final" / fam, dataset, b["model"], tfinal,
                                        final_val_fraction, 0, split_seed, evaluate))
-        ens = [f for f in FAMILIES.values() if f.ensemble]
-        if "dmdn" in summary["best"] and ens:
-            cfg = replace(ModelConfig.from_dict(summary["best"]["dmdn"]["model"]), kind=ens[0].name,
-                          n_members=ens_members).resolve().to_dict()
-            finals.append(_model_trial(ens[0].name, out / "final" / ens[0].name, dataset, cfg, tfinal,
-                                       final_val_fraction, 0, split_seed, evaluate))
+        for source, b in list(summary["best"].items()):
+            for derived in derived_families(source):
+                cfg = resolve_config(replace(ModelConfig.from_dict(b["model"]), kind=derived.name,
+                                             n_members=ens_members)).to_dict()
+                finals.append(_model_trial(derived.name, out / "final" / derived.name, dataset, cfg, tfinal,
+                                           final_val_fraction, 0, split_seed, evaluate))
         fin = run_trials(finals, out / "ray", "models-final", engine, address, cpus_per_trial, retries,
                          on_done)
         summary["failures"] += _failures(fin)

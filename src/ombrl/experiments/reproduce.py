@@ -140,13 +140,14 @@ def reproduce(preset_name: str, out: Path, datasets: tuple[str, ...] = (), model
         preset = replace(preset, datasets=tuple(datasets))
     if seeds:
         preset = replace(preset, seeds=seeds)
-    ensembles = {f.name for f in FAMILIES.values() if f.ensemble}
-    wanted = set(models) if models else set(preset.model_grid) | ensembles
+    derived = {f.name for f in FAMILIES.values() if f.derived_from}  # no grid of their own
+    wanted = set(models) if models else set(preset.model_grid) | derived
     unknown = wanted - set(FAMILIES)
     if unknown:
         raise ConfigError(f"unknown model families {sorted(unknown)}", f"use some of: {', '.join(FAMILIES)}")
+    # a derived family needs its source's HPO
     grid = {k: v for k, v in preset.model_grid.items()
-            if k in wanted or (k == "dmdn" and any(FAMILIES[w].ensemble for w in wanted))}
+            if k in wanted or any(FAMILIES[w].derived_from == k for w in wanted)}
     families = {w: FAMILIES[w].ensemble for w in wanted}
     engine_args = engine_args or {"engine": "sequential"}
     cores = len(os.sched_getaffinity(0))

@@ -11,6 +11,7 @@ from rich.console import Console
 from ombrl.data import load_dataset, resolve_dataset_path, split_episodes, subsample
 from ombrl.data.transitions import Transitions
 from ombrl.models import FittedModel, ModelConfig, TrainConfig, fit
+from ombrl.models.registry import resolve_config
 from ombrl.runfolder import claim_run, file_checksum, read_run_info
 
 console = Console()
@@ -40,6 +41,7 @@ def train_model(dataset: Path, out: Path, cfg: ModelConfig, tcfg: TrainConfig, e
     training episodes (split by the training seed), as rl_simulator does. `train_subset` then subsamples the
     rest for fitting (the paper's HPO: 50K training points). A folder holding a run of another configuration
     or dataset is refused unless `overwrite`. `on_epoch` gets each epoch's {epoch, train_nll, val_nll}."""
+    resolved = resolve_config(cfg)  # an unknown family or a bad field fails before the dataset loads
     dataset = resolve_dataset_path(dataset)  # a Minari id names its folder
     train, val, env_name = dataset_split(dataset, env, val_fraction, split_seed, drop_nonfinite)
     fit_part, stop = stopping_split(train, stop_fraction, tcfg.seed)
@@ -48,7 +50,7 @@ def train_model(dataset: Path, out: Path, cfg: ModelConfig, tcfg: TrainConfig, e
     tdict = asdict(tcfg)
     identity = {"dataset_sha256": file_checksum(dataset), "env": env_name, "val_fraction": val_fraction,
                 "split_seed": split_seed, "stop_fraction": stop_fraction, "train_subset": train_subset,
-                "drop_nonfinite": drop_nonfinite, "model": cfg.resolve().to_dict(),
+                "drop_nonfinite": drop_nonfinite, "model": resolved.to_dict(),
                 "train": tcfg.identity()}
     claim_run(out, "model", identity, overwrite, info={
         "dataset": str(Path(dataset).resolve()), "env": env_name, "val_fraction": val_fraction,

@@ -1,8 +1,10 @@
-"""Model configuration: one dataclass for all three families, with the paper's appendix-A defaults."""
+"""Model configuration: one dataclass for all families. Fields left at 0 take the family's paper default when
+`registry.resolve_config` resolves them; this module knows no family (the registry imports it, not the
+reverse)."""
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from typing import Annotated
 
 import tyro
@@ -10,23 +12,17 @@ import tyro
 from ombrl.errors import ConfigError
 
 
-def _family(name: str):
-    # imported here: the registry imports the nets, which import this module
-    from ombrl.models.registry import family
-
-    return family(name)
-
-
 @dataclass(frozen=True)
 class ModelConfig:
     """Architecture and target definition of a dynamics model."""
 
-    kind: Annotated[str, tyro.conf.arg(aliases=("--model",))] = "darmdn"
+    kind: Annotated[str, tyro.conf.arg(aliases=("--model",))] = "darmdn"  # the registry's first family
     """Model family: darmdn (autoregressive), dmdn (single mixture net) or ens (ensemble of DMDNs)."""
     n_components: int = 1
     """D, Gaussian components per mixture."""
-    n_members: int = 3
-    """K, ensemble members (ens only; the paper uses 3)."""
+    n_members: int = 0
+    """K, ensemble members (ensembles only); 0 = the family's default (ens: the paper's 3; single models:
+    1)."""
     hidden: int = 0
     """Hidden units per layer (Nhu); 0 = the paper's best for this kind (darmdn 200, dmdn/ens 500)."""
     n_layers: int = 0
@@ -54,21 +50,13 @@ class ModelConfig:
     """ens: members train on bootstrap resamples instead of independently shuffled copies."""
 
     def __post_init__(self) -> None:
-        _family(self.kind)
         object.__setattr__(self, "order", tuple(int(i) for i in self.order))
-        if min(self.n_components, self.n_members) < 1 or min(self.hidden, self.n_layers, self.lr) < 0:
-            raise ConfigError("n_components and n_members must be >= 1; hidden, n_layers and lr >= 0")
+        if self.n_components < 1 or min(self.n_members, self.hidden, self.n_layers, self.lr) < 0:
+            raise ConfigError("n_components must be >= 1; n_members, hidden, n_layers and lr >= 0")
         if not 0.0 <= self.dropout < 1.0:
             raise ConfigError(f"dropout must be in [0, 1), got {self.dropout}")
         if self.min_logstd >= self.max_logstd:
             raise ConfigError("min_logstd must be below max_logstd")
-
-    def resolve(self) -> "ModelConfig":
-        """This config with its family's paper defaults filled in for 0 fields, and one member unless an
-        ensemble."""
-        f = _family(self.kind)
-        return replace(self, hidden=self.hidden or f.hidden, n_layers=self.n_layers or f.n_layers,
-                       lr=self.lr or f.lr, n_members=self.n_members if f.ensemble else 1)
 
     def to_dict(self) -> dict:
         return asdict(self)

@@ -18,8 +18,7 @@ from ombrl.data.normalize import Normalizer
 from ombrl.errors import ConfigError, DatasetError
 from ombrl.models.config import ModelConfig
 from ombrl.models.mixture import Mixture, affine
-from ombrl.models.nets import build_net
-from ombrl.models.registry import DynamicsNet
+from ombrl.models.registry import DynamicsNet, build_net
 from ombrl.models.uncertainty import uncertainty
 
 CONFIG_FILE, PARAMS_FILE = "model.json", "model.msgpack"

@@ -10,12 +10,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
+from typing import TYPE_CHECKING
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ombrl.models.config import ModelConfig
 from ombrl.models.mixture import (
     Mixture,
     equal_mixture,
@@ -25,6 +25,9 @@ from ombrl.models.mixture import (
     mixture_std,
 )
 from ombrl.nn import StackedMLP
+
+if TYPE_CHECKING:  # annotations only: the config module sits beside, not below
+    from ombrl.models.config import ModelConfig
 
 
 def soft_clamp(x, lo: float, hi: float):
@@ -210,12 +213,3 @@ class AutoregressiveNet(_Net):
         y, (means, stds) = jax.lax.scan(step, jnp.zeros((B, d)), (jnp.arange(d), jax.random.split(key, d)))
         inv = np.argsort(self.order)
         return y[:, inv], means.T[None][:, :, inv], stds.T[None][:, :, inv]
-
-
-def build_net(cfg: ModelConfig, in_dim: int, out_dim: int):
-    """The registered family `cfg.kind`'s net (a `registry.DynamicsNet`) for `in_dim` inputs and `out_dim`
-    targets."""
-    from ombrl.models.registry import family  # the registry imports this module's classes
-
-    cfg = cfg.resolve()
-    return family(cfg.kind).build(in_dim, out_dim, cfg)

@@ -1,19 +1,21 @@
 """The model families: one public contract every dynamics net implements, and the registry of families.
 
 A family is a network class implementing `DynamicsNet` plus one `Family` entry in `FAMILIES` (its paper
-defaults, default MOPO penalty and the configs the contract test exercises). Everything else (trainer,
-`FittedModel`, MOPO, the CLI, the contract test) asks the registry or the net, never a family's name, so a
-new family is one new file and one entry here.
+defaults and capabilities: whether it is an ensemble, which family it is derived from, its default MOPO
+heuristic). Everything else (trainer, `FittedModel`, MOPO, the CLI, the protocol, the report) asks the
+registry or the net, never a family's name, so a new family is one new file and one entry here (a test
+checks that no other module branches on a family name).
 
 Shapes: S = parallel data streams (K for an ensemble, 1 otherwise), B batch, d output dims, C components.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, replace
 from typing import Any, Callable, Protocol, runtime_checkable
 
 from ombrl.errors import ConfigError
+from ombrl.models.config import ModelConfig
 from ombrl.models.nets import AutoregressiveNet, MixtureNet
 
 
@@ -69,25 +71,23 @@ class Family:
     """Paper default common hidden layers (Ncl)."""
     lr: float
     """Paper default Adam learning rate."""
-    heuristic: str
-    """Default MOPO penalty heuristic u(s, a)."""
+    default_heuristic: str
+    """MOPO penalty heuristic u(s, a) used for this family where none is chosen (the demo)."""
     ensemble: bool = False
     """Whether n_members applies (and with it the disagreement heuristics)."""
-    test_variants: dict[str, dict] = field(default_factory=dict)
-    """ModelConfig overrides (beyond the family's name) the contract test trains and checks."""
+    default_members: int = 1
+    """K when the config leaves n_members at 0."""
+    derived_from: str | None = None
+    """The family whose selected architecture this one reuses instead of its own HPO (ENS: K copies of the
+    best DMDN, as the paper builds it)."""
 
 
 FAMILIES: dict[str, Family] = {f.name: f for f in (
     Family("darmdn", "autoregressive: one mixture net per output dim, conditioned on the previous dims",
-           AutoregressiveNet, 200, 2, 1e-3, "std",
-           test_variants={"": {}, "2-reordered": {"n_components": 2, "order": (2, 0, 1)}}),
-    Family("dmdn", "one mixture net of diagonal Gaussians over all dims", MixtureNet, 500, 3, 3e-4, "std",
-           test_variants={"": {}, "3": {"n_components": 3}}),
+           AutoregressiveNet, 200, 2, 1e-3, "std"),
+    Family("dmdn", "one mixture net of diagonal Gaussians over all dims", MixtureNet, 500, 3, 3e-4, "std"),
     Family("ens", "ensemble of K DMDNs, stacked in one vectorized net (MOPO's model)", MixtureNet,
-           500, 3, 3e-4, "ma", ensemble=True,
-           test_variants={"": {"n_members": 3},
-                          "bootstrap-bn-dropout": {"n_members": 2, "bootstrap": True, "batch_norm": True,
-                                                   "dropout": 0.1}}),
+           500, 3, 3e-4, "esd", ensemble=True, default_members=3, derived_from="dmdn"),
 )}
 KINDS = tuple(FAMILIES)
 
@@ -97,3 +97,26 @@ def family(name: str) -> Family:
     if name not in FAMILIES:
         raise ConfigError(f"unknown model {name!r}", f"use one of: {', '.join(FAMILIES)}")
     return FAMILIES[name]
+
+
+def derived_families(source: str) -> list[Family]:
+    """The families built from `source`'s selected architecture (ENS from DMDN)."""
+    return [f for f in FAMILIES.values() if f.derived_from == source]
+
+
+def resolve_config(cfg: ModelConfig) -> ModelConfig:
+    """`cfg` with its family's paper defaults filled in for 0 fields; n_members is refused on a single
+    model rather than silently dropped."""
+    f = family(cfg.kind)
+    if not f.ensemble and cfg.n_members > 1:
+        raise ConfigError(f"n_members = {cfg.n_members} but {cfg.kind} is not an ensemble",
+                          "drop --n-members, or use an ensemble family ("
+                          + ", ".join(g.name for g in FAMILIES.values() if g.ensemble) + ")")
+    return replace(cfg, hidden=cfg.hidden or f.hidden, n_layers=cfg.n_layers or f.n_layers, lr=cfg.lr or f.lr,
+                   n_members=(cfg.n_members or f.default_members) if f.ensemble else 1)
+
+
+def build_net(cfg: ModelConfig, in_dim: int, out_dim: int) -> DynamicsNet:
+    """The family `cfg.kind`'s net for `in_dim` inputs and `out_dim` targets (config resolved first)."""
+    cfg = resolve_config(cfg)
+    return family(cfg.kind).build(in_dim, out_dim, cfg)

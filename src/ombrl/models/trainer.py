@@ -28,8 +28,7 @@ from ombrl.data.validate import nonfinite_rows
 from ombrl.errors import ConfigError, DatasetError
 from ombrl.models.config import ModelConfig
 from ombrl.models.fitted import FittedModel
-from ombrl.models.nets import build_net
-from ombrl.models.registry import DynamicsNet
+from ombrl.models.registry import DynamicsNet, build_net
 from ombrl.progress import progress_bar
 
 CHECKPOINT = "train_state.msgpack"
