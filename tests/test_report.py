@@ -1,8 +1,9 @@
 """`ombrl report` on fixture run folders in the real layouts: joins, the interval formulas, the rank
-correlation on a known case, the outputs, and the CLI."""
+correlation on a known case, Table 2's selection, the outputs and their renderers, and the CLI."""
 
 from __future__ import annotations
 
+import base64
 import json
 import math
 
@@ -12,6 +13,8 @@ from scipy import stats
 
 from ombrl.cli import main
 from ombrl.errors import DatasetError
+from ombrl.experiments import render
+from ombrl.experiments.render import Link, Table
 from ombrl.experiments.report import build_report, gaussian_ci90, t_ci90
 from ombrl.runfolder import claim_run, write_json
 
@@ -121,3 +124,34 @@ def test_report_cli_and_errors(runs, tmp_path, capsys):
         build_report(tmp_path / "r", tmp_path / "r2")
     with pytest.raises(SystemExit):
         main(["report", str(tmp_path / "missing")])
+
+
+def test_table2_takes_a_familys_most_seeded_model_run_before_a_lucky_one(runs, tmp_path):
+    """Across a family's model runs Table 2 takes the most seeds, then the mean: a one-seed grid point that
+    scored high does not displace the three-seed final."""
+    lucky = _model(runs, "m-darmdn-hpo", "darmdn", 950.0, 0.06)
+    _agent(runs, "a-darmdn-hpo-s0", lucky, 0, 95.0, 90.0)
+    write_json(runs / "models.json", {"trials": [{"folder": str(runs / "m-darmdn-hpo")}],
+                                      "final": {"darmdn": {"folder": str(runs / "m-darmdn")}}})
+    res = build_report(runs, tmp_path / "report", figures=False)
+    t2 = {r["model"]: r for r in res["table2"]}
+    assert t2["darmdn"]["model_run"] == str(runs / "m-darmdn") and t2["darmdn"]["best"] == [60, 70, 80]
+    md = (tmp_path / "report" / "report.md").read_text()
+    assert "| hopper-medium-n1000-s0 | darmdn | 70.0 ± 9.5 | 57.0 ± 13.8 | 3 |" in md
+    assert "95.0 (1 seed)" in md.split("## Every agent configuration")[1]  # still listed in the appendix
+
+
+def test_one_table_type_renders_markdown_latex_and_html(tmp_path):
+    """Links show as Markdown links, as their text in LaTeX and as anchors in HTML; images are embedded."""
+    t = Table.of(["run", "score"], [[Link("m_1", "runs/m_1"), "70.0 ± 9.5"],
+                                    [(Link("0", "a0"), Link("1", "a1")), "5%"]])
+    assert render.markdown(t) == ("| run | score |\n|---|---|\n| [m_1](runs/m_1) | 70.0 ± 9.5 |\n"
+                                  "| [0](a0), [1](a1) | 5% |")
+    assert "m\\_1 & 70.0 $\\pm$ 9.5 \\\\" in render.latex(t) and "\\begin{tabular}{ll}" in render.latex(t)
+    assert render.latex(t.drop("run")).count("&") == 0
+    (tmp_path / "fig.png").write_bytes(b"png bytes")
+    page = render.html_page(render.markdown(t) + "\n\n![a figure](fig.png)\n\n![gone](missing.png)\n",
+                            tmp_path, "t")
+    assert '<a href="runs/m_1">m_1</a>' in page and "<td>70.0 ± 9.5</td>" in page
+    assert f'src="data:image/png;base64,{base64.b64encode(b"png bytes").decode()}" alt="a figure"' in page
+    assert 'src="data:image/png;base64," alt="gone"' in page  # a missing figure: an empty image, as before

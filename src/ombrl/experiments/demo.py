@@ -19,6 +19,7 @@ from ombrl.behavior.named import make_named
 from ombrl.data import load_dataset, write_d4rl
 from ombrl.data.summary import summarize
 from ombrl.envs import get_env_spec
+from ombrl.experiments import render
 from ombrl.experiments.evaluate import evaluate_run
 from ombrl.experiments.figures import plot_long_horizon, write_agent_figures
 from ombrl.experiments.tables import markdown_table
@@ -85,11 +86,16 @@ def run_demo(out: Path, steps: int, seed: int, epochs: int = 15, mopo_updates: i
                                   inputs=agent_inputs(out / "models" / name, path), overwrite=overwrite)
         write_agent_figures(out / "mopo" / name, agents[name], f"demo MOPO on {name}")
     summary = summarize(loaded, spec)
+    mopo_table = render.Table.of(
+        ["model", "heuristic", "best return", "best normalized", "last return", "last normalized"],
+        ([k, DEMO_HEURISTIC[k], f"{a['best']['return_mean']:.1f}", f"{a['best']['normalized']:.1f}",
+          f"{a['last']['return_mean']:.1f}", f"{a['last']['normalized']:.1f}"] for k, a in agents.items()))
+    dataset_table = render.Table.of(["quantity", "value"],
+                                    ([k, f"{v:.2f}" if isinstance(v, float) else f"{v}"]
+                                     for k, v in summary.items()))
     lines = ["# ombrl demo report", "",
              f"Dataset `{path}`: hopper-random (a randomly initialized SAC actor) on Hopper-v5, seed "
-             f"{seed}.", "",
-             "| quantity | value |", "|---|---|"]
-    lines += [f"| {k} | {v:.2f} |" if isinstance(v, float) else f"| {k} | {v} |" for k, v in summary.items()]
+             f"{seed}.", "", render.markdown(dataset_table)]
     lines += ["", f"Round trip write/read identical: {same}.", "",
               f"## Static metrics on the held-out split ({epochs} epochs, small nets)", "",
               markdown_table(results), "",
@@ -97,11 +103,7 @@ def run_demo(out: Path, steps: int, seed: int, epochs: int = 15, mopo_updates: i
               "`models/<model>/figures/`; long-horizon curves: `long_horizon.png`.", "",
               f"## MOPO ({mopo_updates} SAC updates, h={DEMO_MOPO.horizon}, lambda={DEMO_MOPO.penalty}, "
               f"{DEMO_MOPO.eval_episodes} real-env episodes per evaluation)", "",
-              "| model | heuristic | best return | best normalized | last return | last normalized |",
-              "|---|---|---|---|---|---|"]
-    lines += [f"| {k} | {DEMO_HEURISTIC[k]} | {a['best']['return_mean']:.1f} | "
-              f"{a['best']['normalized']:.1f} | {a['last']['return_mean']:.1f} | "
-              f"{a['last']['normalized']:.1f} |" for k, a in agents.items()]
+              render.markdown(mopo_table)]
     lines += ["",
               "A demo-sized budget (the paper trains 1M updates): these agents are not expected to be good; "
               "learning curves are in `mopo/<model>/curve.png`."]

@@ -8,29 +8,37 @@ a folder is read; agents join their model by the model's identity hash, so moved
   Gaussian CI over seeds (1.645 s / sqrt(n), s the sample std: the paper's form), and the last agent's,
   mean +- 90% Student-t interval (t_0.95,n-1 s / sqrt(n): the honest one for 3 seeds). For each model run
   the agent configuration (all MOPO/SAC settings but the seed) run with the most seeds (the one a sweep
-  selected and reran), then with the highest mean best-agent score, is the one reported; every
-  configuration is listed in the appendix table.
+  selected and reran), then with the highest mean best-agent score, is its selected one; across the model
+  runs of a family the same order picks the one reported (so a family's rerun final beats a lucky one-seed
+  grid point); every configuration is listed in the appendix table.
 - Table 3: ours beside the literature rows the paper quotes (its Table 3).
 - Table 4: the hyperparameters of the reported models and agents.
 - Correlations: Spearman rho and Pearson r of each static metric (negated where lower is better) against
   the model's dynamic score, per dataset and pooled over datasets (n >= 3 models; else not computed).
+
+`select` reads the folders into a `ReportData` (the tables as `render.Table`s, the statistics, the runs);
+`render_markdown`, `render_latex`, `render_json` and `render_html` only format it, and `build_report` writes
+their outputs.
 """
 
 from __future__ import annotations
 
-import base64
-import html
 import json
 import math
 import os
-from dataclasses import dataclass, field
+import re
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 from scipy import stats
 
-from ombrl.errors import DatasetError
+from ombrl.errors import ConfigError, DatasetError
+from ombrl.experiments import render
+from ombrl.experiments.presets import PAPER_ENV, dataset_level
+from ombrl.experiments.render import Cell, Link, Table
 from ombrl.experiments.tables import COLUMNS, table1_row
+from ombrl.models.registry import KINDS
 from ombrl.runfolder import RUN_FILE, write_json
 
 Z90 = 1.6448536269514722  # two-sided 90%: the normal's 95% quantile
@@ -195,17 +203,6 @@ def agent_groups(models: list[ModelRun], agents: list[AgentRun]) -> tuple[list[A
     return sorted(out, key=lambda g: (g.model.dataset, g.model.kind, -float(np.mean(g.best)))), left
 
 
-def best_groups(groups: list[AgentGroup]) -> dict[str, AgentGroup]:
-    """Per model run (identity): the agent configuration run with the most seeds (a sweep's selected one),
-    and among those the highest mean best-agent score."""
-    out: dict[str, AgentGroup] = {}
-    for g in groups:
-        cur = out.get(g.model.identity)
-        if cur is None or (len(g.runs), np.mean(g.best)) > (len(cur.runs), np.mean(cur.best)):
-            out[g.model.identity] = g
-    return out
-
-
 def _metric(static: dict, path: tuple) -> float | None:
     section, key = static.get(path[0], {}), path[1]
     value = section.get(key)
@@ -245,222 +242,333 @@ def _rel(path: Path, out: Path) -> str:
     return os.path.relpath(path, out)
 
 
-def _md_table(head: list[str], rows: list[list[str]]) -> str:
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    return "\n".join(lines + ["| " + " | ".join(r) + " |" for r in rows])
-
-
-def _tex_table(head: list[str], rows: list[list[str]]) -> str:
-    def esc(s: str) -> str:
-        return (s.replace("\\", "\\textbackslash{}").replace("_", "\\_").replace("%", "\\%")
-                .replace("±", "$\\pm$").replace("&", "\\&").replace("#", "\\#"))
-    body = [" & ".join(esc(c) for c in r) + " \\\\" for r in rows]
-    return "\n".join(["\\begin{tabular}{" + "l" * len(head) + "}", "\\toprule",
-                      " & ".join(esc(h) for h in head) + " \\\\", "\\midrule", *body, "\\bottomrule",
-                      "\\end{tabular}"])
-
-
 def _level(dataset: str) -> str | None:
     """The D4RL level in a dataset's label, None when it names none (the presets' own matching)."""
-    from ombrl.errors import ConfigError
-    from ombrl.experiments.presets import dataset_level
-
     try:
         return dataset_level(dataset)
     except ConfigError:
         return None
 
 
-def build_report(root: Path, out: Path, figures: bool = True, note: str = "") -> dict:
-    """Write report.md, index.html, tables.tex, report.json (and figures/) into `out`; returns report.json's
-    content. `note` (what made the runs, what was cut) goes under the title."""
+@dataclass(frozen=True)
+class Scores:
+    """Best- and last-agent statistics over the seeds of one agent configuration."""
+
+    best: tuple[float, ...]
+    """Best-agent normalized score per seed, in seed order (as results.json holds it)."""
+    last: tuple[float, ...]
+    """Last-agent normalized score per seed, in seed order."""
+    best_mean: float
+    """Mean best-agent score."""
+    best_ci90: float
+    """Half-width of its 90% Gaussian interval, the paper's form (nan for one seed)."""
+    last_mean: float
+    """Mean last-agent score."""
+    last_t90: float
+    """Half-width of its 90% Student-t interval (nan for one seed)."""
+
+    @classmethod
+    def of(cls, group: AgentGroup) -> Scores:
+        """The statistics of `group`'s seeds."""
+        b, la = group.best, group.last
+        return cls(tuple(b.tolist()), tuple(la.tolist()), float(b.mean()), gaussian_ci90(b), float(la.mean()),
+                   t_ci90(la))
+
+    def best_text(self) -> str:
+        """Mean best-agent score +- its Gaussian interval, as the tables print it."""
+        return _pm(self.best_mean, self.best_ci90, len(self.best))
+
+    def last_text(self) -> str:
+        """Mean last-agent score +- its Student-t interval, as the tables print it."""
+        return _pm(self.last_mean, self.last_t90, len(self.last))
+
+
+@dataclass(frozen=True)
+class Reported:
+    """The agent configuration Table 2 reports for one dataset and model family."""
+
+    dataset: str
+    """Dataset label."""
+    family: str
+    """Model family (kind)."""
+    group: AgentGroup
+    """Its model run and seeds."""
+    scores: Scores
+    """Its statistics."""
+
+
+@dataclass(frozen=True)
+class Figure:
+    """One figure of the report."""
+
+    caption: str
+    """What it shows (also its alt text)."""
+    path: str
+    """The image, relative to the report folder."""
+
+
+@dataclass(frozen=True)
+class ReportData:
+    """Everything the report says, selected from the run folders; the renderers only format it."""
+
+    root: Path
+    """The folder the runs were read from."""
+    out: Path
+    """The report folder; every link is relative to it."""
+    note: str
+    """What made the runs and what was cut ("" for nothing to say)."""
+    models: tuple[ModelRun, ...]
+    """Every model run, in folder order."""
+    agents: tuple[AgentRun, ...]
+    """Every MOPO run, reported or not, in folder order."""
+    targets: tuple[str, ...]
+    """The targets the model runs' one-step metrics score."""
+    table1: Table
+    """Static metrics per dataset and model run."""
+    table2: Table
+    """Dynamic scores of the reported configuration per dataset and family."""
+    table3: Table
+    """Ours beside the literature rows the paper quotes."""
+    table4: Table
+    """Hyperparameters of the reported models and agents."""
+    correlation_table: Table
+    """Spearman rho and Pearson r per scope and metric."""
+    configurations: Table
+    """Every agent configuration, reported or not."""
+    reported: tuple[Reported, ...]
+    """Table 2's selections, in (dataset, family) order."""
+    points: tuple[tuple[str, dict, float], ...]
+    """(dataset, static metrics, dynamic score) per scored model run with finished agents."""
+    correlations: dict
+    """{scope: {metric: {rho, r, n}}}, as `correlations` returns it."""
+    not_reported: tuple[AgentRun, ...]
+    """Agents left out: unfinished, or their model run is not under the folder."""
+    figures: tuple[Figure, ...] = ()
+    """Figures drawn or linked (none until `draw_figures`)."""
+
+
+def _seeds_then_mean(g: AgentGroup) -> tuple[int, float]:
+    return len(g.runs), float(np.mean(g.best))
+
+
+def best_groups(groups: list[AgentGroup]) -> dict[str, AgentGroup]:
+    """Per model run (identity): the agent configuration run with the most seeds (a sweep's selected one),
+    and among those the highest mean best-agent score."""
+    out: dict[str, AgentGroup] = {}
+    for g in groups:
+        cur = out.get(g.model.identity)
+        if cur is None or _seeds_then_mean(g) > _seeds_then_mean(cur):
+            out[g.model.identity] = g
+    return out
+
+
+def select_reported(models: list[ModelRun], best: dict[str, AgentGroup]) -> tuple[Reported, ...]:
+    """Per dataset and family, the model run whose selected configuration (`best_groups`) ran the most seeds,
+    then scores the highest mean: a sweep reruns its final with every seed, so a lucky one-seed grid point
+    must not displace it."""
+    out = []
+    for ds, kind in sorted({(m.dataset, m.kind) for m in models}):
+        cands = [best[m.identity] for m in models if (m.dataset, m.kind) == (ds, kind) and m.identity in best]
+        if cands:
+            g = max(cands, key=_seeds_then_mean)  # max keeps the first of equals, so folder order breaks ties
+            out.append(Reported(ds, kind, g, Scores.of(g)))
+    return tuple(out)
+
+
+def _seed_links(g: AgentGroup, out: Path) -> tuple[Link, ...]:
+    return tuple(Link(str(r.seed), _rel(r.path, out)) for r in g.runs)
+
+
+def _table1(models: list[ModelRun], role: dict[str, str], link: dict[str, Link]) -> Table:
+    ordered = sorted(models, key=lambda m: (m.dataset, role[m.identity] != "final", m.kind, str(m.path)))
+    head = ["Dataset", "Model", "Stage"] + [f"{c}{'↑' if b == 'up' else '↓'}" for c, _, _, b in COLUMNS]
+    return Table.of(head, ([m.dataset, link[m.identity], role[m.identity],
+                            *(table1_row(m.static) if m.static else ["-"] * len(COLUMNS))] for m in ordered))
+
+
+def _table2(reported: tuple[Reported, ...], out: Path) -> Table:
+    return Table.of(["Dataset", "Model", "best agent", "last agent", "seeds", "runs"],
+                    ([r.dataset, r.family, r.scores.best_text(), r.scores.last_text(),
+                      str(len(r.scores.best)), _seed_links(r.group, out)] for r in reported))
+
+
+def _table3(models: list[ModelRun], reported: tuple[Reported, ...]) -> Table:
+    rows = []
+    envs = {m.dataset: m.env for m in models}
+    for ds in sorted(envs):
+        level = _level(ds) if envs[ds] == PAPER_ENV else None  # the paper quotes Hopper only
+        ours = {r.family: f"{r.scores.best_mean:.1f}"
+                + (f" ± {r.scores.best_ci90:.1f}" if len(r.scores.best) > 1 else "")
+                for r in reported if r.dataset == ds}
+        if level and ours:
+            rows.append([ds, *[ours.get(k, "-") for k in KINDS], *LITERATURE[level].values()])
+    return Table.of(["Dataset", *[f"ombrl {k.upper()}" for k in KINDS], *LITERATURE["medium"]], rows)
+
+
+def _table4(reported: tuple[Reported, ...]) -> Table:
+    def row(r: Reported) -> list[str]:
+        c, mo = r.group.model.config, r.group.mopo
+        return [r.dataset, r.family, f"{c['lr']:g}", str(c["hidden"]), str(c["n_layers"]), str(mo["horizon"]),
+                f"{mo['penalty']:g}", mo["heuristic"], f"{r.group.runs[0].results['updates']:,}"]
+
+    return Table.of(["Dataset", "Model", "lr", "Nhu", "Ncl", "h", "lambda", "u", "SAC updates"],
+                    (row(r) for r in reported))
+
+
+def _configurations(groups: list[AgentGroup], link: dict[str, Link], out: Path) -> Table:
+    def row(g: AgentGroup) -> list[Cell]:
+        s = Scores.of(g)
+        return [g.model.dataset, link[g.model.identity], str(g.mopo["horizon"]), f"{g.mopo['penalty']:g}",
+                g.mopo["heuristic"], str(len(g.runs)), s.best_text(), s.last_text(), _seed_links(g, out)]
+
+    return Table.of(["Dataset", "Model", "h", "lambda", "u", "seeds", "best agent", "last agent", "runs"],
+                    (row(g) for g in groups))
+
+
+def _correlation_table(corr: dict) -> Table:
+    def num(x: float | None) -> str:
+        return "-" if x is None else f"{x:.2f}"
+
+    return Table.of(["Scope", "Metric", "n", "rho", "r"],
+                    ([scope, name, str(v["n"]), num(v["rho"]), num(v["r"])]
+                     for scope, ms in corr.items() for name, v in ms.items()))
+
+
+def select(root: Path, out: Path, note: str = "") -> ReportData:
+    """Read every run under `root` and select what the report says, with links relative to `out`.
+    `note` (what made the runs, what was cut) defaults to what a `reproduce` folder's reproduce.json says."""
     root, out = Path(root), Path(out)
     models, agents = collect(root)
     if not models:
         raise DatasetError(f"no model run folders under {root}",
                            "train models with `ombrl train-model` (and score them with `ombrl evaluate`)")
-    out.mkdir(parents=True, exist_ok=True)
     made_by = _read_json(root / "reproduce.json")
-    if not note and made_by:  # a `reproduce` folder says what made it and what was cut
+    if not note and made_by:
         note = (f"Made by `ombrl reproduce --preset {made_by['preset']}`. Cut from the paper's protocol: "
                 f"{made_by['cut']}. {made_by['estimate']}.")
     groups, left = agent_groups(models, agents)
     best = best_groups(groups)
-    link = {m.identity: f"[{_label(m)}]({_rel(m.path, out)})" for m in models}
-
+    reported = select_reported(models, best)
+    link = {m.identity: Link(_label(m), _rel(m.path, out)) for m in models}
     roles = sweep_roles(root)
     role = {m.identity: roles.get(str(m.path.resolve()), "-") for m in models}
-    t1_models = sorted(models, key=lambda m: (m.dataset, role[m.identity] != "final", m.kind, str(m.path)))
-    t1_head = ["Dataset", "Model", "Stage"] + [f"{c}{'↑' if b == 'up' else '↓'}" for c, _, _, b in COLUMNS]
-    t1 = [[m.dataset, link[m.identity], role[m.identity],
-           *(table1_row(m.static) if m.static else ["-"] * len(COLUMNS))] for m in t1_models]
-    targets = sorted({m.static.get("target", "model") for m in models if m.static})
+    points = tuple((m.dataset, m.static, float(np.mean(best[m.identity].best)))
+                   for m in models if m.static and m.identity in best)
+    corr = correlations(list(points))
+    return ReportData(
+        root=root, out=out, note=note, models=tuple(models), agents=tuple(agents),
+        targets=tuple(sorted({m.static.get("target", "model") for m in models if m.static})),
+        table1=_table1(models, role, link), table2=_table2(reported, out), table3=_table3(models, reported),
+        table4=_table4(reported), correlation_table=_correlation_table(corr),
+        configurations=_configurations(groups, link, out), reported=reported, points=points,
+        correlations=corr, not_reported=tuple(left))
 
-    # Table 2: per dataset and family, the model run whose best agent configuration scores highest
-    t2_rows, t4_rows, reported = [], [], {}
-    for (ds, kind) in sorted({(m.dataset, m.kind) for m in models}):
-        cands = [best[m.identity] for m in models
-                 if (m.dataset, m.kind) == (ds, kind) and m.identity in best]
-        if not cands:
-            continue
-        g = max(cands, key=lambda g: float(np.mean(g.best)))
-        reported[(ds, kind)] = g
-        b, la = g.best, g.last
-        seeds = ", ".join(f"[{r.seed}]({_rel(r.path, out)})" for r in g.runs)
-        t2_rows.append([ds, kind, _pm(b.mean(), gaussian_ci90(b), len(b)),
-                        _pm(la.mean(), t_ci90(la), len(la)), str(len(b)), seeds])
-        c, mo = g.model.config, g.mopo
-        t4_rows.append([ds, kind, f"{c['lr']:g}", str(c["hidden"]), str(c["n_layers"]), str(mo["horizon"]),
-                        f"{mo['penalty']:g}", mo["heuristic"], f"{g.runs[0].results['updates']:,}"])
 
-    all_rows = [[g.model.dataset, link[g.model.identity], str(g.mopo["horizon"]), f"{g.mopo['penalty']:g}",
-                 g.mopo["heuristic"], str(len(g.runs)),
-                 _pm(g.best.mean(), gaussian_ci90(g.best), len(g.runs)),
-                 _pm(g.last.mean(), t_ci90(g.last), len(g.runs)),
-                 ", ".join(f"[{r.seed}]({_rel(r.path, out)})" for r in g.runs)] for g in groups]
+def draw_figures(data: ReportData) -> tuple[Figure, ...]:
+    """Draw the correlation and learning-curve figures into `data.out`/figures and return them, followed by
+    the per-model figures `ombrl evaluate` drew (linked where they are)."""
+    from ombrl.experiments.figures import plot_correlations, plot_seed_curves  # matplotlib only when drawing
 
-    t3_rows = []
-    from ombrl.experiments.presets import PAPER_ENV
+    fig_dir = data.out / "figures"
+    fig_dir.mkdir(exist_ok=True)
+    figs: dict[str, str] = {}  # keyed by caption: two runs of one label share one figure entry, as always
+    if data.points:
+        plot_correlations([(ds, {n: _metric(st, p) for n, p, _ in CORR_METRICS}, s)
+                           for ds, st, s in data.points],
+                          {n: s for n, _, s in CORR_METRICS}, fig_dir / "correlations.png")
+        figs["Static metrics against the dynamic score (one point per model run)"] = (
+            "figures/correlations.png")
+    for r in data.reported:
+        g, name = r.group, f"curve-{r.dataset}-{r.family}.png"
+        plot_seed_curves([a.curve for a in g.runs], f"{r.family} on {r.dataset}: h={g.mopo['horizon']}, "
+                         f"lambda={g.mopo['penalty']:g}, {len(g.runs)} seed(s)", fig_dir / name)
+        figs[f"Learning curve, {r.family} on {r.dataset} (mean and min-max over seeds)"] = f"figures/{name}"
+    for m in data.models:
+        for f in ("per_dim_metrics.png", "pit_histograms.png", "long_horizon.png"):
+            if (m.path / "figures" / f).is_file():
+                figs[f"{_label(m)} on {m.dataset}: {f[:-4].replace('_', ' ')}"] = _rel(
+                    m.path / "figures" / f, data.out)
+    return tuple(Figure(caption, path) for caption, path in figs.items())
 
-    envs = {m.dataset: m.env for m in models}
-    for ds in sorted(envs):
-        level = _level(ds) if envs[ds] == PAPER_ENV else None  # the paper quotes Hopper only
-        ours = {kind: f"{g.best.mean():.1f}" + (f" ± {gaussian_ci90(g.best):.1f}" if len(g.runs) > 1 else "")
-                for (d, kind), g in reported.items() if d == ds}
-        if level and ours:
-            lit = LITERATURE[level]
-            t3_rows.append([ds, *[ours.get(k, "-") for k in ("darmdn", "dmdn", "ens")], *lit.values()])
-    t3_head = ["Dataset", "ombrl DARMDN", "ombrl DMDN", "ombrl ENS", *LITERATURE["medium"]]
 
-    points = [(m.dataset, m.static, float(np.mean(best[m.identity].best)))
-              for m in models if m.static and m.identity in best]
-    corr = correlations(points)
-    corr_rows = [[scope, name, str(v["n"]), "-" if v["rho"] is None else f"{v['rho']:.2f}",
-                  "-" if v["r"] is None else f"{v['r']:.2f}"] for scope, ms in corr.items()
-                 for name, v in ms.items()]
+def render_markdown(data: ReportData) -> str:
+    """report.md."""
+    out = data.out
 
-    figs = {}
-    if figures:
-        from ombrl.experiments.figures import plot_correlations, plot_seed_curves
+    def table(t: Table, empty: str) -> str:
+        return render.markdown(t) if t.rows else empty
 
-        fig_dir = out / "figures"
-        fig_dir.mkdir(exist_ok=True)
-        if points:
-            plot_correlations([(ds, {n: _metric(st, p) for n, p, _ in CORR_METRICS}, s)
-                               for ds, st, s in points],
-                              {n: s for n, _, s in CORR_METRICS}, fig_dir / "correlations.png")
-            figs["Static metrics against the dynamic score (one point per model run)"] = (
-                "figures/correlations.png")
-        for (ds, kind), g in reported.items():
-            name = f"curve-{ds}-{kind}.png"
-            plot_seed_curves([r.curve for r in g.runs], f"{kind} on {ds}: h={g.mopo['horizon']}, "
-                             f"lambda={g.mopo['penalty']:g}, {len(g.runs)} seed(s)", fig_dir / name)
-            figs[f"Learning curve, {kind} on {ds} (mean and min-max over seeds)"] = f"figures/{name}"
-        for m in models:  # the per-model figures `ombrl evaluate` drew
-            for f in ("per_dim_metrics.png", "pit_histograms.png", "long_horizon.png"):
-                if (m.path / "figures" / f).is_file():
-                    figs[f"{_label(m)} on {m.dataset}: {f[:-4].replace('_', ' ')}"] = _rel(
-                        m.path / "figures" / f, out)
-
-    md = ["# ombrl report", "", f"Built by `ombrl report {root}` from {len(models)} model run(s) and "
-          f"{len(agents)} agent run(s).", ""] + ([note, ""] if note else [])
+    md = ["# ombrl report", "", f"Built by `ombrl report {data.root}` from {len(data.models)} model run(s) "
+          f"and {len(data.agents)} agent run(s).", ""] + ([data.note, ""] if data.note else [])
     md += ["## Table 1: static metrics (held-out split)", "",
            "Units as in the paper: KS x 1e-3, OR and R2 x 1e-4, LR plain. Stage: a model sweep's retrained "
            "best (final) or grid point (HPO), - for runs no sweep under the folder names. One-step metrics "
            "score "
-           + (", ".join(targets) if targets else "-") + " (`next` = (s', r), the paper's).", "",
-           _md_table(t1_head, t1), ""]
+           + (", ".join(data.targets) if data.targets else "-") + " (`next` = (s', r), the paper's).", "",
+           render.markdown(data.table1), ""]
     md += ["## Table 2: dynamic scores (D4RL normalized)", "",
            "Best agent: mean ± 90% Gaussian CI over seeds (1.645 s/sqrt(n), the paper's form); last agent: "
            "mean ± 90% Student-t interval. Per dataset and family, the model run and agent configuration "
            "run with the most seeds (a sweep's selected one), then with the highest mean best-agent score.",
-           "",
-           _md_table(["Dataset", "Model", "best agent", "last agent", "seeds", "runs"], t2_rows)
-           if t2_rows else "No finished agent runs joined to these models.", ""]
+           "", table(data.table2, "No finished agent runs joined to these models."), ""]
     md += ["## Table 3: beside the literature the paper quotes", "",
            "Literature rows as printed in the paper's Table 3 (D4RL v0/v2 Hopper; ours are on the datasets "
-           "above).", "",
-           _md_table(t3_head, t3_rows) if t3_rows else "No Hopper dataset with a D4RL level name.", ""]
-    md += ["## Table 4: hyperparameters of the reported runs", "",
-           _md_table(["Dataset", "Model", "lr", "Nhu", "Ncl", "h", "lambda", "u", "SAC updates"], t4_rows)
-           if t4_rows else "-", ""]
+           "above).", "", table(data.table3, "No Hopper dataset with a D4RL level name."), ""]
+    md += ["## Table 4: hyperparameters of the reported runs", "", table(data.table4, "-"), ""]
     md += ["## Correlations of static metrics with the dynamic score", "",
            "Spearman rho and Pearson r over model runs (metrics negated where lower is better; the dynamic "
            "score is each model's best configuration's mean best-agent score); n < 3 is not computed.", "",
-           _md_table(["Scope", "Metric", "n", "rho", "r"], corr_rows) if corr_rows else "-", ""]
-    md += ["## Every agent configuration", "",
-           _md_table(["Dataset", "Model", "h", "lambda", "u", "seeds", "best agent", "last agent", "runs"],
-                     all_rows) if all_rows else "-", ""]
-    if left:
+           table(data.correlation_table, "-"), ""]
+    md += ["## Every agent configuration", "", table(data.configurations, "-"), ""]
+    if data.not_reported:
         md += ["Not reported (unfinished, or their model run is not under the folder): "
-               + ", ".join(f"[{a.path.name}]({_rel(a.path, out)})" for a in left), ""]
-    md += ["## Figures", ""] + [f"![{k}]({v})\n\n{k}\n" for k, v in figs.items()]
-    cmds = [(m.path, m.command) for m in models] + [(a.path, a.command) for a in agents]
+               + ", ".join(f"[{a.path.name}]({_rel(a.path, out)})" for a in data.not_reported), ""]
+    md += ["## Figures", ""] + [f"![{f.caption}]({f.path})\n\n{f.caption}\n" for f in data.figures]
+    runs = [(m.path, m.command) for m in data.models] + [(a.path, a.command) for a in data.agents]
     md += ["## Provenance", "", "Every number above links to its run folder; the command that made each:", ""]
     md += [f"- [{_rel(p, out)}]({_rel(p, out)}): `{c}`" if c else f"- [{_rel(p, out)}]({_rel(p, out)}): "
-           "(made before runs recorded their command)" for p, c in cmds]
-    text = "\n".join(md) + "\n"
-    (out / "report.md").write_text(text)
-    tex = ["% Table 1", _tex_table(t1_head, [[r[0], _label(m), *r[2:]] for r, m in zip(t1, t1_models)]),
-           "% Table 2", _tex_table(["Dataset", "Model", "best agent", "last agent", "seeds"],
-                                   [r[:5] for r in t2_rows]),
-           "% Table 4", _tex_table(["Dataset", "Model", "lr", "Nhu", "Ncl", "h", "lambda", "u",
-                                    "SAC updates"], t4_rows)]
-    (out / "tables.tex").write_text("\n\n".join(tex) + "\n")
-    (out / "index.html").write_text(_html(text, out))
-    result = {"models": [{"path": str(m.path), "dataset": m.dataset, "kind": m.kind, "config": m.config,
-                          "static": m.static["aggregate"] if m.static else None} for m in models],
-              "table2": [{"dataset": ds, "model": kind, "model_run": str(g.model.path),
-                          "best": g.best.tolist(), "last": g.last.tolist(),
-                          "best_mean": float(g.best.mean()), "best_ci90": gaussian_ci90(g.best),
-                          "last_mean": float(g.last.mean()), "last_t90": t_ci90(g.last),
-                          "mopo": g.mopo, "runs": [str(r.path) for r in g.runs]}
-                         for (ds, kind), g in reported.items()],
-              "correlations": corr, "not_reported": [str(a.path) for a in left]}
-    write_json(out / "report.json", result)
+           "(made before runs recorded their command)" for p, c in runs]
+    return "\n".join(md) + "\n"
+
+
+def render_latex(data: ReportData) -> str:
+    """tables.tex: Tables 1, 2 (without the run links) and 4."""
+    tex = ["% Table 1", render.latex(data.table1), "% Table 2", render.latex(data.table2.drop("runs")),
+           "% Table 4", render.latex(data.table4)]
+    return "\n\n".join(tex) + "\n"
+
+
+def render_json(data: ReportData) -> dict:
+    """report.json (and `build_report`'s return value)."""
+    return {"models": [{"path": str(m.path), "dataset": m.dataset, "kind": m.kind, "config": m.config,
+                        "static": m.static["aggregate"] if m.static else None} for m in data.models],
+            "table2": [{"dataset": r.dataset, "model": r.family, "model_run": str(r.group.model.path),
+                        "best": list(r.scores.best), "last": list(r.scores.last),
+                        "best_mean": r.scores.best_mean, "best_ci90": r.scores.best_ci90,
+                        "last_mean": r.scores.last_mean, "last_t90": r.scores.last_t90,
+                        "mopo": r.group.mopo, "runs": [str(a.path) for a in r.group.runs]}
+                       for r in data.reported],
+            "correlations": data.correlations, "not_reported": [str(a.path) for a in data.not_reported]}
+
+
+def render_html(markdown: str, out: Path) -> str:
+    """index.html: the report's Markdown as one self-contained page, figures embedded."""
+    # report.md says "nothing" with a lone "-", which CommonMark reads as an empty list item: escape it here
+    # rather than change report.md
+    return render.html_page(re.sub(r"(?m)^-$", r"\\-", markdown), out, "ombrl report")
+
+
+def build_report(root: Path, out: Path, figures: bool = True, note: str = "") -> dict:
+    """Write report.md, index.html, tables.tex, report.json (and figures/) into `out`; returns report.json's
+    content. `note` (what made the runs, what was cut) goes under the title."""
+    data = select(root, out, note)
+    data.out.mkdir(parents=True, exist_ok=True)
+    if figures:
+        data = replace(data, figures=draw_figures(data))
+    text = render_markdown(data)
+    (data.out / "report.md").write_text(text)
+    (data.out / "tables.tex").write_text(render_latex(data))
+    (data.out / "index.html").write_text(render_html(text, data.out))
+    result = render_json(data)
+    write_json(data.out / "report.json", result)
     return result
-
-
-def _html(markdown: str, out: Path) -> str:
-    """A self-contained page: the Markdown's tables as HTML tables, its figures embedded as base64."""
-    import re
-
-    body, table = [], []
-
-    def flush() -> None:
-        if table:
-            rows = [[c.strip() for c in r.strip().strip("|").split("|")] for r in table
-                    if not set(r) <= set("|-")]
-            cells = []
-            for i, row in enumerate(rows):
-                tag = "th" if i == 0 else "td"
-                cells.append("<tr>" + "".join(f"<{tag}>{_inline(c)}</{tag}>" for c in row) + "</tr>")
-            body.append("<table>" + "".join(cells) + "</table>")
-            table.clear()
-
-    def _inline(s: str) -> str:
-        s = html.escape(s)
-        s = re.sub(r"\[([^\]]+)\]\(([^)]+)\)", r'<a href="\2">\1</a>', s)
-        return re.sub(r"`([^`]+)`", r"<code>\1</code>", s)
-
-    for line in markdown.splitlines():
-        if line.startswith("|"):
-            table.append(line)
-            continue
-        flush()
-        if m := re.match(r"!\[([^\]]*)\]\(([^)]+)\)", line):
-            data = (out / m.group(2)).read_bytes() if (out / m.group(2)).is_file() else b""
-            body.append(f'<img alt="{html.escape(m.group(1))}" src="data:image/png;base64,'
-                        f'{base64.b64encode(data).decode()}">')
-        elif line.startswith("#"):
-            level = len(line) - len(line.lstrip("#"))
-            body.append(f"<h{level}>{_inline(line.lstrip('#').strip())}</h{level}>")
-        elif line.startswith("- "):
-            body.append(f"<li>{_inline(line[2:])}</li>")
-        elif line.strip():
-            body.append(f"<p>{_inline(line)}</p>")
-    flush()
-    style = ("body{font-family:sans-serif;max-width:1100px;margin:auto}table{border-collapse:collapse;"
-             "margin:1em 0}td,th{border:1px solid #ccc;padding:3px 8px;text-align:right}img{max-width:100%}")
-    return (f"<!doctype html><html><head><meta charset='utf-8'><title>ombrl report</title><style>{style}"
-            f"</style></head><body>{''.join(body)}</body></html>\n")

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 from rich.console import Console
-from rich.table import Table
+from rich.table import Table as RichTable
+
+from ombrl.experiments import render
 
 # (column, metric key in static_metrics.json, scale, better)
 COLUMNS = (("LR", "LR", 1.0, "up"), ("OR/1e-4", "OR", 1e4, "down"), ("R2/1e-4", "R2", 1e4, "up"),
@@ -40,18 +42,19 @@ def scored_targets(rows: dict[str, dict]) -> str:
 
 
 def markdown_table(rows: dict[str, dict]) -> str:
-    head = _header()
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    lines += ["| " + " | ".join([name] + table1_row(r)) + " |" for name, r in rows.items()]
-    return "\n".join(lines + ["", scored_targets(rows)])
+    """Table 1 of named static_metrics.json results in Markdown, then the line saying what they score."""
+    table = render.Table.of(_header(), ([name, *table1_row(r)] for name, r in rows.items()))
+    return render.markdown(table) + "\n\n" + scored_targets(rows)
 
 
 def latex_table(rows: dict[str, dict]) -> str:
+    """Table 1 of named static_metrics.json results as a LaTeX tabular, under a comment saying what they
+    score."""
     cols = ["Model", "LR$\\uparrow$", "OR$/10^{-4}\\downarrow$", "R2$/10^{-4}\\uparrow$",
             "KS$/10^{-3}\\downarrow$", "R2(10)$/10^{-4}\\uparrow$", "KS(10)$/10^{-3}\\downarrow$"]
-    body = [" & ".join([name.replace("_", "\\_")] + table1_row(r)) + " \\\\" for name, r in rows.items()]
-    return "\n".join(["% " + scored_targets(rows), "\\begin{tabular}{lllllll}", "\\toprule",
-                      " & ".join(cols) + " \\\\", "\\midrule", *body, "\\bottomrule", "\\end{tabular}"])
+    # the heads are LaTeX already, so only the run names are escaped (their underscores, as always)
+    body = ([name.replace("_", "\\_"), *table1_row(r)] for name, r in rows.items())
+    return "% " + scored_targets(rows) + "\n" + render.latex(render.Table.of(cols, body), escape=False)
 
 
 def print_static_table(result: dict, console: Console | None = None) -> None:
@@ -59,13 +62,13 @@ def print_static_table(result: dict, console: Console | None = None) -> None:
     console = console or Console()
     scored = result.get("target_description",
                         "the model's own targets (scored before the target option existed)")
-    t = Table(title=f"{result['model']} on {result['env']} validation ({result['n_val']} points), scoring "
-                    f"{scored}")
+    t = RichTable(title=f"{result['model']} on {result['env']} validation ({result['n_val']} points), "
+                        f"scoring {scored}")
     for h in _header():
         t.add_column(h, justify="right")
     t.add_row(result["model"], *table1_row(result))
     console.print(t)
-    d = Table(title="per dimension")
+    d = RichTable(title="per dimension")
     for h in ("dim", "LR", "OR/1e-4", "R2/1e-4", "KS/1e-3"):
         d.add_column(h, justify="right")
     pd = result["per_dim"]
