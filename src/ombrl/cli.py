@@ -212,31 +212,13 @@ class TrainModel:
     """Write TensorBoard event files into the run folder's tensorboard/ (`tensorboard --logdir runs`)."""
 
     def run(self) -> None:
-        from dataclasses import replace
+        from ombrl.experiments.stages import DataSplit, run_model
 
-        from ombrl.experiments.presets import paper_setting
-        from ombrl.experiments.train_model import train_model
-
-        arch = self.arch
-        if self.preset == "paper":
-            from ombrl.data import load_dataset
-            from ombrl.envs import get_env_spec
-
-            env = get_env_spec(self.env).name if self.env else load_dataset(self.dataset)[1].name
-            p = paper_setting(self.dataset.name, arch.kind, env)
-            arch = replace(arch, lr=arch.lr or p.lr, hidden=arch.hidden or p.hidden,
-                           n_layers=arch.n_layers or p.n_layers)
-            console.print(f"paper preset for {self.dataset.name}: lr {arch.lr:g}, {arch.hidden} units, "
-                          f"{arch.n_layers} layers")
-        stem = self.dataset.name.removesuffix(".hdf5")
-        out = self.out or Path("runs/models") / f"{stem}-{arch.kind}-s{self.train.seed}"
-        from ombrl.tblog import EventLog
-
-        tb = EventLog(out, self.tensorboard)
-        train_model(self.dataset, out, arch, self.train, self.env, self.val_fraction, self.train_subset,
-                    self.drop_nonfinite, self.progress, self.split_seed, self.stop_fraction, self.overwrite,
-                    on_epoch=tb.hook("epoch", "model"))
-        tb.close()
+        split = DataSplit(self.val_fraction, self.split_seed, self.stop_fraction, self.train_subset,
+                          self.drop_nonfinite)
+        run_model(dataset=self.dataset, arch=self.arch, train=self.train, out=self.out, split=split,
+                  env=self.env, preset=self.preset, overwrite=self.overwrite, progress=self.progress,
+                  tensorboard=self.tensorboard)
 
 
 @dataclass
@@ -555,47 +537,15 @@ class Mopo:
     """Replace a run of another configuration in --out (without it, such a folder is refused)."""
     tensorboard: bool = True
     """Write TensorBoard event files into the run folder's tensorboard/ (`tensorboard --logdir runs`)."""
-    argv: Annotated[tuple[str, ...], tyro.conf.Suppress] = ()
 
     def run(self) -> None:
-        from dataclasses import replace
+        from ombrl.experiments.stages import run_agent
 
-        from ombrl.data import load_dataset
-        from ombrl.experiments.presets import paper_setting
-        from ombrl.models import FittedModel
-        from ombrl.mopo.train import train_mopo
-        from ombrl.runfolder import read_run_info
-
-        info = read_run_info(self.model)
-        model = FittedModel.load(self.model)
-        data, spec = load_dataset(self.dataset or Path(info["dataset"]), info["env"], info["drop_nonfinite"])
-        m = self.mopo
-        if self.preset == "paper":
-            p = paper_setting(Path(info["dataset"]).name, model.config.kind, spec.name)
-            given = _given(self.argv)
-            m = replace(m, **{k: getattr(p, k) for k in ("horizon", "penalty",
-                                                         "heuristic") if k not in given})
-            console.print(f"paper preset: h {m.horizon}, lambda {m.penalty:g}, heuristic {m.heuristic}")
-        name = f"{self.model.name}-h{m.horizon}-lam{m.penalty:g}-{m.heuristic}-s{m.seed}"
-        out = self.out or Path("runs/mopo") / name
-        console.print(f"MOPO with {model.config.kind} on {len(data)} transitions -> {out}")
-        from ombrl.data import resolve_dataset_path
-        from ombrl.runfolder import agent_inputs
-
-        inputs = agent_inputs(self.model, resolve_dataset_path(self.dataset) if self.dataset
-                              else Path(info["dataset"]))
-        from ombrl.tblog import EventLog
-
-        tb = EventLog(out, self.tensorboard)
-        res = train_mopo(model, data, spec, out, m, self.sac, self.progress, inputs=inputs,
-                         overwrite=self.overwrite, on_round=tb.hook("updates", "mopo"),
-                         on_eval=tb.hook("updates", "eval"))
-        tb.close()
-        from ombrl.experiments.figures import write_agent_figures
-
-        write_agent_figures(out, res, f"MOPO {model.config.kind}, h={m.horizon}, lambda={m.penalty:g}, "
-                                      f"{m.heuristic}, seed {m.seed}")
-        best, last = res["best"], res["last"]
+        res = run_agent(model_run=self.model, mopo=self.mopo, sac=self.sac, out=self.out,
+                        dataset=self.dataset, preset=self.preset, overwrite=self.overwrite,
+                        progress=self.progress, tensorboard=self.tensorboard)
+        out = res.folder
+        best, last = res.best, res.last
         console.print(f"best: return {best['return_mean']:.1f} (normalized {best['normalized']:.1f}) at "
                       f"{best['updates']} updates; last: {last['return_mean']:.1f} (normalized "
                       f"{last['normalized']:.1f}); results in {out / 'results.json'}")
@@ -664,14 +614,7 @@ def _dispatch(argv: list[str], table: dict, prog: str) -> None:
     if isinstance(entry, dict):
         return _dispatch(argv[1:], entry, f"{prog} {argv[0]}")
     cfg = tyro.cli(entry, args=argv[1:], prog=f"{prog} {argv[0]}", description=entry.__doc__)
-    if hasattr(cfg, "argv"):  # commands whose presets must not override what the user typed
-        cfg.argv = tuple(argv[1:])
     cfg.run()
-
-
-def _given(argv: tuple[str, ...]) -> set[str]:
-    """Field names of the options given on the command line (--rollout-batch 5 -> rollout_batch)."""
-    return {a[2:].split("=")[0].replace("-", "_") for a in argv if a.startswith("--")}
 
 
 def _log_to_console() -> None:

@@ -8,6 +8,7 @@ runs the same code as the CLI commands, only with small sizes.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -21,22 +22,27 @@ from ombrl.data.summary import summarize
 from ombrl.envs import get_env_spec
 from ombrl.experiments import render
 from ombrl.experiments.evaluate import evaluate_run
-from ombrl.experiments.figures import plot_long_horizon, write_agent_figures
+from ombrl.experiments.figures import plot_long_horizon
+from ombrl.experiments.stages import run_agent, run_model
 from ombrl.experiments.tables import markdown_table
-from ombrl.experiments.train_model import train_model
-from ombrl.models import FittedModel, ModelConfig, TrainConfig
-from ombrl.mopo.train import MOPOConfig, train_mopo
-from ombrl.runfolder import agent_inputs
+from ombrl.models import ModelConfig, TrainConfig
+from ombrl.models.registry import FAMILIES
+from ombrl.mopo.train import MOPOConfig
 
 console = Console()
 # Small nets and few epochs so the demo ends in about a minute on 2 cores; the paper sizes are the defaults.
-DEMO_MODELS = {"darmdn": ModelConfig(kind="darmdn", hidden=64, n_layers=2),
-               "dmdn": ModelConfig(kind="dmdn", hidden=128, n_layers=2),
-               "ens": ModelConfig(kind="ens", hidden=128, n_layers=2, n_members=3)}
+# Every registered family runs; one without an entry here runs at its own defaults.
+DEMO_SIZES: dict[str, dict] = {"darmdn": {"hidden": 64, "n_layers": 2},
+                               "dmdn": {"hidden": 128, "n_layers": 2},
+                               "ens": {"hidden": 128, "n_layers": 2}}
 # A short MOPO run per model: the real loop (rollouts, penalty, SAC, real-env evaluation), tiny budget.
 DEMO_MOPO = MOPOConfig(horizon=5, penalty=1.0, rollout_batch=5000, rollout_every=500, n_updates=2000,
                        eval_every=1000, eval_episodes=5)
-DEMO_HEURISTIC = {"darmdn": "std", "dmdn": "std", "ens": "esd"}
+
+
+def demo_models() -> dict[str, ModelConfig]:
+    """The demo's model of every registered family."""
+    return {name: ModelConfig(kind=name, **DEMO_SIZES.get(name, {})) for name in FAMILIES}
 
 
 def _best_agent_clip(out: Path, agents: dict, seed: int) -> str:
@@ -69,26 +75,26 @@ def run_demo(out: Path, steps: int, seed: int, epochs: int = 15, mopo_updates: i
                for k in ("obs", "actions", "rewards", "next_obs", "terminals", "timeouts", "episode_ids"))
     console.print(f"dataset {path}: round trip identical: {same}")
     results = {}
-    for i, (name, cfg) in enumerate(DEMO_MODELS.items()):
+    models = demo_models()
+    for i, (name, cfg) in enumerate(models.items()):
         console.rule(f"{3 + i}. train and evaluate {name}")
         run = out / "models" / name
-        train_model(path, run, cfg, TrainConfig(max_epochs=epochs, seed=seed), overwrite=overwrite)
+        run_model(dataset=path, arch=cfg, train=TrainConfig(max_epochs=epochs, seed=seed), out=run,
+                  overwrite=overwrite, tensorboard=False)
         results[name] = evaluate_run(run, max_horizon=10, n_samples=50, n_starts=100, seed=seed,
                                      overwrite=overwrite)
     plot_long_horizon({k: v["long_horizon"] for k, v in results.items()}, out / "long_horizon.png")
-    agents = {}
-    for name in DEMO_MODELS:
+    agents, heuristics = {}, {name: FAMILIES[name].default_heuristic for name in models}
+    for name in models:
         console.rule(f"MOPO on {name} ({mopo_updates} SAC updates, real-env evaluation)")
-        cfg = MOPOConfig(**{**DEMO_MOPO.__dict__, "heuristic": DEMO_HEURISTIC[name], "seed": seed,
-                            "n_updates": mopo_updates})
-        model = FittedModel.load(out / "models" / name)
-        agents[name] = train_mopo(model, loaded, spec, out / "mopo" / name, cfg, SACConfig(),
-                                  inputs=agent_inputs(out / "models" / name, path), overwrite=overwrite)
-        write_agent_figures(out / "mopo" / name, agents[name], f"demo MOPO on {name}")
+        cfg = replace(DEMO_MOPO, heuristic=heuristics[name], seed=seed, n_updates=mopo_updates)
+        res = run_agent(model_run=out / "models" / name, mopo=cfg, sac=SACConfig(), out=out / "mopo" / name,
+                        dataset=path, overwrite=overwrite, tensorboard=False, title=f"demo MOPO on {name}")
+        agents[name] = {"best": res.best, "last": res.last}
     summary = summarize(loaded, spec)
     mopo_table = render.Table.of(
         ["model", "heuristic", "best return", "best normalized", "last return", "last normalized"],
-        ([k, DEMO_HEURISTIC[k], f"{a['best']['return_mean']:.1f}", f"{a['best']['normalized']:.1f}",
+        ([k, heuristics[k], f"{a['best']['return_mean']:.1f}", f"{a['best']['normalized']:.1f}",
           f"{a['last']['return_mean']:.1f}", f"{a['last']['normalized']:.1f}"] for k, a in agents.items()))
     dataset_table = render.Table.of(["quantity", "value"],
                                     ([k, f"{v:.2f}" if isinstance(v, float) else f"{v}"]
@@ -116,7 +122,7 @@ def run_demo(out: Path, steps: int, seed: int, epochs: int = 15, mopo_updates: i
     for col in ("model", "heuristic", "best", "last"):
         agent_table.add_column(col, justify="right")
     for k, a in agents.items():
-        agent_table.add_row(k, DEMO_HEURISTIC[k], f"{a['best']['normalized']:.1f}",
+        agent_table.add_row(k, heuristics[k], f"{a['best']['normalized']:.1f}",
                             f"{a['last']['normalized']:.1f}")
     console.print(agent_table)
     console.print(f"report: {report}")

@@ -120,6 +120,7 @@ def sweep_agents(model_runs: list[Path], out: Path, grid: dict, base, sac, *, se
 
     if seeds < 1:
         raise ConfigError(f"--seeds must be >= 1, got {seeds}")
+    base = base.resolved()  # trial parameters hold values, never "unset"
     summary: dict = {"grid": grid, "seeds": seeds, "models": {}, "failures": []}
     for run in model_runs:
         info = read_run_info(run)

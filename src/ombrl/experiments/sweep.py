@@ -25,7 +25,6 @@ from typing import Callable
 from ombrl import runfolder
 from ombrl.errors import ConfigError
 from ombrl.runfolder import identity_hash, write_json
-from ombrl.tblog import EventLog
 
 TRIAL_FILE = "trial.json"
 
@@ -75,14 +74,13 @@ def finished_result(trial: Trial) -> dict | None:
 
 def _run_model_trial(p: dict, folder: Path) -> dict:
     from ombrl.experiments.evaluate import evaluate_run
-    from ombrl.experiments.train_model import train_model
+    from ombrl.experiments.stages import DataSplit, run_model
     from ombrl.models import ModelConfig, TrainConfig
 
-    tb = EventLog(folder)
-    train_model(Path(p["dataset"]), folder, ModelConfig.from_dict(p["model"]), TrainConfig(**p["train"]),
-                p.get("env"), p["val_fraction"], p["train_subset"], False, False, p["split_seed"],
-                p["stop_fraction"], on_epoch=tb.hook("epoch", "model"))
-    tb.close()
+    split = DataSplit(p["val_fraction"], p["split_seed"], p["stop_fraction"], p["train_subset"])
+    run = run_model(dataset=Path(p["dataset"]), arch=ModelConfig.from_dict(p["model"]),
+                    train=TrainConfig(**p["train"]), out=folder, split=split, env=p.get("env"),
+                    progress=False)
     ev = p["evaluate"]
     res = evaluate_run(folder, ev["max_horizon"], ev["n_samples"], ev["n_starts"], ev["seed"],
                        figures=ev.get("figures", False), show=False)
@@ -91,30 +89,21 @@ def _run_model_trial(p: dict, folder: Path) -> dict:
     for name, i in (("R2(1)", 0), ("KS(1)", 0), ("R2(10)", 9), ("KS(10)", 9)):
         if len(lh["L"]) > i:
             out[name] = lh[name[:2]][i]
-    history = [json.loads(line) for line in (folder / "metrics.jsonl").read_text().splitlines()]
-    out["stop_nll"] = min(h["val_nll"] for h in history)
-    out["epochs"] = len(history)
+    out["stop_nll"] = run.stop_nll
+    out["epochs"] = run.epochs
     return out
 
 
 def _run_agent_trial(p: dict, folder: Path) -> dict:
     from ombrl.agents.sac import SACConfig
-    from ombrl.data import load_dataset
-    from ombrl.models import FittedModel
-    from ombrl.mopo.train import MOPOConfig, train_mopo
-    from ombrl.runfolder import agent_inputs, read_run_info
+    from ombrl.experiments.stages import run_agent
+    from ombrl.mopo.train import MOPOConfig
 
-    info = read_run_info(p["model_run"])
-    model = FittedModel.load(p["model_run"])
-    dataset = Path(p.get("dataset") or info["dataset"])
-    data, spec = load_dataset(dataset, info["env"], info["drop_nonfinite"])
-    tb = EventLog(folder)
-    res = train_mopo(model, data, spec, folder, MOPOConfig(**p["mopo"]), SACConfig(**p["sac"]),
-                     progress=False, inputs=agent_inputs(Path(p["model_run"]), dataset),
-                     on_round=tb.hook("updates", "mopo"), on_eval=tb.hook("updates", "eval"))
-    tb.close()
-    return {"best": res["best"]["normalized"], "last": res["last"]["normalized"],
-            "best_updates": res["best"]["updates"], "updates": res["updates"]}
+    res = run_agent(model_run=Path(p["model_run"]), mopo=MOPOConfig(**p["mopo"]), sac=SACConfig(**p["sac"]),
+                    out=folder, dataset=Path(p["dataset"]) if p.get("dataset") else None, progress=False,
+                    figures=False)
+    return {"best": res.best["normalized"], "last": res.last["normalized"],
+            "best_updates": res.best["updates"], "updates": res.updates}
 
 
 RUNNERS: dict[str, Callable[[dict, Path], dict]] = {"model": _run_model_trial, "agent": _run_agent_trial}

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import json
 import logging
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from functools import partial
 from pathlib import Path
 from typing import Callable
@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ombrl.agents.io import batch_policy, save_actor
-from ombrl.agents.sac import SAC, Batch, SACConfig
+from ombrl.agents.sac import SAC, Batch, SACConfig, SACState
 from ombrl.atomic import atomic_write_bytes
 from ombrl.data.transitions import Transitions
 from ombrl.envs import EnvSpec
@@ -35,16 +35,22 @@ from ombrl.runfolder import claim_run, write_json
 logger = logging.getLogger(__name__)
 
 
+MOPO_DEFAULTS = {"horizon": 5, "penalty": 1.0, "heuristic": "std"}
+"""Values of the fields a preset may set (left None in a config), when neither the config nor a preset
+does."""
+
+
 @dataclass(frozen=True)
 class MOPOConfig:
     """MOPO hyperparameters and schedule (defaults: MOPO's public configs, the paper's 1M-update budget)."""
 
-    horizon: int = 5
-    """h, model rollout length."""
-    penalty: float = 1.0
-    """lambda, weight of the uncertainty penalty: r - lambda u(s, a)."""
-    heuristic: str = "std"
-    """u(s, a): std (learned std; single models), ma, mpd or esd (ensembles)."""
+    horizon: int | None = None
+    """h, model rollout length; default 5, or the preset's."""
+    penalty: float | None = None
+    """lambda, weight of the uncertainty penalty: r - lambda u(s, a); default 1, or the preset's."""
+    heuristic: str | None = None
+    """u(s, a): std (learned std; single models), ma, mpd or esd (ensembles); default std, or the
+    preset's."""
     disagreement_on_reward: bool = False
     """mpd/esd: measure the members' disagreement on the reward too (MOPO: on the next state only)."""
     rollout_batch: int = 50_000
@@ -74,19 +80,30 @@ class MOPOConfig:
     """Seed of SAC initialization, rollouts and minibatches."""
 
     def __post_init__(self) -> None:
-        if self.heuristic not in HEURISTICS:
+        if self.heuristic is not None and self.heuristic not in HEURISTICS:
             raise ConfigError(f"unknown uncertainty heuristic {self.heuristic!r}", f"use one of {HEURISTICS}")
         if not 0.0 <= self.real_ratio <= 1.0:
             raise ConfigError(f"real_ratio must be in [0, 1], got {self.real_ratio}")
-        if min(self.horizon, self.rollout_batch, self.rollout_every, self.n_updates, self.retain_rounds) < 1:
+        if min(self.horizon or 1, self.rollout_batch, self.rollout_every, self.n_updates,
+               self.retain_rounds) < 1:
             raise ConfigError("horizon, rollout_batch, rollout_every, retain_rounds and n_updates must be "
                               ">= 1")
         if self.max_buffer < 0:
             raise ConfigError(f"max_buffer must be >= 0 (0 = no cap), got {self.max_buffer}")
 
+    def resolved(self, **preset) -> "MOPOConfig":
+        """This config with its unset (None) fields taken from `preset` (e.g. the paper's Table 4 row:
+        horizon, penalty, heuristic), then from the built-in defaults; fields set explicitly always win."""
+        unknown = set(preset) - set(MOPO_DEFAULTS)
+        if unknown:
+            raise ConfigError(f"a preset cannot set {sorted(unknown)}",
+                              f"presets set {sorted(MOPO_DEFAULTS)}")
+        return replace(self, **{k: preset.get(k, d) if getattr(self, k) is None else getattr(self, k)
+                                for k, d in MOPO_DEFAULTS.items()})
+
     @property
     def capacity(self) -> int:
-        full = self.retain_rounds * self.rollout_batch * self.horizon
+        full = self.retain_rounds * self.rollout_batch * self.resolved().horizon
         return min(full, self.max_buffer) if self.max_buffer > 0 else full
 
 
@@ -146,6 +163,7 @@ class RoundShape:
 
     @staticmethod
     def of(cfg: MOPOConfig) -> "RoundShape":
+        """The shape of a resolved config's round (`cfg.resolved()`: horizon and heuristic set)."""
         return RoundShape(cfg.horizon, cfg.rollout_batch, cfg.rollout_every, cfg.heuristic,
                           cfg.disagreement_on_reward, cfg.real_ratio)
 
@@ -177,6 +195,20 @@ def _round(sac: SAC, cfg: RoundShape, termination_fn, model: FittedModel, sac_st
     entropy_max = info["alpha"] * sac.action_dim * jnp.log(2.0)
     info["q_bound_soft"] = info["q_bound"] + entropy_max / (1.0 - sac.cfg.gamma)
     return sac_state, buffer, info
+
+
+def mopo_round(sac: SAC, shape: RoundShape, termination_fn: Callable, model: FittedModel,
+               sac_state: SACState, buffer: ModelBuffer, data: Batch, key: jax.Array,
+               penalty: float | jax.Array) -> tuple[SACState, ModelBuffer, dict[str, jax.Array]]:
+    """One MOPO round exactly as `train_mopo` runs it (same jitted program): `shape.rollout_batch` rollouts
+    of `shape.horizon` steps from random rows of `data` into `buffer`, then `shape.rollout_every` SAC
+    updates. Returns the new SAC state, the new buffer and the round's diagnostics (averaged over updates).
+
+    `termination_fn` must be hashable (it is static); `penalty` is traced, so other lambdas reuse the
+    compiled round."""
+    # as train_mopo passes it, so a Python float does not compile a second (weakly typed) program
+    return _round(sac, shape, termination_fn, model, sac_state, buffer, data, key,
+                  jnp.asarray(penalty, jnp.float32))
 
 
 def _diagnostics(t: Batch, valid, u, buffer: ModelBuffer, data: Batch, gamma: float, real: bool) -> dict:
@@ -232,6 +264,7 @@ def train_mopo(model: FittedModel, data: Transitions, env: EnvSpec, run: Path, c
     `on_eval` each evaluation point (real and model return), as they are logged. `inputs` names what the agent
     was trained from (model run, dataset and their hashes); with the configs it is the run's identity, so a
     rerun into `run` resumes only the same run and refuses another one unless `overwrite`."""
+    cfg = cfg.resolved()
     if model.net.n_members < 2 and cfg.heuristic in DISAGREEMENT:
         raise ConfigError(f"heuristic {cfg.heuristic!r} measures the disagreement of ensemble members; this "
                           f"{model.config.kind} model has one member",

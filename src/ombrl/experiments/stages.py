@@ -1,0 +1,173 @@
+"""The stage API: one keyword-only function per stage that trains something, typed configs in, a typed
+result out. The CLI, the sweeps' trials, `reproduce` and the demo all call these, so "load the model run ->
+load its dataset -> event log -> train -> close" is written once.
+
+Presets resolve through unset fields in the configs (0 in `ModelConfig`'s lr/hidden/n_layers, None in
+`MOPOConfig`'s horizon/penalty/heuristic): a preset fills only what the caller left unset, so an explicit
+value, whatever flag spelled it, always wins.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Literal
+
+from rich.console import Console
+
+from ombrl.agents.sac import SACConfig
+from ombrl.data import load_dataset, resolve_dataset_path
+from ombrl.envs import get_env_spec
+from ombrl.experiments.figures import write_agent_figures
+from ombrl.experiments.presets import paper_setting
+from ombrl.experiments.train_model import train_model
+from ombrl.models import FittedModel, ModelConfig, TrainConfig
+from ombrl.models.registry import resolve_config
+from ombrl.mopo.train import MOPOConfig, train_mopo
+from ombrl.runfolder import agent_inputs, read_run_info
+from ombrl.tblog import EventLog
+
+console = Console()
+Preset = Literal["none", "paper"]
+
+
+@dataclass(frozen=True)
+class DataSplit:
+    """How a model run splits its dataset (recorded in run.json, rebuilt identically by later stages)."""
+
+    val_fraction: float = 0.1
+    """Share of transitions held out, as whole episodes, for the static metrics only."""
+    split_seed: int = 0
+    """Seed of the held-out split (the same for every model of a dataset)."""
+    stop_fraction: float = 0.1
+    """Share of the training episodes used for early stopping (split by the training seed)."""
+    train_subset: int = 0
+    """Fit on a random subset of this many training transitions; 0 = all."""
+    drop_nonfinite: bool = False
+    """Drop dataset rows with NaN/inf instead of refusing the dataset."""
+
+
+@dataclass(frozen=True)
+class ModelRunResult:
+    """What `run_model` produced."""
+
+    folder: Path
+    """The run folder (model.msgpack, model.json, run.json, metrics.jsonl)."""
+    model: FittedModel
+    """The best epoch's model."""
+    config: ModelConfig
+    """The resolved architecture it was trained with (preset and family defaults applied)."""
+    best_epoch: int
+    """Epoch of the lowest early-stopping NLL."""
+    stop_nll: float
+    """That NLL (per sample, standardized units)."""
+    epochs: int
+    """Epochs trained."""
+
+
+@dataclass(frozen=True)
+class AgentRunResult:
+    """What `run_agent` produced."""
+
+    folder: Path
+    """The run folder (results.json, curve.jsonl, rounds.jsonl, best/last actors)."""
+    mopo: MOPOConfig
+    """The resolved MOPO configuration (preset and defaults applied)."""
+    best: dict
+    """The best evaluation point (the paper's best agent): updates, return_mean, normalized, ..."""
+    last: dict
+    """The last evaluation point."""
+    updates: int
+    """SAC updates trained."""
+    curve: tuple[dict, ...]
+    """Every evaluation point, in order."""
+
+
+def resolve_model_preset(arch: ModelConfig, preset: Preset, dataset: Path, env: str | None) -> ModelConfig:
+    """`arch` with the preset's Table 4 values in the fields it leaves at 0 (lr, hidden, n_layers)."""
+    if preset == "none":
+        return arch
+    env_name = get_env_spec(env).name if env else load_dataset(dataset)[1].name
+    p = paper_setting(Path(dataset).name, arch.kind, env_name)
+    return replace(arch, lr=arch.lr or p.lr, hidden=arch.hidden or p.hidden,
+                   n_layers=arch.n_layers or p.n_layers)
+
+
+def default_model_folder(dataset: Path, kind: str, seed: int) -> Path:
+    """runs/models/<dataset>-<model>-s<seed>."""
+    return Path("runs/models") / f"{Path(dataset).name.removesuffix('.hdf5')}-{kind}-s{seed}"
+
+
+def run_model(*, dataset: Path, arch: ModelConfig, train: TrainConfig, out: Path | None = None,
+              split: DataSplit = DataSplit(), env: str | None = None, preset: Preset = "none",
+              overwrite: bool = False, progress: bool = True, tensorboard: bool = True) -> ModelRunResult:
+    """Train (or resume) a dynamics model run of `arch` on `dataset` into `out`."""
+    resolve_config(arch)  # an unknown family or a bad field fails before any data is read
+    arch = resolve_model_preset(arch, preset, dataset, env)
+    if preset != "none":
+        console.print(f"{preset} preset for {Path(dataset).name}: lr {arch.lr:g}, {arch.hidden} units, "
+                      f"{arch.n_layers} layers")
+    out = out or default_model_folder(dataset, arch.kind, train.seed)
+    tb = EventLog(out, tensorboard)
+    try:
+        model = train_model(dataset, out, arch, train, env, split.val_fraction, split.train_subset,
+                            split.drop_nonfinite, progress, split.split_seed, split.stop_fraction, overwrite,
+                            on_epoch=tb.hook("epoch", "model"))
+    finally:
+        tb.close()
+    history = model_history(out)
+    best = min(history, key=lambda h: h["val_nll"])
+    return ModelRunResult(out, model, resolve_config(arch), best["epoch"], best["val_nll"], len(history))
+
+
+def model_history(folder: Path) -> list[dict]:
+    """A model run's per-epoch log (metrics.jsonl)."""
+    import json
+
+    return [json.loads(line) for line in (Path(folder) / "metrics.jsonl").read_text().splitlines()]
+
+
+def resolve_agent_preset(mopo: MOPOConfig, preset: Preset, model_run: Path) -> MOPOConfig:
+    """`mopo` with the preset's Table 4 row (for the model's dataset level and family) in its unset fields,
+    then the built-in defaults."""
+    if preset == "none":
+        return mopo.resolved()
+    info = read_run_info(model_run)
+    p = paper_setting(Path(info["dataset"]).name, FittedModel.load(model_run).config.kind, info["env"])
+    return mopo.resolved(horizon=p.horizon, penalty=p.penalty, heuristic=p.heuristic)
+
+
+def default_agent_folder(model_run: Path, mopo: MOPOConfig) -> Path:
+    """runs/mopo/<model run>-h<h>-lam<lambda>-<heuristic>-s<seed> (of a resolved config)."""
+    m = mopo
+    return Path("runs/mopo") / f"{Path(model_run).name}-h{m.horizon}-lam{m.penalty:g}-{m.heuristic}-s{m.seed}"
+
+
+def run_agent(*, model_run: Path, mopo: MOPOConfig, sac: SACConfig, out: Path | None = None,
+              dataset: Path | None = None, preset: Preset = "none", overwrite: bool = False,
+              progress: bool = True, tensorboard: bool = True, figures: bool = True,
+              title: str | None = None) -> AgentRunResult:
+    """Train (or resume) a MOPO agent on the model in `model_run` into `out`.
+
+    `dataset` supplies start states and real data (default: the one the model was trained on). With
+    `figures`, the run's curve and diagnostics figures are drawn (titled `title`)."""
+    info = read_run_info(model_run)
+    model = FittedModel.load(model_run)
+    data_path = resolve_dataset_path(dataset) if dataset else Path(info["dataset"])
+    data, spec = load_dataset(dataset or Path(info["dataset"]), info["env"], info["drop_nonfinite"])
+    m = resolve_agent_preset(mopo, preset, model_run)
+    if preset != "none":
+        console.print(f"{preset} preset: h {m.horizon}, lambda {m.penalty:g}, heuristic {m.heuristic}")
+    out = out or default_agent_folder(model_run, m)
+    console.print(f"MOPO with {model.config.kind} on {len(data)} transitions -> {out}")
+    tb = EventLog(out, tensorboard)
+    try:
+        res = train_mopo(model, data, spec, out, m, sac, progress, inputs=agent_inputs(model_run, data_path),
+                         overwrite=overwrite, on_round=tb.hook("updates", "mopo"),
+                         on_eval=tb.hook("updates", "eval"))
+    finally:
+        tb.close()
+    if figures:
+        write_agent_figures(out, res, title or f"MOPO {model.config.kind}, h={m.horizon}, "
+                                               f"lambda={m.penalty:g}, {m.heuristic}, seed {m.seed}")
+    return AgentRunResult(out, m, res["best"], res["last"], res["updates"], tuple(res["curve"]))

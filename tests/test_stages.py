@@ -1,0 +1,35 @@
+"""The stage API's preset rule: a preset fills only what the caller left unset, whatever spelled it."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from ombrl.errors import ConfigError
+from ombrl.experiments.stages import default_agent_folder, resolve_model_preset
+from ombrl.models import ModelConfig
+from ombrl.mopo.train import MOPO_DEFAULTS, MOPOConfig
+
+
+def test_an_explicit_value_wins_over_the_preset_even_when_it_equals_the_default():
+    preset = {"horizon": 100, "penalty": 0.1, "heuristic": "esd"}
+    # penalty 1.0 is the built-in default; given explicitly it must still beat the preset's 0.1
+    m = MOPOConfig(penalty=1.0).resolved(**preset)
+    assert (m.horizon, m.penalty, m.heuristic) == (100, 1.0, "esd")
+    assert MOPOConfig().resolved() == MOPOConfig(**MOPO_DEFAULTS)
+    assert MOPOConfig().resolved(**preset) == MOPOConfig(**preset)
+    with pytest.raises(ConfigError, match="cannot set"):
+        MOPOConfig().resolved(rollout_batch=5)
+
+
+def test_model_preset_fills_the_zero_fields_only(tmp_path):
+    name = Path("hopper-random-n100-s0.hdf5")  # Table 4, random DARMDN: lr 1e-3, 200 units, 2 layers
+    arch = resolve_model_preset(ModelConfig(kind="darmdn", hidden=16), "paper", name, env="hopper")
+    assert (arch.hidden, arch.n_layers, arch.lr) == (16, 2, 1e-3)
+    assert resolve_model_preset(ModelConfig(kind="darmdn"), "none", name, env="hopper") == ModelConfig()
+
+
+def test_default_agent_folder_names_the_resolved_setting():
+    m = MOPOConfig(seed=2).resolved(horizon=50, penalty=5.0, heuristic="std")
+    assert default_agent_folder(Path("runs/models/x"), m) == Path("runs/mopo/x-h50-lam5-std-s2")
