@@ -25,9 +25,9 @@ def matmul_gflops(n: int = 2048, reps: int = 20) -> float:
     return 2 * n**3 * reps / (time.perf_counter() - t) / 1e9
 
 
-def print_machine() -> float:
-    """Print and return the matmul rate."""
-    rate = matmul_gflops()
+def print_machine(n: int = 2048) -> float:
+    """Print and return the matmul rate (of n x n matrices; a smoke run passes a small n)."""
+    rate = matmul_gflops(n)
     print(f"machine: dense float32 matmul {rate:.0f} GFLOP/s on {jax.devices()[0].platform} "
           f"({jax.device_count()} device(s))")
     return rate

@@ -6,7 +6,8 @@ way popular MOPO codebases write them (needs the bench extra: torch==2.13.0); (c
 float32 matmul rate, so model FLOP/s read as a fraction of the hardware limit.
 
     python bench/models.py            # full sizes (a few minutes on 2 cores)
-    python bench/models.py --quick    # smaller epochs, for a smoke run
+    python bench/models.py --quick    # fewer rows and epochs
+    python bench/models.py --smoke    # tiny nets, every code path in seconds (CI); numbers meaningless
 """
 
 from __future__ import annotations
@@ -18,15 +19,23 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from extras import fast_compile, have, skipped
 from machine import print_machine
-from ombrl.models import ModelConfig
+from ombrl.data.normalize import Normalizer
+from ombrl.models import FittedModel, ModelConfig
 from ombrl.models.registry import build_net, resolve_config
-from ombrl.models.trainer import _optimizer, _train_epoch
+from ombrl.models.trainer import optimizer, train_epoch
 
 IN, OUT, BATCH = 14, 12, 256  # Hopper: (s, a) in, (delta s, r) out
 SIZES = {"DMDN 3x500": ModelConfig(kind="dmdn", hidden=500, n_layers=3),
          "DARMDN 12 x 2x200": ModelConfig(kind="darmdn", hidden=200, n_layers=2),
          "ENS 7 x 3x500": ModelConfig(kind="ens", hidden=500, n_layers=3, n_members=7)}
+SMOKE_IN, SMOKE_OUT = 5, 3
+"""--smoke's toy problem, (s, a) = 2 + 3 in: the loop baseline compiles one DARMDN net per target dim."""
+SMOKE_SIZES = {f"DARMDN {SMOKE_OUT} x 1x16": ModelConfig(kind="darmdn", hidden=16, n_layers=1),
+               "ENS 2 x 1x16": ModelConfig(kind="ens", hidden=16, n_layers=1, n_members=2)}
+"""--smoke: both code paths (one net per dim; members, of which DMDN is the one-member case) at a size that
+compiles and runs in seconds."""
 
 
 def autoregressive(cfg: ModelConfig) -> bool:
@@ -55,14 +64,14 @@ def train_flops_per_row(cfg: ModelConfig) -> float:
 
 def time_epochs(net, x, y, epochs: int) -> float:
     """Seconds per epoch of the jitted, scanned trainer (after compilation)."""
-    opt = _optimizer(net.cfg)
+    opt = optimizer(net.cfg)
     v = net.init(jax.random.PRNGKey(0))
     s = opt.init(v["params"])
-    v, s, loss, _ = _train_epoch(net, opt, BATCH, v, s, jax.random.PRNGKey(1), x, y)
+    v, s, loss, _ = train_epoch(net, opt, BATCH, v, s, jax.random.PRNGKey(1), x, y)
     loss.block_until_ready()
     t = time.perf_counter()
     for e in range(epochs):
-        v, s, loss, _ = _train_epoch(net, opt, BATCH, v, s, jax.random.PRNGKey(e), x, y)
+        v, s, loss, _ = train_epoch(net, opt, BATCH, v, s, jax.random.PRNGKey(e), x, y)
     loss.block_until_ready()
     return (time.perf_counter() - t) / epochs
 
@@ -108,10 +117,10 @@ def _torch_nets(cfg: ModelConfig):
 
 def torch_rows_per_s(cfg: ModelConfig, n_rows: int) -> float | None:
     """Training rows/s of an einsum-batched PyTorch version of the same nets (None without torch)."""
-    try:
-        import torch
-    except ImportError:
+    if not have("torch"):
         return None
+    import torch
+
     torch.set_num_threads(2)
     forward, params, S, in_dim, out = _torch_nets(cfg)
     opt = torch.optim.Adam(params, lr=resolve_config(cfg).lr)
@@ -136,10 +145,10 @@ def torch_rows_per_s(cfg: ModelConfig, n_rows: int) -> float | None:
 def torch_samples_per_s(cfg: ModelConfig, n: int) -> float | None:
     """Transitions/s of PyTorch sampling with the same nets: all members then one pick (MBPO), or dim by
     dim."""
-    try:
-        import torch
-    except ImportError:
+    if not have("torch"):
         return None
+    import torch
+
     torch.set_num_threads(2)
     forward, _, S, in_dim, _ = _torch_nets(cfg)
     x = torch.randn(n, IN)
@@ -171,21 +180,23 @@ def time_call(f, *args, reps: int = 3) -> float:
     return (time.perf_counter() - t) / reps
 
 
+@jax.jit
+def model_sample(model: FittedModel, key: jax.Array, obs: jax.Array, actions: jax.Array):
+    """What a MOPO rollout step asks of the model: (s', r) and u(s, a) (std over every dim), jitted."""
+    return model.sample(key, obs, actions, "std", disagreement_on_reward=True)
+
+
 def sampling_rates(cfg: ModelConfig, n: int) -> tuple[float, float]:
     """Transitions/s of ours (one jitted call) and of a Python loop over the same nets (members or dims)."""
-    from ombrl.data.normalize import Normalizer
-    from ombrl.models import FittedModel
-    from ombrl.models.fitted import _sample
-
     net = build_net(cfg, IN, OUT)
-    def ident(d):
+
+    def ident(d: int) -> Normalizer:
         return Normalizer(np.zeros(d, np.float32), np.ones(d, np.float32))
+
     model = FittedModel(net, net.init(jax.random.PRNGKey(0)), ident(IN), ident(OUT), OUT - 1)
     x = jnp.asarray(np.random.default_rng(0).normal(size=(n, IN)), jnp.float32)
-    def ours_call(k):
-        return _sample(net, model.variables, model.x_norm, model.y_norm, k, x, "std", None)
-
-    ours = n / time_call(ours_call, jax.random.PRNGKey(1))
+    obs, actions = x[:, :OUT - 1], x[:, OUT - 1:]
+    ours = n / time_call(model_sample, model, jax.random.PRNGKey(1), obs, actions)
     subs = [(sub, sub.init(jax.random.PRNGKey(i))) for i, (sub, _) in enumerate(loop_nets(cfg))]
     samplers = [jax.jit(sub.sample) for sub, _ in subs]
 
@@ -202,17 +213,26 @@ def sampling_rates(cfg: ModelConfig, n: int) -> tuple[float, float]:
 
 
 def main() -> None:
+    global IN, OUT
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--quick", action="store_true", help="fewer rows and epochs")
+    size = ap.add_mutually_exclusive_group()
+    size.add_argument("--quick", action="store_true", help="fewer rows and epochs")
+    size.add_argument("--smoke", action="store_true", help="tiny nets: every code path in seconds (CI)")
     args = ap.parse_args()
-    n_rows, epochs = (BATCH * 20, 1) if args.quick else (BATCH * 200, 3)
+    if args.smoke:
+        fast_compile()
+        IN, OUT = SMOKE_IN, SMOKE_OUT
+    sizes = SMOKE_SIZES if args.smoke else SIZES
+    n_rows, epochs = (BATCH * 2, 1) if args.smoke else (BATCH * 20, 1) if args.quick else (BATCH * 200, 3)
     rng = np.random.default_rng(0)
     x = jnp.asarray(rng.normal(size=(n_rows, IN)), jnp.float32)
     y = jnp.asarray(rng.normal(size=(n_rows, OUT)), jnp.float32)
-    peak = print_machine()
+    peak = print_machine(256 if args.smoke else 2048)
+    if not have("torch"):
+        print(skipped("torch columns", ("torch",)))
     print(f"{'model':<20}{'ours rows/s':>13}{'GFLOP/s':>9}{'% matmul':>9}{'loop rows/s':>13}{'vs loop':>9}"
           f"{'torch rows/s':>14}{'vs torch':>9}")
-    for name, cfg in SIZES.items():
+    for name, cfg in sizes.items():
         net = build_net(cfg, IN, OUT)
         sec = time_epochs(net, x, y, epochs)
         ours = n_rows / sec  # rows of the dataset per second (every member / dim net sees each row)
@@ -227,11 +247,11 @@ def main() -> None:
         th_s = f"{th:14.0f}{ours / th:8.2f}x" if th else f"{'n/a':>14}{'':>9}"
         print(f"{name:<20}{ours:13.0f}{gflops:9.1f}{100 * gflops / peak:8.0f}%{loop:13.0f}"
               f"{ours / loop:8.2f}x{th_s}")
-    n_sample = 5_000 if args.quick else 50_000
+    n_sample = 256 if args.smoke else 5_000 if args.quick else 50_000
     print(f"\nsampling {n_sample} transitions (next state, reward, uncertainty)")
     print(f"{'model':<20}{'ours trans/s':>14}{'loop trans/s':>14}{'vs loop':>9}{'torch trans/s':>15}"
           f"{'vs torch':>9}")
-    for name, cfg in SIZES.items():
+    for name, cfg in sizes.items():
         ours, loop = sampling_rates(cfg, n_sample)
         th = torch_samples_per_s(cfg, n_sample)
         th_s = f"{th:15.0f}{ours / th:8.2f}x" if th else f"{'n/a':>15}"

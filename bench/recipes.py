@@ -38,9 +38,9 @@ RECIPES: dict[str, dict] = {
     "cosine+ema": dict(lr_schedule="cosine", ema=0.999),
     "plateau+ema": dict(lr_schedule="plateau", ema=0.999),
 }
-DEFAULT_RECIPES = ["constant", "cosine", "ema", "cosine+ema"]
-"""The comparison's recipes: the issue's constant, a decaying lr (cosine), EMA and the two combined; plateau
-(and plateau+ema) are there for a second pass where cosine leaves a gap."""
+DEFAULT_RECIPES = ["constant", "cosine", "ema", "cosine+ema", "plateau"]
+"""The comparison's recipes: the issue's constant, a decaying lr (cosine, and plateau: it needs no epoch
+budget), EMA and the two combined; plateau+ema is there for a second pass."""
 SUMMARY_FILES = ("run.json", "metrics.jsonl", "static_metrics.json", "train_config.json")
 SUMMARY_FIGURES = ("pit_histograms.png", "per_dim_metrics.png")
 

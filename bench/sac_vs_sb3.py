@@ -7,6 +7,7 @@ Float32 round-off grows through Adam (an element whose gradient is ~0 moves by a
 the round-off gives it), so agreement is ~1e-5 after one update and ~1e-3 after tens.
 
     python bench/sac_vs_sb3.py            # needs the bench extra (torch==2.13.0, stable-baselines3)
+    python bench/sac_vs_sb3.py --smoke    # 2 updates; without the bench extra only ombrl's side runs
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from extras import fast_compile, have, require, skipped
 from ombrl.agents.sac import SAC, Batch, update
 
 DS, DA, B = 11, 3, 256
@@ -50,10 +52,38 @@ def _max_rel(a, b) -> float:
                for x, y in zip(la, lb))
 
 
+def random_batch(rng: np.random.Generator) -> Batch:
+    """A minibatch of B random transitions whose next states lie near their states."""
+    obs = rng.normal(size=(B, DS)).astype(np.float32)
+    return Batch(obs, rng.uniform(-1, 1, (B, DA)).astype(np.float32), rng.normal(size=B).astype(np.float32),
+                 (obs + 0.1 * rng.normal(size=(B, DS))).astype(np.float32),
+                 (rng.random(B) < 0.05).astype(np.float32))
+
+
+def ours_only(updates: int) -> None:
+    """ombrl's side of the comparison alone (a smoke run without the bench extra)."""
+    sac = SAC(DS, DA)
+    state = sac.init(jax.random.PRNGKey(0))
+    rng, key = np.random.default_rng(0), jax.random.PRNGKey(1)
+    for i in range(updates):
+        key, k = jax.random.split(key)
+        state, info = update(sac, state, random_batch(rng), k)
+        print(f"update {i + 1:3d}: critic loss ours {float(info['critic_loss']):.5f}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--updates", type=int, default=50, help="updates to compare")
+    ap.add_argument("--smoke", action="store_true", help="2 updates; runs without the bench extra (CI)")
     args = ap.parse_args()
+    if args.smoke:
+        fast_compile()
+        args.updates = 2
+        if not have("torch", "stable_baselines3"):
+            ours_only(args.updates)
+            print(skipped("comparison with SB3"))
+            return
+    require("bench/sac_vs_sb3.py")
     import gymnasium as gym
     import torch
     from stable_baselines3 import SAC as SB3SAC
@@ -84,11 +114,7 @@ def main() -> None:
     key = jax.random.PRNGKey(1)
     worst = 0.0
     for i in range(args.updates):
-        obs = rng.normal(size=(B, DS)).astype(np.float32)
-        batch = Batch(obs, rng.uniform(-1, 1, (B, DA)).astype(np.float32),
-                      rng.normal(size=B).astype(np.float32),
-                      (obs + 0.1 * rng.normal(size=(B, DS))).astype(np.float32),
-                      (rng.random(B) < 0.05).astype(np.float32))
+        batch = random_batch(rng)
         key, k = jax.random.split(key)
         k_pi, k_next = jax.random.split(k)  # the split sac.update does
         noise[:] = [np.asarray(jax.random.normal(k_pi, (B, DA))),

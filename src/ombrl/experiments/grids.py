@@ -9,8 +9,10 @@ from __future__ import annotations
 
 import itertools
 import json
-from dataclasses import fields
+import types
+from dataclasses import MISSING, fields
 from pathlib import Path
+from typing import Annotated, Literal, Union, get_args, get_origin, get_type_hints
 
 from ombrl.errors import ConfigError
 
@@ -33,31 +35,82 @@ def load_grid(spec: str, paper: dict) -> dict:
         raise ConfigError(f"grid {spec!r} is neither 'paper' nor a file",
                           "pass --grid paper or a JSON/YAML file")
     try:
-        if path.suffix in (".yaml", ".yml"):
-            try:
-                import yaml
-            except ImportError:
-                raise ConfigError("YAML grids need PyYAML",
-                                  "pip install pyyaml, or write the grid as JSON") from None
-            grid = yaml.safe_load(path.read_text())
-        else:
-            grid = json.loads(path.read_text())
-    except ValueError as e:
-        raise ConfigError(f"grid file {path} does not parse ({e})", "fix its syntax") from None
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as e:
+        raise ConfigError(f"grid file {path} cannot be read as text ({e})",
+                          "pass a UTF-8 JSON or YAML file") from None
+    if path.suffix in (".yaml", ".yml"):
+        try:
+            import yaml
+        except ImportError:
+            raise ConfigError("YAML grids need PyYAML",
+                              "pip install pyyaml, or write the grid as JSON") from None
+        try:
+            grid = yaml.safe_load(text)
+        except yaml.YAMLError as e:
+            mark = getattr(e, "problem_mark", None) or getattr(e, "context_mark", None)
+            where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+            problem = getattr(e, "problem", None) or str(e).splitlines()[0]
+            raise ConfigError(f"grid file {path} is not valid YAML{where}: {problem}",
+                              f"fix the YAML syntax{where}; e.g. "
+                              "darmdn: {hidden: [100, 200]}") from None
+    else:
+        try:
+            grid = json.loads(text)
+        except json.JSONDecodeError as e:
+            raise ConfigError(f"grid file {path} is not valid JSON at line {e.lineno}, column {e.colno}: "
+                              f"{e.msg}",
+                              f"fix the JSON syntax at line {e.lineno}; e.g. "
+                              '{"darmdn": {"hidden": [100, 200]}}') from None
     if not isinstance(grid, dict) or not grid:
         raise ConfigError(f"grid file {path} must hold a non-empty mapping",
                           "see `ombrl sweep models --help`")
     return grid
 
 
+def _value_fits(value, hint) -> bool:
+    """Whether a grid value has the type of the config field it sets (bool is not a number here)."""
+    origin, args = get_origin(hint), get_args(hint)
+    if origin is Annotated:
+        return _value_fits(value, args[0])
+    if origin is Literal:
+        return value in args
+    if origin in (Union, types.UnionType):
+        return any(_value_fits(value, a) for a in args)
+    if hint is type(None):
+        return value is None
+    if origin is tuple:
+        return isinstance(value, (list, tuple)) and all(_value_fits(v, args[0]) for v in value)
+    if hint is float:
+        return isinstance(value, (int, float)) and not isinstance(value, bool)
+    if hint is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    return isinstance(value, hint) if isinstance(hint, type) else True
+
+
 def _check_fields(grid: dict, cls: type, where: str) -> None:
     names = {f.name for f in fields(cls)}
+    hints = get_type_hints(cls, include_extras=True)
     for k, v in grid.items():
         if k not in names:
             raise ConfigError(f"{where}: unknown field {k!r}", f"use fields of {cls.__name__}: "
                               + ", ".join(sorted(names)))
         if not isinstance(v, list) or not v:
             raise ConfigError(f"{where}: {k} must be a non-empty list of values, got {v!r}")
+        bad = [x for x in v if not _value_fits(x, hints[k])]
+        if bad:
+            raise ConfigError(f"{where}: {k} = {bad[0]!r} is not a valid {k} ({_type_name(hints[k])})",
+                              f"list values like {_example(cls, k)!r}")
+
+
+def _type_name(hint) -> str:
+    return str(hint).replace("typing.", "").replace("<class '", "").replace("'>", "")
+
+
+def _example(cls: type, name: str):
+    f = next(f for f in fields(cls) if f.name == name)
+    default = f.default_factory() if f.default_factory is not MISSING else f.default
+    return [default]
 
 
 def expand(grid: dict[str, list]) -> list[dict]:
@@ -69,7 +122,7 @@ def expand(grid: dict[str, list]) -> list[dict]:
 def model_points(grid: dict) -> list[tuple[str, dict]]:
     """(family, ModelConfig overrides) for every point of a model grid."""
     from ombrl.models.config import ModelConfig
-    from ombrl.models.registry import family
+    from ombrl.models.registry import family, resolve_config
 
     out = []
     for fam, sub in grid.items():
@@ -77,7 +130,12 @@ def model_points(grid: dict) -> list[tuple[str, dict]]:
         if not isinstance(sub, dict):
             raise ConfigError(f"model grid: {fam} must map fields to lists, got {sub!r}")
         _check_fields(sub, ModelConfig, f"model grid {fam}")
-        out += [(fam, p) for p in expand(sub)]
+        for p in expand(sub):
+            try:  # a value out of range fails here, with its point named
+                resolve_config(ModelConfig(kind=fam, **p))
+            except ConfigError as e:
+                raise ConfigError(f"model grid {fam}, point {p}: {e.message}", e.hint) from None
+            out.append((fam, p))
     return out
 
 
@@ -87,7 +145,13 @@ def agent_points(grid: dict, ensemble: bool) -> list[dict]:
 
     _check_fields(grid, MOPOConfig, "agent grid")
     sub = {k: v for k, v in grid.items() if ensemble or k not in ENSEMBLE_ONLY}
-    return expand(sub)
+    points = expand(sub)
+    for p in points:
+        try:  # a value out of range fails here, with its point named
+            MOPOConfig(**p)
+        except ConfigError as e:
+            raise ConfigError(f"agent grid, point {p}: {e.message}", e.hint) from None
+    return points
 
 
 def point_name(params: dict) -> str:

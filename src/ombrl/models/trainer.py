@@ -166,6 +166,12 @@ def _train_epoch(net: DynamicsNet, opt, batch: int, variables, opt_state, key, x
     return variables, opt_state, jnp.mean(losses), ema_state
 
 
+optimizer = _optimizer
+"""Public name of the trainer's optimizer builder (benchmarks time epochs apart from `fit`)."""
+train_epoch = _train_epoch
+"""Public name of one jitted, scanned training epoch (see `_train_epoch`)."""
+
+
 def averaged_variables(variables: dict, ema_state, ema: float) -> dict:
     """The variables with their params replaced by the debiased moving average (as `optax.ema` debiases)."""
     if not ema:
