@@ -17,6 +17,7 @@ from ombrl.cli import main
 from ombrl.data import Transitions
 from ombrl.envs import get_env_spec
 from ombrl.errors import ConfigError
+from ombrl.mopo.results import AgentResult, EvalPoint
 from ombrl.mopo.rollout import ModelBuffer, penalized_step, rollout
 from ombrl.mopo.train import MOPOConfig, check_buffer_fits, train_mopo
 
@@ -154,11 +155,12 @@ def test_mopo_resume_matches_uninterrupted(tmp_path):
     res = train_mopo(model, data, spec, tmp_path / "b", cfg(80), small, progress=False)
     last_a, last_b = (tmp_path / run / "last_actor.msgpack" for run in ("a", "b"))
     assert last_a.read_bytes() == last_b.read_bytes()
-    assert res["updates"] == 80
+    assert res.updates == 80
     # the best agent is the evaluation with the highest return on the curve, the last the final one
-    assert res["best"]["return_mean"] == max(c["return_mean"] for c in res["curve"])
-    assert res["best"]["updates"] == max(res["curve"], key=lambda c: c["return_mean"])["updates"]
-    assert res["last"] == res["curve"][-1]
+    assert res.best.return_mean == max(c.return_mean for c in res.curve)
+    assert res.best.updates == max(res.curve, key=lambda c: c.return_mean).updates
+    assert res.last == res.curve[-1]
+    assert AgentResult.read(tmp_path / "b") == res  # the files hold exactly what was returned
     assert (tmp_path / "b" / "best_actor.msgpack").exists()
 
 
@@ -203,19 +205,19 @@ def test_critic_converges_to_the_closed_form_value_of_a_constant_reward_model(tm
     cfg = MOPOConfig(horizon=3, penalty=lam, rollout_batch=64, rollout_every=100, n_updates=3000,
                      real_ratio=0.0, eval_every=10**6, eval_episodes=1, model_eval_starts=8)
     res = train_mopo(model, _tiny_data(), get_env_spec("hopper"), tmp_path, cfg, sac, progress=False)
-    last = res["rounds"][-1]
+    last = res.rounds[-1]
     # the overestimation diagnostic: the critic at dataset states beside the policy's discounted penalized
     # return in the model from them (truncated where gamma^t < 1%)
-    point = res["curve"][-1]
-    assert point["model_value_data"] == pytest.approx(0.99 * value, rel=0.01)
-    assert point["q_data"] == pytest.approx(value, rel=0.03)
+    point = res.curve[-1]
+    assert point.model_value_data == pytest.approx(0.99 * value, rel=0.01)
+    assert point.q_data == pytest.approx(value, rel=0.03)
     # undiscounted, unpenalized return from episode starts: c per step until the random walk trips Hopper's
     # termination (its angle leaves +-0.2)
-    assert point["model_return"] == pytest.approx(c * point["model_length"], rel=0.01)
+    assert point.model_return == pytest.approx(c * point.model_length, rel=0.01)
     # the bound is r_max / (1 - gamma) of the buffer: c - lambda u plus the largest noise draw (sigma 0.01)
     assert value < last["q_bound"] < 1.05 * value
     assert last["q_mean"] == pytest.approx(value, rel=0.03)
-    assert max(r["q_max"] for r in res["rounds"]) < 1.1 * value
+    assert max(r["q_max"] for r in res.rounds) < 1.1 * value
 
 
 def test_mopo_folder_holds_one_run(tmp_path):
@@ -230,7 +232,7 @@ def test_mopo_folder_holds_one_run(tmp_path):
                    progress=False)
     res = train_mopo(model, _tiny_data(), spec, tmp_path, MOPOConfig(**{**cfg.__dict__, "penalty": 2.0}),
                      small, progress=False, overwrite=True)
-    assert res["updates"] == 20
+    assert res.updates == 20
     assert json.loads((tmp_path / "config.json").read_text())["mopo"]["penalty"] == 2.0
     # the diagnostics of every round are kept
     rounds = [json.loads(line) for line in (tmp_path / "rounds.jsonl").read_text().splitlines()]
@@ -307,3 +309,6 @@ def test_diagnose_names_exploitation_and_overestimation():
     (only,) = diagnose(overestimated)
     assert only.startswith("critic overestimation") and "--horizon" in only
     assert diagnose({"return_mean": 171}) == []  # no model evaluation: nothing to say
+    typed = EvalPoint(updates=1000, return_mean=220, return_std=0, normalized=7, **{
+        k: v for k, v in exploited.items() if k != "return_mean"})
+    assert diagnose(typed) == diagnose(exploited)  # an evaluation point as train_mopo returns it

@@ -114,7 +114,7 @@ def test_online_resume_is_exact(tmp_path):
                  progress=False)  # "killed" at 450
     resumed = train_online(spec, tmp_path / "b", OnlineConfig(total_steps=900, checkpoint_every=450, **kw),
                            small, progress=False)
-    assert resumed["episodes"] == straight["episodes"]
+    assert resumed.episodes == straight.episodes and resumed.steps == 900
     assert (tmp_path / "a" / "actor.msgpack").read_bytes() == (tmp_path / "b" / "actor.msgpack").read_bytes()
     assert len(list((tmp_path / "b").glob("ckpt-*"))) == 1
 

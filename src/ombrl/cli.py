@@ -140,15 +140,10 @@ class TrainBehavior:
 
         out = self.out or cache_dir() / "behavior" / f"{self.env}-sac-s{self.online.seed}"
         console.print(f"training SAC on {self.env} into {out} (resumes from its latest checkpoint)")
-        from ombrl.tblog import EventLog
-
-        tb = EventLog(out, self.tensorboard)
-        log = train_online(get_env_spec(self.env), out, self.online, self.sac, self.progress, self.overwrite,
-                           on_eval=tb.hook("step", "eval"))
-        tb.close()
-        if log["curve"]:
-            best = max(log["curve"], key=lambda c: c["return_mean"])
-            console.print(f"best evaluation: return {best['return_mean']:.1f} at step {best['step']}")
+        res = train_online(get_env_spec(self.env), out, self.online, self.sac, self.progress, self.overwrite,
+                           tensorboard=self.tensorboard)
+        if res.best is not None:
+            console.print(f"best evaluation: return {res.best.return_mean:.1f} at step {res.best.step}")
 
 
 @dataclass
@@ -540,17 +535,16 @@ class Mopo:
 
     def run(self) -> None:
         from ombrl.experiments.stages import run_agent
+        from ombrl.mopo.results import RESULTS_FILE
+        from ombrl.mopo.train import diagnose
 
         res = run_agent(model_run=self.model, mopo=self.mopo, sac=self.sac, out=self.out,
                         dataset=self.dataset, preset=self.preset, overwrite=self.overwrite,
                         progress=self.progress, tensorboard=self.tensorboard)
-        out = res.folder
-        best, last = res.best, res.last
-        console.print(f"best: return {best['return_mean']:.1f} (normalized {best['normalized']:.1f}) at "
-                      f"{best['updates']} updates; last: {last['return_mean']:.1f} (normalized "
-                      f"{last['normalized']:.1f}); results in {out / 'results.json'}")
-        from ombrl.mopo.train import diagnose
-
+        best, last = res.result.best, res.result.last
+        console.print(f"best: return {best.return_mean:.1f} (normalized {best.normalized:.1f}) at "
+                      f"{best.updates} updates; last: {last.return_mean:.1f} (normalized "
+                      f"{last.normalized:.1f}); results in {res.folder / RESULTS_FILE}")
         for line in diagnose(last):
             console.print(f"[yellow]diagnostics of the last agent:[/] {escape(line)}")
 

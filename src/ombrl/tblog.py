@@ -1,7 +1,7 @@
 """TensorBoard event files in a run folder (tensorboardX), so `tensorboard --logdir runs` shows every curve.
 
-`EventLog(folder)` writes scalars under `folder/tensorboard/`; the stages hand it their hooks' dicts
-(`fit(on_epoch=)`, `train_mopo(on_round=, on_eval=)`, `train_online(on_eval=)`). `read_scalars` parses the
+`EventLog(folder)` writes scalars under `folder/tensorboard/`: the model stage hands it `fit(on_epoch=)`'s
+dicts, and `runlog.RunLog` (MOPO's and online SAC's logs) the records it keeps. `read_scalars` parses the
 files back (the TFRecord framing and tensorboardX's Event protobuf), for tests and reports.
 """
 

@@ -8,12 +8,10 @@ at any point resumes and ends exactly as an uninterrupted run would.
 from __future__ import annotations
 
 import json
-import shutil
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Callable
 
-import flax.serialization
 import jax
 import mujoco
 import numpy as np
@@ -21,12 +19,12 @@ import numpy as np
 from ombrl.agents.buffer import ReplayBuffer
 from ombrl.agents.io import batch_policy, save_actor
 from ombrl.agents.sac import SAC, SACConfig, act, update
-from ombrl.atomic import atomic_write_bytes
+from ombrl.checkpoint import Checkpointer
 from ombrl.envs import EnvSpec
-from ombrl.errors import ConfigError
 from ombrl.evaluation import evaluate_policy
 from ombrl.progress import progress_bar
 from ombrl.runfolder import claim_run, write_json
+from ombrl.runlog import RunLog, Stream
 
 
 @dataclass(frozen=True)
@@ -88,21 +86,6 @@ class _Env:
         self.obs, self.t, self.ret = np.array(s["obs"]), s["t"], s["ret"]
 
 
-def _save_checkpoint(run: Path, step: int, sac_state, buffer: ReplayBuffer, env: _Env, key, rng,
-                     log: dict) -> None:
-    ck = run / f"ckpt-{step}"
-    ck.mkdir(parents=True, exist_ok=True)
-    atomic_write_bytes(ck / "sac.msgpack", flax.serialization.to_bytes(sac_state))
-    buffer.save(ck / "buffer.npz")
-    meta = {"step": step, "env": env.state(), "key": np.asarray(key).tolist(), "rng": rng.bit_generator.state,
-            **log}
-    atomic_write_bytes(ck / "trainer.json", json.dumps(meta).encode())
-    atomic_write_bytes(run / "latest", str(step).encode())  # the pointer flips only once the folder is whole
-    for old in run.glob("ckpt-*"):
-        if old != ck:
-            shutil.rmtree(old)
-
-
 def _identity(env: str | None, online: dict, sac: dict | None) -> dict:
     """A behavior run's identity; the budget and checkpoint spacing may change on a rerun (same run)."""
     kept = {k: v for k, v in online.items() if k not in ("total_steps", "checkpoint_every")}
@@ -118,14 +101,55 @@ def _legacy_identity(run: Path) -> dict | None:
     return _identity(c.get("env"), c.get("online", {}), c.get("sac"))
 
 
+CURVE_DOC = "curve.json"
+"""An online run's evaluations and episodes as one JSON document {"curve": [...], "episodes": [...]}."""
+ONLINE_STREAMS = {"curve": Stream(step="step", prefix="eval"), "episodes": Stream()}
+"""Its logs: evaluation points (TensorBoard eval/...) and finished training episodes."""
+
+
+@dataclass(frozen=True)
+class OnlinePoint:
+    """One evaluation of the deterministic policy in the real env (an entry of curve.json's curve)."""
+
+    step: int
+    """Environment steps taken when it was evaluated."""
+    return_mean: float
+    """Mean undiscounted return over the evaluation episodes."""
+    return_std: float
+    """Their standard deviation."""
+    normalized: float
+    """D4RL normalized score of the mean return."""
+
+    def to_json(self) -> dict:
+        """The point as curve.json (and the evaluated actor's description) holds it."""
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class OnlineResult:
+    """What `train_online` returns: its learning curve and training episodes (curve.json)."""
+
+    curve: tuple[OnlinePoint, ...]
+    """Every evaluation, in order."""
+    episodes: tuple[dict, ...]
+    """Every finished training episode {step, return, length}, in order."""
+    steps: int
+    """Environment steps taken."""
+
+    @property
+    def best(self) -> OnlinePoint | None:
+        """The evaluation with the highest mean return (None without evaluations)."""
+        return max(self.curve, key=lambda c: c.return_mean, default=None)
+
+
 def train_online(env_spec: EnvSpec, run: Path, cfg: OnlineConfig = OnlineConfig(),
                  sac_cfg: SACConfig = SACConfig(), progress: bool = True, overwrite: bool = False,
-                 on_eval: Callable[[dict], None] | None = None) -> dict:
+                 on_eval: Callable[[dict], None] | None = None, tensorboard: bool = False) -> OnlineResult:
     """Train SAC online into `run` (resuming from its latest checkpoint); returns the learning curve.
 
     A folder holding a run of another configuration is refused unless `overwrite`; a longer `total_steps`
     extends the same run. `on_eval` gets each evaluation point {step, return_mean, return_std, normalized}
-    as it is logged."""
+    as it is logged; with `tensorboard` they are also written as event files into `run`/tensorboard."""
     claim_run(run, "behavior", _identity(env_spec.name, asdict(cfg), asdict(sac_cfg)), overwrite,
               legacy=_legacy_identity(run))
     sac = SAC(env_spec.obs_dim, env_spec.action_dim, sac_cfg)
@@ -135,59 +159,61 @@ def train_online(env_spec: EnvSpec, run: Path, cfg: OnlineConfig = OnlineConfig(
     buffer = ReplayBuffer(cfg.buffer_size, env_spec.obs_dim, env_spec.action_dim)
     env = _Env(env_spec, cfg.seed)
     rng = np.random.default_rng(cfg.seed)
-    log = {"curve": [], "episodes": []}
-    step = 0
-    if (run / "latest").is_file():
-        step = int((run / "latest").read_text())
-        ck = run / f"ckpt-{step}"
-        try:
-            state = flax.serialization.from_bytes(state, (ck / "sac.msgpack").read_bytes())
-        except (ValueError, KeyError, TypeError):
-            raise ConfigError(f"{ck} holds a checkpoint in another layout (written by an older ombrl, whose "
-                              "optimizer states held no learning rate), so this run cannot be resumed",
-                              "pass --overwrite to restart it from scratch") from None
-        buffer.load(ck / "buffer.npz")
-        meta = json.loads((ck / "trainer.json").read_text())
-        env.restore(meta["env"])
-        key = jax.numpy.asarray(np.array(meta["key"], dtype=np.uint32))
-        rng.bit_generator.state = meta["rng"]
-        log = {"curve": meta["curve"], "episodes": meta["episodes"]}
-    write_json(run / "config.json", {"env": env_spec.name, "online": asdict(cfg), "sac": asdict(sac_cfg)})
-    policies = run / "policies"
-    policies.mkdir(exist_ok=True)
-    with progress_bar(cfg.total_steps, f"SAC {env_spec.gym_id}", progress) as advance:
-        advance(step)
-        while step < cfg.total_steps:
-            key, k_act, k_upd = jax.random.split(key, 3)
-            if step < cfg.learning_starts:
-                a = rng.uniform(-1.0, 1.0, env_spec.action_dim).astype(np.float32)
-            else:
-                a = np.asarray(act(sac, state.actor, env.obs[None].astype(np.float32), k_act, False))[0]
-            next_obs, r, term, trunc = env.step(a)
-            buffer.add(env.obs, a, r, next_obs, float(term))
-            env.obs = next_obs
-            if term or trunc:
-                log["episodes"].append({"step": step + 1, "return": env.ret, "length": env.t})
-                env.reset()
-            if step >= cfg.learning_starts:
-                state, _ = update(sac, state, buffer.sample(rng, sac_cfg.batch_size), k_upd)
-            step += 1
-            if cfg.eval_every and step % cfg.eval_every == 0:
-                rets = evaluate_policy(env_spec, batch_policy(sac, state.actor, True), cfg.eval_episodes,
-                                       seed=10_000 + step)
-                log["curve"].append({"step": step, "return_mean": float(rets.mean()),
-                                     "return_std": float(rets.std()),
-                                     "normalized": float(env_spec.normalized_score(rets.mean()))})
-                save_actor(policies / f"actor-{step}.msgpack", sac, state.actor, log["curve"][-1])
-                # watchable progress
-                atomic_write_bytes(run / "curve.json", json.dumps(log, indent=2).encode())
-                advance(0, eval_return=float(rets.mean()))
-                if on_eval is not None:
-                    on_eval(dict(log["curve"][-1]))
-            if cfg.checkpoint_every and step % cfg.checkpoint_every == 0:
-                _save_checkpoint(run, step, state, buffer, env, key, rng, log)
-            advance(1)
-    _save_checkpoint(run, step, state, buffer, env, key, rng, log)
-    save_actor(run / "actor.msgpack", sac, state.actor, {"step": step})
-    atomic_write_bytes(run / "curve.json", json.dumps(log, indent=2).encode())
-    return log
+    ckpt = Checkpointer.steps(run, tree_file="sac.msgpack", meta_file="trainer.json")
+    restored = ckpt.load(state)
+    with RunLog(run, ONLINE_STREAMS, tensorboard, document=CURVE_DOC) as log:
+        step = 0
+        if restored is not None:
+            state, meta = restored.tree, restored.meta
+            buffer.load(restored.path / "buffer.npz")
+            env.restore(meta["env"])
+            step = meta["step"]
+            key = jax.numpy.asarray(np.array(meta["key"], dtype=np.uint32))
+            rng.bit_generator.state = meta["rng"]
+            log.restore(curve=meta["curve"], episodes=meta["episodes"])
+        write_json(run / "config.json", {"env": env_spec.name, "online": asdict(cfg), "sac": asdict(sac_cfg)})
+        policies = run / "policies"
+        policies.mkdir(exist_ok=True)
+
+        def save(step: int) -> None:
+            meta = {"step": step, "env": env.state(), "key": np.asarray(key).tolist(),
+                    "rng": rng.bit_generator.state, "curve": log.records("curve"),
+                    "episodes": log.records("episodes")}
+            ckpt.save(state, meta, step=step, extra={"buffer.npz": buffer.save})
+
+        with progress_bar(cfg.total_steps, f"SAC {env_spec.gym_id}", progress) as advance:
+            advance(step)
+            while step < cfg.total_steps:
+                key, k_act, k_upd = jax.random.split(key, 3)
+                if step < cfg.learning_starts:
+                    a = rng.uniform(-1.0, 1.0, env_spec.action_dim).astype(np.float32)
+                else:
+                    a = np.asarray(act(sac, state.actor, env.obs[None].astype(np.float32), k_act, False))[0]
+                next_obs, r, term, trunc = env.step(a)
+                buffer.add(env.obs, a, r, next_obs, float(term))
+                env.obs = next_obs
+                if term or trunc:
+                    log.append("episodes", {"step": step + 1, "return": env.ret, "length": env.t})
+                    env.reset()
+                if step >= cfg.learning_starts:
+                    state, _ = update(sac, state, buffer.sample(rng, sac_cfg.batch_size), k_upd)
+                step += 1
+                if cfg.eval_every and step % cfg.eval_every == 0:
+                    rets = evaluate_policy(env_spec, batch_policy(sac, state.actor, True), cfg.eval_episodes,
+                                           seed=10_000 + step)
+                    point = OnlinePoint(step, float(rets.mean()), float(rets.std()),
+                                        float(env_spec.normalized_score(rets.mean())))
+                    log.append("curve", point.to_json())
+                    save_actor(policies / f"actor-{step}.msgpack", sac, state.actor, point.to_json())
+                    log.write()  # watchable progress
+                    advance(0, eval_return=point.return_mean)
+                    if on_eval is not None:
+                        on_eval(point.to_json())
+                if cfg.checkpoint_every and step % cfg.checkpoint_every == 0:
+                    save(step)
+                advance(1)
+        save(step)
+        save_actor(run / "actor.msgpack", sac, state.actor, {"step": step})
+        log.write()
+        return OnlineResult(tuple(OnlinePoint(**c) for c in log.records("curve")),
+                            tuple(log.records("episodes")), step)

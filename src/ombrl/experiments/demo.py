@@ -27,6 +27,7 @@ from ombrl.experiments.stages import run_agent, run_model
 from ombrl.experiments.tables import markdown_table
 from ombrl.models import ModelConfig, TrainConfig
 from ombrl.models.registry import FAMILIES
+from ombrl.mopo.results import AgentResult
 from ombrl.mopo.train import MOPOConfig
 
 console = Console()
@@ -45,12 +46,12 @@ def demo_models() -> dict[str, ModelConfig]:
     return {name: ModelConfig(kind=name, **DEMO_SIZES.get(name, {})) for name in FAMILIES}
 
 
-def _best_agent_clip(out: Path, agents: dict, seed: int) -> str:
+def _best_agent_clip(out: Path, agents: dict[str, AgentResult], seed: int) -> str:
     """A short offscreen clip of the demo's best agent, as a Markdown line (or why there is none)."""
     from ombrl.errors import ConfigError
     from ombrl.experiments.play import play
 
-    best = max(agents, key=lambda k: agents[k]["best"]["normalized"])
+    best = max(agents, key=lambda k: agents[k].best.normalized)
     try:
         play(out / "mopo" / best, episodes=1, seed=seed, video=out / "best_agent.gif")
     except ConfigError as e:
@@ -84,18 +85,19 @@ def run_demo(out: Path, steps: int, seed: int, epochs: int = 15, mopo_updates: i
         results[name] = evaluate_run(run, max_horizon=10, n_samples=50, n_starts=100, seed=seed,
                                      overwrite=overwrite)
     plot_long_horizon({k: v["long_horizon"] for k, v in results.items()}, out / "long_horizon.png")
-    agents, heuristics = {}, {name: FAMILIES[name].default_heuristic for name in models}
+    agents: dict[str, AgentResult] = {}
+    heuristics = {name: FAMILIES[name].default_heuristic for name in models}
     for name in models:
         console.rule(f"MOPO on {name} ({mopo_updates} SAC updates, real-env evaluation)")
         cfg = replace(DEMO_MOPO, heuristic=heuristics[name], seed=seed, n_updates=mopo_updates)
         res = run_agent(model_run=out / "models" / name, mopo=cfg, sac=SACConfig(), out=out / "mopo" / name,
                         dataset=path, overwrite=overwrite, tensorboard=False, title=f"demo MOPO on {name}")
-        agents[name] = {"best": res.best, "last": res.last}
+        agents[name] = res.result
     summary = summarize(loaded, spec)
     mopo_table = render.Table.of(
         ["model", "heuristic", "best return", "best normalized", "last return", "last normalized"],
-        ([k, heuristics[k], f"{a['best']['return_mean']:.1f}", f"{a['best']['normalized']:.1f}",
-          f"{a['last']['return_mean']:.1f}", f"{a['last']['normalized']:.1f}"] for k, a in agents.items()))
+        ([k, heuristics[k], f"{a.best.return_mean:.1f}", f"{a.best.normalized:.1f}",
+          f"{a.last.return_mean:.1f}", f"{a.last.normalized:.1f}"] for k, a in agents.items()))
     dataset_table = render.Table.of(["quantity", "value"],
                                     ([k, f"{v:.2f}" if isinstance(v, float) else f"{v}"]
                                      for k, v in summary.items()))
@@ -122,8 +124,7 @@ def run_demo(out: Path, steps: int, seed: int, epochs: int = 15, mopo_updates: i
     for col in ("model", "heuristic", "best", "last"):
         agent_table.add_column(col, justify="right")
     for k, a in agents.items():
-        agent_table.add_row(k, heuristics[k], f"{a['best']['normalized']:.1f}",
-                            f"{a['last']['normalized']:.1f}")
+        agent_table.add_row(k, heuristics[k], f"{a.best.normalized:.1f}", f"{a.last.normalized:.1f}")
     console.print(agent_table)
     console.print(f"report: {report}")
     return report

@@ -4,12 +4,16 @@ Agg)."""
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+
+if TYPE_CHECKING:
+    from ombrl.mopo.results import AgentResult
 
 
 def plot_per_dim(result: dict, path: Path) -> None:
@@ -119,10 +123,11 @@ def plot_mopo_diagnostics(curve: list[dict], rounds: list[dict], path: Path, tit
     plt.close(fig)
 
 
-def write_agent_figures(run: Path, result: dict, title: str = "") -> None:
+def write_agent_figures(run: Path, result: AgentResult, title: str = "") -> None:
     """curve.png and diagnostics.png of a MOPO run from what `train_mopo` returned."""
-    plot_learning_curve(result["curve"], Path(run) / "curve.png")
-    plot_mopo_diagnostics(result["curve"], result["rounds"], Path(run) / "diagnostics.png", title)
+    curve = [c.to_json() for c in result.curve]
+    plot_learning_curve(curve, Path(run) / "curve.png")
+    plot_mopo_diagnostics(curve, list(result.rounds), Path(run) / "diagnostics.png", title)
 
 
 def plot_correlations(points: list[tuple[str, dict, float]], signs: dict[str, float], path: Path) -> None:

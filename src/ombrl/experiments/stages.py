@@ -23,6 +23,7 @@ from ombrl.experiments.presets import paper_setting
 from ombrl.experiments.train_model import train_model
 from ombrl.models import FittedModel, ModelConfig, TrainConfig
 from ombrl.models.registry import resolve_config
+from ombrl.mopo.results import AgentResult
 from ombrl.mopo.train import MOPOConfig, train_mopo
 from ombrl.runfolder import agent_inputs, read_run_info
 from ombrl.tblog import EventLog
@@ -73,14 +74,8 @@ class AgentRunResult:
     """The run folder (results.json, curve.jsonl, rounds.jsonl, best/last actors)."""
     mopo: MOPOConfig
     """The resolved MOPO configuration (preset and defaults applied)."""
-    best: dict
-    """The best evaluation point (the paper's best agent): updates, return_mean, normalized, ..."""
-    last: dict
-    """The last evaluation point."""
-    updates: int
-    """SAC updates trained."""
-    curve: tuple[dict, ...]
-    """Every evaluation point, in order."""
+    result: AgentResult
+    """What training produced: the best and last evaluation points, the updates, the curve and rounds."""
 
 
 def resolve_model_preset(arch: ModelConfig, preset: Preset, dataset: Path, env: str | None) -> ModelConfig:
@@ -160,14 +155,9 @@ def run_agent(*, model_run: Path, mopo: MOPOConfig, sac: SACConfig, out: Path | 
         console.print(f"{preset} preset: h {m.horizon}, lambda {m.penalty:g}, heuristic {m.heuristic}")
     out = out or default_agent_folder(model_run, m)
     console.print(f"MOPO with {model.config.kind} on {len(data)} transitions -> {out}")
-    tb = EventLog(out, tensorboard)
-    try:
-        res = train_mopo(model, data, spec, out, m, sac, progress, inputs=agent_inputs(model_run, data_path),
-                         overwrite=overwrite, on_round=tb.hook("updates", "mopo"),
-                         on_eval=tb.hook("updates", "eval"))
-    finally:
-        tb.close()
+    res = train_mopo(model, data, spec, out, m, sac, progress, inputs=agent_inputs(model_run, data_path),
+                     overwrite=overwrite, tensorboard=tensorboard)
     if figures:
         write_agent_figures(out, res, title or f"MOPO {model.config.kind}, h={m.horizon}, "
                                                f"lambda={m.penalty:g}, {m.heuristic}, seed {m.seed}")
-    return AgentRunResult(out, m, res["best"], res["last"], res["updates"], tuple(res["curve"]))
+    return AgentRunResult(out, m, res)

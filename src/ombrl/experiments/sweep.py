@@ -94,6 +94,30 @@ def _run_model_trial(p: dict, folder: Path) -> dict:
     return out
 
 
+@dataclass(frozen=True)
+class AgentTrialResult:
+    """What an agent trial records as its result in trial.json (what the agent sweep ranks points by)."""
+
+    best_agent_score: float
+    """Normalized score of the run's best agent (the paper's measure; "best" in trial.json)."""
+    last_agent_score: float
+    """Normalized score of its last agent ("last")."""
+    best_updates: int
+    """SAC updates at which the best agent was evaluated."""
+    updates: int
+    """SAC updates trained."""
+
+    def to_json(self) -> dict:
+        """trial.json's result: {"best", "last", "best_updates", "updates"}."""
+        return {"best": self.best_agent_score, "last": self.last_agent_score,
+                "best_updates": self.best_updates, "updates": self.updates}
+
+    @staticmethod
+    def from_json(d: dict) -> "AgentTrialResult":
+        """The result of an agent trial's trial.json."""
+        return AgentTrialResult(d["best"], d["last"], d["best_updates"], d["updates"])
+
+
 def _run_agent_trial(p: dict, folder: Path) -> dict:
     from ombrl.agents.sac import SACConfig
     from ombrl.experiments.stages import run_agent
@@ -101,9 +125,8 @@ def _run_agent_trial(p: dict, folder: Path) -> dict:
 
     res = run_agent(model_run=Path(p["model_run"]), mopo=MOPOConfig(**p["mopo"]), sac=SACConfig(**p["sac"]),
                     out=folder, dataset=Path(p["dataset"]) if p.get("dataset") else None, progress=False,
-                    figures=False)
-    return {"best": res.best["normalized"], "last": res.last["normalized"],
-            "best_updates": res.best["updates"], "updates": res.updates}
+                    figures=False).result
+    return AgentTrialResult(res.best.normalized, res.last.normalized, res.best.updates, res.updates).to_json()
 
 
 RUNNERS: dict[str, Callable[[dict, Path], dict]] = {"model": _run_model_trial, "agent": _run_agent_trial}

@@ -15,13 +15,13 @@ from functools import partial
 from pathlib import Path
 from typing import Callable, Literal
 
-import flax.serialization
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
 
 from ombrl.atomic import atomic_write_bytes
+from ombrl.checkpoint import Checkpointer
 from ombrl.data.normalize import Normalizer, model_inputs, model_targets
 from ombrl.data.transitions import Transitions
 from ombrl.data.validate import nonfinite_rows
@@ -238,20 +238,25 @@ class _State:
             d["plateau_state"] = self.plateau_state
         return d
 
-    def to_bytes(self) -> bytes:
-        d = jax.tree_util.tree_map(np.asarray, flax.serialization.to_state_dict(self._trees()))
-        d["meta"] = json.dumps({"epoch": self.epoch, "best_val": self.best_val, "best_epoch": self.best_epoch,
-                                "history": self.history})
-        return flax.serialization.msgpack_serialize(d)
+    def save(self, ckpt: Checkpointer) -> None:
+        """Write this state as `ckpt`."""
+        ckpt.save(self._trees(), {"epoch": self.epoch, "best_val": self.best_val,
+                                  "best_epoch": self.best_epoch, "history": self.history})
 
-    def restore(self, data: bytes) -> "_State":
-        raw = flax.serialization.msgpack_restore(data)
-        meta = json.loads(raw.pop("meta"))
-        t = flax.serialization.from_state_dict(self._trees(), raw)
-        t = jax.tree_util.tree_map(jnp.asarray, t)
-        return _State(t["variables"], t["opt_state"], t["best_variables"], t["key"], meta["epoch"],
-                      meta["best_val"], meta["best_epoch"], meta["history"], t.get("ema_state"),
-                      t.get("plateau_state"))
+    def restored(self, ckpt: Checkpointer) -> "_State":
+        """The state `ckpt` holds, shaped like this one (this one when there is no checkpoint)."""
+        r = ckpt.load(self._trees(),
+                      parse=lambda m: (m["epoch"], m["best_val"], m["best_epoch"], m["history"]))
+        if r is None:
+            return self
+        t = jax.tree_util.tree_map(jnp.asarray, r.tree)
+        return _State(t["variables"], t["opt_state"], t["best_variables"], t["key"], *r.meta,
+                      t.get("ema_state"), t.get("plateau_state"))
+
+
+def checkpointer(run_dir: str | os.PathLike) -> Checkpointer:
+    """The resumable training state of the model run in `run_dir` (train_state.msgpack, metadata "meta")."""
+    return Checkpointer.file(Path(run_dir) / CHECKPOINT, meta_key="meta")
 
 
 def fit(cfg: ModelConfig, train: Transitions, val: Transitions, tcfg: TrainConfig = TrainConfig(),
@@ -283,9 +288,9 @@ def fit(cfg: ModelConfig, train: Transitions, val: Transitions, tcfg: TrainConfi
     state = _State(variables, opt.init(variables["params"]), variables, k_train, history=[],
                    ema_state=optax.ema(tcfg.ema).init(variables["params"]) if tcfg.ema else None,
                    plateau_state=plateau.init(variables["params"]) if plateau is not None else None)
-    ckpt = Path(run_dir) / CHECKPOINT if run_dir is not None else None
-    if ckpt is not None and ckpt.is_file():
-        state = state.restore(ckpt.read_bytes())
+    ckpt = checkpointer(run_dir) if run_dir is not None else None
+    if ckpt is not None:
+        state = state.restored(ckpt)
     with progress_bar(tcfg.max_epochs, f"train {cfg.kind}", progress) as advance:
         advance(state.epoch)
         while state.epoch < tcfg.max_epochs and state.epoch - state.best_epoch <= tcfg.patience:
@@ -312,11 +317,11 @@ def fit(cfg: ModelConfig, train: Transitions, val: Transitions, tcfg: TrainConfi
             state.epoch += 1
             advance(1, train=float(train_nll), val=val_nll)
             if ckpt is not None and tcfg.checkpoint_every and state.epoch % tcfg.checkpoint_every == 0:
-                atomic_write_bytes(ckpt, state.to_bytes())
+                state.save(ckpt)
     fitted = FittedModel(net, state.best_variables, x_norm, y_norm, train.obs_dim)
     if run_dir is not None:
         fitted.save(run_dir)
-        atomic_write_bytes(Path(run_dir) / CHECKPOINT, state.to_bytes())
+        state.save(ckpt)
         atomic_write_bytes(Path(run_dir) / "train_config.json", json.dumps(asdict(tcfg), indent=2).encode())
         atomic_write_bytes(Path(run_dir) / "metrics.jsonl",
                            "".join(json.dumps(h) + "\n" for h in state.history).encode())

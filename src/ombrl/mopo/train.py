@@ -7,34 +7,36 @@ Python only loops over rounds, evaluates in the real env every `eval_every` upda
 
 from __future__ import annotations
 
-import json
 import logging
 from dataclasses import asdict, dataclass, replace
 from functools import partial
 from pathlib import Path
 from typing import Callable
 
-import flax.serialization
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from ombrl.agents.io import batch_policy, save_actor
 from ombrl.agents.sac import SAC, Batch, SACConfig, SACState
-from ombrl.atomic import atomic_write_bytes
+from ombrl.checkpoint import Checkpointer
 from ombrl.data.transitions import Transitions
 from ombrl.envs import EnvSpec
 from ombrl.errors import ConfigError
 from ombrl.evaluation import evaluate_policy
 from ombrl.models.fitted import FittedModel
 from ombrl.models.uncertainty import DISAGREEMENT, HEURISTICS
+from ombrl.mopo.results import CURVE_FILE, RESULTS_FILE, ROUNDS_FILE, AgentResult, EvalPoint
 from ombrl.mopo.rollout import ModelBuffer, policy_return_in_model, rollout
 from ombrl.progress import progress_bar
 from ombrl.runfolder import claim_run, write_json
+from ombrl.runlog import RunLog, Stream
 
 logger = logging.getLogger(__name__)
 
 
+CHECKPOINT = "checkpoint.msgpack"
+"""A MOPO run's resumable state (SAC, model buffer, key) with its progress as JSON under "log"."""
 MOPO_DEFAULTS = {"horizon": 5, "penalty": 1.0, "heuristic": "std"}
 """Values of the fields a preset may set (left None in a config), when neither the config nor a preset
 does."""
@@ -253,17 +255,49 @@ def _data_batch(t: Transitions) -> Batch:
                  jnp.asarray(t.terminals, jnp.float32))
 
 
+MOPO_STREAMS = {"curve": Stream(CURVE_FILE, "updates", "eval"),
+                "rounds": Stream(ROUNDS_FILE, "updates", "mopo")}
+"""A MOPO run's logs: evaluations in curve.jsonl (TensorBoard eval/...), rounds in rounds.jsonl (mopo/...)."""
+
+
+@dataclass(frozen=True)
+class _Progress:
+    """How far a run got, as its checkpoint's metadata ("log") holds it."""
+
+    curve: tuple[EvalPoint, ...]
+    """The evaluations so far."""
+    rounds: tuple[dict, ...]
+    """The rounds' diagnostics so far."""
+    best: EvalPoint | None
+    """The best evaluation so far (None before the first)."""
+    updates: int
+    """SAC updates trained."""
+
+    def to_json(self) -> dict:
+        """The checkpoint's "log": {"curve", "rounds", "best", "updates"}, as ombrl always wrote it."""
+        return {"curve": [c.to_json() for c in self.curve], "rounds": list(self.rounds),
+                "best": self.best.to_json() if self.best is not None else None, "updates": self.updates}
+
+    @staticmethod
+    def from_json(d: dict) -> "_Progress":
+        """The progress a checkpoint's "log" records."""
+        return _Progress(tuple(EvalPoint.from_json(c) for c in d["curve"]), tuple(d["rounds"]),
+                         EvalPoint.from_json(d["best"]) if d["best"] is not None else None, int(d["updates"]))
+
+
 def train_mopo(model: FittedModel, data: Transitions, env: EnvSpec, run: Path, cfg: MOPOConfig = MOPOConfig(),
                sac_cfg: SACConfig = SACConfig(), progress: bool = True,
                on_round: Callable[[dict], None] | None = None,
                on_eval: Callable[[dict], None] | None = None, inputs: dict | None = None,
-               overwrite: bool = False) -> dict:
+               overwrite: bool = False, tensorboard: bool = False) -> AgentResult:
     """Train a MOPO agent into `run` (resuming from its checkpoint); returns best/last results and the curve.
 
     `on_round` gets each round's diagnostics (SAC losses, Q statistics and bound, rollout statistics) and
-    `on_eval` each evaluation point (real and model return), as they are logged. `inputs` names what the agent
-    was trained from (model run, dataset and their hashes); with the configs it is the run's identity, so a
-    rerun into `run` resumes only the same run and refuses another one unless `overwrite`."""
+    `on_eval` each evaluation point (real and model return), as rounds.jsonl and curve.jsonl hold them, when
+    they are logged; with `tensorboard` both are also written as event files into `run`/tensorboard. `inputs`
+    names what the agent was trained from (model run, dataset and their hashes); with the configs it is the
+    run's identity, so a rerun into `run` resumes only the same run and refuses another one unless
+    `overwrite`."""
     cfg = cfg.resolved()
     if model.net.n_members < 2 and cfg.heuristic in DISAGREEMENT:
         raise ConfigError(f"heuristic {cfg.heuristic!r} measures the disagreement of ensemble members; this "
@@ -282,94 +316,91 @@ def train_mopo(model: FittedModel, data: Transitions, env: EnvSpec, run: Path, c
     buffer = ModelBuffer.empty(cfg.capacity, env.obs_dim, env.action_dim)
     data_b = _data_batch(data)
     starts = _episode_starts(data)
-    log = {"curve": [], "rounds": [], "best": None}
-    done_updates = 0
-    ckpt = run / "checkpoint.msgpack"
-    template = {"state": state, "buffer": buffer, "key": key}
-    if ckpt.is_file():
-        raw = flax.serialization.msgpack_restore(ckpt.read_bytes())
-        log = json.loads(raw.pop("log"))
-        done_updates = log["updates"]
-        try:
-            restored = flax.serialization.from_state_dict(template, raw)
-        except (ValueError, KeyError, TypeError):
-            raise ConfigError(f"{ckpt} holds a checkpoint in another layout (written by an older ombrl, "
-                              "whose optimizer states held no learning rate), so this run cannot be resumed",
-                              "pass --overwrite to restart it from scratch") from None
-        state, buffer, key = restored["state"], restored["buffer"], jnp.asarray(restored["key"])
+    ckpt = Checkpointer.file(run / CHECKPOINT, meta_key="log")
+    done = _Progress((), (), None, 0)
+    restored = ckpt.load({"state": state, "buffer": buffer, "key": key}, parse=_Progress.from_json)
+    if restored is not None:
+        done = restored.meta
+        state, buffer, key = (restored.tree["state"], restored.tree["buffer"],
+                              jnp.asarray(restored.tree["key"]))
+    curve, rounds, best, done_updates = list(done.curve), list(done.rounds), done.best, done.updates
     write_json(run / "config.json", {"env": env.name, "model": model.config.to_dict(), "mopo": asdict(cfg),
                                      "sac": asdict(sac_cfg)})
     rounds_per_eval = max(1, -(-cfg.eval_every // cfg.rollout_every))
     rounds_per_ckpt = max(1, -(-cfg.checkpoint_every // cfg.rollout_every))
     n_rounds = -(-cfg.n_updates // cfg.rollout_every)
     shape, penalty = RoundShape.of(cfg), jnp.float32(cfg.penalty)
-    with progress_bar(n_rounds * cfg.rollout_every, "MOPO", progress) as advance:
+    with (RunLog(run, MOPO_STREAMS, tensorboard) as log,
+          progress_bar(n_rounds * cfg.rollout_every, "MOPO", progress) as advance):
+        log.restore(curve=[c.to_json() for c in curve], rounds=rounds)
         advance(done_updates)
         for r in range(done_updates // cfg.rollout_every, n_rounds):
             key, k = jax.random.split(key)
             state, buffer, info = _round(sac, shape, env.termination_fn, model, state, buffer, data_b, k,
                                          penalty)
             done_updates += cfg.rollout_every
-            log["rounds"].append({"updates": done_updates, **{k: float(v) for k, v in info.items()}})
+            rounds.append({"updates": done_updates, **{k: float(v) for k, v in info.items()}})
+            log.append("rounds", rounds[-1])
             if on_round is not None:
-                on_round(log["rounds"][-1])
+                on_round(dict(rounds[-1]))
             if (r + 1) % rounds_per_eval == 0 or r + 1 == n_rounds:
-                _evaluate(sac, state, env, cfg, done_updates, log, run, model, starts, data.obs)
+                point = _evaluate(sac, state, env, cfg, done_updates, model, starts, data.obs)
+                if best is None or point.return_mean > best.return_mean:  # the paper's best agent
+                    best = point
+                    save_actor(run / "best_actor.msgpack", sac, state.actor, best.to_json())
+                # both curves: the score of the current agent and of the best agent kept so far
+                curve.append(replace(point, best_normalized=best.normalized))
+                log.append("curve", curve[-1].to_json())
                 if on_eval is not None:
-                    on_eval(log["curve"][-1])
-                advance(0, eval_return=log["curve"][-1]["return_mean"])
+                    on_eval(curve[-1].to_json())
+                advance(0, eval_return=point.return_mean)
             if (r + 1) % rounds_per_ckpt == 0 or r + 1 == n_rounds:
-                log["updates"] = done_updates
-                d = jax.tree_util.tree_map(np.asarray, flax.serialization.to_state_dict(
-                    {"state": state, "buffer": buffer, "key": key}))
-                d["log"] = json.dumps(log)
-                atomic_write_bytes(ckpt, flax.serialization.msgpack_serialize(d))
+                ckpt.save({"state": state, "buffer": buffer, "key": key},
+                          _Progress(tuple(curve), tuple(rounds), best, done_updates).to_json())
+                log.write()  # the logs on disk end where the checkpoint does, so a resume appends to them
             advance(cfg.rollout_every, critic=float(info["critic_loss"]), u=float(info["rollout_u"]))
-    save_actor(run / "last_actor.msgpack", sac, state.actor, log["curve"][-1])
-    results = {"best": log["best"], "last": log["curve"][-1], "updates": done_updates}
-    write_json(run / "results.json", results)
-    atomic_write_bytes(run / "curve.jsonl", "".join(json.dumps(c) + "\n" for c in log["curve"]).encode())
-    atomic_write_bytes(run / "rounds.jsonl", "".join(json.dumps(r) + "\n" for r in log["rounds"]).encode())
-    return {**results, "curve": log["curve"], "rounds": log["rounds"]}
+        result = AgentResult(best, curve[-1], done_updates, tuple(curve), tuple(rounds))
+        save_actor(run / "last_actor.msgpack", sac, state.actor, result.last.to_json())
+        write_json(run / RESULTS_FILE, result.to_json())
+        log.write()
+    return result
 
 
-def _evaluate(sac: SAC, state, env: EnvSpec, cfg: MOPOConfig, updates: int, log: dict, run: Path,
-              model: FittedModel, starts: np.ndarray, data_obs: np.ndarray) -> None:
-    """Real-env evaluation of the deterministic policy; keeps the best agent (the paper's protocol)."""
+def _evaluate(sac: SAC, state, env: EnvSpec, cfg: MOPOConfig, updates: int, model: FittedModel,
+              starts: np.ndarray, data_obs: np.ndarray) -> EvalPoint:
+    """Real-env evaluation of the deterministic policy, and of its return and value in the model."""
     seed = cfg.seed * 1_000_003 + updates
     rets, lengths = evaluate_policy(env, batch_policy(sac, state.actor, True), cfg.eval_episodes, seed=seed,
                                     with_lengths=True)
-    point = {"updates": updates, "return_mean": float(rets.mean()), "return_std": float(rets.std()),
-             "normalized": float(env.normalized_score(rets.mean())), "length": float(lengths.mean())}
-    if cfg.model_eval_starts > 0:
-        rng = np.random.default_rng(seed)
-        s0 = starts[rng.choice(len(starts), min(cfg.model_eval_starts, len(starts)), replace=False)]
-        m_ret, m_pen, m_len = _model_return(sac, state.actor, model, env.termination_fn,
-                                            jax.random.PRNGKey(seed), jnp.asarray(s0), env.horizon,
-                                            cfg.penalty, cfg.heuristic, 1.0, cfg.disagreement_on_reward)
-        point.update(model_return=float(jnp.mean(m_ret)), model_penalized_return=float(jnp.mean(m_pen)),
-                     model_length=float(jnp.mean(m_len)))
-        # critic vs the policy's discounted penalized return in the model from dataset states (its Q target)
-        s = data_obs[rng.choice(len(data_obs), cfg.model_eval_starts, replace=False)]
-        gamma = sac.cfg.gamma
-        steps = int(np.ceil(np.log(0.01) / np.log(gamma)))  # gamma^steps = 1%: the rest is negligible
-        _, v_pen, _ = _model_return(sac, state.actor, model, env.termination_fn, jax.random.PRNGKey(seed + 1),
-                                    jnp.asarray(s), steps, cfg.penalty, cfg.heuristic, gamma,
-                                    cfg.disagreement_on_reward)
-        point.update(q_data=float(jnp.mean(_q_of_policy(sac, state, jnp.asarray(s)))),
-                     model_value_data=float(jnp.mean(v_pen)))
-    if log["best"] is None or point["return_mean"] > log["best"]["return_mean"]:
-        log["best"] = dict(point)
-        save_actor(run / "best_actor.msgpack", sac, state.actor, point)
-    # both curves: the score of the current agent and of the best agent kept so far
-    point["best_normalized"] = log["best"]["normalized"]
-    log["curve"].append(point)
+    point = EvalPoint(updates, float(rets.mean()), float(rets.std()),
+                      float(env.normalized_score(rets.mean())), float(lengths.mean()))
+    if cfg.model_eval_starts <= 0:
+        return point
+    rng = np.random.default_rng(seed)
+    s0 = starts[rng.choice(len(starts), min(cfg.model_eval_starts, len(starts)), replace=False)]
+    m_ret, m_pen, m_len = _model_return(sac, state.actor, model, env.termination_fn, jax.random.PRNGKey(seed),
+                                        jnp.asarray(s0), env.horizon, cfg.penalty, cfg.heuristic, 1.0,
+                                        cfg.disagreement_on_reward)
+    # critic vs the policy's discounted penalized return in the model from dataset states (its Q target)
+    s = data_obs[rng.choice(len(data_obs), cfg.model_eval_starts, replace=False)]
+    gamma = sac.cfg.gamma
+    steps = int(np.ceil(np.log(0.01) / np.log(gamma)))  # gamma^steps = 1%: the rest is negligible
+    _, v_pen, _ = _model_return(sac, state.actor, model, env.termination_fn, jax.random.PRNGKey(seed + 1),
+                                jnp.asarray(s), steps, cfg.penalty, cfg.heuristic, gamma,
+                                cfg.disagreement_on_reward)
+    return replace(point, model_return=float(jnp.mean(m_ret)), model_penalized_return=float(jnp.mean(m_pen)),
+                   model_length=float(jnp.mean(m_len)),
+                   q_data=float(jnp.mean(_q_of_policy(sac, state, jnp.asarray(s)))),
+                   model_value_data=float(jnp.mean(v_pen)))
 
 
-def diagnose(point: dict, exploit_ratio: float = 1.5, overestimate_ratio: float = 1.3) -> list[str]:
-    """Plain-language warnings from one evaluation point of `curve.jsonl`: the policy exploiting the model
-    (its return in the model well above its real return) and the critic overestimating (its Q(s, pi(s)) on
-    dataset states well above the policy's discounted penalized return in the model from them)."""
+def diagnose(point: EvalPoint | dict, exploit_ratio: float = 1.5, overestimate_ratio: float = 1.3
+             ) -> list[str]:
+    """Plain-language warnings from one evaluation point (or a line of `curve.jsonl`): the policy exploiting
+    the model (its return in the model well above its real return) and the critic overestimating (its
+    Q(s, pi(s)) on dataset states well above the policy's discounted penalized return in the model from
+    them)."""
+    point = point.to_json() if isinstance(point, EvalPoint) else point
     notes = []
     real = max(point["return_mean"], 1.0)
     if "model_return" in point and point["model_return"] > exploit_ratio * real:

@@ -1,0 +1,90 @@
+"""What a MOPO run produces, typed, and its serialization in one place: evaluation points (curve.jsonl's
+lines, the actors' descriptions) and the run's result (results.json, beside its curve and rounds).
+
+The JSON is exactly what the report and older runs read: the same keys in the same order, optional entries
+left out when there is no value.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+RESULTS_FILE = "results.json"
+"""The best and last evaluation and the updates trained: {"best": point, "last": point, "updates": n}."""
+CURVE_FILE = "curve.jsonl"
+"""Every evaluation point, one JSON object a line."""
+ROUNDS_FILE = "rounds.jsonl"
+"""Every round's diagnostics, one JSON object a line."""
+
+
+@dataclass(frozen=True)
+class EvalPoint:
+    """One real-env evaluation of the deterministic policy (a line of curve.jsonl)."""
+
+    updates: int
+    """SAC updates trained when it was evaluated."""
+    return_mean: float
+    """Mean undiscounted return over the evaluation episodes."""
+    return_std: float
+    """Their standard deviation."""
+    normalized: float
+    """D4RL normalized score of the mean return."""
+    length: float | None = None
+    """Mean episode length (None in runs from before it was logged)."""
+    model_return: float | None = None
+    """Mean return of the policy in the model from dataset episode starts (None: model evaluation off)."""
+    model_penalized_return: float | None = None
+    """The same, uncertainty-penalized (r - lambda u)."""
+    model_length: float | None = None
+    """Mean length of those model episodes."""
+    q_data: float | None = None
+    """The critic's mean min-Q(s, pi(s)) on dataset states."""
+    model_value_data: float | None = None
+    """The policy's discounted penalized return in the model from those states (what q_data estimates)."""
+    best_normalized: float | None = None
+    """Normalized score of the best agent kept so far, this one included (None on the best point itself,
+    which is recorded before it is compared)."""
+
+    def to_json(self) -> dict:
+        """The point as curve.jsonl holds it: fields in order, the ones without a value left out."""
+        return {f.name: getattr(self, f.name) for f in fields(self) if getattr(self, f.name) is not None}
+
+    @staticmethod
+    def from_json(d: dict) -> "EvalPoint":
+        """The point of a curve.jsonl line (or a results.json entry); unknown entries are refused."""
+        unknown = set(d) - {f.name for f in fields(EvalPoint)}
+        if unknown:
+            raise ValueError(f"unknown evaluation entries {sorted(unknown)}")
+        return EvalPoint(**d)
+
+
+@dataclass(frozen=True)
+class AgentResult:
+    """What `train_mopo` returns: the paper's best agent, the last one, and how they came about."""
+
+    best: EvalPoint
+    """The evaluation with the highest mean return (the paper's best agent; best_actor.msgpack)."""
+    last: EvalPoint
+    """The last evaluation (last_actor.msgpack)."""
+    updates: int
+    """SAC updates trained."""
+    curve: tuple[EvalPoint, ...] = ()
+    """Every evaluation, in order (curve.jsonl)."""
+    rounds: tuple[dict, ...] = ()
+    """Every round's diagnostics {updates, SAC losses, Q statistics, rollout statistics} (rounds.jsonl)."""
+
+    def to_json(self) -> dict:
+        """results.json: {"best": point, "last": point, "updates": n}."""
+        return {"best": self.best.to_json(), "last": self.last.to_json(), "updates": self.updates}
+
+    @staticmethod
+    def read(run: str | Path) -> "AgentResult":
+        """The result of a finished run folder (results.json, curve.jsonl and rounds.jsonl)."""
+        run = Path(run)
+        res = json.loads((run / RESULTS_FILE).read_text())
+        curve, rounds = (tuple(json.loads(line) for line in (run / name).read_text().splitlines()
+                               if line.strip()) for name in (CURVE_FILE, ROUNDS_FILE))
+        return AgentResult(EvalPoint.from_json(res["best"]), EvalPoint.from_json(res["last"]), res["updates"],
+                           tuple(EvalPoint.from_json(c) for c in curve), rounds)
