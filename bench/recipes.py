@@ -30,10 +30,10 @@ from ombrl.experiments.presets import TABLE4
 from ombrl.experiments.train_model import train_model
 from ombrl.models import ModelConfig, TrainConfig
 
-RECIPES: dict[str, dict] = {
-    "constant": dict(lr_schedule="constant"),
-    "cosine": dict(lr_schedule="cosine"),
-    "plateau": dict(lr_schedule="plateau"),
+RECIPES: dict[str, dict] = {  # every field spelled out: the comparison must not follow a changed default
+    "constant": dict(lr_schedule="constant", ema=0.0),
+    "cosine": dict(lr_schedule="cosine", ema=0.0),
+    "plateau": dict(lr_schedule="plateau", ema=0.0),
     "ema": dict(lr_schedule="constant", ema=0.999),
     "cosine+ema": dict(lr_schedule="cosine", ema=0.999),
     "plateau+ema": dict(lr_schedule="plateau", ema=0.999),

@@ -104,8 +104,10 @@ def test_an_unknown_layout_is_refused_with_one_message_and_advice(tmp_path):
 def test_old_model_train_state_resumes_to_the_uninterrupted_model(tmp_path):
     train, val = split_episodes(synthetic(n=1200, seed=3), 0.25)
     cfg = ModelConfig(kind="darmdn", hidden=16, n_layers=1, lr=3e-3)
-    for recipe in ({}, {"lr_schedule": "plateau", "plateau_patience": 1, "ema": 0.99}):
-        run = tmp_path / f"run{len(recipe)}"
+    # recipes whose schedule does not depend on max_epochs, so the 2-epoch run is the 4-epoch run stopped
+    for recipe in ({"lr_schedule": "constant", "ema": 0.0},
+                   {"lr_schedule": "plateau", "plateau_patience": 1, "ema": 0.99}):
+        run = tmp_path / f"run{recipe['lr_schedule']}"
 
         def tc(e):
             return TrainConfig(max_epochs=e, patience=100, batch_size=128, **recipe)

@@ -174,7 +174,8 @@ def test_resume_gives_same_model_as_uninterrupted(data, tmp_path):
     cfg = CONFIGS["darmdn"]
 
     def tc(e):
-        return TrainConfig(max_epochs=e, patience=100, batch_size=128)
+        # a larger max_epochs extends a constant-lr run (under cosine it is another schedule, another run)
+        return TrainConfig(max_epochs=e, patience=100, batch_size=128, lr_schedule="constant", ema=0.0)
 
     fit(cfg, train, val, tc(2), tmp_path / "run", progress=False)  # "interrupted" after 2 epochs
     seen = []

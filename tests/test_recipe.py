@@ -49,7 +49,8 @@ def test_cosine_lr_decays_to_its_floor(data):
 
 def test_constant_lr_is_logged_constant(data):
     train, val = data
-    _, hist = fit(SMALL, train, val, TrainConfig(max_epochs=3, batch_size=128), progress=False)
+    _, hist = fit(SMALL, train, val, TrainConfig(max_epochs=3, batch_size=128, lr_schedule="constant"),
+                  progress=False)
     assert [h["lr"] for h in hist] == [3e-3] * 3
 
 
@@ -58,7 +59,7 @@ def test_plateau_cuts_the_lr_after_patience_epochs_without_a_better_nll(data):
     # a large lr makes the early-stopping NLL stall and bounce, so the rule fires
     cfg = ModelConfig(kind="dmdn", hidden=16, n_layers=1, lr=3e-2)
     tc = TrainConfig(max_epochs=16, patience=100, batch_size=128, lr_schedule="plateau", plateau_factor=0.5,
-                     plateau_patience=2)
+                     plateau_patience=2, ema=0.0)  # raw weights: their NLL bounces, so the rule fires
     _, hist = fit(cfg, train, val, tc, progress=False)
     # replay the rule by hand on the logged NLLs
     best, count, scale, want = np.inf, 0, 1.0, []
@@ -115,7 +116,8 @@ def test_ema_weights_are_the_ones_stopped_on_and_saved(data, tmp_path):
     train, val = data
     tc = TrainConfig(max_epochs=4, patience=100, batch_size=128, ema=0.9)
     model, hist = fit(SMALL, train, val, tc, tmp_path, progress=False)
-    _, plain = fit(SMALL, train, val, TrainConfig(max_epochs=4, patience=100, batch_size=128), progress=False)
+    _, plain = fit(SMALL, train, val, TrainConfig(max_epochs=4, patience=100, batch_size=128, ema=0.0),
+                   progress=False)
     assert [h["train_nll"] for h in hist] == [h["train_nll"] for h in plain]  # same raw trajectory
     assert [h["val_nll"] for h in hist] != [h["val_nll"] for h in plain]  # scored on the average
     from ombrl.data.normalize import model_inputs, model_targets
@@ -163,6 +165,12 @@ def test_pre_recipe_runs_keep_their_identity():
     # any other recipe is another run
     assert TrainConfig(lr_schedule="cosine", **old).identity() != old
     assert TrainConfig(ema=0.999, lr_schedule="constant", **old).identity() != old
+
+
+def test_the_default_recipe_is_cosine_with_ema():
+    tc = TrainConfig()
+    assert (tc.lr_schedule, tc.ema) == ("cosine", 0.999)
+    assert tc.identity()["max_epochs"] == tc.max_epochs  # the schedule's length is part of the run
 
 
 def test_bad_recipe_options_are_refused():

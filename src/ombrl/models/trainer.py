@@ -40,8 +40,9 @@ class TrainConfig:
 
     batch_size: int = 256
     """Minibatch size (per ensemble member)."""
-    max_epochs: int = 200
-    """Upper bound on passes over the training data."""
+    max_epochs: int = 50
+    """Passes over the training data at most; under the cosine schedule also the schedule's length, so set it
+    to the budget (e.g. 40 on 800K transitions)."""
     patience: int = 10
     """Stop after this many epochs without a better validation NLL."""
     seed: int = 0
@@ -50,18 +51,19 @@ class TrainConfig:
     """Rows per chunk when scoring the validation set (memory bound, not a hyperparameter)."""
     checkpoint_every: int = 1
     """Save a resumable training state every this many epochs (0 = never)."""
-    lr_schedule: Literal["constant", "cosine", "plateau"] = "constant"
-    """Learning-rate schedule: constant (the paper's), cosine (decay to lr_floor x lr over max_epochs) or
-    plateau (x plateau_factor after plateau_patience epochs without a better early-stopping NLL)."""
+    lr_schedule: Literal["constant", "cosine", "plateau"] = "cosine"
+    """Learning-rate schedule: cosine (decay to lr_floor x lr over max_epochs; the default: it calibrates,
+    see the README), constant (the paper's and ombrl's before) or plateau (x plateau_factor after
+    plateau_patience epochs without a better early-stopping NLL)."""
     lr_floor: float = 0.01
     """cosine: the final learning rate as a fraction of the initial one."""
     plateau_factor: float = 0.5
     """plateau: factor applied to the learning rate on each plateau."""
     plateau_patience: int = 2
     """plateau: epochs without a better early-stopping NLL before the learning rate is cut."""
-    ema: float = 0.0
+    ema: float = 0.999
     """Decay per update of an exponential moving average of the weights, which is then early-stopped,
-    scored and saved instead of the raw weights (e.g. 0.999); 0 = off."""
+    scored and saved instead of the raw weights; 0 = off (the old recipe: --lr-schedule constant --ema 0)."""
 
     def __post_init__(self) -> None:
         if self.lr_schedule not in RECIPE_SCHEDULES:
