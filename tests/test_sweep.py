@@ -47,7 +47,7 @@ def test_paper_grids_and_files(tmp_path):
     with pytest.raises(ConfigError, match="neither 'paper' nor a file"):
         load_grid("nope.json", {})
     (tmp_path / "bad.json").write_text("{")
-    with pytest.raises(ConfigError, match="does not parse"):
+    with pytest.raises(ConfigError, match="not valid JSON at line 1, column 2"):
         load_grid(str(tmp_path / "bad.json"), {})
 
 
