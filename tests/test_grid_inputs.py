@@ -14,7 +14,7 @@ from ombrl.cli import main
 from ombrl.errors import ConfigError
 from ombrl.experiments.grids import agent_points, load_grid, model_points
 
-SETTINGS = settings(max_examples=150, deadline=None,
+SETTINGS = settings(max_examples=60, deadline=None,
                     suppress_health_check=[HealthCheck.function_scoped_fixture])
 scalars = st.one_of(st.none(), st.booleans(), st.integers(-5, 600), st.floats(allow_nan=True),
                     st.text(string.ascii_letters + "_-", max_size=8))

@@ -127,8 +127,8 @@ def test_ema_weights_are_the_ones_stopped_on_and_saved(data, tmp_path):
         min(h["val_nll"] for h in hist), rel=1e-6)
 
 
-@pytest.mark.parametrize("recipe", [dict(lr_schedule="cosine"),
-                                    dict(lr_schedule="plateau", plateau_patience=1),
+# cosine alone is the cosine+EMA path without the average; plateau+EMA resumes in test_checkpoint
+@pytest.mark.parametrize("recipe", [dict(lr_schedule="plateau", plateau_patience=1, ema=0.0),
                                     dict(lr_schedule="cosine", ema=0.99)])
 def test_every_recipe_resumes_exactly(recipe, data, tmp_path):
     train, val = data
