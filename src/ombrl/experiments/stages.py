@@ -9,6 +9,7 @@ value, whatever flag spelled it, always wins.
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Literal
@@ -117,18 +118,15 @@ def run_model(*, dataset: Path, arch: ModelConfig, train: TrainConfig, out: Path
 
 def model_history(folder: Path) -> list[dict]:
     """A model run's per-epoch log (metrics.jsonl)."""
-    import json
-
     return [json.loads(line) for line in (Path(folder) / "metrics.jsonl").read_text().splitlines()]
 
 
-def resolve_agent_preset(mopo: MOPOConfig, preset: Preset, model_run: Path) -> MOPOConfig:
-    """`mopo` with the preset's Table 4 row (for the model's dataset level and family) in its unset fields,
-    then the built-in defaults."""
+def resolve_agent_preset(mopo: MOPOConfig, preset: Preset, dataset: Path, kind: str, env: str) -> MOPOConfig:
+    """`mopo` with the preset's Table 4 row (for the model's dataset level and family `kind`) in its unset
+    fields, then the built-in defaults."""
     if preset == "none":
         return mopo.resolved()
-    info = read_run_info(model_run)
-    p = paper_setting(Path(info["dataset"]).name, FittedModel.load(model_run).config.kind, info["env"])
+    p = paper_setting(Path(dataset).name, kind, env)
     return mopo.resolved(horizon=p.horizon, penalty=p.penalty, heuristic=p.heuristic)
 
 
@@ -149,8 +147,8 @@ def run_agent(*, model_run: Path, mopo: MOPOConfig, sac: SACConfig, out: Path | 
     info = read_run_info(model_run)
     model = FittedModel.load(model_run)
     data_path = resolve_dataset_path(dataset) if dataset else Path(info["dataset"])
-    data, spec = load_dataset(dataset or Path(info["dataset"]), info["env"], info["drop_nonfinite"])
-    m = resolve_agent_preset(mopo, preset, model_run)
+    data, spec = load_dataset(data_path, info["env"], info["drop_nonfinite"])
+    m = resolve_agent_preset(mopo, preset, Path(info["dataset"]), model.config.kind, info["env"])
     if preset != "none":
         console.print(f"{preset} preset: h {m.horizon}, lambda {m.penalty:g}, heuristic {m.heuristic}")
     out = out or default_agent_folder(model_run, m)
