@@ -37,7 +37,14 @@ RECIPES: dict[str, dict] = {  # every field spelled out: the comparison must not
     "ema": dict(lr_schedule="constant", ema=0.999),
     "cosine+ema": dict(lr_schedule="cosine", ema=0.999),
     "plateau+ema": dict(lr_schedule="plateau", ema=0.999),
+    # the study's regularization comparison (batch norm x dropout) under the default recipe
+    "cosine+ema+bn": dict(lr_schedule="cosine", ema=0.999, model=dict(batch_norm=True, dropout=0.0)),
+    "cosine+ema+do0.1": dict(lr_schedule="cosine", ema=0.999, model=dict(batch_norm=False, dropout=0.1)),
+    "cosine+ema+bn+do0.1": dict(lr_schedule="cosine", ema=0.999, model=dict(batch_norm=True, dropout=0.1)),
 }
+REGULARIZERS = ["cosine+ema", "cosine+ema+bn", "cosine+ema+do0.1", "cosine+ema+bn+do0.1"]
+"""The study's batch norm x dropout {0, 0.1} comparison, each under the default recipe (cosine+ema has
+neither)."""
 DEFAULT_RECIPES = ["constant", "cosine", "ema", "cosine+ema", "plateau"]
 """The comparison's recipes: the issue's constant, a decaying lr (cosine, and plateau: it needs no epoch
 budget), EMA and the two combined; plateau+ema is there for a second pass."""
@@ -66,9 +73,11 @@ def one_run(dataset: Path, runs: Path, results: Path, kind: str, recipe: str, se
     """Train (or resume) and evaluate one run; copy its summary under `results`; return its row."""
     name = run_name(kind, recipe, seed)
     folder = runs / name
-    tcfg = replace(base, seed=seed, **RECIPES[recipe])
+    spec = dict(RECIPES[recipe])
+    cfg = replace(arch(kind), **spec.pop("model", {}))
+    tcfg = replace(base, seed=seed, **spec)
     t0 = time.perf_counter()
-    train_model(dataset, folder, arch(kind), tcfg, train_subset=subset, progress=False)
+    train_model(dataset, folder, cfg, tcfg, train_subset=subset, progress=False)
     metrics = evaluate_run(folder, max_horizon=max_horizon, show=False)
     seconds = time.perf_counter() - t0
     out = results / "runs" / name
@@ -82,6 +91,7 @@ def one_run(dataset: Path, runs: Path, results: Path, kind: str, recipe: str, se
     hist = [json.loads(line) for line in (folder / "metrics.jsonl").read_text().splitlines()]
     best = min(hist, key=lambda h: h["val_nll"])
     row = {"name": name, "kind": kind, "recipe": recipe, "seed": seed, "train": asdict(tcfg),
+           "model": {"batch_norm": cfg.batch_norm, "dropout": cfg.dropout},
            "epochs": len(hist), "best_epoch": best["epoch"], "best_stop_nll": best["val_nll"],
            **{m: metrics["aggregate"][m] for m in ("LR", "KS", "R2")},
            "per_dim_KS": dict(zip(metrics["dims"], metrics["per_dim"]["KS"])),
@@ -140,7 +150,7 @@ def smoke() -> None:
         tmp = Path(tmp)
         data = cached_dataset("hopper-random", 3000, 0, tmp, progress=False)
         base = TrainConfig(max_epochs=1, patience=10, batch_size=256)
-        for recipe in ("constant", "cosine+ema"):
+        for recipe in ("constant", "cosine+ema+bn+do0.1"):
             one_run(Path(data), tmp / "runs", tmp / "results", "darmdn", recipe, 0, 0, base, max_horizon=2)
         s = summarize(tmp / "results")
         assert s["rows"] == 2, s

@@ -6,11 +6,12 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 DATA=${OMBRL_DATA:-$HOME/.cache/ombrl/datasets}/hopper-medium-n1000000-s0.hdf5
 [ -f "$DATA" ] || .venv/bin/ombrl data make hopper-medium --no-progress
-mkdir -p runs/recipes
+LOGS=${LOGS:-runs/recipes}  # worker logs
+mkdir -p "$LOGS"
 ONE_CORE="--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
 for w in 0 1; do
     XLA_FLAGS="$ONE_CORE" taskset -c "$w" .venv/bin/python bench/recipes.py --dataset "$DATA" --worker "$w" \
-        --workers 2 "$@" > "runs/recipes/worker-$w.log" 2>&1 &
+        --workers 2 "$@" > "$LOGS/worker-$w.log" 2>&1 &
 done
 wait
 .venv/bin/python bench/recipes.py --summarize "$@"

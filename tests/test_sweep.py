@@ -140,3 +140,44 @@ def test_reproduce_smoke_runs_every_stage_and_a_rerun_does_no_work(tmp_path, mon
     main(["reproduce", "--preset", "smoke", "--out", str(out), "--no-ray"])
     assert all(len(p.read_text().splitlines()) == 1 for p in logs)  # nothing ran twice
     assert "reused" in capsys.readouterr().out
+
+
+def test_round_points_give_every_point_the_same_model_transitions():
+    from ombrl.experiments.protocol import round_points
+
+    pts = round_points([{"horizon": 5, "penalty": 1.0}, {"horizon": 50, "penalty": 5.0}], 250_000)
+    assert [p["rollout_batch"] for p in pts] == [50_000, 5000]
+    assert [p["penalty"] for p in pts] == [1.0, 5.0]
+    with pytest.raises(ConfigError, match="do not split"):
+        round_points([{"horizon": 7}], 250_000)
+    with pytest.raises(ConfigError, match="do not split"):
+        round_points([{"penalty": 1.0}], 250_000)  # no horizon: no rollout batch to derive
+    assert round_points(pts, 0) == pts
+
+
+@pytest.mark.slow  # three families' finals at toy size
+def test_study_preset_trains_table4_finals_without_hpo_and_stops_after_models(tmp_path, monkeypatch):
+    from dataclasses import replace
+
+    from ombrl.experiments.presets import TABLE4
+    from ombrl.experiments.reproduce import PRESETS, reproduce
+
+    monkeypatch.setenv("OMBRL_DATA", str(tmp_path / "cache"))
+    preset = replace(PRESETS["study"], steps=3000, final_epochs=1, model_overrides={"dmdn": {"dropout": 0.1}},
+                     evaluate={"max_horizon": 2, "n_samples": 3, "n_starts": 5, "seed": 0})
+    out = tmp_path / "rep"
+    reproduce("study", out, preset=preset, stop_after="models", engine_args={"engine": "sequential"})
+    models = out / "hopper-medium" / "models"
+    ms = json.loads((models / "models.json").read_text())
+    assert not (models / "hpo").exists() and ms["trials"] == []
+    assert sorted(ms["final"]) == ["darmdn", "dmdn", "ens"]
+    for fam, f in ms["final"].items():
+        paper = TABLE4["medium"][fam]
+        m = f["model"]
+        assert (m["hidden"], m["n_layers"], m["lr"]) == (paper.hidden, paper.n_layers, paper.lr), fam
+        assert m["dropout"] == (0.1 if fam == "dmdn" else 0.0)
+        assert m["n_members"] == (3 if fam == "ens" else 1)
+        assert f["result"] is not None
+        train = json.loads((Path(f["folder"]) / "trial.json").read_text())["params"]["train"]
+        assert train["lr_schedule"] == "cosine" and train["ema"] == 0.999  # the recipe spelled out
+    assert not (out / "hopper-medium" / "agents").exists()  # stopped after the models

@@ -417,10 +417,12 @@ class Reproduce(_SweepEngine):
     """The paper's protocol in one command: datasets -> model sweeps -> best models -> static metrics ->
     agent sweeps -> seeds -> report; every stage resumes where it stopped."""
 
-    preset: Literal["quick", "paper", "smoke"] = "quick"
+    preset: Literal["quick", "study", "paper", "smoke"] = "quick"
     """quick: every stage at small budgets on hopper-random (about an hour on 2 cores; the report says what
-    was cut); paper: the paper's grids, budgets and seeds on the four Hopper datasets (prints its compute
-    estimate first); smoke: toy budgets (minutes) that check an installation runs every stage."""
+    was cut); study: the paper's Table 2 on hopper-medium sized to one machine (Table 4 architectures, no
+    model HPO, h {5, 50} x lambda {1, 5}, 200K updates, 3 seeds; see --dry-run); paper: the paper's grids,
+    budgets and seeds on the four Hopper datasets (prints its compute estimate first); smoke: toy budgets
+    (minutes) that check an installation runs every stage."""
     datasets: tuple[str, ...] = ()
     """Named datasets to run instead of the preset's (e.g. hopper-medium hopper-random)."""
     models: tuple[str, ...] = ()
@@ -433,12 +435,15 @@ class Reproduce(_SweepEngine):
     """Seed of the datasets and of the model training."""
     dry_run: bool = False
     """Only print the compute estimate."""
+    stop_after: Literal["models", "agents"] = "agents"
+    """models: stop once the final models are trained and scored (the agents come with a later call,
+    which reuses them); agents: run every stage."""
 
     def run(self) -> None:
         from ombrl.experiments.reproduce import reproduce
 
         res = reproduce(self.preset, self.out, self.datasets, self.models, self.seeds, self.seed,
-                        self.engine_args(), self.dry_run)
+                        self.engine_args(), self.dry_run, stop_after=self.stop_after)
         if self.dry_run:
             return
         for row in res["table2"]:

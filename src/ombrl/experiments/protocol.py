@@ -89,31 +89,95 @@ def sweep_models(dataset: Path, out: Path, grid: dict, *, train_subset: int = 50
         summary["best"][fam] = {"trial": best.trial.name, "params": points[best.trial.name][1],
                                 "model": best.trial.params["model"], "result": best.result}
     if final and summary["best"]:
-        finals = []
-        tfinal = {**train, "max_epochs": final_epochs or max_epochs}
-        for fam, b in summary["best"].items():
-            finals.append(_model_trial(fam, out / "final" / fam, dataset, b["model"], tfinal,
-                                       final_val_fraction, 0, split_seed, evaluate))
+        archs = {fam: b["model"] for fam, b in summary["best"].items()}
         for source, b in list(summary["best"].items()):
             for derived in derived_families(source):
-                cfg = resolve_config(replace(ModelConfig.from_dict(b["model"]), kind=derived.name,
-                                             n_members=ens_members)).to_dict()
-                finals.append(_model_trial(derived.name, out / "final" / derived.name, dataset, cfg, tfinal,
-                                           final_val_fraction, 0, split_seed, evaluate))
-        fin = run_trials(finals, out / "ray", "models-final", engine, address, cpus_per_trial, retries,
-                         on_done)
-        summary["failures"] += _failures(fin)
-        summary["final"] = {o.trial.name: {"folder": o.trial.folder, "model": o.trial.params["model"],
-                                           "result": o.result, "error": o.error} for o in fin}
+                cfg = replace(ModelConfig.from_dict(b["model"]), kind=derived.name, n_members=ens_members)
+                archs[derived.name] = resolve_config(cfg).to_dict()
+        fin = train_finals(dataset, out, archs, {**train, "max_epochs": final_epochs or max_epochs},
+                           final_val_fraction=final_val_fraction, split_seed=split_seed, evaluate=evaluate,
+                           engine=engine, address=address, cpus_per_trial=cpus_per_trial, retries=retries,
+                           on_done=on_done)
+        summary["failures"] += fin["failures"]
+        summary["final"] = fin["final"]
     write_json(out / "models.json", summary)
     return summary
 
 
-def sweep_agents(model_runs: list[Path], out: Path, grid: dict, base, sac, *, seeds: int = 3,
+def train_finals(dataset: Path, out: Path, archs: dict[str, dict], train: dict, *,
+                 final_val_fraction: float = 0.1, split_seed: int = 0, evaluate: dict | None = None,
                  engine: str = "ray", address: str | None = None, cpus_per_trial: int = 1, retries: int = 1,
                  on_done: Callable[[TrialOutcome], None] | None = None) -> dict:
+    """Each family's final model (`archs`: family -> ModelConfig dict) trained on all the training data
+    (all but `final_val_fraction`, held out for the static metrics) into `out/final/<family>`.
+
+    Returns {"final": family -> {folder, model, result, error}, "failures": [...]}."""
+    evaluate = evaluate or {"max_horizon": 10, "n_samples": 50, "n_starts": 100, "seed": 0}
+    trials = [_model_trial(fam, out / "final" / fam, dataset, cfg, train, final_val_fraction, 0, split_seed,
+                           evaluate) for fam, cfg in archs.items()]
+    fin = run_trials(trials, out / "ray", "models-final", engine, address, cpus_per_trial, retries, on_done)
+    return {"final": {o.trial.name: {"folder": o.trial.folder, "model": o.trial.params["model"],
+                                     "result": o.result, "error": o.error} for o in fin},
+            "failures": _failures(fin)}
+
+
+def fixed_models(dataset: Path, out: Path, archs: dict[str, dict], *, max_epochs: int, patience: int = 10,
+                 seed: int = 0, split_seed: int = 0, final_val_fraction: float = 0.1,
+                 evaluate: dict | None = None, engine: str = "ray", address: str | None = None,
+                 cpus_per_trial: int = 1, retries: int = 1,
+                 on_done: Callable[[TrialOutcome], None] | None = None) -> dict:
+    """No model HPO: each family's final trained with a given architecture (`archs`: family -> ModelConfig
+    overrides, e.g. the paper's Table 4), as the study preset does. Writes and returns `out/models.json` in
+    sweep_models' layout (no trials; best = the given architecture)."""
+    from dataclasses import asdict
+
+    from ombrl.models.config import ModelConfig
+    from ombrl.models.registry import resolve_config
+    from ombrl.models.trainer import TrainConfig
+
+    # every training field spelled out, so a later change of a default cannot pass these trials as finished
+    train = asdict(TrainConfig(batch_size=256, max_epochs=max_epochs, patience=patience, seed=seed))
+    cfgs = {}
+    for fam, over in archs.items():
+        try:
+            cfgs[fam] = resolve_config(ModelConfig(kind=fam, **over)).to_dict()
+        except (TypeError, ConfigError) as e:
+            raise ConfigError(f"fixed architecture of {fam} ({over}): {e}",
+                              "give ModelConfig fields with valid values") from None
+    fin = train_finals(dataset, out, cfgs, train, final_val_fraction=final_val_fraction,
+                       split_seed=split_seed, evaluate=evaluate, engine=engine, address=address,
+                       cpus_per_trial=cpus_per_trial, retries=retries, on_done=on_done)
+    summary = {"dataset": str(dataset), "grid": None, "trials": [], "failures": fin["failures"],
+               "best": {fam: {"trial": None, "params": archs[fam], "model": cfgs[fam], "result": None}
+                        for fam in archs},
+               "final": fin["final"], "aggregate": "none: fixed architectures, no model HPO"}
+    write_json(out / "models.json", summary)
+    return summary
+
+
+def round_points(points: list[dict], round_transitions: int) -> list[dict]:
+    """Each point with `rollout_batch` = round_transitions / horizon, so every point adds the same model
+    transitions per round (the study: 250K = 50K starts at h = 5, 5K at h = 50); 0 leaves them as they are."""
+    if not round_transitions:
+        return points
+    out = []
+    for p in points:
+        h = p.get("horizon")
+        if h is None or round_transitions % h:
+            raise ConfigError(f"agent grid point {p}: {round_transitions} transitions per round do not split "
+                              f"into rollouts of horizon {h}",
+                              "give every point a horizon that divides the transitions per round")
+        out.append({**p, "rollout_batch": round_transitions // h})
+    return out
+
+
+def sweep_agents(model_runs: list[Path], out: Path, grid: dict, base, sac, *, seeds: int = 3,
+                 round_transitions: int = 0, engine: str = "ray", address: str | None = None,
+                 cpus_per_trial: int = 1, retries: int = 1,
+                 on_done: Callable[[TrialOutcome], None] | None = None) -> dict:
     """MOPO HPO on each model run (seed 0), then the best point per model rerun with seeds 1..seeds-1.
-    `base` (MOPOConfig) and `sac` (SACConfig) set everything the grid does not. Writes `out/agents.json`."""
+    `base` (MOPOConfig) and `sac` (SACConfig) set everything the grid does not; `round_transitions` (when
+    not 0) sets each point's rollout batch from its horizon (`round_points`). Writes `out/agents.json`."""
     from ombrl.models.config import ModelConfig
     from ombrl.models.registry import family
     from ombrl.runfolder import read_run_info
@@ -130,7 +194,7 @@ def sweep_agents(model_runs: list[Path], out: Path, grid: dict, base, sac, *, se
         kind = ModelConfig.from_dict(info["model"]).kind
         ensemble = family(kind).ensemble
         tag = Path(run).name
-        pts = agent_points(grid, ensemble)
+        pts = round_points(agent_points(grid, ensemble), round_transitions)
 
         def trial(point: dict, s: int) -> Trial:
             mopo = {**asdict(base), **point, "seed": s}

@@ -48,6 +48,18 @@ class ReproducePreset:
     evaluate: dict = field(default_factory=lambda: {"max_horizon": 10, "n_samples": 50, "n_starts": 100,
                                                     "seed": 0})
     """Settings of the static metrics every model is scored with."""
+    model_archs: str = ""
+    """"table4": no model HPO; each family's final is trained with the paper's Table 4 architecture for the
+    dataset's level (plus model_overrides); "" = the HPO over model_grid."""
+    model_overrides: dict = field(default_factory=dict)
+    """Family -> ModelConfig fields set on top of the Table 4 architecture (the study's batch norm and
+    dropout choice)."""
+    round_transitions: int = 0
+    """Model transitions per MOPO round: each agent point's rollout batch is this over its horizon, so every
+    point sees the same amount of model data; 0 = the rollout batch of `mopo`."""
+
+
+STUDY_EVALUATE = {"max_horizon": 10, "n_samples": 50, "n_starts": 100, "seed": 0, "figures": True}
 
 
 PRESETS: dict[str, ReproducePreset] = {
@@ -74,6 +86,15 @@ PRESETS: dict[str, ReproducePreset] = {
         "everything: toy budgets (3K transitions, 2 epochs, 200 SAC updates) that check an installation "
         "runs every stage; its numbers mean nothing",
         {"max_horizon": 3, "n_samples": 5, "n_starts": 10, "seed": 0}),
+    "study": ReproducePreset(
+        ("hopper-medium",), None, {}, 0, 0.1, 40, 40,
+        {"horizon": [5, 50], "penalty": [1.0, 5.0], "heuristic": ["ma", "esd"]}, 3,
+        {"n_updates": 200_000, "eval_every": 10_000, "eval_episodes": 10},
+        "{datasets} only; no model HPO (the paper's Table 4 architectures, its HPO result), each family's "
+        "final on all the training data for 40 epochs; agent grid h {5, 50} x lambda {1, 5} (x u {ma, esd} "
+        "for ENS) instead of 4 x 4 (x 3), each point with 250K model transitions per round (50K start "
+        "states at h = 5, 5K at h = 50); 200K SAC updates per agent instead of 1M; 3 seeds as in the paper",
+        STUDY_EVALUATE, model_archs="table4", model_overrides={}, round_transitions=250_000),
 }
 
 
@@ -117,16 +138,36 @@ def estimate(preset: ReproducePreset, families: dict[str, bool], rate: float, pa
             f"here, {parallel} at a time: about {hours:.1f} h for the agents (model sweeps come on top)")
 
 
+def table4_archs(dataset_name: str, families: list[str], overrides: dict) -> dict[str, dict]:
+    """Family -> ModelConfig overrides: the paper's Table 4 architecture for the dataset's level, plus the
+    preset's `overrides` of that family."""
+    from ombrl.behavior.named import parse_name
+    from ombrl.experiments.presets import paper_setting
+
+    spec, _ = parse_name(dataset_name)
+    out = {}
+    for fam in families:
+        p = paper_setting(dataset_name, fam, spec.name)
+        out[fam] = {"hidden": p.hidden, "n_layers": p.n_layers, "lr": p.lr, **overrides.get(fam, {})}
+    return out
+
+
+STAGES = ("models", "agents")
+"""Where `reproduce --stop-after` may stop (the report is written either way)."""
+
+
 def reproduce(preset_name: str, out: Path, datasets: tuple[str, ...] = (), models: tuple[str, ...] = (),
               seeds: int = 0, seed: int = 0, engine_args: dict | None = None, dry_run: bool = False,
-              on_stage: Callable[[str], None] | None = None, preset: ReproducePreset | None = None) -> dict:
+              on_stage: Callable[[str], None] | None = None, preset: ReproducePreset | None = None,
+              stop_after: str = "agents") -> dict:
     """Run the protocol of `preset_name` (or `preset`) into `out`; returns the report's content.
 
-    `datasets`, `models` (families) and `seeds` narrow or change the preset; a rerun resumes every stage."""
+    `datasets`, `models` (families) and `seeds` narrow or change the preset; `stop_after` "models" ends
+    after the final models (the agents come on a later call); a rerun resumes every stage."""
     from ombrl.agents.sac import SACConfig
     from ombrl.behavior.named import cached_dataset
     from ombrl.data.cache import cache_dir
-    from ombrl.experiments.protocol import sweep_agents, sweep_models
+    from ombrl.experiments.protocol import fixed_models, sweep_agents, sweep_models
     from ombrl.experiments.report import build_report
     from ombrl.models.registry import FAMILIES
     from ombrl.mopo.train import MOPOConfig
@@ -136,12 +177,18 @@ def reproduce(preset_name: str, out: Path, datasets: tuple[str, ...] = (), model
         if preset_name not in PRESETS:
             raise ConfigError(f"unknown preset {preset_name!r}", f"use one of: {', '.join(PRESETS)}")
         preset = PRESETS[preset_name]
+    if stop_after not in STAGES:
+        raise ConfigError(f"unknown stage {stop_after!r} to stop after", f"use one of: {', '.join(STAGES)}")
     if datasets:
         preset = replace(preset, datasets=tuple(datasets))
     if seeds:
         preset = replace(preset, seeds=seeds)
     derived = {f.name for f in FAMILIES.values() if f.derived_from}  # no grid of their own
-    wanted = set(models) if models else set(preset.model_grid) | derived
+    # without HPO every family is trained as given; with it, the grid's families and those derived
+    if models:
+        wanted = set(models)
+    else:
+        wanted = set(FAMILIES) if preset.model_archs else set(preset.model_grid) | derived
     unknown = wanted - set(FAMILIES)
     if unknown:
         raise ConfigError(f"unknown model families {sorted(unknown)}", f"use some of: {', '.join(FAMILIES)}")
@@ -173,16 +220,25 @@ def reproduce(preset_name: str, out: Path, datasets: tuple[str, ...] = (), model
         stage(f"{name}: dataset")
         path = cached_dataset(name, preset.steps, seed, cache_dir(), progress=False)
         ds_out = out / name
-        stage(f"{name}: model sweep ({', '.join(grid)})")
-        ms = sweep_models(path, ds_out / "models", grid, train_subset=preset.train_subset,
-                          hpo_val_fraction=preset.hpo_val_fraction, max_epochs=preset.max_epochs,
-                          final_epochs=preset.final_epochs, seed=seed, evaluate=preset.evaluate,
-                          **engine_args)
+        if preset.model_archs:
+            archs = table4_archs(name, sorted(wanted), preset.model_overrides)
+            stage(f"{name}: final models ({', '.join(archs)}), Table 4 architectures, no HPO")
+            ms = fixed_models(path, ds_out / "models", archs, max_epochs=preset.final_epochs, seed=seed,
+                              evaluate=preset.evaluate, **engine_args)
+        else:
+            stage(f"{name}: model sweep ({', '.join(grid)})")
+            ms = sweep_models(path, ds_out / "models", grid, train_subset=preset.train_subset,
+                              hpo_val_fraction=preset.hpo_val_fraction, max_epochs=preset.max_epochs,
+                              final_epochs=preset.final_epochs, seed=seed, evaluate=preset.evaluate,
+                              **engine_args)
         failures += ms["failures"]
         finals = [Path(f["folder"]) for fam, f in ms["final"].items() if fam in wanted and f["result"]]
+        if stop_after == "models":
+            continue
         stage(f"{name}: agent sweeps on {', '.join(p.name for p in finals)}")
         ag = sweep_agents(finals, ds_out / "agents", preset.agent_grid, MOPOConfig(**preset.mopo),
-                          SACConfig(), seeds=preset.seeds, **engine_args)
+                          SACConfig(), seeds=preset.seeds, round_transitions=preset.round_transitions,
+                          **engine_args)
         failures += ag["failures"]
     stage("report")
     note = (f"Made by `ombrl reproduce --preset {preset_name}`. Cut from the paper's protocol: {cut}. "
