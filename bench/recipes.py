@@ -77,7 +77,7 @@ def one_run(dataset: Path, runs: Path, results: Path, kind: str, recipe: str, se
     cfg = replace(arch(kind), **spec.pop("model", {}))
     tcfg = replace(base, seed=seed, **spec)
     t0 = time.perf_counter()
-    train_model(dataset, folder, cfg, tcfg, train_subset=subset, progress=False)
+    trained = train_model(dataset, folder, cfg, tcfg, train_subset=subset, progress=False)
     metrics = evaluate_run(folder, max_horizon=max_horizon, show=False)
     seconds = time.perf_counter() - t0
     out = results / "runs" / name
@@ -88,8 +88,7 @@ def one_run(dataset: Path, runs: Path, results: Path, kind: str, recipe: str, se
     for f in SUMMARY_FIGURES:
         if (folder / "figures" / f).is_file():
             shutil.copy2(folder / "figures" / f, out / f)
-    hist = [json.loads(line) for line in (folder / "metrics.jsonl").read_text().splitlines()]
-    best = min(hist, key=lambda h: h["val_nll"])
+    hist, best = trained.history, trained.best
     row = {"name": name, "kind": kind, "recipe": recipe, "seed": seed, "train": asdict(tcfg),
            "model": {"batch_norm": cfg.batch_norm, "dropout": cfg.dropout},
            "epochs": len(hist), "best_epoch": best["epoch"], "best_stop_nll": best["val_nll"],

@@ -138,7 +138,12 @@ def test_every_recipe_resumes_exactly(recipe, data, tmp_path):
     first = fit(SMALL, train, val, tcfg, tmp_path / "full", progress=False)
     # interrupt by hand: run 2 epochs' worth through a state file, then resume to 4
     _interrupted_fit(SMALL, train, val, tcfg, tmp_path / "run", stop_after=2)
+    # the per-epoch log is written with each checkpoint: a killed run shows the epochs it will keep
+    logged = [json.loads(x) for x in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    assert [h["val_nll"] for h in logged] == [h["val_nll"] for h in first[1][:2]]
     resumed, hist = fit(SMALL, train, val, tcfg, tmp_path / "run", progress=False)
+    logged = [json.loads(x) for x in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    assert logged == hist
     assert [h["val_nll"] for h in hist] == [h["val_nll"] for h in first[1]]
     assert np.array_equal(resumed.predict(val.obs, val.actions, val.next_obs, val.rewards).means,
                           first[0].predict(val.obs, val.actions, val.next_obs, val.rewards).means)

@@ -181,3 +181,27 @@ def test_study_preset_trains_table4_finals_without_hpo_and_stops_after_models(tm
         train = json.loads((Path(f["folder"]) / "trial.json").read_text())["params"]["train"]
         assert train["lr_schedule"] == "cosine" and train["ema"] == 0.999  # the recipe spelled out
     assert not (out / "hopper-medium" / "agents").exists()  # stopped after the models
+
+
+@pytest.mark.slow  # a model and four tiny MOPO runs
+def test_sweep_agents_cli_selects_a_point_and_reruns_it_with_seeds(tiny, tmp_path):
+    from ombrl.cli import main
+
+    model = tmp_path / "model"  # in this process: the runs share their compiled functions
+    main(["train-model", "--dataset", str(tiny), "--out", str(model), "--hidden", "8", "--n-layers", "1",
+          "--max-epochs", "1", "--no-progress", "--no-tensorboard"])
+    grid = _grid(tmp_path, {"horizon": [1, 2], "penalty": [1.0]})
+    out = tmp_path / "agents"
+    main(["sweep", "agents", "--model", str(model), "--grid", str(grid),
+          "--round-transitions", "64", "--seeds", "2", "--out", str(out), "--no-ray", "--n-updates", "100",
+          "--rollout-every", "50", "--eval-every", "50", "--eval-episodes", "1", "--model-eval-starts", "2"])
+    entry = json.loads((out / "agents.json").read_text())["models"]["model"]
+    # each point's rollout batch makes 64 model transitions a round
+    assert [(r["point"]["horizon"], r["point"]["rollout_batch"]) for r in entry["grid"]] == [(1, 64), (2, 32)]
+    sel = entry["selected_point"]
+    seed0 = max(entry["grid"], key=lambda r: r["result"]["best"])
+    assert sel["point"] == seed0["point"] and len(sel["seeds"]) == 2 and sel["seeds"][0] == seed0["folder"]
+    trials = [json.loads((Path(f) / "trial.json").read_text())["result"] for f in sel["seeds"]]
+    assert sel["best_agent_scores"] == [t["best"] for t in trials]
+    assert sel["last_agent_scores"] == [t["last"] for t in trials]
+    assert sel["best_agent_mean"] == pytest.approx(sum(sel["best_agent_scores"]) / 2)

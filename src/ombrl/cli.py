@@ -389,6 +389,9 @@ class SweepAgents(_SweepEngine):
     JSON/YAML file mapping MOPO fields to lists, e.g. {"horizon": [5, 20], "penalty": [1, 5]}."""
     seeds: int = 3
     """Seeds of the selected point (the paper: 3)."""
+    round_transitions: int = 0
+    """Model transitions per rollout round: each point's rollout batch becomes this over its horizon, so
+    every point sees the same amount of model data (the study: 250000); 0 = --rollout-batch for all."""
     out: Path = Path("runs/sweep/agents")
     """Sweep folder: <model>/<point>-s<seed>/ (MOPO run folders), agents.json, ray/."""
     mopo: Annotated[MOPOConfig, tyro.conf.OmitArgPrefixes] = field(default_factory=MOPOConfig)
@@ -396,18 +399,18 @@ class SweepAgents(_SweepEngine):
 
     def run(self) -> None:
         from ombrl.experiments.grids import PAPER_AGENT_GRID, load_grid
-        from ombrl.experiments.protocol import sweep_agents
+        from ombrl.experiments.protocol import SelectedPoint, sweep_agents
 
         if not self.model:
             raise ConfigError("no model runs given", "pass --model RUN [RUN ...]")
         grid = load_grid(self.grid, PAPER_AGENT_GRID)
         summary = sweep_agents(list(self.model), self.out, grid, self.mopo, self.sac, seeds=self.seeds,
-                               **self.engine_args())
+                               round_transitions=self.round_transitions, **self.engine_args())
         for tag, m in summary["models"].items():
-            if m["best"]:
-                b = m["best"]
-                console.print(f"{tag}: best point {b['point']}: best-agent {b['best_mean']:.1f} over "
-                              f"{len(b['best'])} seed(s), last {b['last_mean']:.1f}")
+            if m["selected_point"]:
+                b = SelectedPoint.from_json(m["selected_point"])
+                console.print(f"{tag}: selected point {b.point}: best agent {b.best_agent_mean:.1f} over "
+                              f"{len(b.seeds)} seed(s), last agent {b.last_agent_mean:.1f}")
         console.print(f"wrote {self.out / 'agents.json'}")
         _report_failures(summary)
 

@@ -11,7 +11,7 @@ then rerun with seeds 1..N-1.
 
 from __future__ import annotations
 
-from dataclasses import asdict, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Callable
 
@@ -25,6 +25,40 @@ from ombrl.runfolder import write_json
 
 RANKED = (("LR", -1.0), ("R2", -1.0), ("OR", 1.0), ("KS", 1.0))
 """One-step metrics of the model-selection aggregate, with the sign that makes lower better."""
+
+
+@dataclass(frozen=True)
+class SelectedPoint:
+    """A model's selected agent configuration (the grid point of the highest seed-0 best-agent score) and
+    its scores over the seeds it was run with (agents.json's "selected_point")."""
+
+    point: dict
+    """The MOPOConfig fields of the grid point."""
+    seeds: tuple[str, ...]
+    """Its run folders, seed 0 first."""
+    best_agent_scores: tuple[float, ...]
+    """Normalized score of each seed's best agent."""
+    last_agent_scores: tuple[float, ...]
+    """Normalized score of each seed's last agent."""
+
+    @property
+    def best_agent_mean(self) -> float:
+        return float(np.mean(self.best_agent_scores))
+
+    @property
+    def last_agent_mean(self) -> float:
+        return float(np.mean(self.last_agent_scores))
+
+    def to_json(self) -> dict:
+        return {"point": self.point, "seeds": list(self.seeds),
+                "best_agent_scores": list(self.best_agent_scores),
+                "last_agent_scores": list(self.last_agent_scores),
+                "best_agent_mean": self.best_agent_mean, "last_agent_mean": self.last_agent_mean}
+
+    @staticmethod
+    def from_json(d: dict) -> "SelectedPoint":
+        return SelectedPoint(d["point"], tuple(d["seeds"]), tuple(d["best_agent_scores"]),
+                             tuple(d["last_agent_scores"]))
 
 
 def mean_ranks(results: list[dict]) -> list[float]:
@@ -208,17 +242,16 @@ def sweep_agents(model_runs: list[Path], out: Path, grid: dict, base, sac, *, se
         grid_rows = [{"point": p, "folder": o.trial.folder, "result": o.result, "error": o.error}
                      for p, o in zip(pts, hpo)]
         ok = [(p, o) for p, o in zip(pts, hpo) if o.result is not None]
-        entry = {"run": str(run), "kind": kind, "grid": grid_rows, "best": None}
+        entry = {"run": str(run), "kind": kind, "grid": grid_rows, "selected_point": None}
         if ok:
             best_point, best_o = max(ok, key=lambda po: po[1].result["best"])
             rest = run_trials([trial(best_point, s) for s in range(1, seeds)], out / "ray",
                               f"agents-{tag}-seeds", engine, address, cpus_per_trial, retries, on_done)
             summary["failures"] += _failures(rest)
             runs = [best_o] + [o for o in rest if o.result is not None]
-            b = np.array([o.result["best"] for o in runs])
-            la = np.array([o.result["last"] for o in runs])
-            entry["best"] = {"point": best_point, "seeds": [o.trial.folder for o in runs], "best": b.tolist(),
-                             "last": la.tolist(), "best_mean": float(b.mean()), "last_mean": float(la.mean())}
+            entry["selected_point"] = SelectedPoint(
+                best_point, tuple(o.trial.folder for o in runs), tuple(o.result["best"] for o in runs),
+                tuple(o.result["last"] for o in runs)).to_json()
         summary["models"][tag] = entry
     write_json(out / "agents.json", summary)
     return summary

@@ -9,7 +9,6 @@ value, whatever flag spelled it, always wins.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Literal
@@ -106,19 +105,13 @@ def run_model(*, dataset: Path, arch: ModelConfig, train: TrainConfig, out: Path
     out = out or default_model_folder(dataset, arch.kind, train.seed)
     tb = EventLog(out, tensorboard)
     try:
-        model = train_model(dataset, out, arch, train, env, split.val_fraction, split.train_subset,
-                            split.drop_nonfinite, progress, split.split_seed, split.stop_fraction, overwrite,
-                            on_epoch=tb.hook("epoch", "model"))
+        res = train_model(dataset, out, arch, train, env, split.val_fraction, split.train_subset,
+                          split.drop_nonfinite, progress, split.split_seed, split.stop_fraction, overwrite,
+                          on_epoch=tb.hook("epoch", "model"))
     finally:
         tb.close()
-    history = model_history(out)
-    best = min(history, key=lambda h: h["val_nll"])
-    return ModelRunResult(out, model, resolve_config(arch), best["epoch"], best["val_nll"], len(history))
-
-
-def model_history(folder: Path) -> list[dict]:
-    """A model run's per-epoch log (metrics.jsonl)."""
-    return [json.loads(line) for line in (Path(folder) / "metrics.jsonl").read_text().splitlines()]
+    return ModelRunResult(out, res.model, resolve_config(arch), res.best["epoch"], res.best["val_nll"],
+                          len(res.history))
 
 
 def resolve_agent_preset(mopo: MOPOConfig, preset: Preset, dataset: Path, kind: str, env: str) -> MOPOConfig:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Callable
 
@@ -30,10 +30,25 @@ def stopping_split(train: Transitions, stop_fraction: float, seed: int) -> tuple
     return split_episodes(train, stop_fraction, seed)
 
 
+@dataclass(frozen=True)
+class TrainedModel:
+    """What `train_model` returns: the best epoch's model and the per-epoch log (metrics.jsonl's rows)."""
+
+    model: FittedModel
+    """The model of the lowest early-stopping NLL (the one saved)."""
+    history: tuple[dict, ...]
+    """Per epoch: {epoch, train_nll, val_nll, lr}."""
+
+    @property
+    def best(self) -> dict:
+        """The epoch of the lowest early-stopping NLL."""
+        return min(self.history, key=lambda h: h["val_nll"])
+
+
 def train_model(dataset: Path, out: Path, cfg: ModelConfig, tcfg: TrainConfig, env: str | None = None,
                 val_fraction: float = 0.1, train_subset: int = 0, drop_nonfinite: bool = False,
                 progress: bool = True, split_seed: int = 0, stop_fraction: float = 0.1,
-                overwrite: bool = False, on_epoch: Callable[[dict], None] | None = None) -> FittedModel:
+                overwrite: bool = False, on_epoch: Callable[[dict], None] | None = None) -> TrainedModel:
     """Train `cfg` on `dataset` into `out`; a rerun with the same folder resumes from its checkpoint.
 
     The dataset's episodes are split by `split_seed` (the same for every model of a dataset) into training
@@ -60,10 +75,11 @@ def train_model(dataset: Path, out: Path, cfg: ModelConfig, tcfg: TrainConfig, e
     console.print(f"training {cfg.kind} on {len(fit_part)} transitions, early stopping on {len(stop)}, "
                   f"{len(val)} held out for evaluation -> {out}")
     model, hist = fit(cfg, fit_part, stop, tcfg, out, progress, on_epoch)
-    best = min(hist, key=lambda h: h["val_nll"])
+    res = TrainedModel(model, tuple(hist))
+    best = res.best
     console.print(f"best epoch {best['epoch']}: early-stopping NLL {best['val_nll']:.4f}; model saved in "
                   f"{out}")
-    return model
+    return res
 
 
 def load_run_data(run: Path) -> tuple[FittedModel, Transitions, Transitions, str]:

@@ -30,6 +30,7 @@ from ombrl.models.config import ModelConfig
 from ombrl.models.fitted import FittedModel
 from ombrl.models.registry import DynamicsNet, build_net
 from ombrl.progress import progress_bar
+from ombrl.runlog import RunLog, Stream
 
 CHECKPOINT = "train_state.msgpack"
 
@@ -293,6 +294,8 @@ def fit(cfg: ModelConfig, train: Transitions, val: Transitions, tcfg: TrainConfi
     ckpt = checkpointer(run_dir) if run_dir is not None else None
     if ckpt is not None:
         state = state.restored(ckpt)
+    # metrics.jsonl is rewritten with every checkpoint, so it always holds exactly the epochs a resume keeps
+    log = RunLog(run_dir, {"epochs": Stream(file="metrics.jsonl")}) if run_dir is not None else None
     with progress_bar(tcfg.max_epochs, f"train {cfg.kind}", progress) as advance:
         advance(state.epoch)
         while state.epoch < tcfg.max_epochs and state.epoch - state.best_epoch <= tcfg.patience:
@@ -320,11 +323,16 @@ def fit(cfg: ModelConfig, train: Transitions, val: Transitions, tcfg: TrainConfi
             advance(1, train=float(train_nll), val=val_nll)
             if ckpt is not None and tcfg.checkpoint_every and state.epoch % tcfg.checkpoint_every == 0:
                 state.save(ckpt)
+                _write_history(log, state.history)
     fitted = FittedModel(net, state.best_variables, x_norm, y_norm, train.obs_dim)
     if run_dir is not None:
         fitted.save(run_dir)
         state.save(ckpt)
         atomic_write_bytes(Path(run_dir) / "train_config.json", json.dumps(asdict(tcfg), indent=2).encode())
-        atomic_write_bytes(Path(run_dir) / "metrics.jsonl",
-                           "".join(json.dumps(h) + "\n" for h in state.history).encode())
+        _write_history(log, state.history)
     return fitted, state.history
+
+
+def _write_history(log: RunLog, history: list[dict]) -> None:
+    log.restore(epochs=history)
+    log.write()
