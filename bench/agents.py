@@ -10,8 +10,11 @@ MOPO end-to-end updates/s with the share of time in rollouts vs updates.
 from __future__ import annotations
 
 import argparse
+import json
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from functools import partial
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -24,8 +27,9 @@ from ombrl.data import Normalizer
 from ombrl.envs import get_env_spec
 from ombrl.models import FittedModel, ModelConfig
 from ombrl.models.registry import build_net
+from ombrl.mopo import train as train_module
 from ombrl.mopo.rollout import ModelBuffer, rollout
-from ombrl.mopo.train import MOPOConfig, RoundShape, mopo_round
+from ombrl.mopo.train import MOPOConfig, RoundShape, mopo_round, round_updates
 
 DS, DA = 11, 3
 
@@ -42,17 +46,10 @@ class Sizes:
     """Env steps of each whole online run."""
     online_starts: int
     """Of them, uniform-random steps before the first update."""
-    rollout_batch: int
-    """MOPO start states per round."""
-    rollout_every: int
-    """MOPO SAC updates per round."""
-    model: ModelConfig
-    """MOPO's dynamics model."""
 
 
-SIZES = {"full": Sizes(100_000, 2000, 4000, 1000, 50_000, 1000, ModelConfig(kind="darmdn")),
-         "quick": Sizes(100_000, 300, 1500, 500, 10_000, 1000, ModelConfig(kind="darmdn")),
-         "smoke": Sizes(1000, 10, 70, 50, 64, 5, ModelConfig(kind="darmdn", hidden=16, n_layers=1))}
+SIZES = {"full": Sizes(100_000, 2000, 4000, 1000), "quick": Sizes(100_000, 300, 1500, 500),
+         "smoke": Sizes(1000, 10, 70, 50)}
 
 
 def random_data(n: int) -> Batch:
@@ -137,8 +134,41 @@ def online_steps_per_s(total: int, starts: int) -> tuple[float, float | None]:
     return ours, total / (time.perf_counter() - t)
 
 
-def mopo_profile(cfg: MOPOConfig, model_cfg: ModelConfig, n_buf: int) -> tuple[float, float]:
-    """(end-to-end updates/s, share of round time in rollouts) of `train_mopo`'s jitted round."""
+@dataclass(frozen=True)
+class Setting:
+    """One of the study's MOPO settings: the same model transitions per round, split differently."""
+
+    horizon: int
+    starts: int
+
+
+SETTINGS = {"h5": Setting(5, 50_000), "h50": Setting(50, 5000)}
+"""The study's two settings: 250K model transitions per 1000 updates, as 50K x 5 or 5K x 50."""
+STUDY_MODELS = {"darmdn": ModelConfig(kind="darmdn", hidden=200, n_layers=1),
+                "dmdn": ModelConfig(kind="dmdn", hidden=500, n_layers=3),
+                "ens": ModelConfig(kind="ens", hidden=500, n_layers=3, n_members=3)}
+"""The study's models (the paper's Table 4 for hopper-medium)."""
+SMOKE_MODELS = {k: replace(v, hidden=16, n_layers=1) for k, v in STUDY_MODELS.items()}
+
+
+def _timed(fn, *args, reps: int) -> float:
+    """Seconds per call of a jitted `fn` (compiled and run once before timing), mean of `reps` calls."""
+    jax.block_until_ready(fn(*args))
+    t = time.perf_counter()
+    for _ in range(reps):
+        jax.block_until_ready(fn(*args))
+    return (time.perf_counter() - t) / reps
+
+
+def _flops(fn, *args) -> float:
+    """XLA's FLOP count of one call of `fn` (a loop body counts once, so pass loop-free steps)."""
+    return float(jax.jit(fn).lower(*args).compile().cost_analysis()["flops"])
+
+
+def mopo_phases(cfg: MOPOConfig, model_cfg: ModelConfig, n_buf: int, reps: int) -> dict:
+    """Time each phase of a MOPO round (the same functions the round traces: `round_rollouts` split into
+    rollout and insert, `round_updates`) and the whole round (`mopo_round`, and a variant that donates the
+    SAC state and buffer), and count their FLOPs per round from one rollout step and one update."""
     cfg = cfg.resolved()
     spec = get_env_spec("hopper")
     net = build_net(model_cfg, DS + DA, DS + 1)
@@ -152,27 +182,133 @@ def mopo_profile(cfg: MOPOConfig, model_cfg: ModelConfig, n_buf: int) -> tuple[f
     data = jax.tree_util.tree_map(jnp.asarray, random_data(n_buf))
     # states near Hopper's standing height, so rollouts are not all cut short by its termination function
     data = data._replace(obs=data.obs.at[:, 0].set(1.25) * 0.05 + jnp.array([1.25] + [0.0] * (DS - 1)))
-    buf = ModelBuffer.empty(cfg.capacity, DS, DA)
-
-    @jax.jit
-    def roll(key: jax.Array):
-        return rollout(sac, state.actor, model, spec.termination_fn, key, data.obs[:cfg.rollout_batch],
-                       cfg.horizon, cfg.penalty, cfg.heuristic)
-
-    jax.block_until_ready(roll(jax.random.PRNGKey(0)))
-    t = time.perf_counter()
-    jax.block_until_ready(roll(jax.random.PRNGKey(1)))
-    t_roll = time.perf_counter() - t
     shape = RoundShape.of(cfg)
-    out = mopo_round(sac, shape, spec.termination_fn, model, state, buf, data, jax.random.PRNGKey(0),
-                     cfg.penalty)
-    jax.block_until_ready(out)
+    heur = "ma" if model_cfg.kind == "ens" else cfg.heuristic
+    shape = replace(shape, heuristic=heur)
+    penalty = jnp.float32(cfg.penalty)
+    full = ModelBuffer.empty(cfg.capacity, DS, DA)
+    k1, k2 = jax.random.split(jax.random.PRNGKey(1))
+
+    def roll(k_start, k_roll):
+        starts = jax.random.randint(k_start, (shape.rollout_batch,), 0, n_buf)
+        return rollout(sac, state.actor, model, spec.termination_fn, k_roll, data.obs[starts], shape.horizon,
+                       penalty, shape.heuristic)
+
+    t, valid, _ = jax.jit(roll)(k1, k2)
+    out = {"rollout": _timed(jax.jit(roll), k1, k2, reps=reps)}
+    out["insert"] = _timed(jax.jit(ModelBuffer.insert), full, t, valid, reps=reps)
+    filled = jax.jit(ModelBuffer.insert)(full, t, valid)
+    upd = jax.jit(partial(round_updates, sac, shape))
+    out["updates"] = _timed(upd, state, filled, data, jax.random.PRNGKey(3), reps=reps)
+    mr = partial(mopo_round, sac, shape, spec.termination_fn, model)
+    out["round"] = _timed(lambda: mr(state, filled, data, jax.random.PRNGKey(4), penalty), reps=reps)
+    donated = jax.jit(train_module._round.__wrapped__, static_argnums=(0, 1, 2), donate_argnums=(4, 5))
+    st, bf = jax.tree_util.tree_map(jnp.copy, (state, filled))
+    jax.block_until_ready(donated(sac, shape, spec.termination_fn, model, st, bf, data, k1, penalty))
+    tot = 0.0
+    for i in range(reps):  # each call consumes (donates) its inputs: time fresh copies
+        st, bf = jax.block_until_ready(jax.tree_util.tree_map(jnp.copy, (state, filled)))
+        t0 = time.perf_counter()
+        jax.block_until_ready(donated(sac, shape, spec.termination_fn, model, st, bf, data, k1, penalty))
+        tot += time.perf_counter() - t0
+    out["round_donated"] = tot / reps
+
+    def one_step(obs, k):
+        a, _ = sac.sample_action(state.actor, obs, k)
+        nxt, r, u = model.sample(k, obs, a, shape.heuristic, False)
+        return nxt, r - penalty * u, spec.termination_fn(obs, a, nxt)
+
+    batch = jax.tree_util.tree_map(lambda a: a[:sac.cfg.batch_size], data)
+    out["rollout_gflop"] = shape.horizon * _flops(one_step, data.obs[:shape.rollout_batch], k1) / 1e9
+    out["updates_gflop"] = shape.rollout_every * _flops(partial(sac.update), state, batch, k1) / 1e9
+    out["updates_per_s"] = shape.rollout_every / out["round"]
+    out["updates_only_per_s"] = shape.rollout_every / out["updates"]
+    return out
+
+
+def print_phases(families: list[str], settings: list[str], smoke: bool, reps: int) -> list[dict]:
+    """The per-phase table of MOPO rounds for each family and setting; returns its rows."""
+    rows = []
+    models = SMOKE_MODELS if smoke else STUDY_MODELS
+    print("| model | setting | rollout | insert | updates | round | round, donated | rollout share of time "
+          "| rollout share of FLOPs | end to end / updates only |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for fam in families:
+        for name in settings[:1] if smoke else settings:  # a smoke run has one (tiny) setting
+            st = Setting(2, 64) if smoke else SETTINGS[name]
+            cfg = MOPOConfig(horizon=st.horizon, rollout_batch=st.starts, rollout_every=5 if smoke else 1000,
+                             retain_rounds=1 if smoke else 5)
+            r = mopo_phases(cfg, models[fam], 1000 if smoke else 100_000, reps)
+            r.update(model=fam, setting=name)
+            rows.append(r)
+            share_t = r["rollout"] / r["round"]
+            share_f = r["rollout_gflop"] / (r["rollout_gflop"] + r["updates_gflop"])
+            print(f"| {model_name(models[fam])} | h={st.horizon}, {st.starts} starts | {r['rollout']:.2f} s "
+                  f"| {r['insert']:.3f} s | {r['updates']:.2f} s | {r['round']:.2f} s | "
+                  f"{r['round_donated']:.2f} s | {100 * share_t:.0f}% | {100 * share_f:.0f}% | "
+                  f"{r['updates_per_s'] / r['updates_only_per_s']:.2f}x |", flush=True)
+    return rows
+
+
+def rounds_per_s_worker(family: str, setting: str, rounds: int, smoke: bool) -> None:
+    """One MOPO process of the scheduling measurement: `rounds` jitted rounds (after one to compile);
+    prints {"updates_per_s": ...} as its last line."""
+    models = SMOKE_MODELS if smoke else STUDY_MODELS
+    st = Setting(2, 64) if smoke else SETTINGS[setting]
+    cfg = MOPOConfig(horizon=st.horizon, rollout_batch=st.starts, rollout_every=5 if smoke else 1000,
+                     retain_rounds=1 if smoke else 5).resolved()
+    spec = get_env_spec("hopper")
+    net = build_net(models[family], DS + DA, DS + 1)
+    ident = Normalizer(np.zeros(DS + DA, np.float32), np.ones(DS + DA, np.float32))
+    model = FittedModel(net, net.init(jax.random.PRNGKey(0)), ident,
+                        Normalizer(np.zeros(DS + 1, np.float32), np.ones(DS + 1, np.float32)), DS)
+    sac = SAC(DS, DA)
+    state = sac.init(jax.random.PRNGKey(0))
+    data = jax.tree_util.tree_map(jnp.asarray, random_data(1000 if smoke else 100_000))
+    data = data._replace(obs=data.obs.at[:, 0].set(1.25) * 0.05 + jnp.array([1.25] + [0.0] * (DS - 1)))
+    shape = replace(RoundShape.of(cfg), heuristic="ma" if family == "ens" else cfg.heuristic)
+    buf = ModelBuffer.empty(cfg.capacity, DS, DA)
+    state, buf, _ = jax.block_until_ready(mopo_round(sac, shape, spec.termination_fn, model, state, buf, data,
+                                                     jax.random.PRNGKey(0), cfg.penalty))
     t = time.perf_counter()
-    out = mopo_round(sac, shape, spec.termination_fn, model, out[0], out[1], data, jax.random.PRNGKey(1),
-                     cfg.penalty)
-    jax.block_until_ready(out)
-    t_round = time.perf_counter() - t
-    return cfg.rollout_every / t_round, t_roll / t_round
+    for i in range(rounds):
+        state, buf, _ = mopo_round(sac, shape, spec.termination_fn, model, state, buf, data,
+                                   jax.random.PRNGKey(i + 1), cfg.penalty)
+    jax.block_until_ready(state)
+    print(json.dumps({"updates_per_s": rounds * shape.rollout_every / (time.perf_counter() - t)}))
+
+
+ONE_THREAD = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+"""XLA flags of a one-core process (bench/recipes.sh's workers use them too)."""
+
+
+def scheduling(family: str, setting: str, rounds: int, smoke: bool) -> dict:
+    """Aggregate MOPO updates/s of the machine's cores run as one process against one pinned process per
+    core (one XLA thread each), side by side in the same run."""
+    import os
+    import subprocess
+    import sys
+
+    cores = sorted(os.sched_getaffinity(0))
+    cmd = [sys.executable, __file__, "--rounds-worker", family, setting, str(rounds)] + (["--smoke"] * smoke)
+
+    def launch(core: int | None) -> subprocess.Popen:
+        env = dict(os.environ)
+        pre = []
+        if core is not None:
+            env["XLA_FLAGS"] = f"{env.get('XLA_FLAGS', '')} {ONE_THREAD}".strip()
+            pre = ["taskset", "-c", str(core)]
+        return subprocess.Popen(pre + cmd, stdout=subprocess.PIPE, text=True, env=env)
+
+    def rate(proc: subprocess.Popen) -> float:
+        out, _ = proc.communicate()
+        if proc.returncode:
+            raise SystemExit(f"a scheduling worker failed (exit {proc.returncode})")
+        return json.loads(out.strip().splitlines()[-1])["updates_per_s"]
+
+    one = rate(launch(None))
+    each = [rate(p) for p in [launch(c) for c in cores]]
+    return {"cores": len(cores), "one_process": one, "per_core": each, "per_core_total": sum(each)}
 
 
 def model_name(cfg: ModelConfig) -> str:
@@ -183,16 +319,8 @@ def model_name(cfg: ModelConfig) -> str:
     return f"{r.kind.upper()} {nets} x {r.n_layers}x{r.hidden}"
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    size = ap.add_mutually_exclusive_group()
-    size.add_argument("--quick", action="store_true", help="smaller buffers and runs")
-    size.add_argument("--smoke", action="store_true", help="tiny sizes: every code path in seconds (CI)")
-    args = ap.parse_args()
-    if args.smoke:
-        fast_compile()
-    z = SIZES["smoke" if args.smoke else "quick" if args.quick else "full"]
-    print_machine(256 if args.smoke else 2048)
+def sac_and_online(z: Sizes) -> None:
+    """SAC updates/s and whole online runs, ours against SB3's, printed."""
     ours = ours_updates_per_s(z.updates, z.buffer)
     sb3 = sb3_updates_per_s(z.updates, z.buffer)
     vs = f", SB3 train() {sb3:.0f}, ratio {ours / sb3:.2f}x" if sb3 else f"; {skipped('SB3 train()')}"
@@ -201,13 +329,50 @@ def main() -> None:
     vs = f", SB3 learn() {on_sb3:.0f}, ratio {on / on_sb3:.2f}x" if on_sb3 else f"; {skipped('SB3 learn()')}"
     print(f"online SAC on Hopper-v5, {z.online_total} env steps ({z.online_starts} random, then one update "
           f"each): ombrl {on:.0f} steps/s{vs}")
-    cfg = MOPOConfig(horizon=2 if args.smoke else 5, rollout_batch=z.rollout_batch,
-                     rollout_every=z.rollout_every, retain_rounds=1 if args.smoke else 5)
-    ups, share = mopo_profile(cfg, z.model, z.buffer)
-    print(f"MOPO ({model_name(z.model)}, h={cfg.horizon}, {cfg.rollout_batch} starts per {cfg.rollout_every} "
-          f"updates): {ups:.0f} updates/s end to end; rollouts {100 * share:.0f}% of the time, "
-          f"updates {100 * (1 - share):.0f}%")
 
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    size = ap.add_mutually_exclusive_group()
+    size.add_argument("--quick", action="store_true", help="smaller buffers and runs")
+    size.add_argument("--smoke", action="store_true", help="tiny sizes: every code path in seconds (CI)")
+    ap.add_argument("--families", nargs="+", default=list(STUDY_MODELS), choices=list(STUDY_MODELS))
+    ap.add_argument("--settings", nargs="+", default=list(SETTINGS), choices=list(SETTINGS))
+    ap.add_argument("--mopo-only", action="store_true", help="only the MOPO round profile")
+    ap.add_argument("--json", type=Path, help="also write the profile's rows here")
+    ap.add_argument("--scheduling", nargs="*", metavar="FAMILY/SETTING",
+                    help="also measure one process on all cores against one pinned process per core, for "
+                         "these family/setting pairs (e.g. darmdn/h5 ens/h50; none given = darmdn/h5)")
+    ap.add_argument("--rounds", type=int, default=8, help="rounds each scheduling process times")
+    ap.add_argument("--rounds-worker", nargs=3, metavar=("FAMILY", "SETTING", "ROUNDS"),
+                    help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.rounds_worker:
+        fam, setting, n = args.rounds_worker
+        return rounds_per_s_worker(fam, setting, int(n), args.smoke)
+    if args.smoke:
+        fast_compile()
+    z = SIZES["smoke" if args.smoke else "quick" if args.quick else "full"]
+    print_machine(256 if args.smoke else 2048)
+    if not args.mopo_only:
+        sac_and_online(z)
+    reps = 1 if args.smoke else 2
+    rows = print_phases(args.families, args.settings, args.smoke, reps)
+    sched = []
+    pairs = (args.scheduling or ["darmdn/h5"]) if args.scheduling is not None or args.smoke else []
+    if pairs:
+        print("| model | setting | one process, all cores | one pinned process per core (sum) | ratio |")
+        print("|---|---|---|---|---|")
+    for pair in pairs:
+        fam, setting = pair.split("/")
+        r = scheduling(fam, setting, 1 if args.smoke else args.rounds, args.smoke)
+        r.update(model=fam, setting=setting)
+        sched.append(r)
+        each = " + ".join(f"{x:.0f}" for x in r["per_core"])
+        print(f"| {fam} | {setting} | {r['one_process']:.0f} updates/s | {r['per_core_total']:.0f} updates/s "
+              f"({each}) | {r['per_core_total'] / r['one_process']:.2f}x |", flush=True)
+    if args.json:
+        args.json.write_text(json.dumps({"phases": rows, "scheduling": sched}, indent=2))
 
 if __name__ == "__main__":
     main()

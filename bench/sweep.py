@@ -44,7 +44,7 @@ def main() -> None:
     ap.add_argument("--rows", type=int, default=40_000, help="training rows of each trial")
     ap.add_argument("--epochs", type=int, default=12, help="epochs of each trial")
     args = ap.parse_args()
-    ray = have("ray")
+    ray = have("ray") and not args.smoke  # a smoke run only checks the script: Ray's start is its whole cost
     if args.smoke:
         fast_compile()
     else:
@@ -77,6 +77,9 @@ def main() -> None:
     print(f"{len(hidden)} DMDN trials ({subset} rows, {epochs} epochs each)")
     print("| engine | wall s | busy core-s | cost vs back to back |\n|---|---|---|---|")
     print(f"| back to back, one process | {seq:.1f} | {busy_s(s0, s1):.1f} | 1.00x |")
+    if args.smoke:
+        print("Ray Tune: not run by --smoke (tests/test_sweep.py runs it)")
+        return
     if not ray:
         print(skipped("Ray Tune", ("ray",), "sweep"))
         return

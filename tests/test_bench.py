@@ -13,8 +13,9 @@ ROOT = Path(__file__).resolve().parent.parent
 SCRIPTS = ["agents.py", "models.py", "sac_vs_sb3.py", "sb3_online.py", "sweep.py", "dataset_cards.py",
            "recipes.py"]
 """The Python benchmarks (bench/machine.py and bench/extras.py are their helpers)."""
-SLOW = {"sweep.py"}
-"""Over 20 s on 2 cores: sweep.py starts a local Ray when it is installed (as make test installs it)."""
+SLOW: set[str] = set()
+"""Scripts whose smoke run takes over 20 s on 2 cores (sweep.py's --smoke leaves Ray out; the sweep tests
+run it)."""
 
 
 def test_every_python_benchmark_is_listed():

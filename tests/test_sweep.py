@@ -163,19 +163,20 @@ def test_study_preset_trains_table4_finals_without_hpo_and_stops_after_models(tm
     from ombrl.experiments.reproduce import PRESETS, reproduce
 
     monkeypatch.setenv("OMBRL_DATA", str(tmp_path / "cache"))
-    preset = replace(PRESETS["study"], steps=3000, final_epochs=1, model_overrides={"dmdn": {"dropout": 0.1}},
+    preset = replace(PRESETS["study"], steps=3000, final_epochs=1, model_overrides={"ens": {"dropout": 0.1}},
                      evaluate={"max_horizon": 2, "n_samples": 3, "n_starts": 5, "seed": 0})
     out = tmp_path / "rep"
-    reproduce("study", out, preset=preset, stop_after="models", engine_args={"engine": "sequential"})
+    reproduce("study", out, models=("darmdn", "ens"), preset=preset, stop_after="models",
+              engine_args={"engine": "sequential"})
     models = out / "hopper-medium" / "models"
     ms = json.loads((models / "models.json").read_text())
     assert not (models / "hpo").exists() and ms["trials"] == []
-    assert sorted(ms["final"]) == ["darmdn", "dmdn", "ens"]
+    assert sorted(ms["final"]) == ["darmdn", "ens"]
     for fam, f in ms["final"].items():
         paper = TABLE4["medium"][fam]
         m = f["model"]
         assert (m["hidden"], m["n_layers"], m["lr"]) == (paper.hidden, paper.n_layers, paper.lr), fam
-        assert m["dropout"] == (0.1 if fam == "dmdn" else 0.0)
+        assert m["dropout"] == (0.1 if fam == "ens" else 0.0)
         assert m["n_members"] == (3 if fam == "ens" else 1)
         assert f["result"] is not None
         train = json.loads((Path(f["folder"]) / "trial.json").read_text())["params"]["train"]

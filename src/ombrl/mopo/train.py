@@ -170,16 +170,24 @@ class RoundShape:
                           cfg.disagreement_on_reward, cfg.real_ratio)
 
 
-@partial(jax.jit, static_argnums=(0, 1, 2))
-def _round(sac: SAC, cfg: RoundShape, termination_fn, model: FittedModel, sac_state,
-           buffer: ModelBuffer, data: Batch, key, penalty):
-    """One MOPO round: rollouts into the buffer, then `rollout_every` SAC updates. `penalty` (lambda) is a
-    traced scalar."""
-    k_start, k_roll, k_upd = jax.random.split(key, 3)
+def round_rollouts(sac: SAC, cfg: RoundShape, termination_fn, model: FittedModel, actor, buffer: ModelBuffer,
+                   data: Batch, k_start, k_roll, penalty
+                   ) -> tuple[ModelBuffer, tuple[Batch, jax.Array, jax.Array]]:
+    """A round's model data: `cfg.rollout_batch` rollouts of `cfg.horizon` steps from rows of `data` drawn
+    with `k_start`, inserted into `buffer`. Returns the new buffer and the rollouts (transitions [h*B],
+    validity [h*B], uncertainties [h*B]). Traced inside `_round`; the benchmarks jit it alone to time the
+    phase."""
     starts = jax.random.randint(k_start, (cfg.rollout_batch,), 0, data.rewards.shape[0])
-    t, valid, u = rollout(sac, sac_state.actor, model, termination_fn, k_roll, data.obs[starts], cfg.horizon,
-                          penalty, cfg.heuristic, cfg.disagreement_on_reward)
-    buffer = buffer.insert(t, valid)
+    t, valid, u = rollout(sac, actor, model, termination_fn, k_roll, data.obs[starts], cfg.horizon, penalty,
+                          cfg.heuristic, cfg.disagreement_on_reward)
+    return buffer.insert(t, valid), (t, valid, u)
+
+
+def round_updates(sac: SAC, cfg: RoundShape, sac_state, buffer: ModelBuffer, data: Batch, key
+                  ) -> tuple[SACState, dict[str, jax.Array]]:
+    """A round's `cfg.rollout_every` SAC updates, each on a batch of model rows from `buffer` and a
+    `cfg.real_ratio` share of real rows from `data`. Returns the new state and the per-update infos
+    [rollout_every]. Traced inside `_round`; the benchmarks jit it alone to time the phase."""
     n_real = int(round(cfg.real_ratio * sac.cfg.batch_size))
     n_model = sac.cfg.batch_size - n_real
 
@@ -189,9 +197,21 @@ def _round(sac: SAC, cfg: RoundShape, termination_fn, model: FittedModel, sac_st
         batch = jax.tree_util.tree_map(lambda *x: jnp.concatenate(x), *parts)
         return sac.update(state, batch, k_u)
 
-    sac_state, infos = jax.lax.scan(step, sac_state, jax.random.split(k_upd, cfg.rollout_every))
+    return jax.lax.scan(step, sac_state, jax.random.split(key, cfg.rollout_every))
+
+
+@partial(jax.jit, static_argnums=(0, 1, 2))
+def _round(sac: SAC, cfg: RoundShape, termination_fn, model: FittedModel, sac_state,
+           buffer: ModelBuffer, data: Batch, key, penalty):
+    """One MOPO round: rollouts into the buffer, then `rollout_every` SAC updates. `penalty` (lambda) is a
+    traced scalar."""
+    k_start, k_roll, k_upd = jax.random.split(key, 3)
+    buffer, (t, valid, u) = round_rollouts(sac, cfg, termination_fn, model, sac_state.actor, buffer, data,
+                                           k_start, k_roll, penalty)
+    sac_state, infos = round_updates(sac, cfg, sac_state, buffer, data, k_upd)
     info = jax.tree_util.tree_map(jnp.mean, infos)
     info["q_max"] = jnp.max(infos["q_max"])
+    n_real = int(round(cfg.real_ratio * sac.cfg.batch_size))
     info.update(_diagnostics(t, valid, u, buffer, data, sac.cfg.gamma, n_real > 0))
     # a soft Q also collects -alpha log pi, at most alpha * da * log 2 a step (uniform actions on [-1, 1]^da)
     entropy_max = info["alpha"] * sac.action_dim * jnp.log(2.0)
