@@ -165,9 +165,9 @@ def test_study_preset_trains_table4_finals_without_hpo_and_stops_after_models(tm
     monkeypatch.setenv("OMBRL_DATA", str(tmp_path / "cache"))
     preset = replace(PRESETS["study"], steps=3000, final_epochs=1, model_overrides={"ens": {"dropout": 0.1}},
                      evaluate={"max_horizon": 2, "n_samples": 3, "n_starts": 5, "seed": 0})
-    out = tmp_path / "rep"
+    out, archive = tmp_path / "rep", tmp_path / "committed"
     reproduce("study", out, models=("darmdn", "ens"), preset=preset, stop_after="models",
-              engine_args={"engine": "sequential"})
+              engine_args={"engine": "sequential"}, archive=archive)
     models = out / "hopper-medium" / "models"
     ms = json.loads((models / "models.json").read_text())
     assert not (models / "hpo").exists() and ms["trials"] == []
@@ -182,6 +182,25 @@ def test_study_preset_trains_table4_finals_without_hpo_and_stops_after_models(tm
         train = json.loads((Path(f["folder"]) / "trial.json").read_text())["params"]["train"]
         assert train["lr_schedule"] == "cosine" and train["ema"] == 0.999  # the recipe spelled out
     assert not (out / "hopper-medium" / "agents").exists()  # stopped after the models
+    # the archive holds each finished trial's summary and the finals' parameters, no checkpoints
+    final = archive / "hopper-medium" / "models" / "final" / "darmdn"
+    assert (final / "trial.json").is_file() and (final / "model.msgpack").is_file()
+    assert not list(archive.rglob("train_state.msgpack")) and not list(archive.rglob("events.out*"))
+    assert json.loads((archive / "hopper-medium" / "models" / "models.json").read_text())["final"]["darmdn"][
+        "folder"] == "final/darmdn"  # relative to the summary, so the report finds the archived folder
+    # a fresh machine: the run folders are gone; the archive restores them and nothing trains again
+    import shutil
+
+    from ombrl.experiments.report import build_report
+
+    shutil.rmtree(out)
+    reproduce("study", out, models=("darmdn", "ens"), preset=preset, stop_after="models",
+              engine_args={"engine": "sequential"}, archive=archive)
+    assert not list(out.rglob("*.attempts.log"))  # no trial started
+    assert (out / "hopper-medium" / "models" / "final" / "ens" / "model.msgpack").is_file()
+    # the report from the archive alone knows the finals as finals
+    build_report(archive, tmp_path / "report", figures=False)
+    assert (tmp_path / "report" / "report.md").read_text().count(" | final | ") == 2
 
 
 @pytest.mark.slow  # a model and four tiny MOPO runs
@@ -206,3 +225,30 @@ def test_sweep_agents_cli_selects_a_point_and_reruns_it_with_seeds(tiny, tmp_pat
     assert sel["best_agent_scores"] == [t["best"] for t in trials]
     assert sel["last_agent_scores"] == [t["last"] for t in trials]
     assert sel["best_agent_mean"] == pytest.approx(sum(sel["best_agent_scores"]) / 2)
+
+
+def test_archive_keeps_summaries_only_and_restore_never_touches_a_run(tmp_path):
+    from ombrl.experiments.archive import archive_all, restore
+
+    runs, arch = tmp_path / "runs", tmp_path / "arch"
+    for name in ("a", "b"):
+        (runs / name / "figures").mkdir(parents=True)
+        (runs / name / "run.json").write_text(json.dumps({"run": name}))
+        (runs / name / "trial.json").write_text(json.dumps({"result": {"best": 1.0}}))
+        (runs / name / "figures" / "curve.png").write_bytes(b"png")
+        (runs / name / "train_state.msgpack").write_bytes(b"x" * 1000)  # a checkpoint: never archived
+    (runs / "c").mkdir()
+    (runs / "c" / "run.json").write_text("{}")  # unfinished (no trial.json): not archived
+    (runs / "models.json").write_text(json.dumps({"final": {"a": {"folder": str((runs / "a").resolve())}}}))
+    archive_all(runs, arch)
+    assert sorted(str(p.relative_to(arch)) for p in arch.rglob("*") if p.is_file()) == [
+        "a/figures/curve.png", "a/run.json", "a/trial.json", "b/figures/curve.png", "b/run.json",
+        "b/trial.json", "models.json"]
+    assert json.loads((arch / "models.json").read_text())["final"]["a"]["folder"] == "a"
+    assert archive_all(runs, arch) == []  # nothing changed: nothing written
+    fresh = tmp_path / "fresh"
+    (fresh / "a").mkdir(parents=True)
+    (fresh / "a" / "run.json").write_text(json.dumps({"run": "another"}))  # a run here: left alone
+    assert restore(arch, fresh) == [fresh / "b"]
+    assert json.loads((fresh / "a" / "run.json").read_text()) == {"run": "another"}
+    assert (fresh / "b" / "trial.json").is_file() and (fresh / "b" / "figures" / "curve.png").is_file()

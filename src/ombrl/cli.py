@@ -441,12 +441,18 @@ class Reproduce(_SweepEngine):
     stop_after: Literal["models", "agents"] = "agents"
     """models: stop once the final models are trained and scored (the agents come with a later call,
     which reuses them); agents: run every stage."""
+    archive: Path | None = None
+    """A folder to commit (e.g. results/study/runs): each finished trial's summary (run.json, trial.json,
+    results, curves, static metrics, figures, a model's parameters; no checkpoints or buffers) is copied
+    there as it lands, and on a fresh machine the trials found there are restored into --out and not run
+    again. `ombrl report ARCHIVE` rebuilds the report from it alone."""
 
     def run(self) -> None:
         from ombrl.experiments.reproduce import reproduce
 
         res = reproduce(self.preset, self.out, self.datasets, self.models, self.seeds, self.seed,
-                        self.engine_args(), self.dry_run, stop_after=self.stop_after)
+                        self.engine_args(), self.dry_run, stop_after=self.stop_after,
+                        archive=self.archive)
         if self.dry_run:
             return
         for row in res["table2"]:

@@ -180,11 +180,14 @@ def sweep_roles(root: Path) -> dict[str, str]:
         summary = _read_json(path)
         if not summary or "trials" not in summary:
             continue
+        def where(folder: str) -> str:  # archived summaries name their folders relative to themselves
+            return str((path.parent / folder).resolve())
+
         for t in summary["trials"]:
-            roles.setdefault(str(Path(t["folder"]).resolve()), "HPO")
+            roles.setdefault(where(t["folder"]), "HPO")
         for f in (summary.get("final") or {}).values():
             if f.get("folder"):
-                roles[str(Path(f["folder"]).resolve())] = "final"
+                roles[where(f["folder"])] = "final"
     return roles
 
 

@@ -13,6 +13,7 @@ from typing import Callable
 from rich.console import Console
 
 from ombrl.errors import ConfigError
+from ombrl.experiments.archive import archive_all, archive_trial, restore
 from ombrl.experiments.grids import PAPER_AGENT_GRID, PAPER_MODEL_GRID
 
 console = Console()
@@ -152,6 +153,22 @@ def table4_archs(dataset_name: str, families: list[str], overrides: dict) -> dic
     return out
 
 
+def _archiving(engine_args: dict, out: Path, archive: Path) -> dict:
+    """`engine_args` whose trials are restored from `archive` first and archived into it as each finishes."""
+    restored = restore(archive, out)
+    if restored:
+        console.print(f"restored {len(restored)} finished trial(s) from {archive}")
+    report = engine_args.get("on_done")
+
+    def on_done(o) -> None:
+        if o.result is not None:
+            archive_trial(Path(o.trial.folder), out, archive)
+        if report is not None:
+            report(o)
+
+    return {**engine_args, "on_done": on_done}
+
+
 STAGES = ("models", "agents")
 """Where `reproduce --stop-after` may stop (the report is written either way)."""
 
@@ -159,11 +176,13 @@ STAGES = ("models", "agents")
 def reproduce(preset_name: str, out: Path, datasets: tuple[str, ...] = (), models: tuple[str, ...] = (),
               seeds: int = 0, seed: int = 0, engine_args: dict | None = None, dry_run: bool = False,
               on_stage: Callable[[str], None] | None = None, preset: ReproducePreset | None = None,
-              stop_after: str = "agents") -> dict:
+              stop_after: str = "agents", archive: Path | None = None) -> dict:
     """Run the protocol of `preset_name` (or `preset`) into `out`; returns the report's content.
 
     `datasets`, `models` (families) and `seeds` narrow or change the preset; `stop_after` "models" ends
-    after the final models (the agents come on a later call); a rerun resumes every stage."""
+    after the final models (the agents come on a later call); a rerun resumes every stage. With `archive`,
+    every finished trial's summary is copied there as it lands, and trials archived there before (another
+    machine's) are restored into `out` first and not run again (`ombrl.experiments.archive`)."""
     from ombrl.agents.sac import SACConfig
     from ombrl.behavior.named import cached_dataset
     from ombrl.data.cache import cache_dir
@@ -205,6 +224,8 @@ def reproduce(preset_name: str, out: Path, datasets: tuple[str, ...] = (), model
     if dry_run:
         return {"estimate": line}
     out.mkdir(parents=True, exist_ok=True)
+    if archive is not None:
+        engine_args = _archiving(engine_args, out, Path(archive))
     cut = preset.cut.replace("{datasets}", ", ".join(preset.datasets))
     write_json(out / "reproduce.json", {"preset": preset_name, "datasets": preset.datasets,
                                         "families": sorted(wanted), "seeds": preset.seeds, "cut": cut,
@@ -240,6 +261,8 @@ def reproduce(preset_name: str, out: Path, datasets: tuple[str, ...] = (), model
                           SACConfig(), seeds=preset.seeds, round_transitions=preset.round_transitions,
                           **engine_args)
         failures += ag["failures"]
+    if archive is not None:
+        archive_all(out, archive)
     stage("report")
     note = (f"Made by `ombrl reproduce --preset {preset_name}`. Cut from the paper's protocol: {cut}. "
             f"{line}.")

@@ -1,0 +1,124 @@
+"""Committed summaries of a long protocol: each finished trial's small files copied out of its run folder into
+a folder that is committed (e.g. results/study/runs), and copied back on a fresh machine so the trial is not
+run again.
+
+A study takes more compute than one session: its run folders (with checkpoints and model buffers, far too
+large to commit) live on one machine, and the next session may get a fresh one. `archive_trial` copies a
+finished trial's summary (run.json, trial.json, results, curves, static metrics, figures, and for a model run
+its fitted parameters, a few MB) to the same relative place under the archive; `restore` copies every
+archived summary back into the run folders that lack it, and `run_trials` then finds each one finished (its
+trial.json) and reuses it. `ombrl report ARCHIVE` rebuilds the report from the archive alone: the sweep
+summaries (models.json, agents.json) are archived with their folders relative to themselves.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+from ombrl.atomic import atomic_write_bytes
+
+TRIAL_FILE = "trial.json"
+SUMMARY_FILES = ("run.json", TRIAL_FILE, "results.json", "curve.jsonl", "rounds.jsonl", "static_metrics.json",
+                 "metrics.jsonl", "train_config.json", "model.json", "model.msgpack")
+"""A finished run's small files (model.msgpack: a model run's fitted parameters, which its agents need)."""
+SWEEP_FILES = ("models.json", "agents.json", "reproduce.json")
+"""Sweep summaries, archived beside the trial folders they name."""
+MAX_BYTES = 16 * 2**20
+"""A file larger than this is not archived (the repository's files stay under 20 MiB)."""
+
+
+def _copy(src: Path, dst: Path) -> bool:
+    """Copy `src` to `dst` atomically unless `dst` already holds the same bytes; True when written."""
+    data = src.read_bytes()
+    if dst.is_file() and dst.read_bytes() == data:
+        return False
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_bytes(dst, data)
+    return True
+
+
+def summary_files(folder: Path) -> list[Path]:
+    """The files of a run folder that an archive keeps: SUMMARY_FILES and figures/*.png, each under
+    MAX_BYTES (checkpoints, buffers and event files are never among them)."""
+    files = [folder / f for f in SUMMARY_FILES] + sorted((folder / "figures").glob("*.png"))
+    return [f for f in files if f.is_file() and f.stat().st_size <= MAX_BYTES]
+
+
+def archive_trial(folder: Path, runs: Path, archive: Path) -> list[Path]:
+    """Copy the summary of the finished trial in `folder` (under `runs`) to the same place under `archive`;
+    returns the files written (none when the archive already holds them)."""
+    folder, runs = Path(folder).resolve(), Path(runs).resolve()
+    if not (folder / TRIAL_FILE).is_file():
+        return []
+    dst = Path(archive) / folder.relative_to(runs)
+    targets = [(f, dst / f.relative_to(folder)) for f in summary_files(folder)]
+    return [t for f, t in targets if _copy(f, t)]
+
+
+def _relative_folders(obj, base: Path):
+    """`obj` (parsed JSON) with every "folder"/"run"/"seeds" path under `base` made relative to it."""
+    def rel(v):
+        if isinstance(v, str) and v.startswith("/"):
+            p = Path(v)
+            try:
+                return str(p.relative_to(base))
+            except ValueError:
+                return v
+        return v
+
+    if isinstance(obj, dict):
+        return {k: ([rel(x) for x in v] if k == "seeds" and isinstance(v, list) else
+                    rel(v) if k in ("folder", "run") else _relative_folders(v, base)) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_relative_folders(x, base) for x in obj]
+    return obj
+
+
+def archive_sweeps(runs: Path, archive: Path) -> list[Path]:
+    """Copy the sweep summaries under `runs` to the archive, their folder paths made relative to the file's
+    own folder (so the report finds the archived folders they name); returns the files written."""
+    runs = Path(runs).resolve()
+    out = []
+    for name in SWEEP_FILES:
+        for src in sorted(runs.rglob(name)):
+            data = _relative_folders(json.loads(src.read_text()), src.parent)
+            dst = Path(archive) / src.relative_to(runs)
+            text = json.dumps(data, indent=2).encode()
+            if not (dst.is_file() and dst.read_bytes() == text):
+                dst.parent.mkdir(parents=True, exist_ok=True)
+                atomic_write_bytes(dst, text)
+                out.append(dst)
+    return out
+
+
+def archive_all(runs: Path, archive: Path) -> list[Path]:
+    """Archive every finished trial under `runs`, and the sweep summaries; returns the files written."""
+    runs = Path(runs).resolve()
+    out = []
+    for trial in sorted(runs.rglob(TRIAL_FILE)):
+        out += archive_trial(trial.parent, runs, archive)
+    return out + archive_sweeps(runs, archive)
+
+
+def restore(archive: Path, runs: Path) -> list[Path]:
+    """Copy each archived trial back into its run folder under `runs` where that folder has no trial.json
+    of its own (a fresh machine); returns the folders restored. A folder holding a run (finished or not)
+    is never touched."""
+    restored = []
+    archive = Path(archive)
+    if not archive.is_dir():
+        return restored
+    for trial in sorted(archive.rglob(TRIAL_FILE)):
+        src = trial.parent
+        dst = Path(runs) / src.relative_to(archive)
+        if (dst / TRIAL_FILE).is_file() or (dst / "run.json").is_file():
+            continue
+        # trial.json last: a restore cut short leaves a folder that is not taken as finished
+        for f in sorted(summary_files(src), key=lambda f: f.name == TRIAL_FILE):
+            target = dst / f.relative_to(src)
+            target.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(f, target)
+        restored.append(dst)
+    return restored
