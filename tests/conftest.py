@@ -13,6 +13,15 @@ import numpy as np
 import pytest
 
 
+@pytest.fixture(autouse=True)
+def few_bootstrap_reps(monkeypatch):
+    """Reports in tests bootstrap their intervals 200 times, not 2000: what the tests check does not
+    depend on the bootstrap's size, their time does."""
+    from ombrl.experiments import intervals
+
+    monkeypatch.setattr(intervals, "REPS", 200)
+
+
 def make_episodes(lengths, terminal_last, obs_dim=11, act_dim=3, seed=0):
     """Per-episode arrays with T+1 observations; obs[t] encodes (episode, t) so pairings can be checked."""
     rng = np.random.default_rng(seed)

@@ -71,6 +71,23 @@ def test_interval_formulas():
     assert math.isnan(gaussian_ci90(np.array([1.0]))) and math.isnan(t_ci90(np.array([1.0])))
 
 
+def test_rliable_estimates_against_closed_forms():
+    from ombrl.experiments.intervals import mean_and_iqm, probability_of_improvement
+
+    x = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 100.0]
+    mean, iqm = mean_and_iqm(x)
+    assert mean.value == pytest.approx(np.mean(x)) and iqm.value == pytest.approx(np.mean([3, 4, 5, 6]))
+    assert mean.low <= mean.value <= mean.high and iqm.low <= iqm.value <= iqm.high
+    assert iqm.high < mean.high  # the outlier widens the mean's interval, not the IQM's
+    # P(X > Y) = P(x > y) + P(x = y) / 2 over all pairs of seeds
+    a, b = [1.0, 2.0, 3.0], [2.0, 2.0, 0.0]
+    pairs = [(u > v) + 0.5 * (u == v) for u in a for v in b]
+    assert probability_of_improvement(a, b).value == pytest.approx(np.mean(pairs))
+    assert probability_of_improvement(a, a).value == pytest.approx(0.5)
+    one = mean_and_iqm([42.0])[1]
+    assert (one.value, one.low, one.high) == (42.0, 42.0, 42.0)  # one seed: no spread to bootstrap
+
+
 def test_report_tables_and_correlations(runs, tmp_path):
     out = tmp_path / "report"
     res = build_report(runs, out)
@@ -79,7 +96,16 @@ def test_report_tables_and_correlations(runs, tmp_path):
     assert t2["darmdn"]["best_mean"] == pytest.approx(70.0)
     assert t2["darmdn"]["last_mean"] == pytest.approx(57.0)
     md = (out / "report.md").read_text()
-    assert "| darmdn | 70.0 ± 9.5 | 57.0 ± 13.8 | 3 |" in md
+    # the paper's Gaussian form beside rliable's IQM with its bootstrap interval; the updates trained
+    assert "| darmdn | 70.0 ± 9.5 | 70.0 [" in md and "| 57.0 ± 13.8 | 57.0 [" in md and "| 3 | 3,000 |" in md
+    assert t2["darmdn"]["n_updates"] == 3000
+    lo, hi = t2["darmdn"]["rliable"]["best_iqm"]["ci95"]
+    assert 60 <= lo <= 70 <= hi <= 80
+    # every darmdn seed beats every dmdn seed, and dmdn every ens seed: P(X > Y) = 1 with no spread
+    imp = {(i["x"], i["y"]): i for i in res["improvements"]}
+    assert sorted(imp) == [("darmdn", "dmdn"), ("darmdn", "ens"), ("dmdn", "ens")]
+    assert imp[("darmdn", "dmdn")]["best"] == {"value": 1.0, "ci95": [1.0, 1.0]}
+    assert "### Probability of improvement" in md and "| darmdn > ens |" in md
     assert "66.9 ± 5.1" in md  # the paper's row beside ours (Table 3)
     assert sorted(res["not_reported"]) == sorted(str(runs / n) for n in ("a-orphan", "a-unfinished"))
     # LR and -KS rank the three models as their scores do; Pearson equals scipy's on the same points
@@ -137,7 +163,7 @@ def test_table2_takes_a_familys_most_seeded_model_run_before_a_lucky_one(runs, t
     t2 = {r["model"]: r for r in res["table2"]}
     assert t2["darmdn"]["model_run"] == str(runs / "m-darmdn") and t2["darmdn"]["best"] == [60, 70, 80]
     md = (tmp_path / "report" / "report.md").read_text()
-    assert "| hopper-medium-n1000-s0 | darmdn | 70.0 ± 9.5 | 57.0 ± 13.8 | 3 |" in md
+    assert "| hopper-medium-n1000-s0 | darmdn | 70.0 ± 9.5 | 70.0 [" in md
     assert "95.0 (1 seed)" in md.split("## Every agent configuration")[1]  # still listed in the appendix
 
 

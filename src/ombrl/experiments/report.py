@@ -35,6 +35,7 @@ from scipy import stats
 
 from ombrl.errors import ConfigError, DatasetError
 from ombrl.experiments import render
+from ombrl.experiments.intervals import Estimate, mean_and_iqm, probability_of_improvement
 from ombrl.experiments.presets import PAPER_ENV, dataset_level
 from ombrl.experiments.render import Cell, Link, Table
 from ombrl.experiments.tables import COLUMNS, table1_row
@@ -298,6 +299,38 @@ class Reported:
     """Its model run and seeds."""
     scores: Scores
     """Its statistics."""
+    best_mean: Estimate
+    """Mean best-agent score with its 95% stratified-bootstrap interval (rliable)."""
+    best_iqm: Estimate
+    """Interquartile mean of the best-agent scores, with its interval."""
+    last_mean: Estimate
+    """Mean last-agent score with its interval."""
+    last_iqm: Estimate
+    """Interquartile mean of the last-agent scores, with its interval."""
+
+    @property
+    def n_updates(self) -> int:
+        """SAC updates of its agents (the most any seed trained)."""
+        return max(int(r.results["updates"]) for r in self.group.runs)
+
+    @classmethod
+    def of(cls, dataset: str, family: str, group: AgentGroup) -> Reported:
+        scores = Scores.of(group)
+        return cls(dataset, family, group, scores, *mean_and_iqm(scores.best), *mean_and_iqm(scores.last))
+
+
+@dataclass(frozen=True)
+class Improvement:
+    """The probability that an agent of one family beats one of another on the same dataset (rliable's
+    probability of improvement over their seeds), for best and for last agents."""
+
+    dataset: str
+    x: str
+    """The family whose improvement is measured."""
+    y: str
+    """The family it is set against."""
+    best: Estimate
+    last: Estimate
 
 
 @dataclass(frozen=True)
@@ -330,6 +363,10 @@ class ReportData:
     """Static metrics per dataset and model run."""
     table2: Table
     """Dynamic scores of the reported configuration per dataset and family."""
+    improvement_table: Table
+    """Probability of improvement between the families of each dataset."""
+    improvements: tuple[Improvement, ...]
+    """Its rows as data."""
     table3: Table
     """Ours beside the literature rows the paper quotes."""
     table4: Table
@@ -374,7 +411,7 @@ def select_reported(models: list[ModelRun], best: dict[str, AgentGroup]) -> tupl
         cands = [best[m.identity] for m in models if (m.dataset, m.kind) == (ds, kind) and m.identity in best]
         if cands:
             g = max(cands, key=_seeds_then_mean)  # max keeps the first of equals, so folder order breaks ties
-            out.append(Reported(ds, kind, g, Scores.of(g)))
+            out.append(Reported.of(ds, kind, g))
     return tuple(out)
 
 
@@ -390,9 +427,30 @@ def _table1(models: list[ModelRun], role: dict[str, str], link: dict[str, Link])
 
 
 def _table2(reported: tuple[Reported, ...], out: Path) -> Table:
-    return Table.of(["Dataset", "Model", "best agent", "last agent", "seeds", "runs"],
-                    ([r.dataset, r.family, r.scores.best_text(), r.scores.last_text(),
-                      str(len(r.scores.best)), _seed_links(r.group, out)] for r in reported))
+    return Table.of(["Dataset", "Model", "best agent", "best agent IQM [95% CI]", "last agent",
+                     "last agent IQM [95% CI]", "seeds", "SAC updates", "runs"],
+                    ([r.dataset, r.family, r.scores.best_text(), r.best_iqm.text(), r.scores.last_text(),
+                      r.last_iqm.text(), str(len(r.scores.best)), f"{r.n_updates:,}",
+                      _seed_links(r.group, out)] for r in reported))
+
+
+def improvements(reported: tuple[Reported, ...]) -> tuple[Improvement, ...]:
+    """P(X > Y) for every pair of families reported on a dataset, X before Y in the registry's order."""
+    out = []
+    for ds in sorted({r.dataset for r in reported}):
+        rows = sorted((r for r in reported if r.dataset == ds), key=lambda r: KINDS.index(r.family)
+                      if r.family in KINDS else len(KINDS))
+        for i, x in enumerate(rows):
+            for y in rows[i + 1:]:
+                out.append(Improvement(ds, x.family, y.family,
+                                       probability_of_improvement(x.scores.best, y.scores.best),
+                                       probability_of_improvement(x.scores.last, y.scores.last)))
+    return tuple(out)
+
+
+def _improvement_table(imps: tuple[Improvement, ...]) -> Table:
+    return Table.of(["Dataset", "P(X > Y)", "best agents [95% CI]", "last agents [95% CI]"],
+                    ([i.dataset, f"{i.x} > {i.y}", i.best.text(2), i.last.text(2)] for i in imps))
 
 
 def _table3(models: list[ModelRun], reported: tuple[Reported, ...]) -> Table:
@@ -458,10 +516,12 @@ def select(root: Path, out: Path, note: str = "") -> ReportData:
     points = tuple((m.dataset, m.static, float(np.mean(best[m.identity].best)))
                    for m in models if m.static and m.identity in best)
     corr = correlations(list(points))
+    imps = improvements(reported)
     return ReportData(
         root=root, out=out, note=note, models=tuple(models), agents=tuple(agents),
         targets=tuple(sorted({m.static.get("target", "model") for m in models if m.static})),
-        table1=_table1(models, role, link), table2=_table2(reported, out), table3=_table3(models, reported),
+        table1=_table1(models, role, link), table2=_table2(reported, out),
+        improvement_table=_improvement_table(imps), improvements=imps, table3=_table3(models, reported),
         table4=_table4(reported), correlation_table=_correlation_table(corr),
         configurations=_configurations(groups, link, out), reported=reported, points=points,
         correlations=corr, not_reported=tuple(left))
@@ -512,8 +572,15 @@ def render_markdown(data: ReportData) -> str:
     md += ["## Table 2: dynamic scores (D4RL normalized)", "",
            "Best agent: mean ± 90% Gaussian CI over seeds (1.645 s/sqrt(n), the paper's form); last agent: "
            "mean ± 90% Student-t interval. Per dataset and family, the model run and agent configuration "
-           "run with the most seeds (a sweep's selected one), then with the highest mean best-agent score.",
+           "run with the most seeds (a sweep's selected one), then with the highest mean best-agent score. "
+           "IQM: interquartile mean over seeds with its 95% stratified-bootstrap interval (rliable).",
            "", table(data.table2, "No finished agent runs joined to these models."), ""]
+    if data.improvements:
+        md += ["### Probability of improvement", "",
+               "P(X > Y): the chance that a seed of X's reported configuration scores above a seed of Y's "
+               "(ties count half), with its 95% stratified-bootstrap interval (rliable). 0.5 = no "
+               "difference.", "",
+               render.markdown(data.improvement_table), ""]
     md += ["## Table 3: beside the literature the paper quotes", "",
            "Literature rows as printed in the paper's Table 3 (D4RL v0/v2 Hopper; ours are on the datasets "
            "above).", "", table(data.table3, "No Hopper dataset with a D4RL level name."), ""]
@@ -549,8 +616,13 @@ def render_json(data: ReportData) -> dict:
                         "best": list(r.scores.best), "last": list(r.scores.last),
                         "best_mean": r.scores.best_mean, "best_ci90": r.scores.best_ci90,
                         "last_mean": r.scores.last_mean, "last_t90": r.scores.last_t90,
+                        "n_updates": r.n_updates, "rliable": {
+                            "best_mean": r.best_mean.to_json(), "best_iqm": r.best_iqm.to_json(),
+                            "last_mean": r.last_mean.to_json(), "last_iqm": r.last_iqm.to_json()},
                         "mopo": r.group.mopo, "runs": [str(a.path) for a in r.group.runs]}
                        for r in data.reported],
+            "improvements": [{"dataset": i.dataset, "x": i.x, "y": i.y, "best": i.best.to_json(),
+                              "last": i.last.to_json()} for i in data.improvements],
             "correlations": data.correlations, "not_reported": [str(a.path) for a in data.not_reported]}
 
 
