@@ -336,7 +336,8 @@ def main() -> None:
     size = ap.add_mutually_exclusive_group()
     size.add_argument("--quick", action="store_true", help="smaller buffers and runs")
     size.add_argument("--smoke", action="store_true", help="tiny sizes: every code path in seconds (CI)")
-    ap.add_argument("--families", nargs="+", default=list(STUDY_MODELS), choices=list(STUDY_MODELS))
+    ap.add_argument("--families", nargs="*", default=list(STUDY_MODELS), choices=list(STUDY_MODELS),
+                    help="families of the per-phase profile (none: no profile)")
     ap.add_argument("--settings", nargs="+", default=list(SETTINGS), choices=list(SETTINGS))
     ap.add_argument("--mopo-only", action="store_true", help="only the MOPO round profile")
     ap.add_argument("--json", type=Path, help="also write the profile's rows here")
@@ -357,7 +358,7 @@ def main() -> None:
     if not args.mopo_only:
         sac_and_online(z)
     reps = 1 if args.smoke else 2
-    rows = print_phases(args.families, args.settings, args.smoke, reps)
+    rows = print_phases(args.families, args.settings, args.smoke, reps) if args.families else []
     sched = []
     pairs = (args.scheduling or ["darmdn/h5"]) if args.scheduling is not None or args.smoke else []
     if pairs:
