@@ -95,6 +95,8 @@ PRESETS: dict[str, ReproducePreset] = {
         "final on all the training data for 40 epochs; agent grid h {5, 50} x lambda {1, 5} (x u {ma, esd} "
         "for ENS) instead of 4 x 4 (x 3), each point with 250K model transitions per round (50K start "
         "states at h = 5, 5K at h = 50); 200K SAC updates per agent instead of 1M; 3 seeds as in the paper",
+        # no batch norm, no dropout: on 50K-transition subsets each lost to neither, on both LR and KS, for
+        # DARMDN and DMDN (results/study/regularizers/recipes.md); ENS's members are those DMDN nets
         STUDY_EVALUATE, model_archs="table4", model_overrides={}, round_transitions=250_000),
 }
 
