@@ -213,13 +213,19 @@ def mopo_phases(cfg: MOPOConfig, model_cfg: ModelConfig, n_buf: int, reps: int) 
         tot += time.perf_counter() - t0
     out["round_donated"] = tot / reps
 
-    def one_step(obs, k):
-        a, _ = sac.sample_action(state.actor, obs, k)
-        nxt, r, u = model.sample(k, obs, a, shape.heuristic, False)
-        return nxt, r - penalty * u, spec.termination_fn(obs, a, nxt)
+    def actor_step(obs, k):
+        return sac.sample_action(state.actor, obs, k)[0]
 
+    def model_nets(x, y):
+        # every net of the model on every row: a DARMDN samples its dims one net at a time inside a scan,
+        # which XLA's count would take once; teacher-forced, the same nets run on the same rows in one pass
+        return net.mixture(model.variables, x, y)
+
+    n = shape.rollout_batch
     batch = jax.tree_util.tree_map(lambda a: a[:sac.cfg.batch_size], data)
-    out["rollout_gflop"] = shape.horizon * _flops(one_step, data.obs[:shape.rollout_batch], k1) / 1e9
+    per_step = (_flops(actor_step, data.obs[:n], k1)
+                + _flops(model_nets, jnp.zeros((n, DS + DA)), jnp.zeros((n, DS + 1))))
+    out["rollout_gflop"] = shape.horizon * per_step / 1e9
     out["updates_gflop"] = shape.rollout_every * _flops(partial(sac.update), state, batch, k1) / 1e9
     out["updates_per_s"] = shape.rollout_every / out["round"]
     out["updates_only_per_s"] = shape.rollout_every / out["updates"]
