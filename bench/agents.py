@@ -284,13 +284,10 @@ def rounds_per_s_worker(family: str, setting: str, rounds: int, smoke: bool) -> 
     print(json.dumps({"updates_per_s": rounds * shape.rollout_every / (time.perf_counter() - t)}))
 
 
-ONE_THREAD = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
-"""XLA flags of a one-core process (bench/recipes.sh's workers use them too)."""
-
-
 def scheduling(family: str, setting: str, rounds: int, smoke: bool) -> dict:
-    """Aggregate MOPO updates/s of the machine's cores run as one process against one pinned process per
-    core (one XLA thread each), side by side in the same run."""
+    """Aggregate MOPO updates/s of the machine's cores run as one process against one process per core,
+    side by side in the same run, each pinned to its core as a one-CPU Ray trial pins itself (affinity only:
+    XLA then sizes its thread pool to the one schedulable core)."""
     import os
     import subprocess
     import sys
@@ -299,12 +296,8 @@ def scheduling(family: str, setting: str, rounds: int, smoke: bool) -> dict:
     cmd = [sys.executable, __file__, "--rounds-worker", family, setting, str(rounds)] + (["--smoke"] * smoke)
 
     def launch(core: int | None) -> subprocess.Popen:
-        env = dict(os.environ)
-        pre = []
-        if core is not None:
-            env["XLA_FLAGS"] = f"{env.get('XLA_FLAGS', '')} {ONE_THREAD}".strip()
-            pre = ["taskset", "-c", str(core)]
-        return subprocess.Popen(pre + cmd, stdout=subprocess.PIPE, text=True, env=env)
+        pre = ["taskset", "-c", str(core)] if core is not None else []
+        return subprocess.Popen(pre + cmd, stdout=subprocess.PIPE, text=True)
 
     def rate(proc: subprocess.Popen) -> float:
         out, _ = proc.communicate()
