@@ -292,7 +292,7 @@ def scheduling(family: str, setting: str, rounds: int, smoke: bool) -> dict:
     import subprocess
     import sys
 
-    cores = sorted(os.sched_getaffinity(0))
+    cores = sorted(os.sched_getaffinity(0))[:1 if smoke else None]  # a smoke run checks the path, once
     cmd = [sys.executable, __file__, "--rounds-worker", family, setting, str(rounds)] + (["--smoke"] * smoke)
 
     def launch(core: int | None) -> subprocess.Popen:
@@ -357,7 +357,8 @@ def main() -> None:
     if not args.mopo_only:
         sac_and_online(z)
     reps = 1 if args.smoke else 2
-    rows = print_phases(args.families, args.settings, args.smoke, reps) if args.families else []
+    families = args.families[:1] if args.smoke else args.families  # a smoke run: one family's code paths
+    rows = print_phases(families, args.settings, args.smoke, reps) if families else []
     sched = []
     pairs = (args.scheduling or ["darmdn/h5"]) if args.scheduling is not None or args.smoke else []
     if pairs:
