@@ -26,7 +26,7 @@ from ombrl.agents.sac import SAC, Batch
 from ombrl.data import Normalizer
 from ombrl.envs import get_env_spec
 from ombrl.models import FittedModel, ModelConfig
-from ombrl.models.registry import build_net
+from ombrl.models.registry import build_net, family
 from ombrl.mopo import train as train_module
 from ombrl.mopo.rollout import ModelBuffer, rollout
 from ombrl.mopo.train import MOPOConfig, RoundShape, mopo_round, round_updates
@@ -165,12 +165,10 @@ def _flops(fn, *args) -> float:
     return float(jax.jit(fn).lower(*args).compile().cost_analysis()["flops"])
 
 
-def mopo_phases(cfg: MOPOConfig, model_cfg: ModelConfig, n_buf: int, reps: int) -> dict:
-    """Time each phase of a MOPO round (the same functions the round traces: `round_rollouts` split into
-    rollout and insert, `round_updates`) and the whole round (`mopo_round`, and a variant that donates the
-    SAC state and buffer), and count their FLOPs per round from one rollout step and one update."""
-    cfg = cfg.resolved()
-    spec = get_env_spec("hopper")
+def round_inputs(model_cfg: ModelConfig, n_buf: int) -> tuple[FittedModel, SAC, object, Batch]:
+    """An untrained Hopper model of `model_cfg` (identity normalizers), a fresh SAC and its state, and
+    `n_buf` random real rows whose states sit near Hopper's standing height, so rollouts are not all cut
+    short by its termination function."""
     net = build_net(model_cfg, DS + DA, DS + 1)
 
     def ident(n: int) -> Normalizer:
@@ -178,13 +176,32 @@ def mopo_phases(cfg: MOPOConfig, model_cfg: ModelConfig, n_buf: int, reps: int) 
 
     model = FittedModel(net, net.init(jax.random.PRNGKey(0)), ident(DS + DA), ident(DS + 1), DS)
     sac = SAC(DS, DA)
-    state = sac.init(jax.random.PRNGKey(0))
     data = jax.tree_util.tree_map(jnp.asarray, random_data(n_buf))
-    # states near Hopper's standing height, so rollouts are not all cut short by its termination function
     data = data._replace(obs=data.obs.at[:, 0].set(1.25) * 0.05 + jnp.array([1.25] + [0.0] * (DS - 1)))
-    shape = RoundShape.of(cfg)
-    heur = "ma" if model_cfg.kind == "ens" else cfg.heuristic
-    shape = replace(shape, heuristic=heur)
+    return model, sac, sac.init(jax.random.PRNGKey(0)), data
+
+
+def round_config(setting: str, smoke: bool) -> MOPOConfig:
+    """The MOPO config of one of the study's settings (a tiny one for --smoke)."""
+    st = Setting(2, 64) if smoke else SETTINGS[setting]
+    return MOPOConfig(horizon=st.horizon, rollout_batch=st.starts, rollout_every=5 if smoke else 1000,
+                      retain_rounds=1 if smoke else 5)
+
+
+def round_shape(cfg: MOPOConfig, model_cfg: ModelConfig) -> RoundShape:
+    """The round of a resolved `cfg`, with MA as an ensemble's heuristic (what the tables measured)."""
+    return replace(RoundShape.of(cfg), heuristic="ma" if family(model_cfg.kind).ensemble else cfg.heuristic)
+
+
+def mopo_phases(cfg: MOPOConfig, model_cfg: ModelConfig, n_buf: int, reps: int) -> dict:
+    """Time each phase of a MOPO round (the same functions the round traces: `round_rollouts` split into
+    rollout and insert, `round_updates`) and the whole round (`mopo_round`, and a variant that donates the
+    SAC state and buffer), and count their FLOPs per round from one rollout step and one update."""
+    cfg = cfg.resolved()
+    spec = get_env_spec("hopper")
+    model, sac, state, data = round_inputs(model_cfg, n_buf)
+    net = model.net
+    shape = round_shape(cfg, model_cfg)
     penalty = jnp.float32(cfg.penalty)
     full = ModelBuffer.empty(cfg.capacity, DS, DA)
     k1, k2 = jax.random.split(jax.random.PRNGKey(1))
@@ -241,38 +258,27 @@ def print_phases(families: list[str], settings: list[str], smoke: bool, reps: in
     print("|---|---|---|---|---|---|---|---|---|---|")
     for fam in families:
         for name in settings[:1] if smoke else settings:  # a smoke run has one (tiny) setting
-            st = Setting(2, 64) if smoke else SETTINGS[name]
-            cfg = MOPOConfig(horizon=st.horizon, rollout_batch=st.starts, rollout_every=5 if smoke else 1000,
-                             retain_rounds=1 if smoke else 5)
+            cfg = round_config(name, smoke)
             r = mopo_phases(cfg, models[fam], 1000 if smoke else 100_000, reps)
             r.update(model=fam, setting=name)
             rows.append(r)
             share_t = r["rollout"] / r["round"]
             share_f = r["rollout_gflop"] / (r["rollout_gflop"] + r["updates_gflop"])
-            print(f"| {model_name(models[fam])} | h={st.horizon}, {st.starts} starts | {r['rollout']:.2f} s "
-                  f"| {r['insert']:.3f} s | {r['updates']:.2f} s | {r['round']:.2f} s | "
+            print(f"| {model_name(models[fam])} | h={cfg.horizon}, {cfg.rollout_batch} starts | "
+                  f"{r['rollout']:.2f} s | {r['insert']:.3f} s | {r['updates']:.2f} s | {r['round']:.2f} s | "
                   f"{r['round_donated']:.2f} s | {100 * share_t:.0f}% | {100 * share_f:.0f}% | "
                   f"{r['updates_per_s'] / r['updates_only_per_s']:.2f}x |", flush=True)
     return rows
 
 
-def rounds_per_s_worker(family: str, setting: str, rounds: int, smoke: bool) -> None:
+def rounds_per_s_worker(family_name: str, setting: str, rounds: int, smoke: bool) -> None:
     """One MOPO process of the scheduling measurement: `rounds` jitted rounds (after one to compile);
     prints {"updates_per_s": ...} as its last line."""
-    models = SMOKE_MODELS if smoke else STUDY_MODELS
-    st = Setting(2, 64) if smoke else SETTINGS[setting]
-    cfg = MOPOConfig(horizon=st.horizon, rollout_batch=st.starts, rollout_every=5 if smoke else 1000,
-                     retain_rounds=1 if smoke else 5).resolved()
+    model_cfg = (SMOKE_MODELS if smoke else STUDY_MODELS)[family_name]
+    cfg = round_config(setting, smoke).resolved()
     spec = get_env_spec("hopper")
-    net = build_net(models[family], DS + DA, DS + 1)
-    ident = Normalizer(np.zeros(DS + DA, np.float32), np.ones(DS + DA, np.float32))
-    model = FittedModel(net, net.init(jax.random.PRNGKey(0)), ident,
-                        Normalizer(np.zeros(DS + 1, np.float32), np.ones(DS + 1, np.float32)), DS)
-    sac = SAC(DS, DA)
-    state = sac.init(jax.random.PRNGKey(0))
-    data = jax.tree_util.tree_map(jnp.asarray, random_data(1000 if smoke else 100_000))
-    data = data._replace(obs=data.obs.at[:, 0].set(1.25) * 0.05 + jnp.array([1.25] + [0.0] * (DS - 1)))
-    shape = replace(RoundShape.of(cfg), heuristic="ma" if family == "ens" else cfg.heuristic)
+    model, sac, state, data = round_inputs(model_cfg, 1000 if smoke else 100_000)
+    shape = round_shape(cfg, model_cfg)
     buf = ModelBuffer.empty(cfg.capacity, DS, DA)
     state, buf, _ = jax.block_until_ready(mopo_round(sac, shape, spec.termination_fn, model, state, buf, data,
                                                      jax.random.PRNGKey(0), cfg.penalty))
@@ -284,7 +290,7 @@ def rounds_per_s_worker(family: str, setting: str, rounds: int, smoke: bool) -> 
     print(json.dumps({"updates_per_s": rounds * shape.rollout_every / (time.perf_counter() - t)}))
 
 
-def scheduling(family: str, setting: str, rounds: int, smoke: bool) -> dict:
+def scheduling(family_name: str, setting: str, rounds: int, smoke: bool) -> dict:
     """Aggregate MOPO updates/s of the machine's cores run as one process against one process per core,
     side by side in the same run, each pinned to its core as a one-CPU Ray trial pins itself (affinity only:
     XLA then sizes its thread pool to the one schedulable core)."""
@@ -293,7 +299,8 @@ def scheduling(family: str, setting: str, rounds: int, smoke: bool) -> dict:
     import sys
 
     cores = sorted(os.sched_getaffinity(0))[:1 if smoke else None]  # a smoke run checks the path, once
-    cmd = [sys.executable, __file__, "--rounds-worker", family, setting, str(rounds)] + (["--smoke"] * smoke)
+    cmd = ([sys.executable, __file__, "--rounds-worker", family_name, setting, str(rounds)]
+           + ["--smoke"] * smoke)
 
     def launch(core: int | None) -> subprocess.Popen:
         pre = ["taskset", "-c", str(core)] if core is not None else []

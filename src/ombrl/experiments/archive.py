@@ -18,8 +18,8 @@ import shutil
 from pathlib import Path
 
 from ombrl.atomic import atomic_write_bytes
+from ombrl.experiments.sweep import TRIAL_FILE
 
-TRIAL_FILE = "trial.json"
 SUMMARY_FILES = ("run.json", TRIAL_FILE, "results.json", "curve.jsonl", "rounds.jsonl", "static_metrics.json",
                  "metrics.jsonl", "train_config.json", "model.json", "model.msgpack")
 """A finished run's small files (model.msgpack: a model run's fitted parameters, which its agents need)."""
@@ -29,9 +29,8 @@ MAX_BYTES = 16 * 2**20
 """A file larger than this is not archived (the repository's files stay under 20 MiB)."""
 
 
-def _copy(src: Path, dst: Path) -> bool:
-    """Copy `src` to `dst` atomically unless `dst` already holds the same bytes; True when written."""
-    data = src.read_bytes()
+def _write(dst: Path, data: bytes) -> bool:
+    """Write `data` to `dst` atomically unless `dst` already holds those bytes; True when written."""
     if dst.is_file() and dst.read_bytes() == data:
         return False
     dst.parent.mkdir(parents=True, exist_ok=True)
@@ -54,7 +53,7 @@ def archive_trial(folder: Path, runs: Path, archive: Path) -> list[Path]:
         return []
     dst = Path(archive) / folder.relative_to(runs)
     targets = [(f, dst / f.relative_to(folder)) for f in summary_files(folder)]
-    return [t for f, t in targets if _copy(f, t)]
+    return [t for f, t in targets if _write(t, f.read_bytes())]
 
 
 def _relative_folders(obj, base: Path):
@@ -85,10 +84,7 @@ def archive_sweeps(runs: Path, archive: Path) -> list[Path]:
         for src in sorted(runs.rglob(name)):
             data = _relative_folders(json.loads(src.read_text()), src.parent)
             dst = Path(archive) / src.relative_to(runs)
-            text = json.dumps(data, indent=2).encode()
-            if not (dst.is_file() and dst.read_bytes() == text):
-                dst.parent.mkdir(parents=True, exist_ok=True)
-                atomic_write_bytes(dst, text)
+            if _write(dst, json.dumps(data, indent=2).encode()):
                 out.append(dst)
     return out
 

@@ -25,6 +25,8 @@ from ombrl.runfolder import write_json
 
 RANKED = (("LR", -1.0), ("R2", -1.0), ("OR", 1.0), ("KS", 1.0))
 """One-step metrics of the model-selection aggregate, with the sign that makes lower better."""
+EVALUATE = {"max_horizon": 10, "n_samples": 50, "n_starts": 100, "seed": 0}
+"""The static metrics' settings when a sweep is given none (`ombrl evaluate`'s defaults)."""
 
 
 @dataclass(frozen=True)
@@ -93,7 +95,7 @@ def sweep_models(dataset: Path, out: Path, grid: dict, *, train_subset: int = 50
     from ombrl.models.config import ModelConfig
     from ombrl.models.registry import derived_families, resolve_config
 
-    evaluate = evaluate or {"max_horizon": 10, "n_samples": 50, "n_starts": 100, "seed": 0}
+    evaluate = evaluate or EVALUATE
     train = {"batch_size": 256, "max_epochs": max_epochs, "patience": patience, "seed": seed}
     trials, points = [], {}
     for fam, over in model_points(grid):
@@ -146,7 +148,7 @@ def train_finals(dataset: Path, out: Path, archs: dict[str, dict], train: dict, 
     (all but `final_val_fraction`, held out for the static metrics) into `out/final/<family>`.
 
     Returns {"final": family -> {folder, model, result, error}, "failures": [...]}."""
-    evaluate = evaluate or {"max_horizon": 10, "n_samples": 50, "n_starts": 100, "seed": 0}
+    evaluate = evaluate or EVALUATE
     trials = [_model_trial(fam, out / "final" / fam, dataset, cfg, train, final_val_fraction, 0, split_seed,
                            evaluate) for fam, cfg in archs.items()]
     fin = run_trials(trials, out / "ray", "models-final", engine, address, cpus_per_trial, retries, on_done)
@@ -163,8 +165,6 @@ def fixed_models(dataset: Path, out: Path, archs: dict[str, dict], *, max_epochs
     """No model HPO: each family's final trained with a given architecture (`archs`: family -> ModelConfig
     overrides, e.g. the paper's Table 4), as the study preset does. Writes and returns `out/models.json` in
     sweep_models' layout (no trials; best = the given architecture)."""
-    from dataclasses import asdict
-
     from ombrl.models.config import ModelConfig
     from ombrl.models.registry import resolve_config
     from ombrl.models.trainer import TrainConfig

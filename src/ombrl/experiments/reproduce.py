@@ -15,6 +15,7 @@ from rich.console import Console
 from ombrl.errors import ConfigError
 from ombrl.experiments.archive import archive_all, archive_trial, restore
 from ombrl.experiments.grids import PAPER_AGENT_GRID, PAPER_MODEL_GRID
+from ombrl.experiments.protocol import EVALUATE
 
 console = Console()
 
@@ -46,8 +47,7 @@ class ReproducePreset:
     cut: str = ""
     """What this preset cuts from the paper's protocol, said in the report; `{datasets}` stands for the
     datasets run (the preset's or `--datasets`)."""
-    evaluate: dict = field(default_factory=lambda: {"max_horizon": 10, "n_samples": 50, "n_starts": 100,
-                                                    "seed": 0})
+    evaluate: dict = field(default_factory=lambda: dict(EVALUATE))
     """Settings of the static metrics every model is scored with."""
     model_archs: str = ""
     """"table4": no model HPO; each family's final is trained with the paper's Table 4 architecture for the
@@ -60,7 +60,7 @@ class ReproducePreset:
     point sees the same amount of model data; 0 = the rollout batch of `mopo`."""
 
 
-STUDY_EVALUATE = {"max_horizon": 10, "n_samples": 50, "n_starts": 100, "seed": 0, "figures": True}
+STUDY_EVALUATE = {**EVALUATE, "figures": True}
 
 
 PRESETS: dict[str, ReproducePreset] = {
