@@ -105,3 +105,17 @@ def random_walk_model(sigma_target: float, obs_dim: int, action_dim: int, kind: 
     x_norm = Normalizer(np.zeros(obs_dim + action_dim, np.float32), np.ones(obs_dim + action_dim, np.float32))
     y_norm = Normalizer(np.zeros(d, np.float32), np.ones(d, np.float32))
     return FittedModel(net, v, x_norm, y_norm, obs_dim=obs_dim), sigma
+
+
+def tiny_data(n: int = 600):
+    """Random Hopper-shaped transitions (obs near the healthy start, 12 episodes of 50): MOPO's real data and
+    start states in tests."""
+    from ombrl.data import Transitions
+
+    rng = np.random.default_rng(0)
+    obs = rng.normal(size=(n, 11)).astype(np.float32)
+    obs[:, 0] = 1.25
+    obs[:, 1:] *= 0.05
+    ids = np.arange(n) // 50
+    return Transitions.from_arrays(obs, rng.uniform(-1, 1, (n, 3)), rng.normal(size=n), obs + 0.01,
+                                   np.zeros(n), np.r_[ids[1:] != ids[:-1], True], ids)

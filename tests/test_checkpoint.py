@@ -10,7 +10,7 @@ import jax
 import numpy as np
 import pytest
 
-from conftest import random_walk_model
+from conftest import random_walk_model, tiny_data
 from ombrl.agents.sac import SACConfig
 from ombrl.behavior.online import OnlineConfig, train_online
 from ombrl.checkpoint import VERSION, Checkpointer
@@ -23,7 +23,6 @@ from ombrl.mopo.train import MOPOConfig, train_mopo
 from ombrl.runlog import RunLog, Stream
 from ombrl.tblog import read_scalars
 from test_models import synthetic
-from test_mopo import _tiny_data
 
 REFUSAL = r"holds a checkpoint in another layout .*so this run cannot be resumed\n  hint: pass --overwrite"
 
@@ -126,7 +125,7 @@ def test_old_model_train_state_resumes_to_the_uninterrupted_model(tmp_path):
 def test_old_mopo_checkpoint_resumes_to_the_uninterrupted_result(tmp_path):
     spec = get_env_spec("hopper")
     model, _ = random_walk_model(0.02, obs_dim=11, action_dim=3)
-    data = _tiny_data()
+    data = tiny_data()
     small = SACConfig(hidden=16, batch_size=32)
 
     def cfg(n):

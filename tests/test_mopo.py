@@ -11,10 +11,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from conftest import random_walk_model
+from conftest import random_walk_model, tiny_data
 from ombrl.agents.sac import SAC, Batch, SACConfig
 from ombrl.cli import main
-from ombrl.data import Transitions
 from ombrl.envs import get_env_spec
 from ombrl.errors import ConfigError
 from ombrl.mopo.results import AgentResult, EvalPoint
@@ -129,21 +128,11 @@ def test_buffer_is_mopo_sized_and_refused_when_it_cannot_fit():
     assert MOPOConfig(horizon=100, max_buffer=1000).capacity == 1000
 
 
-def _tiny_data(n=600):
-    rng = np.random.default_rng(0)
-    obs = rng.normal(size=(n, 11)).astype(np.float32)
-    obs[:, 0] = 1.25
-    obs[:, 1:] *= 0.05
-    ids = np.arange(n) // 50
-    return Transitions.from_arrays(obs, rng.uniform(-1, 1, (n, 3)), rng.normal(size=n), obs + 0.01,
-                                   np.zeros(n), np.r_[ids[1:] != ids[:-1], True], ids)
-
-
 @pytest.mark.slow  # over 20 s on 2 cores; `pytest -m 'not slow'` skips it
 def test_mopo_resume_matches_uninterrupted(tmp_path):
     spec = get_env_spec("hopper")
     model, _ = random_walk_model(0.02, obs_dim=11, action_dim=3)
-    data = _tiny_data()
+    data = tiny_data()
     small = SACConfig(hidden=16, batch_size=32)
 
     def cfg(n):
@@ -167,7 +156,7 @@ def test_mopo_resume_matches_uninterrupted(tmp_path):
 def test_mopo_config_errors(tmp_path):
     model, _ = random_walk_model(0.02, obs_dim=11, action_dim=3)
     with pytest.raises(ConfigError, match="disagreement of ensemble members"):
-        train_mopo(model, _tiny_data(), get_env_spec("hopper"), tmp_path, MOPOConfig(heuristic="mpd"))
+        train_mopo(model, tiny_data(), get_env_spec("hopper"), tmp_path, MOPOConfig(heuristic="mpd"))
     with pytest.raises(ConfigError, match="unknown uncertainty"):
         MOPOConfig(heuristic="max")
 
@@ -204,7 +193,7 @@ def test_critic_converges_to_the_closed_form_value_of_a_constant_reward_model(tm
     sac = SACConfig(hidden=32, batch_size=64, gamma=gamma, tau=0.05, init_alpha=1e-8, alpha_lr=0.0)
     cfg = MOPOConfig(horizon=3, penalty=lam, rollout_batch=64, rollout_every=100, n_updates=3000,
                      real_ratio=0.0, eval_every=10**6, eval_episodes=1, model_eval_starts=8)
-    res = train_mopo(model, _tiny_data(), get_env_spec("hopper"), tmp_path, cfg, sac, progress=False)
+    res = train_mopo(model, tiny_data(), get_env_spec("hopper"), tmp_path, cfg, sac, progress=False)
     last = res.rounds[-1]
     # the overestimation diagnostic: the critic at dataset states beside the policy's discounted penalized
     # return in the model from them (truncated where gamma^t < 1%)
@@ -226,11 +215,11 @@ def test_mopo_folder_holds_one_run(tmp_path):
     small = SACConfig(hidden=16, batch_size=32)
     cfg = MOPOConfig(horizon=2, rollout_batch=32, rollout_every=20, n_updates=20, eval_every=20,
                      eval_episodes=1, model_eval_starts=0)
-    train_mopo(model, _tiny_data(), spec, tmp_path, cfg, small, progress=False)
+    train_mopo(model, tiny_data(), spec, tmp_path, cfg, small, progress=False)
     with pytest.raises(ConfigError, match=r"mopo.penalty: 1.0 -> 2.0"):
-        train_mopo(model, _tiny_data(), spec, tmp_path, MOPOConfig(**{**cfg.__dict__, "penalty": 2.0}), small,
+        train_mopo(model, tiny_data(), spec, tmp_path, MOPOConfig(**{**cfg.__dict__, "penalty": 2.0}), small,
                    progress=False)
-    res = train_mopo(model, _tiny_data(), spec, tmp_path, MOPOConfig(**{**cfg.__dict__, "penalty": 2.0}),
+    res = train_mopo(model, tiny_data(), spec, tmp_path, MOPOConfig(**{**cfg.__dict__, "penalty": 2.0}),
                      small, progress=False, overwrite=True)
     assert res.updates == 20
     assert json.loads((tmp_path / "config.json").read_text())["mopo"]["penalty"] == 2.0
@@ -247,17 +236,17 @@ def test_other_lambdas_and_seeds_reuse_one_compiled_round(tmp_path):
     small = SACConfig(hidden=16, batch_size=32)
     cfg = MOPOConfig(horizon=2, rollout_batch=32, rollout_every=20, n_updates=20, eval_every=10**6,
                      eval_episodes=1, model_eval_starts=0)
-    train_mopo(model, _tiny_data(), spec, tmp_path / "a", cfg, small, progress=False)
+    train_mopo(model, tiny_data(), spec, tmp_path / "a", cfg, small, progress=False)
     compiled = mopo_train._round._cache_size()
     for i, (lam, seed) in enumerate([(5.0, 0), (0.1, 3)]):
         cfg_i = MOPOConfig(**{**cfg.__dict__, "penalty": lam, "seed": seed})
-        train_mopo(model, _tiny_data(), spec, tmp_path / f"b{i}", cfg_i, small, progress=False)
+        train_mopo(model, tiny_data(), spec, tmp_path / f"b{i}", cfg_i, small, progress=False)
     # and so do other SAC learning rates (they live in the optimizer states)
     faster = SACConfig(hidden=16, batch_size=32, lr=1e-3, actor_lr=5e-4)
-    train_mopo(model, _tiny_data(), spec, tmp_path / "lr", cfg, faster, progress=False)
+    train_mopo(model, tiny_data(), spec, tmp_path / "lr", cfg, faster, progress=False)
     assert mopo_train._round._cache_size() == compiled
     # a new horizon changes the rollout's shapes: that one compiles anew
-    train_mopo(model, _tiny_data(), spec, tmp_path / "c", MOPOConfig(**{**cfg.__dict__, "horizon": 3}), small,
+    train_mopo(model, tiny_data(), spec, tmp_path / "c", MOPOConfig(**{**cfg.__dict__, "horizon": 3}), small,
                progress=False)
     assert mopo_train._round._cache_size() == compiled + 1
 
@@ -286,14 +275,14 @@ def test_a_checkpoint_of_another_layout_is_refused_with_advice(tmp_path):
     small = SACConfig(hidden=16, batch_size=32)
     cfg = MOPOConfig(horizon=2, rollout_batch=32, rollout_every=20, n_updates=40, eval_every=10**6,
                      eval_episodes=1, model_eval_starts=0, checkpoint_every=20)
-    train_mopo(model, _tiny_data(), spec, tmp_path, MOPOConfig(**{**cfg.__dict__, "n_updates": 20}), small,
+    train_mopo(model, tiny_data(), spec, tmp_path, MOPOConfig(**{**cfg.__dict__, "n_updates": 20}), small,
                progress=False)
     ckpt = tmp_path / "checkpoint.msgpack"
     raw = flax.serialization.msgpack_restore(ckpt.read_bytes())
     raw["state"] = {"actor": raw["state"]["actor"]}  # as if written with other optimizer states
     ckpt.write_bytes(flax.serialization.msgpack_serialize(raw))
     with pytest.raises(ConfigError, match="another layout"):
-        train_mopo(model, _tiny_data(), spec, tmp_path, cfg, small, progress=False)
+        train_mopo(model, tiny_data(), spec, tmp_path, cfg, small, progress=False)
 
 
 def test_diagnose_names_exploitation_and_overestimation():

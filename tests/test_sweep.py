@@ -252,3 +252,35 @@ def test_archive_keeps_summaries_only_and_restore_never_touches_a_run(tmp_path):
     assert restore(arch, fresh) == [fresh / "b"]
     assert json.loads((fresh / "a" / "run.json").read_text()) == {"run": "another"}
     assert (fresh / "b" / "trial.json").is_file() and (fresh / "b" / "figures" / "curve.png").is_file()
+
+
+def test_cross_eval_gives_every_agent_trial_the_other_model_runs(tmp_path, monkeypatch):
+    from ombrl.agents.sac import SACConfig
+    from ombrl.experiments import protocol
+    from ombrl.experiments.sweep import TrialOutcome
+    from ombrl.mopo.train import MOPOConfig
+
+    runs = []
+    for kind in ("darmdn", "dmdn", "ens"):
+        (tmp_path / kind).mkdir()
+        (tmp_path / kind / "run.json").write_text(json.dumps({"stage": "model", "model": {"kind": kind}}))
+        runs.append(tmp_path / kind)
+    seen = []
+
+    def fake_run_trials(trials, *args):
+        seen.extend(trials)
+        return [TrialOutcome(t, {"best": 1.0, "last": 1.0}) for t in trials]
+
+    monkeypatch.setattr(protocol, "run_trials", fake_run_trials)
+    for cross in (False, True):
+        seen.clear()
+        protocol.sweep_agents(runs, tmp_path / f"agents-{cross}", {"horizon": [5], "penalty": [1.0]},
+                              MOPOConfig(), SACConfig(), seeds=2, cross_eval=cross)
+        assert len(seen) == 3 + 3  # one point per model, then its selected point once more with seed 1
+        for t in seen:
+            own = Path(t.params["model_run"])
+            if cross:  # the two others, never its own
+                assert sorted(Path(p).name for p in t.params["eval_models"]) == sorted(
+                    r.name for r in runs if r.name != own.name)
+            else:  # trials without it keep the parameters (and so the identities) they always had
+                assert "eval_models" not in t.params

@@ -392,6 +392,9 @@ class SweepAgents(_SweepEngine):
     round_transitions: int = 0
     """Model transitions per rollout round: each point's rollout batch becomes this over its horizon, so
     every point sees the same amount of model data (the study: 250000); 0 = --rollout-batch for all."""
+    cross_eval: bool = False
+    """Each agent's evaluations also record its return in the other --model runs, which it is not trained
+    on (curve.jsonl's cross_model_returns: the cross-model estimators of `ombrl select`)."""
     out: Path = Path("runs/sweep/agents")
     """Sweep folder: <model>/<point>-s<seed>/ (MOPO run folders), agents.json, ray/."""
     mopo: Annotated[MOPOConfig, tyro.conf.OmitArgPrefixes] = field(default_factory=MOPOConfig)
@@ -405,7 +408,8 @@ class SweepAgents(_SweepEngine):
             raise ConfigError("no model runs given", "pass --model RUN [RUN ...]")
         grid = load_grid(self.grid, PAPER_AGENT_GRID)
         summary = sweep_agents(list(self.model), self.out, grid, self.mopo, self.sac, seeds=self.seeds,
-                               round_transitions=self.round_transitions, **self.engine_args())
+                               round_transitions=self.round_transitions, cross_eval=self.cross_eval,
+                               **self.engine_args())
         for tag, m in summary["models"].items():
             if m["selected_point"]:
                 b = SelectedPoint.from_json(m["selected_point"])
@@ -526,6 +530,104 @@ class Report:
 
 
 @dataclass
+class Select:
+    """Choose the model, the agent configuration and the checkpoint offline: no real-env return is used
+    (with --validate, the picks are set against the real returns the runs logged)."""
+
+    runs: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="RUNS_DIR")]
+    """Folder searched (recursively) for model runs and MOPO runs."""
+    dataset: str | None = None
+    """Only the runs on this dataset (its file name without .hdf5, e.g. hopper-medium-n1000000-s0, or its
+    path); default: every dataset, each ranked on its own."""
+    estimator: str = "pessimistic"
+    """Offline estimator ranking the checkpoints: own-model (return in the agent's own model),
+    own-model-penalized, critic (its min-Q on dataset states), cross-model (mean return in the models it was
+    not trained on), pessimistic (mean - std of its returns over all those models) or worst-model. The
+    cross-model three need agents trained with --eval-model / --cross-eval; own-model-penalized is the
+    fallback when a run lacks them."""
+    metric: str = "LR"
+    """Static metric ranking the models: LR, OR, R2, KS, R2(1), KS(1), R2(10) or KS(10) (the paper: LR and
+    KS(1) rank agents at rho = 1)."""
+    top: int = 5
+    """Checkpoints and models shown per dataset."""
+    validate: bool = False
+    """Set every estimator's picks (and the baselines last checkpoint and random) against the real returns:
+    Spearman and DOPE's regret@1 per dataset, over checkpoints and over configurations."""
+    out: Path | None = None
+    """JSON file for the result (with --validate, default selection.json: regret_at_1 and spearman per
+    estimator and dataset)."""
+
+    def run(self) -> None:
+        from ombrl.experiments import selection as sel
+        from ombrl.runfolder import write_json
+
+        if self.estimator not in sel.ESTIMATORS:
+            raise ConfigError(f"unknown estimator {self.estimator!r}",
+                              f"use one of: {', '.join(sel.ESTIMATORS)}")
+        if self.top < 1:
+            raise ConfigError(f"--top must be >= 1, got {self.top}")
+        if self.validate:
+            res = sel.validate(self.runs, self.dataset)
+            for ds, v in res.items():
+                for level in ("checkpoints", "configurations"):
+                    table = Table(title=f"{ds}: {v['n_' + level]} {level} ({v['n_runs']} runs)")
+                    for col in ("estimator", "Spearman", "regret@1", "pick", "its real score"):
+                        table.add_column(col)
+                    for name, s in v[level].items():
+                        table.add_row(name, "-" if s["spearman"] is None else f"{s['spearman']:.2f}",
+                                      "-" if s["regret_at_1"] is None else f"{s['regret_at_1']:.2f}",
+                                      escape(s["pick"]), "-" if s["pick_real"] is None else
+                                      f"{s['pick_real']:.1f}")
+                    console.print(table)
+            out = self.out or Path("selection.json")
+            write_json(out, res)
+            console.print(f"wrote {out}")
+            return
+        models = sel.rank_models(self.runs, self.metric, self.dataset)
+        result: dict = {}
+        for ds, cands in sorted(sel.candidates(self.runs, self.dataset).items()):
+            name = self.estimator
+            lacking = sum(sel.ESTIMATORS[name](c.point) is None for c in cands)
+            if lacking:  # never rank a subset silently
+                name = "own-model-penalized"
+                console.print(f"[yellow]{ds}: {lacking} of {len(cands)} checkpoints have no "
+                              f"{self.estimator} estimate[/] (their runs logged no returns in other models); "
+                              f"ranking by {name}")
+            ranked = sel.rank_checkpoints(cands, name)
+            table = Table(title=f"{ds}: checkpoints by {name} (no real return used)")
+            for col in ("rank", "run", "updates", name):
+                table.add_column(col)
+            for i, (c, v) in enumerate(ranked[: self.top], 1):
+                table.add_row(str(i), escape(str(c.run)), str(c.updates), f"{v:.1f}")
+            console.print(table)
+            configs = sel.rank_configurations(cands, name)
+            ct = Table(title=f"{ds}: configurations by {name} (mean over seeds of each run's best)")
+            for col in ("rank", "configuration", "seeds", name):
+                ct.add_column(col)
+            for i, (label, n_seeds, v) in enumerate(configs[: self.top], 1):
+                ct.add_row(str(i), escape(label), str(n_seeds), f"{v:.1f}")
+            console.print(ct)
+            ms = models.get(ds, [])
+            if ms:
+                mt = Table(title=f"{ds}: models by {self.metric}")
+                for col in ("rank", "model run", "family", self.metric):
+                    mt.add_column(col)
+                for i, m in enumerate(ms[: self.top], 1):
+                    mt.add_row(str(i), escape(str(m.folder)), m.kind,
+                               "-" if m.value is None else f"{m.value:.4g}")
+                console.print(mt)
+            result[ds] = {"estimator": name, "metric": self.metric,
+                          "checkpoints": [{"run": str(c.run), "updates": c.updates, "estimate": v}
+                                          for c, v in ranked],
+                          "configurations": [{"configuration": label, "seeds": n, "estimate": v}
+                                             for label, n, v in configs],
+                          "models": [{"run": str(m.folder), "kind": m.kind, "value": m.value} for m in ms]}
+        if self.out:
+            write_json(self.out, result)
+            console.print(f"wrote {self.out}")
+
+
+@dataclass
 class Mopo:
     """Train a MOPO agent (SAC on uncertainty-penalized model rollouts), evaluated in the real env."""
 
@@ -546,6 +648,9 @@ class Mopo:
     """Replace a run of another configuration in --out (without it, such a folder is refused)."""
     tensorboard: bool = True
     """Write TensorBoard event files into the run folder's tensorboard/ (`tensorboard --logdir runs`)."""
+    eval_model: Annotated[tuple[Path, ...], tyro.conf.arg(metavar="RUN")] = ()
+    """Other model runs (same env) to evaluate the agent in too, at every evaluation: its return in each
+    goes to curve.jsonl's cross_model_returns, for `ombrl select`; training is unchanged."""
 
     def run(self) -> None:
         from ombrl.experiments.stages import run_agent
@@ -554,7 +659,7 @@ class Mopo:
 
         res = run_agent(model_run=self.model, mopo=self.mopo, sac=self.sac, out=self.out,
                         dataset=self.dataset, preset=self.preset, overwrite=self.overwrite,
-                        progress=self.progress, tensorboard=self.tensorboard)
+                        progress=self.progress, tensorboard=self.tensorboard, eval_models=self.eval_model)
         best, last = res.result.best, res.result.last
         console.print(f"best: return {best.return_mean:.1f} (normalized {best.normalized:.1f}) at "
                       f"{best.updates} updates; last: {last.return_mean:.1f} (normalized "
@@ -595,6 +700,7 @@ COMMANDS: dict[str, type | dict[str, type]] = {
     "mopo": Mopo,
     "compare": Compare,
     "report": Report,
+    "select": Select,
     "play": Play,
     "sweep": {"models": SweepModels, "agents": SweepAgents},
     "reproduce": Reproduce,

@@ -206,12 +206,15 @@ def round_points(points: list[dict], round_transitions: int) -> list[dict]:
 
 
 def sweep_agents(model_runs: list[Path], out: Path, grid: dict, base, sac, *, seeds: int = 3,
-                 round_transitions: int = 0, engine: str = "ray", address: str | None = None,
+                 round_transitions: int = 0, cross_eval: bool = False, engine: str = "ray",
+                 address: str | None = None,
                  cpus_per_trial: int = 1, retries: int = 1,
                  on_done: Callable[[TrialOutcome], None] | None = None) -> dict:
     """MOPO HPO on each model run (seed 0), then the best point per model rerun with seeds 1..seeds-1.
     `base` (MOPOConfig) and `sac` (SACConfig) set everything the grid does not; `round_transitions` (when
-    not 0) sets each point's rollout batch from its horizon (`round_points`). Writes `out/agents.json`."""
+    not 0) sets each point's rollout batch from its horizon (`round_points`). With `cross_eval`, every
+    agent's evaluations also record its return in the other model runs (for `ombrl select`). Writes
+    `out/agents.json`."""
     from ombrl.models.config import ModelConfig
     from ombrl.models.registry import family
     from ombrl.runfolder import read_run_info
@@ -230,11 +233,15 @@ def sweep_agents(model_runs: list[Path], out: Path, grid: dict, base, sac, *, se
         tag = Path(run).name
         pts = round_points(agent_points(grid, ensemble), round_transitions)
 
+        others = [str(Path(r).resolve()) for r in model_runs if Path(r).resolve() != Path(run).resolve()]
+
         def trial(point: dict, s: int) -> Trial:
             mopo = {**asdict(base), **point, "seed": s}
+            params = {"model_run": str(Path(run).resolve()), "mopo": mopo, "sac": asdict(sac)}
+            if cross_eval and others:
+                params["eval_models"] = others
             return Trial(f"{tag}-{point_name(point)}-s{s}", "agent",
-                         str((out / tag / f"{point_name(point)}-s{s}").resolve()),
-                         {"model_run": str(Path(run).resolve()), "mopo": mopo, "sac": asdict(sac)})
+                         str((out / tag / f"{point_name(point)}-s{s}").resolve()), params)
 
         hpo = run_trials([trial(p, 0) for p in pts], out / "ray", f"agents-{tag}-hpo", engine, address,
                          cpus_per_trial, retries, on_done)

@@ -207,7 +207,8 @@ def agent_groups(models: list[ModelRun], agents: list[AgentRun]) -> tuple[list[A
     return sorted(out, key=lambda g: (g.model.dataset, g.model.kind, -float(np.mean(g.best)))), left
 
 
-def _metric(static: dict, path: tuple) -> float | None:
+def static_metric(static: dict, path: tuple) -> float | None:
+    """The value at `path` (a CORR_METRICS entry's) in a static_metrics.json result; None when absent."""
     section, key = static.get(path[0], {}), path[1]
     value = section.get(key)
     if value is None:
@@ -227,7 +228,7 @@ def correlations(points: list[tuple[str, dict, float]]) -> dict:
     for scope, pts in scopes.items():
         out[scope] = {}
         for name, path, sign in CORR_METRICS:
-            xy = [(sign * v, score) for _, st, score in pts if (v := _metric(st, path)) is not None]
+            xy = [(sign * v, score) for _, st, score in pts if (v := static_metric(st, path)) is not None]
             x, y = np.array([a for a, _ in xy]), np.array([b for _, b in xy])
             ok = len(xy) >= 3 and np.ptp(x) > 0 and np.ptp(y) > 0
             out[scope][name] = {"n": len(xy),
@@ -536,7 +537,7 @@ def draw_figures(data: ReportData) -> tuple[Figure, ...]:
     fig_dir.mkdir(exist_ok=True)
     figs: dict[str, str] = {}  # keyed by caption: two runs of one label share one figure entry, as always
     if data.points:
-        plot_correlations([(ds, {n: _metric(st, p) for n, p, _ in CORR_METRICS}, s)
+        plot_correlations([(ds, {n: static_metric(st, p) for n, p, _ in CORR_METRICS}, s)
                            for ds, st, s in data.points],
                           {n: s for n, _, s in CORR_METRICS}, fig_dir / "correlations.png")
         figs["Static metrics against the dynamic score (one point per model run)"] = (

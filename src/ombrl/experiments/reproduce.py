@@ -58,6 +58,9 @@ class ReproducePreset:
     round_transitions: int = 0
     """Model transitions per MOPO round: each agent point's rollout batch is this over its horizon, so every
     point sees the same amount of model data; 0 = the rollout batch of `mopo`."""
+    cross_eval: bool = False
+    """Every agent's evaluations also record its return in the dataset's other families' final models (the
+    offline estimators of `ombrl select`)."""
 
 
 STUDY_EVALUATE = {**EVALUATE, "figures": True}
@@ -97,7 +100,8 @@ PRESETS: dict[str, ReproducePreset] = {
         "states at h = 5, 5K at h = 50); 200K SAC updates per agent instead of 1M; 3 seeds as in the paper",
         # no batch norm, no dropout: on 50K-transition subsets each lost to neither, on both LR and KS, for
         # DARMDN and DMDN (results/study/regularizers/recipes.md); ENS's members are those DMDN nets
-        STUDY_EVALUATE, model_archs="table4", model_overrides={}, round_transitions=250_000),
+        STUDY_EVALUATE, model_archs="table4", model_overrides={}, round_transitions=250_000,
+        cross_eval=True),
 }
 
 
@@ -261,6 +265,7 @@ def reproduce(preset_name: str, out: Path, datasets: tuple[str, ...] = (), model
         stage(f"{name}: agent sweeps on {', '.join(p.name for p in finals)}")
         ag = sweep_agents(finals, ds_out / "agents", preset.agent_grid, MOPOConfig(**preset.mopo),
                           SACConfig(), seeds=preset.seeds, round_transitions=preset.round_transitions,
+                          cross_eval=preset.cross_eval,
                           **engine_args)
         failures += ag["failures"]
     if archive is not None:

@@ -18,6 +18,7 @@ from rich.console import Console
 from ombrl.agents.sac import SACConfig
 from ombrl.data import load_dataset, resolve_dataset_path
 from ombrl.envs import get_env_spec
+from ombrl.errors import ConfigError
 from ombrl.experiments.figures import write_agent_figures
 from ombrl.experiments.presets import paper_setting
 from ombrl.experiments.train_model import train_model
@@ -129,16 +130,43 @@ def default_agent_folder(model_run: Path, mopo: MOPOConfig) -> Path:
     return Path("runs/mopo") / f"{Path(model_run).name}-h{m.horizon}-lam{m.penalty:g}-{m.heuristic}-s{m.seed}"
 
 
+def load_eval_models(folders: tuple[Path, ...], env: str, model_run: Path
+                     ) -> dict[str, tuple[str | None, FittedModel]]:
+    """{folder name: (identity hash, model)} of the model runs in `folders`; each must be a model run of
+    `env` other than `model_run`, and their folder names distinct."""
+    out: dict[str, tuple[str | None, FittedModel]] = {}
+    for folder in folders:
+        folder = Path(folder)
+        info = read_run_info(folder)
+        if info.get("stage") != "model":
+            raise ConfigError(f"--eval-model {folder} is not a model run (its run.json says stage "
+                              f"{info.get('stage')!r})", "pass folders written by `ombrl train-model`")
+        if info.get("env") != env:
+            raise ConfigError(f"--eval-model {folder} models {info.get('env')!r}, the agent's model {env!r}",
+                              "pass model runs of the same environment")
+        if folder.resolve() == Path(model_run).resolve():
+            raise ConfigError(f"--eval-model {folder} is the model the agent is trained on",
+                              "pass other model runs (its own model's return is always recorded)")
+        if folder.name in out:
+            raise ConfigError(f"two --eval-model folders are named {folder.name!r}",
+                              "their folder names name them in curve.jsonl: rename one")
+        out[folder.name] = (info.get("identity_hash"), FittedModel.load(folder))
+    return out
+
+
 def run_agent(*, model_run: Path, mopo: MOPOConfig, sac: SACConfig, out: Path | None = None,
               dataset: Path | None = None, preset: Preset = "none", overwrite: bool = False,
               progress: bool = True, tensorboard: bool = True, figures: bool = True,
-              title: str | None = None) -> AgentRunResult:
+              title: str | None = None, eval_models: tuple[Path, ...] = ()) -> AgentRunResult:
     """Train (or resume) a MOPO agent on the model in `model_run` into `out`.
 
     `dataset` supplies start states and real data (default: the one the model was trained on). With
-    `figures`, the run's curve and diagnostics figures are drawn (titled `title`)."""
+    `figures`, the run's curve and diagnostics figures are drawn (titled `title`). Each evaluation also
+    records the policy's return in the models of `eval_models` (model run folders of the same env, named by
+    their folder names), which the agent is not trained on."""
     info = read_run_info(model_run)
     model = FittedModel.load(model_run)
+    others = load_eval_models(eval_models, info["env"], model_run)
     data_path = resolve_dataset_path(dataset) if dataset else Path(info["dataset"])
     data, spec = load_dataset(data_path, info["env"], info["drop_nonfinite"])
     m = resolve_agent_preset(mopo, preset, Path(info["dataset"]), model.config.kind, info["env"])
@@ -146,8 +174,11 @@ def run_agent(*, model_run: Path, mopo: MOPOConfig, sac: SACConfig, out: Path | 
         console.print(f"{preset} preset: h {m.horizon}, lambda {m.penalty:g}, heuristic {m.heuristic}")
     out = out or default_agent_folder(model_run, m)
     console.print(f"MOPO with {model.config.kind} on {len(data)} transitions -> {out}")
-    res = train_mopo(model, data, spec, out, m, sac, progress, inputs=agent_inputs(model_run, data_path),
-                     overwrite=overwrite, tensorboard=tensorboard)
+    inputs = agent_inputs(model_run, data_path)
+    if others:  # only then: the identities of runs without them stay as they were
+        inputs["eval_models"] = {name: ident for name, (ident, _) in others.items()}
+    res = train_mopo(model, data, spec, out, m, sac, progress, inputs=inputs, overwrite=overwrite,
+                     tensorboard=tensorboard, eval_models={name: mod for name, (_, mod) in others.items()})
     if figures:
         write_agent_figures(out, res, title or f"MOPO {model.config.kind}, h={m.horizon}, "
                                                f"lambda={m.penalty:g}, {m.heuristic}, seed {m.seed}")

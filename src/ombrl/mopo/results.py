@@ -43,6 +43,9 @@ class EvalPoint:
     """The critic's mean min-Q(s, pi(s)) on dataset states."""
     model_value_data: float | None = None
     """The policy's discounted penalized return in the model from those states (what q_data estimates)."""
+    cross_model_returns: dict[str, float] | None = None
+    """Mean return of the policy from the same starts in each other model it was evaluated in (model run
+    name -> return; None: none given): offline estimates from models the agent was not trained on."""
     best_normalized: float | None = None
     """Normalized score of the best agent kept so far, this one included (None on the best point itself,
     which is recorded before it is compared)."""

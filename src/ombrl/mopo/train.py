@@ -309,7 +309,8 @@ def train_mopo(model: FittedModel, data: Transitions, env: EnvSpec, run: Path, c
                sac_cfg: SACConfig = SACConfig(), progress: bool = True,
                on_round: Callable[[dict], None] | None = None,
                on_eval: Callable[[dict], None] | None = None, inputs: dict | None = None,
-               overwrite: bool = False, tensorboard: bool = False) -> AgentResult:
+               overwrite: bool = False, tensorboard: bool = False,
+               eval_models: dict[str, FittedModel] | None = None) -> AgentResult:
     """Train a MOPO agent into `run` (resuming from its checkpoint); returns best/last results and the curve.
 
     `on_round` gets each round's diagnostics (SAC losses, Q statistics and bound, rollout statistics) and
@@ -317,8 +318,14 @@ def train_mopo(model: FittedModel, data: Transitions, env: EnvSpec, run: Path, c
     they are logged; with `tensorboard` both are also written as event files into `run`/tensorboard. `inputs`
     names what the agent was trained from (model run, dataset and their hashes); with the configs it is the
     run's identity, so a rerun into `run` resumes only the same run and refuses another one unless
-    `overwrite`."""
+    `overwrite`. `eval_models` (name -> model) are models the agent is not trained on: each evaluation also
+    records the policy's return in each of them (curve.jsonl's `cross_model_returns`), for offline selection
+    (`ombrl select`); they never change what is trained."""
     cfg = cfg.resolved()
+    eval_models = dict(eval_models or {})
+    if eval_models and cfg.model_eval_starts <= 0:
+        raise ConfigError("evaluation in other models needs model evaluation on",
+                          "set --model-eval-starts above 0, or pass no --eval-model")
     if model.net.n_members < 2 and cfg.heuristic in DISAGREEMENT:
         raise ConfigError(f"heuristic {cfg.heuristic!r} measures the disagreement of ensemble members; this "
                           f"{model.config.kind} model has one member",
@@ -364,7 +371,7 @@ def train_mopo(model: FittedModel, data: Transitions, env: EnvSpec, run: Path, c
             if on_round is not None:
                 on_round(dict(rounds[-1]))
             if (r + 1) % rounds_per_eval == 0 or r + 1 == n_rounds:
-                point = _evaluate(sac, state, env, cfg, done_updates, model, starts, data.obs)
+                point = _evaluate(sac, state, env, cfg, done_updates, model, starts, data.obs, eval_models)
                 if best is None or point.return_mean > best.return_mean:  # the paper's best agent
                     best = point
                     save_actor(run / "best_actor.msgpack", sac, state.actor, best.to_json())
@@ -387,8 +394,11 @@ def train_mopo(model: FittedModel, data: Transitions, env: EnvSpec, run: Path, c
 
 
 def _evaluate(sac: SAC, state, env: EnvSpec, cfg: MOPOConfig, updates: int, model: FittedModel,
-              starts: np.ndarray, data_obs: np.ndarray) -> EvalPoint:
-    """Real-env evaluation of the deterministic policy, and of its return and value in the model."""
+              starts: np.ndarray, data_obs: np.ndarray, eval_models: dict[str, FittedModel] | None = None
+              ) -> EvalPoint:
+    """Real-env evaluation of the deterministic policy, of its return and value in the model, and of its
+    return in each of `eval_models` (from the same starts, with the same key: their differences are the
+    models')."""
     seed = cfg.seed * 1_000_003 + updates
     rets, lengths = evaluate_policy(env, batch_policy(sac, state.actor, True), cfg.eval_episodes, seed=seed,
                                     with_lengths=True)
@@ -408,10 +418,18 @@ def _evaluate(sac: SAC, state, env: EnvSpec, cfg: MOPOConfig, updates: int, mode
     _, v_pen, _ = _model_return(sac, state.actor, model, env.termination_fn, jax.random.PRNGKey(seed + 1),
                                 jnp.asarray(s), steps, cfg.penalty, cfg.heuristic, gamma,
                                 cfg.disagreement_on_reward)
+    cross = None
+    if eval_models:
+        cross = {}
+        for name, other in eval_models.items():
+            # unpenalized (lambda = 0): the return the model predicts, whatever its uncertainty measure
+            o_ret, _, _ = _model_return(sac, state.actor, other, env.termination_fn, jax.random.PRNGKey(seed),
+                                        jnp.asarray(s0), env.horizon, 0.0, "std", 1.0, False)
+            cross[name] = float(jnp.mean(o_ret))
     return replace(point, model_return=float(jnp.mean(m_ret)), model_penalized_return=float(jnp.mean(m_pen)),
                    model_length=float(jnp.mean(m_len)),
                    q_data=float(jnp.mean(_q_of_policy(sac, state, jnp.asarray(s)))),
-                   model_value_data=float(jnp.mean(v_pen)))
+                   model_value_data=float(jnp.mean(v_pen)), cross_model_returns=cross)
 
 
 def diagnose(point: EvalPoint | dict, exploit_ratio: float = 1.5, overestimate_ratio: float = 1.3

@@ -1,0 +1,346 @@
+"""`ombrl select`: choose the model, the agent configuration and the checkpoint without the real environment.
+
+The candidates are a dataset's (agent run, evaluation) pairs: every line of every MOPO run's curve.jsonl.
+Each offline estimator scores a candidate from what its evaluation logged in the models alone (never its
+real return):
+
+- `own-model`: the policy's return in the model it was trained on (the obvious estimator, and the one the
+  agent exploits);
+- `own-model-penalized`: the same return, uncertainty-penalized (r - lambda u, the agent's own objective);
+- `critic`: the agent's critic, min-Q(s, pi(s)) on dataset states;
+- `cross-model`: the mean of its returns in the models it was not trained on (`--eval-model`, or the
+  study's other families: curve.jsonl's `cross_model_returns`);
+- `pessimistic`: over all the models it was evaluated in (its own and the others), the mean return minus
+  their standard deviation: a policy the models disagree on is scored down;
+- `worst-model`: the lowest of those returns.
+
+Two baselines take no estimate at all: `last` (the last checkpoint of every run, ties broken at random) and
+`random`. `validate` sets each pick against the real returns the runs also logged: Spearman's rho over the
+candidates, and DOPE's regret@1 (the true values min-max normalized over the candidates, 1 minus the
+normalized true value of the top pick; a tie at the top counts as the mean over the tied candidates, so a
+tie is a random pick among them). The coarser choice ranks configurations (model run x MOPO settings, seeds
+pooled): its true value is the configuration's best-agent score (the mean over seeds of each run's best
+evaluation, the paper's measure), its estimate the mean over seeds of the estimator's best evaluation;
+its baseline is a random configuration.
+
+Models are ranked by one static metric (`MODEL_METRIC` by default; see its comment for why).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy import stats
+
+from ombrl.errors import ConfigError, DatasetError
+from ombrl.experiments.report import CORR_METRICS, collect, static_metric
+from ombrl.runfolder import RUN_FILE
+
+MODEL_METRIC = "LR"
+"""The static metric models are ranked by: the paper's correlation study finds LR (and KS(1)) rank the
+agents' scores at rho = 1 over its models; until the study's own correlation section has settled it, the
+paper's finding stands (`--metric` picks another)."""
+
+
+def _own(p: dict) -> float | None:
+    return p.get("model_return")
+
+
+def _own_penalized(p: dict) -> float | None:
+    return p.get("model_penalized_return")
+
+
+def _critic(p: dict) -> float | None:
+    return p.get("q_data")
+
+
+def _all_models(p: dict) -> list[float] | None:
+    """The policy's returns in every model it was evaluated in (its own first); None without other models."""
+    cross = p.get("cross_model_returns")
+    if not cross or p.get("model_return") is None:
+        return None
+    return [p["model_return"], *cross.values()]
+
+
+def _cross(p: dict) -> float | None:
+    cross = p.get("cross_model_returns")
+    return float(np.mean(list(cross.values()))) if cross else None
+
+
+def _pessimistic(p: dict) -> float | None:
+    r = _all_models(p)
+    return float(np.mean(r) - np.std(r)) if r else None
+
+
+def _worst(p: dict) -> float | None:
+    r = _all_models(p)
+    return float(min(r)) if r else None
+
+
+ESTIMATORS: dict[str, Callable[[dict], float | None]] = {
+    "own-model": _own, "own-model-penalized": _own_penalized, "critic": _critic, "cross-model": _cross,
+    "pessimistic": _pessimistic, "worst-model": _worst}
+"""Offline estimators of a checkpoint's value, each from one curve.jsonl line (None: not logged)."""
+BASELINES = ("last", "random")
+"""Picks that use no estimate: the last checkpoint of each run, and a uniformly random candidate."""
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """One (agent run, evaluation) pair."""
+
+    dataset: str
+    """Label of the dataset (its file name without the extension)."""
+    run: Path
+    """The MOPO run folder."""
+    config: str
+    """The agent configuration it belongs to (model run, MOPO and SAC settings but the seed)."""
+    label: str
+    """Short name of the configuration: model family and run, h, lambda, heuristic."""
+    seed: int
+    """The agent's seed."""
+    updates: int
+    """SAC updates at the evaluation."""
+    point: dict
+    """The curve.jsonl line: the estimators' inputs, and the real return (validation only)."""
+
+    @property
+    def real(self) -> float:
+        """The normalized real return: the truth the picks are validated against, never an input."""
+        return float(self.point["normalized"])
+
+
+def _read(path: Path) -> dict | None:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def candidates(root: Path, dataset: str | None = None) -> dict[str, list[Candidate]]:
+    """{dataset label: candidates} of every MOPO run under `root` (or of the dataset labelled `dataset`).
+
+    Runs with the same identity (a copy of a run, or an earlier, shorter state of it) count once, by their
+    longest curve."""
+    root = Path(root)
+    if not root.is_dir():
+        raise DatasetError(f"{root} is not a folder", "pass the folder holding your MOPO run folders")
+    runs: dict[str, tuple[Path, dict, dict, list[dict]]] = {}
+    for info_path in sorted(root.rglob(RUN_FILE)):
+        info = _read(info_path)
+        if not info or info.get("stage") != "mopo" or "identity" not in info:
+            continue
+        run = info_path.parent
+        config = _read(run / "config.json") or {}
+        curve_path = run / "curve.jsonl"
+        curve = ([json.loads(line) for line in curve_path.read_text().splitlines() if line.strip()]
+                 if curve_path.is_file() else [])
+        key = info["identity_hash"]
+        if curve and (key not in runs or len(curve) > len(runs[key][3])):
+            runs[key] = (run, info, config, curve)
+    out: dict[str, list[Candidate]] = {}
+    for run, info, config, curve in runs.values():
+        label_ds = Path(info.get("dataset", "unknown")).name.split(".")[0]
+        if dataset is not None and dataset not in (label_ds, info.get("dataset")):
+            continue
+        ident = info["identity"]
+        mopo = {k: v for k, v in ident["mopo"].items() if k != "seed"}
+        key = json.dumps({"model": ident["inputs"].get("model_identity"), "mopo": mopo, "sac": ident["sac"]},
+                         sort_keys=True)
+        kind = (config.get("model") or {}).get("kind", "?")
+        model_name = Path(ident["inputs"].get("model_run", "?")).name
+        label = (f"{kind} ({model_name}) h {mopo.get('horizon')} lam {mopo.get('penalty'):g} "
+                 f"{mopo.get('heuristic')}")
+        seed = int(ident["mopo"].get("seed", 0))
+        out.setdefault(label_ds, []).extend(Candidate(label_ds, run, key, label, seed, int(p["updates"]), p)
+                                            for p in curve)
+    if not out:
+        where = f" of dataset {dataset!r}" if dataset else ""
+        raise DatasetError(f"no MOPO runs{where} with evaluations under {root}",
+                           "pass a folder holding `ombrl mopo` (or sweep/reproduce) run folders")
+    return out
+
+
+def spearman(estimates: Sequence[float], truth: Sequence[float]) -> float | None:
+    """Spearman's rho (average ranks for ties); None when either series is constant or shorter than 2."""
+    x, y = np.asarray(estimates, float), np.asarray(truth, float)
+    if len(x) < 2 or np.ptp(x) == 0 or np.ptp(y) == 0:
+        return None
+    return float(stats.spearmanr(x, y).statistic)
+
+
+def normalized_truth(truth: Sequence[float]) -> np.ndarray:
+    """True values min-max normalized over the candidates (DOPE); all 1 when they are all equal."""
+    y = np.asarray(truth, float)
+    span = np.ptp(y)
+    return (y - y.min()) / span if span > 0 else np.ones_like(y)
+
+
+def regret_at_1(estimates: Sequence[float], truth: Sequence[float]) -> float:
+    """DOPE's regret@1: 1 - the normalized true value of the estimate's top pick (a tie at the top: the mean
+    over the tied candidates, i.e. the expected regret of a random pick among them)."""
+    x = np.asarray(estimates, float)
+    top = x == x.max()
+    return float(1.0 - normalized_truth(truth)[top].mean())
+
+
+def random_regret(truth: Sequence[float]) -> float:
+    """The expected regret@1 of a uniformly random pick."""
+    return float(1.0 - normalized_truth(truth).mean())
+
+
+@dataclass(frozen=True)
+class Scored:
+    """One estimator's (or baseline's) picks over one candidate set, set against the truth."""
+
+    name: str
+    """Estimator or baseline name."""
+    n: int
+    """Candidates it scored (0: the estimator was not logged for every candidate)."""
+    spearman: float | None
+    """Spearman's rho of its estimates against the true values (None: random, or undefined)."""
+    regret_at_1: float | None
+    """DOPE's regret@1 of its top pick (None: not logged)."""
+    pick: str
+    """What it picked (run and updates, or the configuration), for the table."""
+    pick_real: float | None
+    """The pick's true value (normalized score; the mean over a tie)."""
+
+    def to_json(self) -> dict:
+        """selection.json's entry: {n, spearman, regret_at_1, pick, pick_real}."""
+        return {"n": self.n, "spearman": self.spearman, "regret_at_1": self.regret_at_1, "pick": self.pick,
+                "pick_real": self.pick_real}
+
+
+def _score(name: str, estimates: list[float | None], truth: list[float], names: list[str]) -> Scored:
+    if any(e is None or not math.isfinite(e) for e in estimates):
+        return Scored(name, 0, None, None, "not logged", None)
+    x = np.asarray(estimates, float)
+    top = np.flatnonzero(x == x.max())
+    pick = names[top[0]] + (f" (tie of {len(top)})" if len(top) > 1 else "")
+    return Scored(name, len(x), spearman(x, truth), regret_at_1(x, truth), pick,
+                  float(np.mean(np.asarray(truth)[top])))
+
+
+def _last_estimates(cands: list[Candidate]) -> list[float]:
+    last = {}
+    for c in cands:
+        last[c.run] = max(last.get(c.run, 0), c.updates)
+    return [1.0 if c.updates == last[c.run] else 0.0 for c in cands]
+
+
+def score_checkpoints(cands: list[Candidate]) -> list[Scored]:
+    """Every estimator and baseline over (run, checkpoint) candidates."""
+    truth = [c.real for c in cands]
+    names = [f"{c.run.name} @ {c.updates}" for c in cands]
+    out = [_score(n, [f(c.point) for c in cands], truth, names) for n, f in ESTIMATORS.items()]
+    out.append(_score("last", _last_estimates(cands), truth, names))
+    out.append(Scored("random", len(cands), None, random_regret(truth), "uniform", float(np.mean(truth))))
+    return out
+
+
+def _configurations(cands: list[Candidate]) -> dict[str, dict[Path, list[Candidate]]]:
+    groups: dict[str, dict[Path, list[Candidate]]] = {}
+    for c in cands:
+        groups.setdefault(c.config, {}).setdefault(c.run, []).append(c)
+    return groups
+
+
+def configuration_estimate(runs: dict[Path, list[Candidate]], f: Callable[[dict], float | None]
+                           ) -> float | None:
+    """A configuration's estimate: the mean over its runs (seeds) of each run's best estimate (None when a
+    checkpoint lacks it)."""
+    per_run = []
+    for cands in runs.values():
+        vals = [f(c.point) for c in cands]
+        if any(v is None for v in vals):
+            return None
+        per_run.append(max(vals))
+    return float(np.mean(per_run))
+
+
+def rank_configurations(cands: list[Candidate], estimator: str) -> list[tuple[str, int, float]]:
+    """(configuration label, seeds, estimate) of every configuration the estimator scores, best first."""
+    f = ESTIMATORS[estimator]
+    groups = _configurations(cands)
+    label = {c.config: c.label for c in cands}
+    rows = [(label[k], len(runs), v) for k, runs in groups.items()
+            if (v := configuration_estimate(runs, f)) is not None]
+    return sorted(rows, key=lambda r: -r[2])
+
+
+def score_configurations(cands: list[Candidate]) -> list[Scored]:
+    """Every estimator and the random baseline over configurations: truth, the mean over seeds of each run's
+    best real evaluation; estimate, the mean over seeds of each run's best estimate."""
+    groups = _configurations(cands)
+    keys = list(groups)
+    label = {c.config: c.label for c in cands}
+    truth = [float(np.mean([max(c.real for c in run) for run in groups[k].values()])) for k in keys]
+    names = [f"{label[k]} ({len(groups[k])} seed(s))" for k in keys]
+
+    # no "last" here: choosing a configuration has no "last" one; a random configuration is the baseline
+    out = [_score(n, [configuration_estimate(groups[k], f) for k in keys], truth, names)
+           for n, f in ESTIMATORS.items()]
+    out.append(Scored("random", len(keys), None, random_regret(truth), "uniform", float(np.mean(truth))))
+    return out
+
+
+def validate(root: Path, dataset: str | None = None) -> dict:
+    """selection.json's content: per dataset, each estimator's and baseline's Spearman and regret@1 over the
+    (run, checkpoint) candidates ("checkpoints") and over the configurations ("configurations")."""
+    out = {}
+    for ds, cands in sorted(candidates(root, dataset).items()):
+        out[ds] = {"n_runs": len({c.run for c in cands}), "n_checkpoints": len(cands),
+                   "n_configurations": len(_configurations(cands)),
+                   "checkpoints": {s.name: s.to_json() for s in score_checkpoints(cands)},
+                   "configurations": {s.name: s.to_json() for s in score_configurations(cands)}}
+    return out
+
+
+@dataclass(frozen=True)
+class RankedModel:
+    """A model run and its static metric."""
+
+    folder: Path
+    """The model run folder."""
+    kind: str
+    """Its family."""
+    value: float | None
+    """Its value of the ranking metric (None: not scored by `ombrl evaluate`)."""
+
+
+def rank_models(root: Path, metric: str = MODEL_METRIC, dataset: str | None = None
+                ) -> dict[str, list[RankedModel]]:
+    """{dataset label: model runs under `root`, best first by `metric`} (unscored runs last)."""
+    spec = {name: (path, sign) for name, path, sign in CORR_METRICS}
+    if metric not in spec:
+        raise ConfigError(f"unknown static metric {metric!r}", f"use one of: {', '.join(spec)}")
+    path, sign = spec[metric]
+    models, _ = collect(root)
+    out: dict[str, list[RankedModel]] = {}
+    for m in models:
+        if dataset is None or m.dataset == dataset:
+            value = static_metric(m.static, path) if m.static else None
+            out.setdefault(m.dataset, []).append(RankedModel(m.path, m.kind, value))
+    for ranked in out.values():
+        ranked.sort(key=lambda r: (r.value is None, -sign * (r.value or 0.0)))
+    return out
+
+
+def rank_checkpoints(cands: list[Candidate], estimator: str) -> list[tuple[Candidate, float]]:
+    """The candidates with their estimates, best first; candidates the estimator has no value for are left
+    out."""
+    if estimator not in ESTIMATORS:
+        raise ConfigError(f"unknown estimator {estimator!r}", f"use one of: {', '.join(ESTIMATORS)}")
+    f = ESTIMATORS[estimator]
+    scored = [(c, v) for c in cands if (v := f(c.point)) is not None]
+    if not scored:
+        raise DatasetError(f"no evaluation logged what the {estimator!r} estimator needs",
+                           "cross-model estimators need agents trained with --eval-model (or --cross-eval); "
+                           "pick another with --estimator")
+    return sorted(scored, key=lambda cv: -cv[1])

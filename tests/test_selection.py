@@ -1,0 +1,179 @@
+"""`ombrl select`: the regret@1 and Spearman formulas against hand values, picks on run folders whose right
+pick is known, and the cross-model evaluation MOPO logs for it (without changing what is trained)."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import random_walk_model, tiny_data
+from ombrl.agents.sac import SACConfig
+from ombrl.cli import main
+from ombrl.envs import get_env_spec
+from ombrl.errors import ConfigError
+from ombrl.experiments import selection as sel
+from ombrl.mopo.train import MOPOConfig, train_mopo
+
+
+def test_regret_and_spearman_match_hand_values():
+    truth = [10.0, 0.0, 5.0]  # min-max normalized: 1, 0, 0.5
+    assert sel.regret_at_1([1, 3, 2], truth) == pytest.approx(1.0)  # picks the worst
+    assert sel.regret_at_1([3, 1, 2], truth) == pytest.approx(0.0)  # picks the best
+    assert sel.regret_at_1([1, 2, 3], truth) == pytest.approx(0.5)
+    assert sel.regret_at_1([2, 2, 0], truth) == pytest.approx(0.5)  # a tie of the best and the worst
+    assert sel.random_regret(truth) == pytest.approx(0.5)
+    # ranks (1, 2, 3) against (1, 3, 2): d^2 = 0 + 1 + 1, rho = 1 - 6 * 2 / (3 * (9 - 1)) = 0.5
+    assert sel.spearman([1, 2, 3], [1, 3, 2]) == pytest.approx(0.5)
+    assert sel.spearman([1, 2, 3], [3, 2, 1]) == pytest.approx(-1.0)
+    assert sel.spearman([1, 1, 1], [3, 2, 1]) is None
+    assert sel.regret_at_1([1, 2], [4.0, 4.0]) == 0.0  # every candidate is as good
+
+
+def _point(updates: int, real: float, own: float, cross: dict | None = None) -> dict:
+    p = {"updates": updates, "return_mean": real * 30, "return_std": 1.0, "normalized": real, "length": 100.0,
+         "model_return": own, "model_penalized_return": own - 10, "model_length": 100.0, "q_data": 50.0,
+         "model_value_data": 40.0}
+    if cross is not None:
+        p["cross_model_returns"] = cross
+    return p
+
+
+def _agent(folder: Path, seed: int, horizon: int, points: list[dict], model: str = "abc",
+           dataset: str = "/data/hopper-medium.hdf5") -> Path:
+    folder.mkdir(parents=True)
+    mopo = {"horizon": horizon, "penalty": 1.0, "heuristic": "std", "seed": seed}
+    ident = {"env": "hopper", "inputs": {"model_run": "/runs/darmdn", "model_identity": model}, "mopo": mopo,
+             "sac": {}}
+    (folder / "run.json").write_text(json.dumps({"stage": "mopo", "identity_hash": f"{folder.name}",
+                                                 "identity": ident, "dataset": dataset}))
+    (folder / "config.json").write_text(json.dumps({"model": {"kind": "darmdn"}, "mopo": mopo}))
+    (folder / "curve.jsonl").write_text("".join(json.dumps(p) + "\n" for p in points))
+    return folder
+
+
+@pytest.fixture
+def exploited_runs(tmp_path) -> Path:
+    """Two configurations x two seeds where the agents exploit their own model: the checkpoint with the
+    highest own-model return is the worst in reality, and the models disagree about it; the truly best
+    checkpoint (h5-s1 @ 20) is the one the models agree on most."""
+    root = tmp_path / "runs"
+    _agent(root / "h5-s0", 0, 5, [_point(10, 40, 400, {"b": 390}), _point(20, 50, 500, {"b": 480})])
+    _agent(root / "h5-s1", 1, 5, [_point(10, 30, 300, {"b": 310}), _point(20, 90, 900, {"b": 880})])
+    _agent(root / "h50-s0", 0, 50, [_point(10, 20, 600, {"b": 200}), _point(20, 5, 3000, {"b": 100})])
+    _agent(root / "h50-s1", 1, 50, [_point(10, 25, 700, {"b": 300}), _point(20, 10, 2000, {"b": 150})])
+    return root
+
+
+def test_validate_finds_the_known_pick_and_the_exploited_one(exploited_runs):
+    res = sel.validate(exploited_runs)
+    assert list(res) == ["hopper-medium"]
+    v = res["hopper-medium"]
+    assert (v["n_runs"], v["n_checkpoints"], v["n_configurations"]) == (4, 8, 2)
+    ck = v["checkpoints"]
+    # truth over the 8 checkpoints: min 5, max 90
+    assert ck["own-model"]["pick"] == "h50-s0 @ 20" and ck["own-model"]["pick_real"] == 5
+    assert ck["own-model"]["regret_at_1"] == pytest.approx(1.0)
+    for name in ("pessimistic", "worst-model", "cross-model"):
+        assert ck[name]["pick"] == "h5-s1 @ 20" and ck[name]["regret_at_1"] == pytest.approx(0.0), name
+    truth = np.array([40, 50, 30, 90, 20, 5, 25, 10], float)
+    assert ck["random"]["regret_at_1"] == pytest.approx(1 - np.mean((truth - 5) / 85))
+    # the last checkpoints of the 4 runs tie: the mean of their normalized values
+    assert ck["last"]["regret_at_1"] == pytest.approx(1 - np.mean((np.array([50, 90, 5, 10]) - 5) / 85))
+    own = [400, 500, 300, 900, 600, 3000, 700, 2000]
+    assert ck["own-model"]["spearman"] == pytest.approx(sel.spearman(own, truth))
+    # configurations: h5's best-agent score is (50 + 90) / 2 = 70, h50's (20 + 25) / 2 = 22.5
+    cf = v["configurations"]
+    assert cf["own-model"]["pick_real"] == pytest.approx(22.5) and cf["own-model"]["regret_at_1"] == 1.0
+    assert cf["pessimistic"]["pick_real"] == pytest.approx(70.0) and cf["pessimistic"]["regret_at_1"] == 0.0
+    assert "last" not in cf and cf["random"]["regret_at_1"] == pytest.approx(0.5)
+
+
+def test_a_copy_of_a_run_counts_once_and_missing_estimates_are_not_ranked(tmp_path):
+    root = tmp_path / "runs"
+    a = _agent(root / "a", 0, 5, [_point(10, 1, 10), _point(20, 2, 20)])
+    copy = _agent(root / "copy", 0, 5, [_point(10, 1, 10)])  # an earlier, shorter state of the same run
+    info = json.loads(copy.joinpath("run.json").read_text())
+    copy.joinpath("run.json").write_text(json.dumps({**info, "identity_hash": "a"}))
+    cands = sel.candidates(root)["hopper-medium"]
+    assert [(c.run, c.updates) for c in cands] == [(a, 10), (a, 20)]
+    ck = sel.validate(root)["hopper-medium"]["checkpoints"]
+    assert ck["pessimistic"] == {"n": 0, "spearman": None, "regret_at_1": None, "pick": "not logged",
+                                 "pick_real": None}
+    assert ck["own-model"]["regret_at_1"] == 0.0
+
+
+def test_select_cli_ranks_and_validates(exploited_runs, tmp_path, capsys):
+    out = tmp_path / "selection.json"
+    main(["select", str(exploited_runs), "--validate", "--out", str(out)])
+    res = json.loads(out.read_text())
+    ck = res["hopper-medium"]["checkpoints"]
+    assert set(ck["pessimistic"]) >= {"regret_at_1", "spearman"}
+    picks = tmp_path / "picks.json"
+    main(["select", str(exploited_runs), "--out", str(picks), "--top", "2"])
+    ranked = json.loads(picks.read_text())["hopper-medium"]
+    assert ranked["estimator"] == "pessimistic"
+    assert ranked["checkpoints"][0]["run"].endswith("h5-s1") and ranked["checkpoints"][0]["updates"] == 20
+    assert ranked["configurations"][0]["configuration"].endswith("h 5 lam 1 std")
+    capsys.readouterr()
+    for bad, message in ((["--estimator", "oracle"], "unknown estimator"),
+                         (["--metric", "XX"], "unknown static"),
+                         (["--dataset", "walker2d-medium"], "no MOPO runs of dataset")):
+        with pytest.raises(SystemExit) as e:
+            main(["select", str(exploited_runs), *bad])
+        assert e.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_cross_model_evaluation_is_logged_and_changes_nothing_trained(tmp_path):
+    spec = get_env_spec("hopper")
+    model, _ = random_walk_model(0.02, obs_dim=11, action_dim=3)
+    other, _ = random_walk_model(0.5, obs_dim=11, action_dim=3, kind="ens", n_members=2)
+    data = tiny_data()
+    cfg = MOPOConfig(horizon=3, rollout_batch=64, rollout_every=20, n_updates=40, eval_every=20,
+                     eval_episodes=1, model_eval_starts=4)
+    small = SACConfig(hidden=16, batch_size=32)
+    plain = train_mopo(model, data, spec, tmp_path / "plain", cfg, small, progress=False)
+    cross = train_mopo(model, data, spec, tmp_path / "cross", cfg, small, progress=False,
+                       eval_models={"ens": other, "same": model})
+    assert (tmp_path / "plain" / "last_actor.msgpack").read_bytes() == \
+        (tmp_path / "cross" / "last_actor.msgpack").read_bytes()
+    for a, b in zip(plain.curve, cross.curve):
+        assert a.return_mean == b.return_mean and a.model_return == b.model_return
+        assert a.cross_model_returns is None and set(b.cross_model_returns) == {"ens", "same"}
+        # the same model from the same starts with the same key: its own model return (up to the round-off
+        # of adding lambda u back)
+        assert b.cross_model_returns["same"] == pytest.approx(b.model_return, rel=1e-4, abs=1e-6)
+    line = json.loads((tmp_path / "cross" / "curve.jsonl").read_text().splitlines()[0])
+    assert set(line["cross_model_returns"]) == {"ens", "same"}
+    with pytest.raises(ConfigError, match="needs model evaluation on"):
+        train_mopo(model, data, spec, tmp_path / "off", replace(cfg, model_eval_starts=0), small,
+                   progress=False, eval_models={"ens": other})
+
+
+def test_eval_models_must_be_other_model_runs_of_the_same_env(tmp_path):
+    from ombrl.errors import DatasetError
+    from ombrl.experiments.stages import load_eval_models
+
+    def model_run(name: str, env: str = "hopper", stage: str = "model") -> Path:
+        model, _ = random_walk_model(0.1, obs_dim=11, action_dim=3)
+        model.save(tmp_path / name)
+        (tmp_path / name / "run.json").write_text(json.dumps({"stage": stage, "env": env,
+                                                              "identity_hash": name}))
+        return tmp_path / name
+
+    own, other = model_run("own"), model_run("other")
+    loaded = load_eval_models((other,), "hopper", own)
+    assert list(loaded) == ["other"] and loaded["other"][0] == "other"
+    (tmp_path / "b").mkdir()
+    twin = model_run("b/other")
+    for folders, message in (((own,), "is the model the agent is trained on"),
+                             ((model_run("walker", env="walker2d"),), "models 'walker2d'"),
+                             ((model_run("agent", stage="mopo"),), "is not a model run"),
+                             ((other, twin), "two --eval-model folders are named 'other'")):
+        with pytest.raises(ConfigError, match=message):
+            load_eval_models(folders, "hopper", own)
+    with pytest.raises(DatasetError, match="not an ombrl run folder"):
+        load_eval_models((tmp_path / "nothing",), "hopper", own)
