@@ -284,3 +284,28 @@ def test_cross_eval_gives_every_agent_trial_the_other_model_runs(tmp_path, monke
                     r.name for r in runs if r.name != own.name)
             else:  # trials without it keep the parameters (and so the identities) they always had
                 assert "eval_models" not in t.params
+
+
+def test_the_compute_estimate_sums_every_agent_run_at_its_measured_round_rate():
+    from ombrl.experiments.reproduce import PRESETS, estimate, estimate_archs, mopo_updates_per_second
+
+    study = PRESETS["study"]
+    archs = estimate_archs(study, ["darmdn", "dmdn", "ens"])
+    assert archs["ens"]["hidden"] == 500 and archs["darmdn"]["hidden"] == 200  # the paper's Table 4
+    seen = []
+
+    def rate(model: dict, mopo: dict) -> float:  # h = 5 rounds at 100 updates/s, h = 50 at 200
+        seen.append((model["kind"], mopo["horizon"], mopo["rollout_batch"], mopo.get("heuristic")))
+        return 100.0 if mopo["horizon"] == 5 else 200.0
+
+    line = estimate(study, archs, rate)
+    # DARMDN and DMDN: 4 points (2000 + 2000 + 1000 + 1000 s) + 2 seed reruns at their mean (1500 s): 9000 s
+    # each; ENS: 8 points (x u {ma, esd}) 12000 s + 3000 s; 33000 s in all
+    assert "22 MOPO runs x 200,000 SAC updates at 100-200 updates/s" in line and "about 9.2 h" in line
+    assert ("ens", 5, 50_000, "esd") in seen and ("dmdn", 50, 5_000, None) in seen
+    quick = estimate_archs(PRESETS["quick"], ["darmdn", "ens"])  # with HPO: the grid's largest point
+    assert quick == {"darmdn": {"hidden": 128, "n_layers": 2}, "ens": {"hidden": 256, "n_layers": 2}}
+    # the real measurement: a (scaled) MOPO round of the given shape on an untrained model
+    r = mopo_updates_per_second({"kind": "dmdn", "hidden": 8, "n_layers": 1},
+                                {"horizon": 2, "rollout_batch": 64, "rollout_every": 20}, scale=2)
+    assert 0 < r < float("inf")

@@ -4,7 +4,6 @@ rebuilt from the folders)."""
 
 from __future__ import annotations
 
-import os
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -105,26 +104,51 @@ PRESETS: dict[str, ReproducePreset] = {
 }
 
 
-def sac_updates_per_second(seconds: float = 3.0) -> float:
-    """This machine's rate of jitted SAC updates (256x256 nets, batch 256, Hopper sizes)."""
+def mopo_updates_per_second(model: dict, mopo: dict, scale: int = 10) -> float:
+    """This machine's SAC updates per second inside MOPO rounds of `mopo` (MOPOConfig fields; its rollouts,
+    buffer insert and updates), on an untrained Hopper model of `model` (ModelConfig fields): one round with
+    1/`scale` of the rollouts and of the updates, timed after its compilation (each phase's cost is linear in
+    its rows, so the rate carries over to the full round)."""
     import jax
     import jax.numpy as jnp
+    import numpy as np
 
-    from ombrl.agents.sac import SAC, Batch, update_many
+    from ombrl.agents.sac import SAC, Batch
+    from ombrl.data import Normalizer
+    from ombrl.envs import get_env_spec
+    from ombrl.models import FittedModel, ModelConfig
+    from ombrl.models.registry import build_net, resolve_config
+    from ombrl.mopo.rollout import ModelBuffer
+    from ombrl.mopo.train import MOPOConfig, RoundShape, mopo_round
 
-    sac = SAC(11, 3)
+    spec = get_env_spec("hopper")
+    ds, da = spec.obs_dim, spec.action_dim
+    cfg = MOPOConfig(**mopo).resolved()
+    batch, every = max(1, cfg.rollout_batch // scale), max(1, cfg.rollout_every // scale)
+    shape = replace(RoundShape.of(cfg), rollout_batch=batch, rollout_every=every)
+    net = build_net(resolve_config(ModelConfig(**model)), ds + da, ds + 1)
+
+    def ident(n: int) -> Normalizer:
+        return Normalizer(np.zeros(n, np.float32), np.ones(n, np.float32))
+
+    fitted = FittedModel(net, net.init(jax.random.PRNGKey(0)), ident(ds + da), ident(ds + 1), ds)
+    rng = np.random.default_rng(0)
+    n = 10_000
+    obs = (0.05 * rng.normal(size=(n, ds))).astype(np.float32)
+    obs[:, 0] += 1.25  # near Hopper's standing height: rollouts are not all cut short by termination
+    data = Batch(jnp.asarray(obs), jnp.asarray(rng.uniform(-1, 1, (n, da)), jnp.float32), jnp.zeros(n),
+                 jnp.asarray(obs), jnp.zeros(n))
+    sac = SAC(ds, da)
     state = sac.init(jax.random.PRNGKey(0))
-    n = 200
-    batches = Batch(jnp.zeros((n, 256, 11)), jnp.zeros((n, 256, 3)), jnp.zeros((n, 256)),
-                    jnp.zeros((n, 256, 11)), jnp.zeros((n, 256)))
-    state, _ = update_many(sac, state, batches, jax.random.PRNGKey(1))
-    jax.block_until_ready(state)
-    done, t0 = 0, time.perf_counter()
-    while time.perf_counter() - t0 < seconds:
-        state, _ = update_many(sac, state, batches, jax.random.PRNGKey(done))
-        jax.block_until_ready(state)
-        done += n
-    return done / (time.perf_counter() - t0)
+    buffer = ModelBuffer.empty(max(1, min(cfg.capacity // scale, cfg.capacity)), ds, da)
+    times = []
+    for i in range(2):  # the first call compiles
+        t0 = time.perf_counter()
+        state, buffer, info = mopo_round(sac, shape, spec.termination_fn, fitted, state, buffer, data,
+                                         jax.random.PRNGKey(i), cfg.penalty)
+        jax.block_until_ready((state, buffer))
+        times.append(time.perf_counter() - t0)
+    return every / times[-1]
 
 
 def agent_trials(preset: ReproducePreset, n_models: dict[str, bool]) -> int:
@@ -134,15 +158,40 @@ def agent_trials(preset: ReproducePreset, n_models: dict[str, bool]) -> int:
     return sum(len(agent_points(preset.agent_grid, ens)) + preset.seeds - 1 for ens in n_models.values())
 
 
-def estimate(preset: ReproducePreset, families: dict[str, bool], rate: float, parallel: int) -> str:
-    """A line on the agent compute: runs x updates at this machine's measured SAC rate."""
+def _round_settings(preset: ReproducePreset, ensemble: bool) -> list[dict]:
+    """The MOPOConfig fields of each agent grid point of a family (its rollout batch set as the preset's)."""
+    from ombrl.experiments.grids import agent_points
+    from ombrl.experiments.protocol import round_points
+
+    return [{**preset.mopo, **p}
+            for p in round_points(agent_points(preset.agent_grid, ensemble), preset.round_transitions)]
+
+
+def estimate(preset: ReproducePreset, archs: dict[str, dict],
+             rate: Callable[[dict, dict], float] = mopo_updates_per_second) -> str:
+    """A line on the agent compute: every agent run's updates at the MOPO rate measured here for its round
+    (`rate(model fields, MOPO fields)`: rollouts included) on its family's architecture (`archs`: family ->
+    ModelConfig fields); a family's seed reruns at the mean rate of its grid points."""
+    from ombrl.models.registry import family
     from ombrl.mopo.train import MOPOConfig
 
     updates = MOPOConfig(**preset.mopo).n_updates
-    runs = agent_trials(preset, families) * len(preset.datasets)
-    hours = runs * updates / rate / parallel / 3600
-    return (f"compute estimate: {runs} MOPO runs x {updates:,} SAC updates at {rate:.0f} updates/s measured "
-            f"here, {parallel} at a time: about {hours:.1f} h for the agents (model sweeps come on top)")
+    seconds, runs, rates = 0.0, 0, []
+    for kind, arch in archs.items():
+        points = _round_settings(preset, family(kind).ensemble)
+        r = [rate({"kind": kind, **arch}, p) for p in points]
+        rates += r
+        mean_time = float(sum(updates / x for x in r) / len(r))
+        seconds += sum(updates / x for x in r) + (preset.seeds - 1) * mean_time
+        runs += len(points) + preset.seeds - 1
+    seconds *= len(preset.datasets)
+    runs *= len(preset.datasets)
+    hours = seconds / 3600
+    return (f"compute estimate: {runs} MOPO runs x {updates:,} SAC updates at "
+            f"{min(rates):.0f}-{max(rates):.0f} updates/s (MOPO rounds, rollouts included, measured here per "
+            f"family and grid point): about {hours:.1f} h for the agents in one process on all cores (one "
+            "trial per core runs faster in aggregate: `python bench/agents.py --scheduling` measures by how "
+            "much); models come on top")
 
 
 def table4_archs(dataset_name: str, families: list[str], overrides: dict) -> dict[str, dict]:
@@ -156,6 +205,26 @@ def table4_archs(dataset_name: str, families: list[str], overrides: dict) -> dic
     for fam in families:
         p = paper_setting(dataset_name, fam, spec.name)
         out[fam] = {"hidden": p.hidden, "n_layers": p.n_layers, "lr": p.lr, **overrides.get(fam, {})}
+    return out
+
+
+def estimate_archs(preset: ReproducePreset, families: list[str]) -> dict[str, dict]:
+    """Family -> the ModelConfig fields its agents' model will have, for the compute estimate: the Table 4
+    architecture (of the first dataset) without HPO; with it, the grid's most expensive point (its source's
+    grid for a derived family), as its outcome is not known in advance."""
+    from ombrl.experiments.grids import model_points
+    from ombrl.models import ModelConfig
+    from ombrl.models.registry import FAMILIES, resolve_config
+
+    if preset.model_archs:
+        return table4_archs(preset.datasets[0], families, preset.model_overrides)
+    out = {}
+    for fam in families:
+        src = FAMILIES[fam].derived_from or fam
+        cfgs = [resolve_config(ModelConfig(kind=src, **p))
+                for _, p in model_points({src: preset.model_grid[src]})]
+        big = max(cfgs, key=lambda c: c.hidden * c.hidden * c.n_layers)
+        out[fam] = {"hidden": big.hidden, "n_layers": big.n_layers}
     return out
 
 
@@ -220,12 +289,11 @@ def reproduce(preset_name: str, out: Path, datasets: tuple[str, ...] = (), model
     # a derived family needs its source's HPO
     grid = {k: v for k, v in preset.model_grid.items()
             if k in wanted or any(FAMILIES[w].derived_from == k for w in wanted)}
-    families = {w: FAMILIES[w].ensemble for w in wanted}
     engine_args = engine_args or {"engine": "sequential"}
-    cores = len(os.sched_getaffinity(0))
-    parallel = (1 if engine_args.get("engine") == "sequential"
-                else max(1, cores // engine_args.get("cpus_per_trial", 1)))
-    line = estimate(preset, families, sac_updates_per_second(), parallel)
+    if stop_after == "models" and not dry_run:  # no agents on this call: no need to measure their rate
+        line = "compute estimate: not measured (this call stops after the models)"
+    else:
+        line = estimate(preset, estimate_archs(preset, sorted(wanted)))
     console.print(line)
     if dry_run:
         return {"estimate": line}
