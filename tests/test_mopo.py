@@ -139,11 +139,22 @@ def test_mopo_resume_matches_uninterrupted(tmp_path):
         return MOPOConfig(horizon=3, rollout_batch=64, rollout_every=20, n_updates=n, eval_every=10**6,
                           eval_episodes=1, checkpoint_every=40)
 
-    train_mopo(model, data, spec, tmp_path / "a", cfg(80), small, progress=False)
+    # "a" is also evaluated in other models (for `ombrl select`), which must not change what it trains
+    other, _ = random_walk_model(0.5, obs_dim=11, action_dim=3, kind="ens", n_members=2)
+    res_a = train_mopo(model, data, spec, tmp_path / "a", cfg(80), small, progress=False,
+                       eval_models={"ens": other, "same": model})
     train_mopo(model, data, spec, tmp_path / "b", cfg(40), small, progress=False)  # "killed" after 40
     res = train_mopo(model, data, spec, tmp_path / "b", cfg(80), small, progress=False)
     last_a, last_b = (tmp_path / run / "last_actor.msgpack" for run in ("a", "b"))
     assert last_a.read_bytes() == last_b.read_bytes()
+    cross = res_a.last.cross_model_returns
+    assert res.last.cross_model_returns is None and set(cross) == {"ens", "same"}
+    assert res_a.last.return_mean == res.last.return_mean and res_a.last.model_return == res.last.model_return
+    # the same model from the same starts with the same key: its own model return (up to the round-off of
+    # adding lambda u back)
+    assert cross["same"] == pytest.approx(res.last.model_return, rel=1e-4, abs=1e-6)
+    line = json.loads((tmp_path / "a" / "curve.jsonl").read_text().splitlines()[-1])
+    assert line["cross_model_returns"] == cross
     assert res.updates == 80
     # the best agent is the evaluation with the highest return on the curve, the last the final one
     assert res.best.return_mean == max(c.return_mean for c in res.curve)

@@ -4,7 +4,6 @@ pick is known, and the cross-model evaluation MOPO logs for it (without changing
 from __future__ import annotations
 
 import json
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -127,30 +126,13 @@ def test_select_cli_ranks_and_validates(exploited_runs, tmp_path, capsys):
         assert e.value.code == 2 and message in capsys.readouterr().err
 
 
-def test_cross_model_evaluation_is_logged_and_changes_nothing_trained(tmp_path):
-    spec = get_env_spec("hopper")
+def test_cross_model_evaluation_needs_model_evaluation(tmp_path):
+    # that it is logged and changes nothing trained: tests/test_mopo.py's resume test
     model, _ = random_walk_model(0.02, obs_dim=11, action_dim=3)
-    other, _ = random_walk_model(0.5, obs_dim=11, action_dim=3, kind="ens", n_members=2)
-    data = tiny_data()
-    cfg = MOPOConfig(horizon=3, rollout_batch=64, rollout_every=20, n_updates=40, eval_every=20,
-                     eval_episodes=1, model_eval_starts=4)
-    small = SACConfig(hidden=16, batch_size=32)
-    plain = train_mopo(model, data, spec, tmp_path / "plain", cfg, small, progress=False)
-    cross = train_mopo(model, data, spec, tmp_path / "cross", cfg, small, progress=False,
-                       eval_models={"ens": other, "same": model})
-    assert (tmp_path / "plain" / "last_actor.msgpack").read_bytes() == \
-        (tmp_path / "cross" / "last_actor.msgpack").read_bytes()
-    for a, b in zip(plain.curve, cross.curve):
-        assert a.return_mean == b.return_mean and a.model_return == b.model_return
-        assert a.cross_model_returns is None and set(b.cross_model_returns) == {"ens", "same"}
-        # the same model from the same starts with the same key: its own model return (up to the round-off
-        # of adding lambda u back)
-        assert b.cross_model_returns["same"] == pytest.approx(b.model_return, rel=1e-4, abs=1e-6)
-    line = json.loads((tmp_path / "cross" / "curve.jsonl").read_text().splitlines()[0])
-    assert set(line["cross_model_returns"]) == {"ens", "same"}
+    cfg = MOPOConfig(horizon=3, rollout_batch=64, n_updates=40, model_eval_starts=0)
     with pytest.raises(ConfigError, match="needs model evaluation on"):
-        train_mopo(model, data, spec, tmp_path / "off", replace(cfg, model_eval_starts=0), small,
-                   progress=False, eval_models={"ens": other})
+        train_mopo(model, tiny_data(), get_env_spec("hopper"), tmp_path, cfg, SACConfig(), progress=False,
+                   eval_models={"other": model})
 
 
 def test_eval_models_must_be_other_model_runs_of_the_same_env(tmp_path):

@@ -137,8 +137,11 @@ def test_reproduce_smoke_runs_every_stage_and_a_rerun_does_no_work(tmp_path, mon
         assert (out / "report" / f).stat().st_size > 0
     logs = sorted(out.rglob("*.attempts.log"))
     assert logs and all(len(p.read_text().splitlines()) == 1 for p in logs)
+    first = json.loads((out / "reproduce.json").read_text())["estimate"]
+    assert "updates/s" in first  # measured on MOPO rounds of each family and grid point
     main(["reproduce", "--preset", "smoke", "--out", str(out), "--no-ray"])
     assert all(len(p.read_text().splitlines()) == 1 for p in logs)  # nothing ran twice
+    assert json.loads((out / "reproduce.json").read_text())["estimate"] == first  # nor was it measured again
     assert "reused" in capsys.readouterr().out
 
 

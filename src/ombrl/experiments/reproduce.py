@@ -4,6 +4,7 @@ rebuilt from the folders)."""
 
 from __future__ import annotations
 
+import json
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -228,6 +229,13 @@ def estimate_archs(preset: ReproducePreset, families: list[str]) -> dict[str, di
     return out
 
 
+def _read_json(path: Path) -> dict | None:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+
+
 def _archiving(engine_args: dict, out: Path, archive: Path) -> dict:
     """`engine_args` whose trials are restored from `archive` first and archived into it as each finishes."""
     restored = restore(archive, out)
@@ -290,8 +298,14 @@ def reproduce(preset_name: str, out: Path, datasets: tuple[str, ...] = (), model
     grid = {k: v for k, v in preset.model_grid.items()
             if k in wanted or any(FAMILIES[w].derived_from == k for w in wanted)}
     engine_args = engine_args or {"engine": "sequential"}
+    before = _read_json(out / "reproduce.json")
+    same = {"preset": preset_name, "datasets": list(preset.datasets), "families": sorted(wanted),
+            "seeds": preset.seeds}
     if stop_after == "models" and not dry_run:  # no agents on this call: no need to measure their rate
         line = "compute estimate: not measured (this call stops after the models)"
+    elif not dry_run and before and {k: before.get(k) for k in same} == same and \
+            "updates/s" in before.get("estimate", ""):
+        line = before["estimate"]  # a rerun of the same protocol: measured when it started
     else:
         line = estimate(preset, estimate_archs(preset, sorted(wanted)))
     console.print(line)
