@@ -28,7 +28,7 @@ from ombrl.envs import get_env_spec
 from ombrl.models import FittedModel, ModelConfig
 from ombrl.models.registry import build_net, family
 from ombrl.mopo import train as train_module
-from ombrl.mopo.rollout import ModelBuffer, rollout
+from ombrl.mopo.rollout import ModelBuffer, policy_return_in_model, rollout
 from ombrl.mopo.train import MOPOConfig, RoundShape, mopo_round, round_updates
 
 DS, DA = 11, 3
@@ -193,7 +193,7 @@ def round_shape(cfg: MOPOConfig, model_cfg: ModelConfig) -> RoundShape:
     return replace(RoundShape.of(cfg), heuristic="ma" if family(model_cfg.kind).ensemble else cfg.heuristic)
 
 
-def mopo_phases(cfg: MOPOConfig, model_cfg: ModelConfig, n_buf: int, reps: int) -> dict:
+def mopo_phases(cfg: MOPOConfig, model_cfg: ModelConfig, n_buf: int, reps: int, smoke: bool = False) -> dict:
     """Time each phase of a MOPO round (the same functions the round traces: `round_rollouts` split into
     rollout and insert, `round_updates`) and the whole round (`mopo_round`, and a variant that donates the
     SAC state and buffer), and count their FLOPs per round from one rollout step and one update."""
@@ -229,6 +229,23 @@ def mopo_phases(cfg: MOPOConfig, model_cfg: ModelConfig, n_buf: int, reps: int) 
         jax.block_until_ready(donated(sac, shape, spec.termination_fn, model, st, bf, data, k1, penalty))
         tot += time.perf_counter() - t0
     out["round_donated"] = tot / reps
+    # the termination function on a round's rows, alone (the rollout calls it once a step)
+    term = jax.jit(lambda t: spec.termination_fn(t.obs, t.actions, t.next_obs))
+    out["termination"] = _timed(term, t, reps=reps)
+    # the model side of one evaluation (`ombrl mopo` runs it every 10 rounds): the deterministic policy from
+    # 50 episode starts for a whole episode, and discounted from 50 dataset states (to 1% of gamma^t)
+    starts, steps = (2, 10) if smoke else (cfg.model_eval_starts, spec.horizon)
+    disc = 10 if smoke else int(np.ceil(np.log(0.01) / np.log(sac.cfg.gamma)))
+    s0 = data.obs[:starts]
+
+    def model_eval(key):
+        ret = policy_return_in_model(sac, state.actor, model, spec.termination_fn, key, s0, steps, penalty,
+                                     shape.heuristic)[0]
+        val = policy_return_in_model(sac, state.actor, model, spec.termination_fn, key, s0, disc, penalty,
+                                     shape.heuristic, sac.cfg.gamma)[1]
+        return ret, val
+
+    out["evaluation"] = _timed(jax.jit(model_eval), k1, reps=reps)
 
     def actor_step(obs, k):
         return sac.sample_action(state.actor, obs, k)[0]
@@ -253,21 +270,24 @@ def print_phases(families: list[str], settings: list[str], smoke: bool, reps: in
     """The per-phase table of MOPO rounds for each family and setting; returns its rows."""
     rows = []
     models = SMOKE_MODELS if smoke else STUDY_MODELS
-    print("| model | setting | rollout | insert | updates | round | round, donated | rollout share of time "
-          "| rollout share of FLOPs | end to end / updates only |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("| model | setting | rollout | (its termination) | insert | updates | round | round, donated "
+          "| rollout share of time | rollout share of FLOPs | end to end / updates only "
+          "| model evaluation / 10 rounds |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for fam in families:
         for name in settings[:1] if smoke else settings:  # a smoke run has one (tiny) setting
             cfg = round_config(name, smoke)
-            r = mopo_phases(cfg, models[fam], 1000 if smoke else 100_000, reps)
+            r = mopo_phases(cfg, models[fam], 1000 if smoke else 100_000, reps, smoke)
             r.update(model=fam, setting=name)
             rows.append(r)
             share_t = r["rollout"] / r["round"]
             share_f = r["rollout_gflop"] / (r["rollout_gflop"] + r["updates_gflop"])
             print(f"| {model_name(models[fam])} | h={cfg.horizon}, {cfg.rollout_batch} starts | "
-                  f"{r['rollout']:.2f} s | {r['insert']:.3f} s | {r['updates']:.2f} s | {r['round']:.2f} s | "
-                  f"{r['round_donated']:.2f} s | {100 * share_t:.0f}% | {100 * share_f:.0f}% | "
-                  f"{r['updates_per_s'] / r['updates_only_per_s']:.2f}x |", flush=True)
+                  f"{r['rollout']:.2f} s | {r['termination']:.3f} s | {r['insert']:.3f} s | "
+                  f"{r['updates']:.2f} s | {r['round']:.2f} s | {r['round_donated']:.2f} s | "
+                  f"{100 * share_t:.0f}% | {100 * share_f:.0f}% | "
+                  f"{r['updates_per_s'] / r['updates_only_per_s']:.2f}x | "
+                  f"{100 * r['evaluation'] / (10 * r['round']):.1f}% ({r['evaluation']:.2f} s) |", flush=True)
     return rows
 
 

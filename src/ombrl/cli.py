@@ -766,6 +766,13 @@ def main(argv: list[str] | None = None) -> None:
     except BrokenPipeError:  # output piped into e.g. `head`, which stopped reading
         sys.stderr.close()
         raise SystemExit(0) from None
+    except OSError as e:  # the filesystem refused: a path the user gave, permissions, a full disk
+        err = Console(stderr=True, soft_wrap=True)
+        where = f": {e.filename}" if e.filename else ""
+        err.print(f"[bold red]error:[/] {escape(e.strerror or str(e))}{escape(str(where))}", highlight=False)
+        err.print("  [bold]hint:[/] check that path (e.g. an --out naming an existing file, a folder you "
+                  "cannot write to, or a full disk)", highlight=False)
+        raise SystemExit(2) from None
 
 
 if __name__ == "__main__":

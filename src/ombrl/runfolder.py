@@ -37,7 +37,16 @@ def read_run_info(folder: str | os.PathLike) -> dict:
     if not path.is_file():
         raise DatasetError(f"{folder} is not an ombrl run folder (no {RUN_FILE})",
                            "pass a folder written by `ombrl train-model`")
-    return json.loads(path.read_text())
+    try:
+        info = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, ValueError) as e:
+        raise DatasetError(f"{path} cannot be read as JSON ({e})",
+                           "the folder's run record is damaged: rerun the command that made it into a new "
+                           "folder (or with --overwrite)") from None
+    if not isinstance(info, dict):
+        raise DatasetError(f"{path} does not hold a run record (a JSON object)",
+                           "rerun the command that made it into a new folder (or with --overwrite)")
+    return info
 
 
 def file_checksum(path: str | os.PathLike) -> str:
