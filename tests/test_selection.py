@@ -159,3 +159,44 @@ def test_eval_models_must_be_other_model_runs_of_the_same_env(tmp_path):
             load_eval_models(folders, "hopper", own)
     with pytest.raises(DatasetError, match="not an ombrl run folder"):
         load_eval_models((tmp_path / "nothing",), "hopper", own)
+
+
+def test_kept_actors_scored_later_match_the_returns_logged_in_training(tmp_path, capsys):
+    from ombrl.data import write_d4rl
+    from ombrl.mopo.train import ACTORS
+
+    spec = get_env_spec("hopper")
+    data = tiny_data()
+    dataset = write_d4rl(tmp_path / "tiny.hdf5", data)
+    own, _ = random_walk_model(0.02, obs_dim=11, action_dim=3)
+    runs = {}
+    for name, sigma in (("ens", 0.5), ("later", 0.1)):
+        m, _ = random_walk_model(sigma, obs_dim=11, action_dim=3)
+        m.save(tmp_path / "models" / name)
+        (tmp_path / "models" / name / "run.json").write_text(json.dumps(
+            {"stage": "model", "env": "hopper", "identity_hash": name}))
+        runs[name] = m
+    cfg = MOPOConfig(horizon=2, rollout_batch=32, rollout_every=20, n_updates=40, eval_every=20,
+                     eval_episodes=1, model_eval_starts=3, seed=1)
+    agent = tmp_path / "agents" / "a"
+    res = train_mopo(own, data, spec, agent, cfg, SACConfig(hidden=16, batch_size=32), progress=False,
+                     inputs={"dataset": str(dataset), "model_identity": "own"},
+                     eval_models={"ens": runs["ens"]}, keep_actors=True)
+    assert sorted(p.name for p in (agent / ACTORS).glob("*.msgpack")) == ["20.msgpack", "40.msgpack"]
+    # "ens" again after training, as a model trained later would be: the same numbers as logged in training
+    own_folder = tmp_path / "models" / "own"
+    own.save(own_folder)
+    (own_folder / "run.json").write_text(json.dumps({"stage": "model", "env": "hopper",
+                                                     "identity_hash": "own"}))
+    (agent / "curve.jsonl").write_text("".join(
+        json.dumps({k: v for k, v in json.loads(line).items() if k != "cross_model_returns"}) + "\n"
+        for line in (agent / "curve.jsonl").read_text().splitlines()))
+    folders = [tmp_path / "models" / n for n in ("ens", "later", "own")]
+    assert sel.cross_evaluate(tmp_path / "agents", folders, progress=False) == 4  # 2 actors x 2 (not own)
+    assert sel.cross_evaluate(tmp_path / "agents", folders, progress=False) == 0  # a rerun adds nothing
+    cands = sel.candidates(tmp_path / "agents")[dataset.stem]
+    for c, logged in zip(cands, res.curve):
+        assert c.point["cross_model_returns"]["ens"] == logged.cross_model_returns["ens"]
+        assert set(c.point["cross_model_returns"]) == {"ens", "later"}
+    main(["select", str(tmp_path / "agents"), "--eval-model", *map(str, folders), "--no-progress"])
+    assert "0 new return(s)" in capsys.readouterr().out

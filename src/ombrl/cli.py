@@ -395,6 +395,8 @@ class SweepAgents(_SweepEngine):
     cross_eval: bool = False
     """Each agent's evaluations also record its return in the other --model runs, which it is not trained
     on (curve.jsonl's cross_model_returns: the cross-model estimators of `ombrl select`)."""
+    keep_actors: bool = False
+    """Keep every evaluated actor in its run folder's actors/, so models trained later can score it."""
     out: Path = Path("runs/sweep/agents")
     """Sweep folder: <model>/<point>-s<seed>/ (MOPO run folders), agents.json, ray/."""
     mopo: Annotated[MOPOConfig, tyro.conf.OmitArgPrefixes] = field(default_factory=MOPOConfig)
@@ -409,6 +411,7 @@ class SweepAgents(_SweepEngine):
         grid = load_grid(self.grid, PAPER_AGENT_GRID)
         summary = sweep_agents(list(self.model), self.out, grid, self.mopo, self.sac, seeds=self.seeds,
                                round_transitions=self.round_transitions, cross_eval=self.cross_eval,
+                               keep_actors=self.keep_actors,
                                **self.engine_args())
         for tag, m in summary["models"].items():
             if m["selected_point"]:
@@ -556,10 +559,21 @@ class Select:
     out: Path | None = None
     """JSON file for the result (with --validate, default selection.json: regret_at_1 and spearman per
     estimator and dataset)."""
+    eval_model: Annotated[tuple[Path, ...], tyro.conf.arg(metavar="RUN")] = ()
+    """Model runs (e.g. trained after the agents, or another seed of their family) to score every kept
+    actor in first (runs trained with --keep-actors; never an actor's own model): from the same starts with
+    the same key as its evaluations, appended to each run's cross_eval.jsonl, then used by the cross-model
+    estimators beside the returns logged during training."""
+    progress: bool = True
+    """Show a progress bar while scoring kept actors in --eval-model runs."""
 
     def run(self) -> None:
         from ombrl.experiments import selection as sel
         from ombrl.runfolder import write_json
+
+        if self.eval_model:
+            added = sel.cross_evaluate(self.runs, self.eval_model, self.progress)
+            console.print(f"scored kept actors in {len(self.eval_model)} model(s): {added} new return(s)")
 
         if self.estimator not in sel.ESTIMATORS:
             raise ConfigError(f"unknown estimator {self.estimator!r}",
@@ -651,6 +665,9 @@ class Mopo:
     eval_model: Annotated[tuple[Path, ...], tyro.conf.arg(metavar="RUN")] = ()
     """Other model runs (same env) to evaluate the agent in too, at every evaluation: its return in each
     goes to curve.jsonl's cross_model_returns, for `ombrl select`; training is unchanged."""
+    keep_actors: bool = False
+    """Keep every evaluated actor in the run folder's actors/ (<updates>.msgpack and .json, about 0.3 MB
+    each), so that models trained later can score them (`ombrl select --eval-model`)."""
 
     def run(self) -> None:
         from ombrl.experiments.stages import run_agent
@@ -659,7 +676,8 @@ class Mopo:
 
         res = run_agent(model_run=self.model, mopo=self.mopo, sac=self.sac, out=self.out,
                         dataset=self.dataset, preset=self.preset, overwrite=self.overwrite,
-                        progress=self.progress, tensorboard=self.tensorboard, eval_models=self.eval_model)
+                        progress=self.progress, tensorboard=self.tensorboard, eval_models=self.eval_model,
+                        keep_actors=self.keep_actors)
         best, last = res.result.best, res.result.last
         console.print(f"best: return {best.return_mean:.1f} (normalized {best.normalized:.1f}) at "
                       f"{best.updates} updates; last: {last.return_mean:.1f} (normalized "

@@ -98,7 +98,12 @@ def claim_run(folder: Path, stage: str, identity: dict, overwrite: bool = False,
     new_hash = identity_hash(identity)
     info_path = folder / RUN_FILE
     if folder.exists() and any(folder.iterdir()):
-        old = json.loads(info_path.read_text()) if info_path.is_file() else None
+        try:  # a damaged run.json counts as no run: refused unless --overwrite
+            old = json.loads(info_path.read_text()) if info_path.is_file() else None
+        except (OSError, UnicodeDecodeError, ValueError):
+            old = None
+        if not isinstance(old, dict):
+            old = None
         if old is None and legacy is not None and identity_hash(legacy) == new_hash:
             write_json(info_path, {"stage": stage, "identity_hash": new_hash, "identity": identity,
                                    **(info or {})})

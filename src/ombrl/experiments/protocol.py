@@ -206,15 +206,16 @@ def round_points(points: list[dict], round_transitions: int) -> list[dict]:
 
 
 def sweep_agents(model_runs: list[Path], out: Path, grid: dict, base, sac, *, seeds: int = 3,
-                 round_transitions: int = 0, cross_eval: bool = False, engine: str = "ray",
+                 round_transitions: int = 0, cross_eval: bool = False, keep_actors: bool = False,
+                 engine: str = "ray",
                  address: str | None = None,
                  cpus_per_trial: int = 1, retries: int = 1,
                  on_done: Callable[[TrialOutcome], None] | None = None) -> dict:
     """MOPO HPO on each model run (seed 0), then the best point per model rerun with seeds 1..seeds-1.
     `base` (MOPOConfig) and `sac` (SACConfig) set everything the grid does not; `round_transitions` (when
     not 0) sets each point's rollout batch from its horizon (`round_points`). With `cross_eval`, every
-    agent's evaluations also record its return in the other model runs (for `ombrl select`). Writes
-    `out/agents.json`."""
+    agent's evaluations also record its return in the other model runs (for `ombrl select`); with
+    `keep_actors`, every evaluated actor is kept in its run's actors/ folder. Writes `out/agents.json`."""
     from ombrl.models.config import ModelConfig
     from ombrl.models.registry import family
     from ombrl.runfolder import read_run_info
@@ -240,6 +241,8 @@ def sweep_agents(model_runs: list[Path], out: Path, grid: dict, base, sac, *, se
             params = {"model_run": str(Path(run).resolve()), "mopo": mopo, "sac": asdict(sac)}
             if cross_eval and others:
                 params["eval_models"] = others
+            if keep_actors:  # only when set: trials without it keep their identities
+                params["keep_actors"] = True
             return Trial(f"{tag}-{point_name(point)}-s{s}", "agent",
                          str((out / tag / f"{point_name(point)}-s{s}").resolve()), params)
 

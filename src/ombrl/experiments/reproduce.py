@@ -60,7 +60,8 @@ class ReproducePreset:
     point sees the same amount of model data; 0 = the rollout batch of `mopo`."""
     cross_eval: bool = False
     """Every agent's evaluations also record its return in the dataset's other families' final models (the
-    offline estimators of `ombrl select`)."""
+    offline estimators of `ombrl select`), and every evaluated actor is kept in its run's actors/ folder (so
+    models trained later can score them too)."""
 
 
 STUDY_EVALUATE = {**EVALUATE, "figures": True}
@@ -347,7 +348,7 @@ def reproduce(preset_name: str, out: Path, datasets: tuple[str, ...] = (), model
         stage(f"{name}: agent sweeps on {', '.join(p.name for p in finals)}")
         ag = sweep_agents(finals, ds_out / "agents", preset.agent_grid, MOPOConfig(**preset.mopo),
                           SACConfig(), seeds=preset.seeds, round_transitions=preset.round_transitions,
-                          cross_eval=preset.cross_eval,
+                          cross_eval=preset.cross_eval, keep_actors=preset.cross_eval,
                           **engine_args)
         failures += ag["failures"]
     if archive is not None:

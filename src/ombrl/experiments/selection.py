@@ -137,9 +137,11 @@ def candidates(root: Path, dataset: str | None = None) -> dict[str, list[Candida
             continue
         run = info_path.parent
         config = _read(run / "config.json") or {}
-        curve_path = run / "curve.jsonl"
-        curve = ([json.loads(line) for line in curve_path.read_text().splitlines() if line.strip()]
-                 if curve_path.is_file() else [])
+        curve, later = _curve(run), _cross_lines(run)
+        for p in curve:  # returns in models scored after training join those logged during it
+            extra = later.get(int(p["updates"]))
+            if extra:
+                p["cross_model_returns"] = {**(p.get("cross_model_returns") or {}), **extra}
         key = info["identity_hash"]
         if curve and (key not in runs or len(curve) > len(runs[key][3])):
             runs[key] = (run, info, config, curve)
@@ -163,6 +165,106 @@ def candidates(root: Path, dataset: str | None = None) -> dict[str, list[Candida
         where = f" of dataset {dataset!r}" if dataset else ""
         raise DatasetError(f"no MOPO runs{where} with evaluations under {root}",
                            "pass a folder holding `ombrl mopo` (or sweep/reproduce) run folders")
+    return out
+
+
+CROSS_FILE = "cross_eval.jsonl"
+"""Beside a MOPO run's kept actors: their returns in models named after training ({"updates",
+"cross_model_returns"} a line), which `candidates` merges into the curve's."""
+
+
+def cross_evaluate(root: Path, eval_models: Sequence[Path], progress: bool = True) -> int:
+    """Score every kept actor (a MOPO run's actors/, `--keep-actors`) under `root` in each model run of
+    `eval_models` it has no return in yet (never its own model): from the same episode starts, with the same
+    key, as its evaluation during training. Appends to each run's cross_eval.jsonl (a rerun adds only what is
+    missing); returns how many returns it added."""
+    from ombrl.agents.io import load_actor
+    from ombrl.data import load_dataset
+    from ombrl.envs import get_env_spec
+    from ombrl.models import FittedModel
+    from ombrl.mopo.train import ACTORS, episode_starts, evaluation_seed, model_eval_starts, return_in_model
+    from ombrl.progress import progress_bar
+    from ombrl.runfolder import read_run_info
+
+    names = [Path(m).name for m in eval_models]
+    if len(set(names)) < len(names):
+        raise ConfigError("two --eval-model folders have the same name",
+                          "their folder names name them in cross_eval.jsonl: rename one")
+    infos = {}
+    for m in eval_models:
+        info = read_run_info(m)
+        if info.get("stage") != "model":
+            raise ConfigError(f"--eval-model {m} is not a model run (its run.json says stage "
+                              f"{info.get('stage')!r})", "pass folders written by `ombrl train-model`")
+        infos[Path(m).name] = (Path(m), info)
+    loaded: dict[str, object] = {}
+
+    jobs = []
+    for info_path in sorted(Path(root).rglob(RUN_FILE)):
+        run = info_path.parent
+        info = _read(info_path)
+        if not info or info.get("stage") != "mopo" or not (run / ACTORS).is_dir():
+            continue
+        actors = sorted((run / ACTORS).glob("*.msgpack"), key=lambda p: int(p.stem))
+        if actors:
+            jobs.append((run, info, actors))
+    if not jobs:
+        raise DatasetError(f"no MOPO run under {root} kept its actors",
+                           "train agents with --keep-actors (the study preset does) to score them in models "
+                           "trained later")
+    added, cache = 0, {}
+    total = sum(len(a) for _, _, a in jobs)
+    with progress_bar(total, "cross-model evaluation", progress) as advance:
+        for run, info, actors in jobs:
+            env = get_env_spec(info["env"])
+            own = info["identity"]["inputs"].get("model_identity")
+            models = {}
+            for name, (folder, minfo) in infos.items():  # other models of the same env, loaded once
+                if minfo.get("identity_hash") != own and minfo.get("env") == env.name:
+                    if name not in loaded:
+                        loaded[name] = FittedModel.load(folder)
+                    models[name] = loaded[name]
+            done = _cross_lines(run)
+            curve = {int(p["updates"]): p for p in _curve(run)}
+            cfg = (_read(run / "config.json") or {}).get("mopo", {})
+            if info["dataset"] not in cache:
+                data, _ = load_dataset(info["dataset"], info["env"])
+                cache = {info["dataset"]: episode_starts(data)}
+            starts = cache[info["dataset"]]
+            for path in actors:
+                updates = int(path.stem)
+                have = {**(curve.get(updates, {}).get("cross_model_returns") or {}), **done.get(updates, {})}
+                todo = {n: m for n, m in models.items() if n not in have}
+                if todo:
+                    sac, actor, _ = load_actor(path)
+                    seed = evaluation_seed(int(cfg.get("seed", 0)), updates)
+                    _, s0 = model_eval_starts(starts, seed, int(cfg.get("model_eval_starts", 50)))
+                    line = {"updates": updates, "cross_model_returns": {
+                        n: return_in_model(sac, actor, m, env, seed, s0) for n, m in todo.items()}}
+                    with open(run / CROSS_FILE, "a") as f:
+                        f.write(json.dumps(line) + "\n")
+                    added += len(todo)
+                advance(1)
+    return added
+
+
+def _curve(run: Path) -> list[dict]:
+    path = run / "curve.jsonl"
+    return ([json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+            if path.is_file() else [])
+
+
+def _cross_lines(run: Path) -> dict[int, dict[str, float]]:
+    """{updates: {model: return}} of a run's cross_eval.jsonl (a torn last line, from a kill, is skipped)."""
+    out: dict[int, dict[str, float]] = {}
+    path = run / CROSS_FILE
+    if path.is_file():
+        for line in path.read_text().splitlines():
+            try:
+                d = json.loads(line)
+            except ValueError:
+                continue
+            out.setdefault(int(d["updates"]), {}).update(d["cross_model_returns"])
     return out
 
 

@@ -157,13 +157,15 @@ def load_eval_models(folders: tuple[Path, ...], env: str, model_run: Path
 def run_agent(*, model_run: Path, mopo: MOPOConfig, sac: SACConfig, out: Path | None = None,
               dataset: Path | None = None, preset: Preset = "none", overwrite: bool = False,
               progress: bool = True, tensorboard: bool = True, figures: bool = True,
-              title: str | None = None, eval_models: tuple[Path, ...] = ()) -> AgentRunResult:
+              title: str | None = None, eval_models: tuple[Path, ...] = (),
+              keep_actors: bool = False) -> AgentRunResult:
     """Train (or resume) a MOPO agent on the model in `model_run` into `out`.
 
     `dataset` supplies start states and real data (default: the one the model was trained on). With
     `figures`, the run's curve and diagnostics figures are drawn (titled `title`). Each evaluation also
     records the policy's return in the models of `eval_models` (model run folders of the same env, named by
-    their folder names), which the agent is not trained on."""
+    their folder names), which the agent is not trained on; with `keep_actors` every evaluated actor is kept
+    in the run's actors/ folder."""
     info = read_run_info(model_run)
     model = FittedModel.load(model_run)
     others = load_eval_models(eval_models, info["env"], model_run)
@@ -178,7 +180,8 @@ def run_agent(*, model_run: Path, mopo: MOPOConfig, sac: SACConfig, out: Path | 
     if others:  # only then: the identities of runs without them stay as they were
         inputs["eval_models"] = {name: ident for name, (ident, _) in others.items()}
     res = train_mopo(model, data, spec, out, m, sac, progress, inputs=inputs, overwrite=overwrite,
-                     tensorboard=tensorboard, eval_models={name: mod for name, (_, mod) in others.items()})
+                     tensorboard=tensorboard, eval_models={name: mod for name, (_, mod) in others.items()},
+                     keep_actors=keep_actors)
     if figures:
         write_agent_figures(out, res, title or f"MOPO {model.config.kind}, h={m.horizon}, "
                                                f"lambda={m.penalty:g}, {m.heuristic}, seed {m.seed}")

@@ -125,7 +125,8 @@ def _run_agent_trial(p: dict, folder: Path) -> dict:
 
     res = run_agent(model_run=Path(p["model_run"]), mopo=MOPOConfig(**p["mopo"]), sac=SACConfig(**p["sac"]),
                     out=folder, dataset=Path(p["dataset"]) if p.get("dataset") else None, progress=False,
-                    figures=False, eval_models=tuple(Path(m) for m in p.get("eval_models", ()))).result
+                    figures=False, eval_models=tuple(Path(m) for m in p.get("eval_models", ())),
+                    keep_actors=p.get("keep_actors", False)).result
     return AgentTrialResult(res.best.normalized, res.last.normalized, res.best.updates, res.updates).to_json()
 
 

@@ -37,6 +37,8 @@ logger = logging.getLogger(__name__)
 
 CHECKPOINT = "checkpoint.msgpack"
 """A MOPO run's resumable state (SAC, model buffer, key) with its progress as JSON under "log"."""
+ACTORS = "actors"
+"""With keep_actors, the folder of a MOPO run holding every evaluated actor, named by its updates."""
 MOPO_DEFAULTS = {"horizon": 5, "penalty": 1.0, "heuristic": "std"}
 """Values of the fields a preset may set (left None in a config), when neither the config nor a preset
 does."""
@@ -264,8 +266,8 @@ def _q_of_policy(sac: SAC, state, obs):
     return jnp.min(sac.q_values(state.critic, obs, sac.act(state.actor, obs)), axis=0)
 
 
-def _episode_starts(t: Transitions) -> np.ndarray:
-    """[n_episodes, ds] first observation of every episode."""
+def episode_starts(t: Transitions) -> np.ndarray:
+    """[n_episodes, ds] first observation of every episode (the starts of the model evaluations)."""
     first = np.r_[True, t.episode_ids[1:] != t.episode_ids[:-1]]
     return t.obs[first]
 
@@ -310,7 +312,7 @@ def train_mopo(model: FittedModel, data: Transitions, env: EnvSpec, run: Path, c
                on_round: Callable[[dict], None] | None = None,
                on_eval: Callable[[dict], None] | None = None, inputs: dict | None = None,
                overwrite: bool = False, tensorboard: bool = False,
-               eval_models: dict[str, FittedModel] | None = None) -> AgentResult:
+               eval_models: dict[str, FittedModel] | None = None, keep_actors: bool = False) -> AgentResult:
     """Train a MOPO agent into `run` (resuming from its checkpoint); returns best/last results and the curve.
 
     `on_round` gets each round's diagnostics (SAC losses, Q statistics and bound, rollout statistics) and
@@ -320,7 +322,8 @@ def train_mopo(model: FittedModel, data: Transitions, env: EnvSpec, run: Path, c
     run's identity, so a rerun into `run` resumes only the same run and refuses another one unless
     `overwrite`. `eval_models` (name -> model) are models the agent is not trained on: each evaluation also
     records the policy's return in each of them (curve.jsonl's `cross_model_returns`), for offline selection
-    (`ombrl select`); they never change what is trained."""
+    (`ombrl select`); they never change what is trained. With `keep_actors`, every evaluated actor is also
+    kept, as `run`/actors/<updates>.msgpack (with its .json), so models trained later can score it too."""
     cfg = cfg.resolved()
     eval_models = dict(eval_models or {})
     if eval_models and cfg.model_eval_starts <= 0:
@@ -342,7 +345,7 @@ def train_mopo(model: FittedModel, data: Transitions, env: EnvSpec, run: Path, c
     state = sac.init(k_init)
     buffer = ModelBuffer.empty(cfg.capacity, env.obs_dim, env.action_dim)
     data_b = _data_batch(data)
-    starts = _episode_starts(data)
+    starts = episode_starts(data)
     ckpt = Checkpointer.file(run / CHECKPOINT, meta_key="log")
     done = _Progress((), (), None, 0)
     restored = ckpt.load({"state": state, "buffer": buffer, "key": key}, parse=_Progress.from_json)
@@ -372,6 +375,8 @@ def train_mopo(model: FittedModel, data: Transitions, env: EnvSpec, run: Path, c
                 on_round(dict(rounds[-1]))
             if (r + 1) % rounds_per_eval == 0 or r + 1 == n_rounds:
                 point = _evaluate(sac, state, env, cfg, done_updates, model, starts, data.obs, eval_models)
+                if keep_actors:
+                    save_actor(run / ACTORS / f"{done_updates}.msgpack", sac, state.actor, point.to_json())
                 if best is None or point.return_mean > best.return_mean:  # the paper's best agent
                     best = point
                     save_actor(run / "best_actor.msgpack", sac, state.actor, best.to_json())
@@ -399,15 +404,14 @@ def _evaluate(sac: SAC, state, env: EnvSpec, cfg: MOPOConfig, updates: int, mode
     """Real-env evaluation of the deterministic policy, of its return and value in the model, and of its
     return in each of `eval_models` (from the same starts, with the same key: their differences are the
     models')."""
-    seed = cfg.seed * 1_000_003 + updates
+    seed = evaluation_seed(cfg.seed, updates)
     rets, lengths = evaluate_policy(env, batch_policy(sac, state.actor, True), cfg.eval_episodes, seed=seed,
                                     with_lengths=True)
     point = EvalPoint(updates, float(rets.mean()), float(rets.std()),
                       float(env.normalized_score(rets.mean())), float(lengths.mean()))
     if cfg.model_eval_starts <= 0:
         return point
-    rng = np.random.default_rng(seed)
-    s0 = starts[rng.choice(len(starts), min(cfg.model_eval_starts, len(starts)), replace=False)]
+    rng, s0 = model_eval_starts(starts, seed, cfg.model_eval_starts)
     m_ret, m_pen, m_len = _model_return(sac, state.actor, model, env.termination_fn, jax.random.PRNGKey(seed),
                                         jnp.asarray(s0), env.horizon, cfg.penalty, cfg.heuristic, 1.0,
                                         cfg.disagreement_on_reward)
@@ -420,16 +424,34 @@ def _evaluate(sac: SAC, state, env: EnvSpec, cfg: MOPOConfig, updates: int, mode
                                 cfg.disagreement_on_reward)
     cross = None
     if eval_models:
-        cross = {}
-        for name, other in eval_models.items():
-            # unpenalized (lambda = 0): the return the model predicts, whatever its uncertainty measure
-            o_ret, _, _ = _model_return(sac, state.actor, other, env.termination_fn, jax.random.PRNGKey(seed),
-                                        jnp.asarray(s0), env.horizon, 0.0, "std", 1.0, False)
-            cross[name] = float(jnp.mean(o_ret))
+        cross = {name: return_in_model(sac, state.actor, other, env, seed, s0)
+                 for name, other in eval_models.items()}
     return replace(point, model_return=float(jnp.mean(m_ret)), model_penalized_return=float(jnp.mean(m_pen)),
                    model_length=float(jnp.mean(m_len)),
                    q_data=float(jnp.mean(_q_of_policy(sac, state, jnp.asarray(s)))),
                    model_value_data=float(jnp.mean(v_pen)), cross_model_returns=cross)
+
+
+def evaluation_seed(seed: int, updates: int) -> int:
+    """The seed of the evaluation after `updates` updates of a run of seed `seed` (env resets, model starts
+    and the model's key)."""
+    return seed * 1_000_003 + updates
+
+
+def model_eval_starts(starts: np.ndarray, seed: int, n: int) -> tuple[np.random.Generator, np.ndarray]:
+    """The generator of the evaluation of `seed` and the [min(n, E), ds] episode starts (of `starts`, [E,
+    ds]) its model returns are measured from; the generator goes on to draw the value states."""
+    rng = np.random.default_rng(seed)
+    return rng, starts[rng.choice(len(starts), min(n, len(starts)), replace=False)]
+
+
+def return_in_model(sac: SAC, actor, model: FittedModel, env: EnvSpec, seed: int, s0: np.ndarray) -> float:
+    """The deterministic policy's mean undiscounted, unpenalized return in `model` from `s0` over one
+    episode, with the key of evaluation `seed`: what `cross_model_returns` records for a model."""
+    # lambda = 0: the return the model predicts, whatever its uncertainty measure
+    ret, _, _ = _model_return(sac, actor, model, env.termination_fn, jax.random.PRNGKey(seed),
+                              jnp.asarray(s0), env.horizon, 0.0, "std", 1.0, False)
+    return float(jnp.mean(ret))
 
 
 def diagnose(point: EvalPoint | dict, exploit_ratio: float = 1.5, overestimate_ratio: float = 1.3
