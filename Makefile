@@ -8,7 +8,7 @@ STAMP := $(VENV)/.installed
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install -q -e ".[test,sweep]"
+	$(PY) -m pip install -q --no-compile -e ".[test,sweep]"
 	touch $(STAMP)
 
 install: $(STAMP)

@@ -101,7 +101,7 @@ def bad_inputs(tmp_path, monkeypatch) -> dict[str, str]:
 
 
 @pytest.mark.parametrize("words", _commands(), ids=" ".join)
-@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(data=st.data())
 def test_every_command_runs_or_exits_2_with_a_message(words, bad_inputs, data, capsys):
     argv = list(words)

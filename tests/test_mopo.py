@@ -312,3 +312,26 @@ def test_diagnose_names_exploitation_and_overestimation():
     typed = EvalPoint(updates=1000, return_mean=220, return_std=0, normalized=7, **{
         k: v for k, v in exploited.items() if k != "return_mean"})
     assert diagnose(typed) == diagnose(exploited)  # an evaluation point as train_mopo returns it
+
+
+def test_the_donating_round_computes_what_the_same_program_without_donation_does():
+    from functools import partial
+
+    from ombrl.mopo import train as mopo_train
+    from ombrl.mopo.train import RoundShape, _data_batch, mopo_round
+
+    spec = get_env_spec("hopper")
+    model, _ = random_walk_model(0.05, obs_dim=11, action_dim=3)
+    sac = SAC(11, 3, SACConfig(hidden=16, batch_size=32))
+    cfg = MOPOConfig(horizon=3, rollout_batch=64, rollout_every=20).resolved()
+    shape, data = RoundShape.of(cfg), _data_batch(tiny_data())
+    kept = jax.jit(partial(mopo_train._round.__wrapped__, sac, shape, spec.termination_fn))
+    state, buf = sac.init(jax.random.PRNGKey(0)), ModelBuffer.empty(cfg.capacity, 11, 3)
+    for i in range(2):  # the second round starts from a part-filled buffer
+        key = jax.random.PRNGKey(i + 1)
+        ref = kept(model, state, buf, data, key, jnp.float32(1.0))
+        out = mopo_round(sac, shape, spec.termination_fn, model,
+                         *jax.tree_util.tree_map(jnp.copy, (state, buf)), data, key, 1.0)
+        for a, b in zip(jax.tree_util.tree_leaves(ref), jax.tree_util.tree_leaves(out)):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+        state, buf = ref[0], ref[1]

@@ -111,8 +111,10 @@ def test_a_failing_trial_is_retried_then_reported(tiny, tmp_path, monkeypatch):
 def test_ray_tune_and_sequential_give_the_same_results(tiny, tmp_path):
     pytest.importorskip("ray")
     grid = _grid(tmp_path, {"dmdn": {"hidden": [8, 16], "n_layers": [1]}})
-    for engine, out in (("--no-ray", tmp_path / "seq"), ("--ray", tmp_path / "ray")):
-        _run(_sweep_cmd(tiny, grid, out, engine))
+    from ombrl.cli import main
+
+    main(_sweep_cmd(tiny, grid, tmp_path / "seq", "--no-ray")[3:])  # in this process: no second start-up
+    _run(_sweep_cmd(tiny, grid, tmp_path / "ray", "--ray"))
     seq, ray = (json.loads((tmp_path / d / "models.json").read_text()) for d in ("seq", "ray"))
     assert [t["result"] for t in seq["trials"]] == [t["result"] for t in ray["trials"]]
     # each run folder records the command that made it, from a Ray worker as from this process

@@ -154,7 +154,10 @@ class SAC:
         actor = self.actor_net.init(k1, jnp.zeros((1, self.obs_dim)))
         critic = self.critic_net.init(k2, jnp.zeros((2, 1, self.obs_dim + self.action_dim)))
         log_alpha = jnp.log(jnp.asarray(self.cfg.init_alpha, jnp.float32))
-        return SACState(actor, critic, critic, log_alpha, self.actor_opt.init(actor), self.opt.init(critic),
+        # the target starts equal to the critic, as its own arrays: a MOPO round donates the state's buffers,
+        # and a buffer may be donated only once
+        target = jax.tree_util.tree_map(jnp.copy, critic)
+        return SACState(actor, critic, target, log_alpha, self.actor_opt.init(actor), self.opt.init(critic),
                         self.alpha_opt.init(log_alpha), jnp.zeros((), jnp.int32))
 
     def q_values(self, critic, obs, actions):

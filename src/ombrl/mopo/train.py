@@ -202,11 +202,13 @@ def round_updates(sac: SAC, cfg: RoundShape, sac_state, buffer: ModelBuffer, dat
     return jax.lax.scan(step, sac_state, jax.random.split(key, cfg.rollout_every))
 
 
-@partial(jax.jit, static_argnums=(0, 1, 2))
+# the SAC state and the buffer are donated: the round writes their successors into the same memory (the
+# same program, so the same numbers; bench/agents.py measures what it saves)
+@partial(jax.jit, static_argnums=(0, 1, 2), donate_argnums=(4, 5))
 def _round(sac: SAC, cfg: RoundShape, termination_fn, model: FittedModel, sac_state,
            buffer: ModelBuffer, data: Batch, key, penalty):
     """One MOPO round: rollouts into the buffer, then `rollout_every` SAC updates. `penalty` (lambda) is a
-    traced scalar."""
+    traced scalar; `sac_state` and `buffer` are consumed."""
     k_start, k_roll, k_upd = jax.random.split(key, 3)
     buffer, (t, valid, u) = round_rollouts(sac, cfg, termination_fn, model, sac_state.actor, buffer, data,
                                            k_start, k_roll, penalty)
@@ -229,7 +231,8 @@ def mopo_round(sac: SAC, shape: RoundShape, termination_fn: Callable, model: Fit
     updates. Returns the new SAC state, the new buffer and the round's diagnostics (averaged over updates).
 
     `termination_fn` must be hashable (it is static); `penalty` is traced, so other lambdas reuse the
-    compiled round."""
+    compiled round. `sac_state` and `buffer` are donated to the round: use the returned ones, never these
+    again (copy them first to run a round twice from the same inputs)."""
     # as train_mopo passes it, so a Python float does not compile a second (weakly typed) program
     return _round(sac, shape, termination_fn, model, sac_state, buffer, data, key,
                   jnp.asarray(penalty, jnp.float32))
