@@ -195,8 +195,9 @@ def round_shape(cfg: MOPOConfig, model_cfg: ModelConfig) -> RoundShape:
 
 def mopo_phases(cfg: MOPOConfig, model_cfg: ModelConfig, n_buf: int, reps: int, smoke: bool = False) -> dict:
     """Time each phase of a MOPO round (the same functions the round traces: `round_rollouts` split into
-    rollout and insert, `round_updates`) and the whole round (`mopo_round`, and a variant that donates the
-    SAC state and buffer), and count their FLOPs per round from one rollout step and one update."""
+    rollout and insert, `round_updates`) and the whole round (`mopo_round`, which donates the SAC state and
+    buffer, and the same program without donation), and count their FLOPs per round from one rollout step
+    and one update."""
     cfg = cfg.resolved()
     spec = get_env_spec("hopper")
     model, sac, state, data = round_inputs(model_cfg, n_buf)
@@ -217,18 +218,20 @@ def mopo_phases(cfg: MOPOConfig, model_cfg: ModelConfig, n_buf: int, reps: int, 
     filled = jax.jit(ModelBuffer.insert)(full, t, valid)
     upd = jax.jit(partial(round_updates, sac, shape))
     out["updates"] = _timed(upd, state, filled, data, jax.random.PRNGKey(3), reps=reps)
-    mr = partial(mopo_round, sac, shape, spec.termination_fn, model)
-    out["round"] = _timed(lambda: mr(state, filled, data, jax.random.PRNGKey(4), penalty), reps=reps)
-    donated = jax.jit(train_module._round.__wrapped__, static_argnums=(0, 1, 2), donate_argnums=(4, 5))
-    st, bf = jax.tree_util.tree_map(jnp.copy, (state, filled))
-    jax.block_until_ready(donated(sac, shape, spec.termination_fn, model, st, bf, data, k1, penalty))
+    # the round as train_mopo runs it (`mopo_round`: the state and buffer donated), and the same program
+    # without donation
+    kept = jax.jit(train_module._round.__wrapped__, static_argnums=(0, 1, 2))
+    out["round_kept"] = _timed(lambda: kept(sac, shape, spec.termination_fn, model, state, filled, data, k1,
+                                            penalty), reps=reps)
+    mopo_round(sac, shape, spec.termination_fn, model, *jax.tree_util.tree_map(jnp.copy, (state, filled)),
+               data, k1, penalty)  # compiles
     tot = 0.0
     for i in range(reps):  # each call consumes (donates) its inputs: time fresh copies
         st, bf = jax.block_until_ready(jax.tree_util.tree_map(jnp.copy, (state, filled)))
         t0 = time.perf_counter()
-        jax.block_until_ready(donated(sac, shape, spec.termination_fn, model, st, bf, data, k1, penalty))
+        jax.block_until_ready(mopo_round(sac, shape, spec.termination_fn, model, st, bf, data, k1, penalty))
         tot += time.perf_counter() - t0
-    out["round_donated"] = tot / reps
+    out["round"] = tot / reps
     # the termination function on a round's rows, alone (the rollout calls it once a step)
     term = jax.jit(lambda t: spec.termination_fn(t.obs, t.actions, t.next_obs))
     out["termination"] = _timed(term, t, reps=reps)
@@ -270,7 +273,7 @@ def print_phases(families: list[str], settings: list[str], smoke: bool, reps: in
     """The per-phase table of MOPO rounds for each family and setting; returns its rows."""
     rows = []
     models = SMOKE_MODELS if smoke else STUDY_MODELS
-    print("| model | setting | rollout | (its termination) | insert | updates | round | round, donated "
+    print("| model | setting | rollout | (its termination) | insert | updates | round | round, not donated "
           "| rollout share of time | rollout share of FLOPs | end to end / updates only "
           "| model evaluation / 10 rounds |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
@@ -284,7 +287,7 @@ def print_phases(families: list[str], settings: list[str], smoke: bool, reps: in
             share_f = r["rollout_gflop"] / (r["rollout_gflop"] + r["updates_gflop"])
             print(f"| {model_name(models[fam])} | h={cfg.horizon}, {cfg.rollout_batch} starts | "
                   f"{r['rollout']:.2f} s | {r['termination']:.3f} s | {r['insert']:.3f} s | "
-                  f"{r['updates']:.2f} s | {r['round']:.2f} s | {r['round_donated']:.2f} s | "
+                  f"{r['updates']:.2f} s | {r['round']:.2f} s | {r['round_kept']:.2f} s | "
                   f"{100 * share_t:.0f}% | {100 * share_f:.0f}% | "
                   f"{r['updates_per_s'] / r['updates_only_per_s']:.2f}x | "
                   f"{100 * r['evaluation'] / (10 * r['round']):.1f}% ({r['evaluation']:.2f} s) |", flush=True)
