@@ -227,6 +227,9 @@ def cross_evaluate(root: Path, eval_models: Sequence[Path], progress: bool = Tru
             done = _cross_lines(run)
             curve = {int(p["updates"]): p for p in _curve(run)}
             cfg = (_read(run / "config.json") or {}).get("mopo", {})
+            if "dataset" not in info:
+                raise DatasetError(f"{run}'s run.json names no dataset, so its evaluation starts cannot be "
+                                   "rebuilt", "score runs made by `ombrl mopo` or a sweep")
             if info["dataset"] not in cache:
                 data, _ = load_dataset(info["dataset"], info["env"])
                 cache = {info["dataset"]: episode_starts(data)}
