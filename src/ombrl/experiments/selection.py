@@ -39,6 +39,7 @@ from scipy import stats
 
 from ombrl.errors import ConfigError, DatasetError
 from ombrl.experiments.report import CORR_METRICS, collect, static_metric
+from ombrl.mopo.results import CROSS_FILE
 from ombrl.runfolder import RUN_FILE
 
 MODEL_METRIC = "LR"
@@ -166,11 +167,6 @@ def candidates(root: Path, dataset: str | None = None) -> dict[str, list[Candida
         raise DatasetError(f"no MOPO runs{where} with evaluations under {root}",
                            "pass a folder holding `ombrl mopo` (or sweep/reproduce) run folders")
     return out
-
-
-CROSS_FILE = "cross_eval.jsonl"
-"""Beside a MOPO run's kept actors: their returns in models named after training ({"updates",
-"cross_model_returns"} a line), which `candidates` merges into the curve's."""
 
 
 def cross_evaluate(root: Path, eval_models: Sequence[Path], progress: bool = True) -> int:

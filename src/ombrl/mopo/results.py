@@ -17,6 +17,9 @@ CURVE_FILE = "curve.jsonl"
 """Every evaluation point, one JSON object a line."""
 ROUNDS_FILE = "rounds.jsonl"
 """Every round's diagnostics, one JSON object a line."""
+CROSS_FILE = "cross_eval.jsonl"
+"""The kept actors' returns in models scored after training (`ombrl select --eval-model`): {"updates",
+"cross_model_returns"} a line, merged with the curve's by `ombrl select`."""
 
 
 @dataclass(frozen=True)
