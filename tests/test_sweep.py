@@ -307,7 +307,9 @@ def test_the_compute_estimate_sums_every_agent_run_at_its_measured_round_rate():
     # DARMDN and DMDN: 4 points (2000 + 2000 + 1000 + 1000 s) + 2 seed reruns at their mean (1500 s): 9000 s
     # each; ENS: 8 points (x u {ma, esd}) 12000 s + 3000 s; 33000 s in all
     assert "22 MOPO runs x 200,000 SAC updates at 100-200 updates/s" in line and "about 9.2 h" in line
-    assert ("ens", 5, 50_000, "esd") in seen and ("dmdn", 50, 5_000, None) in seen
+    # one measurement per family and round shape (h 5 with 50K starts, h 50 with 5K): 6 in all
+    assert sorted(seen) == sorted((k, h, b, None if k != "ens" else "ma") for k in ("darmdn", "dmdn", "ens")
+                                  for h, b in ((5, 50_000), (50, 5_000)))
     quick = estimate_archs(PRESETS["quick"], ["darmdn", "ens"])  # with HPO: the grid's largest point
     assert quick == {"darmdn": {"hidden": 128, "n_layers": 2}, "ens": {"hidden": 256, "n_layers": 2}}
     # the real measurement: a (scaled) MOPO round of the given shape on an untrained model

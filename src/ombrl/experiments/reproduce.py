@@ -172,8 +172,9 @@ def _round_settings(preset: ReproducePreset, ensemble: bool) -> list[dict]:
 def estimate(preset: ReproducePreset, archs: dict[str, dict],
              rate: Callable[[dict, dict], float] = mopo_updates_per_second) -> str:
     """A line on the agent compute: every agent run's updates at the MOPO rate measured here for its round
-    (`rate(model fields, MOPO fields)`: rollouts included) on its family's architecture (`archs`: family ->
-    ModelConfig fields); a family's seed reruns at the mean rate of its grid points."""
+    (`rate(model fields, MOPO fields)`: rollouts included; once per round shape, as the penalty and the
+    heuristic change little but the nets) on its family's architecture (`archs`: family -> ModelConfig
+    fields); a family's seed reruns at the mean rate of its grid points."""
     from ombrl.models.registry import family
     from ombrl.mopo.train import MOPOConfig
 
@@ -181,7 +182,14 @@ def estimate(preset: ReproducePreset, archs: dict[str, dict],
     seconds, runs, rates = 0.0, 0, []
     for kind, arch in archs.items():
         points = _round_settings(preset, family(kind).ensemble)
-        r = [rate({"kind": kind, **arch}, p) for p in points]
+        # the heuristic and lambda cost nothing next to the nets: one measurement per round shape
+        measured: dict[tuple, float] = {}
+        r = []
+        for p in points:
+            shape = (p.get("horizon"), p.get("rollout_batch"), p.get("rollout_every"))
+            if shape not in measured:
+                measured[shape] = rate({"kind": kind, **arch}, p)
+            r.append(measured[shape])
         rates += r
         mean_time = float(sum(updates / x for x in r) / len(r))
         seconds += sum(updates / x for x in r) + (preset.seeds - 1) * mean_time
