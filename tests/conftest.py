@@ -5,6 +5,14 @@ from __future__ import annotations
 import os
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
+if "PYTEST_XDIST_WORKER" not in os.environ and "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+    # one XLA compilation cache for the whole test run, inherited by the xdist workers and every
+    # subprocess (CLI runs, bench smokes, Ray workers): a program compiled by one is not compiled again by
+    # another; a fresh folder per run, so no run depends on an earlier one
+    import tempfile
+
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="ombrl-test-xla-")
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.3")
 
 from pathlib import Path
 
