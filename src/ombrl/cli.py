@@ -411,8 +411,7 @@ class SweepAgents(_SweepEngine):
         grid = load_grid(self.grid, PAPER_AGENT_GRID)
         summary = sweep_agents(list(self.model), self.out, grid, self.mopo, self.sac, seeds=self.seeds,
                                round_transitions=self.round_transitions, cross_eval=self.cross_eval,
-                               keep_actors=self.keep_actors,
-                               **self.engine_args())
+                               keep_actors=self.keep_actors, **self.engine_args())
         for tag, m in summary["models"].items():
             if m["selected_point"]:
                 b = SelectedPoint.from_json(m["selected_point"])
@@ -571,15 +570,14 @@ class Select:
         from ombrl.experiments import selection as sel
         from ombrl.runfolder import write_json
 
-        if self.eval_model:
-            added = sel.cross_evaluate(self.runs, self.eval_model, self.progress)
-            console.print(f"scored kept actors in {len(self.eval_model)} model(s): {added} new return(s)")
-
         if self.estimator not in sel.ESTIMATORS:
             raise ConfigError(f"unknown estimator {self.estimator!r}",
                               f"use one of: {', '.join(sel.ESTIMATORS)}")
         if self.top < 1:
             raise ConfigError(f"--top must be >= 1, got {self.top}")
+        if self.eval_model:  # after the checks: it is the slow part
+            added = sel.cross_evaluate(self.runs, self.eval_model, self.progress)
+            console.print(f"scored kept actors in {len(self.eval_model)} model(s): {added} new return(s)")
         if self.validate:
             res = sel.validate(self.runs, self.dataset)
             for ds, v in res.items():

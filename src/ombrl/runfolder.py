@@ -32,6 +32,16 @@ def write_run_info(folder: Path, info: dict) -> None:
     write_json(Path(folder) / RUN_FILE, info)
 
 
+def read_json(path: str | os.PathLike) -> dict | None:
+    """The JSON object in `path`; None when it is missing, unreadable, not JSON or not an object (a damaged
+    or absent record, which callers treat as no record)."""
+    try:
+        obj = json.loads(Path(path).read_text())
+    except (OSError, UnicodeDecodeError, ValueError):
+        return None
+    return obj if isinstance(obj, dict) else None
+
+
 def read_run_info(folder: str | os.PathLike) -> dict:
     path = Path(folder) / RUN_FILE
     if not path.is_file():
@@ -98,12 +108,7 @@ def claim_run(folder: Path, stage: str, identity: dict, overwrite: bool = False,
     new_hash = identity_hash(identity)
     info_path = folder / RUN_FILE
     if folder.exists() and any(folder.iterdir()):
-        try:  # a damaged run.json counts as no run: refused unless --overwrite
-            old = json.loads(info_path.read_text()) if info_path.is_file() else None
-        except (OSError, UnicodeDecodeError, ValueError):
-            old = None
-        if not isinstance(old, dict):
-            old = None
+        old = read_json(info_path)  # a damaged run.json counts as no run: refused unless --overwrite
         if old is None and legacy is not None and identity_hash(legacy) == new_hash:
             write_json(info_path, {"stage": stage, "identity_hash": new_hash, "identity": identity,
                                    **(info or {})})

@@ -207,9 +207,7 @@ def round_points(points: list[dict], round_transitions: int) -> list[dict]:
 
 def sweep_agents(model_runs: list[Path], out: Path, grid: dict, base, sac, *, seeds: int = 3,
                  round_transitions: int = 0, cross_eval: bool = False, keep_actors: bool = False,
-                 engine: str = "ray",
-                 address: str | None = None,
-                 cpus_per_trial: int = 1, retries: int = 1,
+                 engine: str = "ray", address: str | None = None, cpus_per_trial: int = 1, retries: int = 1,
                  on_done: Callable[[TrialOutcome], None] | None = None) -> dict:
     """MOPO HPO on each model run (seed 0), then the best point per model rerun with seeds 1..seeds-1.
     `base` (MOPOConfig) and `sac` (SACConfig) set everything the grid does not; `round_transitions` (when

@@ -40,7 +40,7 @@ from ombrl.experiments.presets import PAPER_ENV, dataset_level
 from ombrl.experiments.render import Cell, Link, Table
 from ombrl.experiments.tables import COLUMNS, table1_row
 from ombrl.models.registry import KINDS
-from ombrl.runfolder import RUN_FILE, write_json
+from ombrl.runfolder import RUN_FILE, read_json, write_json
 
 Z90 = 1.6448536269514722  # two-sided 90%: the normal's 95% quantile
 # (name, how to read it from static_metrics.json, sign making higher better)
@@ -140,13 +140,6 @@ def _pm(mean: float, half: float, n: int) -> str:
     return f"{mean:.1f} ± {half:.1f}" if n > 1 else f"{mean:.1f} (1 seed)"
 
 
-def _read_json(path: Path) -> dict | None:
-    try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-
-
 def collect(root: Path) -> tuple[list[ModelRun], list[AgentRun]]:
     """Every model and MOPO run folder under `root` (other stages are skipped)."""
     root = Path(root)
@@ -154,14 +147,14 @@ def collect(root: Path) -> tuple[list[ModelRun], list[AgentRun]]:
         raise DatasetError(f"{root} is not a folder", "pass the folder holding your run folders (e.g. runs)")
     models, agents = [], []
     for info_path in sorted(root.rglob(RUN_FILE)):
-        info, run = _read_json(info_path), info_path.parent
+        info, run = read_json(info_path), info_path.parent
         if not info or "identity" not in info:
             continue
         if info.get("stage") == "model":
             cfg = info["identity"]["model"]
             models.append(ModelRun(run, info["identity_hash"], Path(info["dataset"]).name.split(".")[0],
                                    cfg["kind"], cfg, info.get("command"),
-                                   _read_json(run / "static_metrics.json"),
+                                   read_json(run / "static_metrics.json"),
                                    info["identity"].get("env", "hopper")))
         elif info.get("stage") == "mopo":
             ident = info["identity"]
@@ -169,7 +162,7 @@ def collect(root: Path) -> tuple[list[ModelRun], list[AgentRun]]:
             curve = ([json.loads(line) for line in curve_path.read_text().splitlines() if line.strip()]
                      if curve_path.is_file() else [])
             agents.append(AgentRun(run, ident["inputs"].get("model_identity"), ident["mopo"], ident["sac"],
-                                   info.get("command"), _read_json(run / "results.json"), curve))
+                                   info.get("command"), read_json(run / "results.json"), curve))
     return models, agents
 
 
@@ -178,7 +171,7 @@ def sweep_roles(root: Path) -> dict[str, str]:
     "final" for a family's retrained best, "HPO" for a grid point."""
     roles: dict[str, str] = {}
     for path in sorted(Path(root).rglob("models.json")):
-        summary = _read_json(path)
+        summary = read_json(path)
         if not summary or "trials" not in summary:
             continue
         def where(folder: str) -> str:  # archived summaries name their folders relative to themselves
@@ -504,7 +497,7 @@ def select(root: Path, out: Path, note: str = "") -> ReportData:
     if not models:
         raise DatasetError(f"no model run folders under {root}",
                            "train models with `ombrl train-model` (and score them with `ombrl evaluate`)")
-    made_by = _read_json(root / "reproduce.json")
+    made_by = read_json(root / "reproduce.json")
     if not note and made_by:
         note = (f"Made by `ombrl reproduce --preset {made_by['preset']}`. Cut from the paper's protocol: "
                 f"{made_by['cut']}. {made_by['estimate']}.")

@@ -4,7 +4,6 @@ rebuilt from the folders)."""
 
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -238,13 +237,6 @@ def estimate_archs(preset: ReproducePreset, families: list[str]) -> dict[str, di
     return out
 
 
-def _read_json(path: Path) -> dict | None:
-    try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-
-
 def _archiving(engine_args: dict, out: Path, archive: Path) -> dict:
     """`engine_args` whose trials are restored from `archive` first and archived into it as each finishes."""
     restored = restore(archive, out)
@@ -282,7 +274,7 @@ def reproduce(preset_name: str, out: Path, datasets: tuple[str, ...] = (), model
     from ombrl.experiments.report import build_report
     from ombrl.models.registry import FAMILIES
     from ombrl.mopo.train import MOPOConfig
-    from ombrl.runfolder import write_json
+    from ombrl.runfolder import read_json, write_json
 
     if preset is None:
         if preset_name not in PRESETS:
@@ -307,7 +299,7 @@ def reproduce(preset_name: str, out: Path, datasets: tuple[str, ...] = (), model
     grid = {k: v for k, v in preset.model_grid.items()
             if k in wanted or any(FAMILIES[w].derived_from == k for w in wanted)}
     engine_args = engine_args or {"engine": "sequential"}
-    before = _read_json(out / "reproduce.json")
+    before = read_json(out / "reproduce.json")
     same = {"preset": preset_name, "datasets": list(preset.datasets), "families": sorted(wanted),
             "seeds": preset.seeds}
     if stop_after == "models" and not dry_run:  # no agents on this call: no need to measure their rate

@@ -40,7 +40,7 @@ from scipy import stats
 from ombrl.errors import ConfigError, DatasetError
 from ombrl.experiments.report import CORR_METRICS, collect, static_metric
 from ombrl.mopo.results import CROSS_FILE
-from ombrl.runfolder import RUN_FILE
+from ombrl.runfolder import RUN_FILE, read_json
 
 MODEL_METRIC = "LR"
 """The static metric models are ranked by: the paper's correlation study finds LR (and KS(1)) rank the
@@ -116,13 +116,6 @@ class Candidate:
         return float(self.point["normalized"])
 
 
-def _read(path: Path) -> dict | None:
-    try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-
-
 def candidates(root: Path, dataset: str | None = None) -> dict[str, list[Candidate]]:
     """{dataset label: candidates} of every MOPO run under `root` (or of the dataset labelled `dataset`).
 
@@ -133,11 +126,11 @@ def candidates(root: Path, dataset: str | None = None) -> dict[str, list[Candida
         raise DatasetError(f"{root} is not a folder", "pass the folder holding your MOPO run folders")
     runs: dict[str, tuple[Path, dict, dict, list[dict]]] = {}
     for info_path in sorted(root.rglob(RUN_FILE)):
-        info = _read(info_path)
+        info = read_json(info_path)
         if not info or info.get("stage") != "mopo" or "identity" not in info:
             continue
         run = info_path.parent
-        config = _read(run / "config.json") or {}
+        config = read_json(run / "config.json") or {}
         curve, later = _curve(run), _cross_lines(run)
         for p in curve:  # returns in models scored after training join those logged during it
             extra = later.get(int(p["updates"]))
@@ -177,28 +170,18 @@ def cross_evaluate(root: Path, eval_models: Sequence[Path], progress: bool = Tru
     from ombrl.agents.io import load_actor
     from ombrl.data import load_dataset
     from ombrl.envs import get_env_spec
+    from ombrl.experiments.stages import eval_model_runs
     from ombrl.models import FittedModel
     from ombrl.mopo.train import ACTORS, episode_starts, evaluation_seed, model_eval_starts, return_in_model
     from ombrl.progress import progress_bar
-    from ombrl.runfolder import read_run_info
 
-    names = [Path(m).name for m in eval_models]
-    if len(set(names)) < len(names):
-        raise ConfigError("two --eval-model folders have the same name",
-                          "their folder names name them in cross_eval.jsonl: rename one")
-    infos = {}
-    for m in eval_models:
-        info = read_run_info(m)
-        if info.get("stage") != "model":
-            raise ConfigError(f"--eval-model {m} is not a model run (its run.json says stage "
-                              f"{info.get('stage')!r})", "pass folders written by `ombrl train-model`")
-        infos[Path(m).name] = (Path(m), info)
+    infos = eval_model_runs(tuple(eval_models))
     loaded: dict[str, object] = {}
 
     jobs = []
     for info_path in sorted(Path(root).rglob(RUN_FILE)):
         run = info_path.parent
-        info = _read(info_path)
+        info = read_json(info_path)
         if not info or info.get("stage") != "mopo" or not (run / ACTORS).is_dir():
             continue
         actors = sorted((run / ACTORS).glob("*.msgpack"), key=lambda p: int(p.stem))
@@ -222,7 +205,7 @@ def cross_evaluate(root: Path, eval_models: Sequence[Path], progress: bool = Tru
                     models[name] = loaded[name]
             done = _cross_lines(run)
             curve = {int(p["updates"]): p for p in _curve(run)}
-            cfg = (_read(run / "config.json") or {}).get("mopo", {})
+            cfg = (read_json(run / "config.json") or {}).get("mopo", {})
             if "dataset" not in info:
                 raise DatasetError(f"{run}'s run.json names no dataset, so its evaluation starts cannot be "
                                    "rebuilt", "score runs made by `ombrl mopo` or a sweep")

@@ -130,27 +130,35 @@ def default_agent_folder(model_run: Path, mopo: MOPOConfig) -> Path:
     return Path("runs/mopo") / f"{Path(model_run).name}-h{m.horizon}-lam{m.penalty:g}-{m.heuristic}-s{m.seed}"
 
 
-def load_eval_models(folders: tuple[Path, ...], env: str, model_run: Path
-                     ) -> dict[str, tuple[str | None, FittedModel]]:
-    """{folder name: (identity hash, model)} of the model runs in `folders`; each must be a model run of
-    `env` other than `model_run`, and their folder names distinct."""
-    out: dict[str, tuple[str | None, FittedModel]] = {}
-    for folder in folders:
-        folder = Path(folder)
+def eval_model_runs(folders: tuple[Path, ...]) -> dict[str, tuple[Path, dict]]:
+    """{folder name: (folder, run.json)} of `--eval-model` folders: each must be a model run, and their
+    folder names (which name them in curve.jsonl and cross_eval.jsonl) distinct."""
+    out: dict[str, tuple[Path, dict]] = {}
+    for folder in map(Path, folders):
         info = read_run_info(folder)
         if info.get("stage") != "model":
             raise ConfigError(f"--eval-model {folder} is not a model run (its run.json says stage "
                               f"{info.get('stage')!r})", "pass folders written by `ombrl train-model`")
+        if folder.name in out:
+            raise ConfigError(f"two --eval-model folders are named {folder.name!r}",
+                              "their folder names name them in curve.jsonl: rename one")
+        out[folder.name] = (folder, info)
+    return out
+
+
+def load_eval_models(folders: tuple[Path, ...], env: str, model_run: Path
+                     ) -> dict[str, tuple[str | None, FittedModel]]:
+    """{folder name: (identity hash, model)} of the model runs in `folders` (`eval_model_runs`); each must
+    also model `env` and be another run than `model_run`."""
+    out: dict[str, tuple[str | None, FittedModel]] = {}
+    for name, (folder, info) in eval_model_runs(folders).items():
         if info.get("env") != env:
             raise ConfigError(f"--eval-model {folder} models {info.get('env')!r}, the agent's model {env!r}",
                               "pass model runs of the same environment")
         if folder.resolve() == Path(model_run).resolve():
             raise ConfigError(f"--eval-model {folder} is the model the agent is trained on",
                               "pass other model runs (its own model's return is always recorded)")
-        if folder.name in out:
-            raise ConfigError(f"two --eval-model folders are named {folder.name!r}",
-                              "their folder names name them in curve.jsonl: rename one")
-        out[folder.name] = (info.get("identity_hash"), FittedModel.load(folder))
+        out[name] = (info.get("identity_hash"), FittedModel.load(folder))
     return out
 
 
