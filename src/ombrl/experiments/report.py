@@ -40,6 +40,7 @@ from ombrl.experiments.presets import PAPER_ENV, dataset_level
 from ombrl.experiments.render import Cell, Link, Table
 from ombrl.experiments.tables import COLUMNS, table1_row
 from ombrl.models.registry import KINDS
+from ombrl.mopo.results import CURVE_FILE
 from ombrl.runfolder import RUN_FILE, read_json, write_json
 
 Z90 = 1.6448536269514722  # two-sided 90%: the normal's 95% quantile
@@ -140,6 +141,13 @@ def _pm(mean: float, half: float, n: int) -> str:
     return f"{mean:.1f} ± {half:.1f}" if n > 1 else f"{mean:.1f} (1 seed)"
 
 
+def read_curve(run: Path) -> list[dict]:
+    """The evaluation points of a MOPO run folder's curve.jsonl, in order (none when it has none yet)."""
+    path = Path(run) / CURVE_FILE
+    return ([json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+            if path.is_file() else [])
+
+
 def collect(root: Path) -> tuple[list[ModelRun], list[AgentRun]]:
     """Every model and MOPO run folder under `root` (other stages are skipped)."""
     root = Path(root)
@@ -158,11 +166,8 @@ def collect(root: Path) -> tuple[list[ModelRun], list[AgentRun]]:
                                    info["identity"].get("env", "hopper")))
         elif info.get("stage") == "mopo":
             ident = info["identity"]
-            curve_path = run / "curve.jsonl"
-            curve = ([json.loads(line) for line in curve_path.read_text().splitlines() if line.strip()]
-                     if curve_path.is_file() else [])
             agents.append(AgentRun(run, ident["inputs"].get("model_identity"), ident["mopo"], ident["sac"],
-                                   info.get("command"), read_json(run / "results.json"), curve))
+                                   info.get("command"), read_json(run / "results.json"), read_curve(run)))
     return models, agents
 
 

@@ -38,7 +38,7 @@ import numpy as np
 from scipy import stats
 
 from ombrl.errors import ConfigError, DatasetError
-from ombrl.experiments.report import CORR_METRICS, collect, static_metric
+from ombrl.experiments.report import CORR_METRICS, collect, read_curve, static_metric
 from ombrl.mopo.results import CROSS_FILE
 from ombrl.runfolder import RUN_FILE, read_json
 
@@ -131,7 +131,7 @@ def candidates(root: Path, dataset: str | None = None) -> dict[str, list[Candida
             continue
         run = info_path.parent
         config = read_json(run / "config.json") or {}
-        curve, later = _curve(run), _cross_lines(run)
+        curve, later = read_curve(run), _cross_lines(run)
         for p in curve:  # returns in models scored after training join those logged during it
             extra = later.get(int(p["updates"]))
             if extra:
@@ -204,7 +204,7 @@ def cross_evaluate(root: Path, eval_models: Sequence[Path], progress: bool = Tru
                         loaded[name] = FittedModel.load(folder)
                     models[name] = loaded[name]
             done = _cross_lines(run)
-            curve = {int(p["updates"]): p for p in _curve(run)}
+            curve = {int(p["updates"]): p for p in read_curve(run)}
             cfg = (read_json(run / "config.json") or {}).get("mopo", {})
             if "dataset" not in info:
                 raise DatasetError(f"{run}'s run.json names no dataset, so its evaluation starts cannot be "
@@ -228,12 +228,6 @@ def cross_evaluate(root: Path, eval_models: Sequence[Path], progress: bool = Tru
                     added += len(todo)
                 advance(1)
     return added
-
-
-def _curve(run: Path) -> list[dict]:
-    path = run / "curve.jsonl"
-    return ([json.loads(line) for line in path.read_text().splitlines() if line.strip()]
-            if path.is_file() else [])
 
 
 def _cross_lines(run: Path) -> dict[int, dict[str, float]]:
