@@ -198,3 +198,15 @@ def test_run_log_writes_its_files_and_closes_its_events_on_error(tmp_path):
     assert json.loads((tmp_path / "all.json").read_text())["notes"] == [{"text": "hi"}]
     assert read_scalars(tmp_path) == {"eval/x": [(2, 2.0)]}  # flushed although the block raised; restored
     # records were logged by the run that made them
+
+
+def test_a_saved_tree_has_the_same_bytes_whatever_order_its_dicts_were_built_in(tmp_path):
+    from ombrl.checkpoint import tree_bytes
+
+    w = {"kernel": np.ones((2, 3), np.float32), "bias": np.zeros(3, np.float32)}
+    init_order = {"params": {"Dense_1": dict(w), "Dense_0": {k: w[k] for k in ("kernel", "bias")}}}
+    jit_order = jax.jit(lambda t: t)(init_order)  # a jitted update returns every dict key-sorted
+    assert list(init_order["params"]) != list(jit_order["params"])
+    assert tree_bytes(init_order) == tree_bytes(jit_order) == flax.serialization.to_bytes(jit_order)
+    restored = flax.serialization.from_bytes(init_order, tree_bytes(init_order))
+    assert jax.tree_util.tree_all(jax.tree_util.tree_map(np.array_equal, restored, init_order))

@@ -1,5 +1,6 @@
-"""Sweeps and `reproduce`: grids, the selection aggregate, a killed driver resuming with every finished trial
-run once, a failing trial retried and reported, Ray Tune and the sequential engine agreeing."""
+"""Sweeps and `reproduce`: grids, the selection aggregate, a failing trial retried and reported, Ray Tune on a
+two-node cluster (every node's disk checked, a node lost mid-trial) agreeing with the sequential engine.
+Killed sweeps and `reproduce` are in test_faults."""
 
 from __future__ import annotations
 
@@ -59,40 +60,9 @@ def test_selection_aggregate_is_the_mean_rank():
                                                    (2 + 3 + 2 + 3) / 4])
 
 
-def _run(cmd: list[str]) -> None:
-    """Run a CLI subprocess; on failure show its stderr (the reason), not only the exit status."""
-    res = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "JAX_PLATFORMS": "cpu"})
-    assert res.returncode == 0, res.stderr[-3000:]
-
-
 def _sweep_cmd(tiny, grid, out, *extra):
     return [sys.executable, "-m", "ombrl.cli", "sweep", "models", "--dataset", str(tiny), "--grid", str(grid),
             "--out", str(out), "--no-final", *TINY, *extra]
-
-
-@pytest.mark.slow  # over 20 s on 2 cores; `pytest -m 'not slow'` skips it
-def test_killed_sweep_resumes_and_runs_each_finished_trial_once(tiny, tmp_path):
-    grid = _grid(tmp_path, {"darmdn": {"hidden": [8, 12, 16], "n_layers": [1]}})
-    out = tmp_path / "sweep"
-    proc = subprocess.Popen(_sweep_cmd(tiny, grid, out, "--no-ray"), stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL, env={**os.environ, "JAX_PLATFORMS": "cpu"})
-    first = out / "hpo" / "darmdn-hidden8-n_layers1" / "trial.json"
-    deadline = time.time() + 120
-    while not first.is_file() and time.time() < deadline and proc.poll() is None:
-        time.sleep(0.2)
-    proc.kill()  # the driver dies mid-sweep
-    proc.wait()
-    assert first.is_file()
-    done_before = {p.parent.name for p in (out / "hpo").glob("*/trial.json")}
-    _run(_sweep_cmd(tiny, grid, out, "--no-ray"))
-    summary = json.loads((out / "models.json").read_text())
-    assert [t["result"] is not None for t in summary["trials"]] == [True] * 3 and not summary["failures"]
-    for t in summary["trials"]:
-        starts = attempts_log(t["folder"]).read_text().splitlines()
-        # a trial finished before the kill never starts again; the one killed mid-run resumed once
-        assert len(starts) == (1 if Path(t["folder"]).name in done_before else len(starts))
-        assert len(starts) <= 2
-    assert summary["best"]["darmdn"]["trial"] in {t["name"] for t in summary["trials"]}
 
 
 def test_a_failing_trial_is_retried_then_reported(tiny, tmp_path, monkeypatch):
@@ -107,14 +77,46 @@ def test_a_failing_trial_is_retried_then_reported(tiny, tmp_path, monkeypatch):
     assert summary["best"]["darmdn"]["trial"] == "darmdn-hidden12-n_layers1"
 
 
-@pytest.mark.slow  # starts a local Ray
-def test_ray_tune_and_sequential_give_the_same_results(tiny, tmp_path):
+@pytest.mark.slow  # a two-node Ray cluster on this machine
+def test_a_cluster_sweep_checks_its_nodes_survives_losing_one_and_equals_the_sequential_sweep(tiny, tmp_path):
     pytest.importorskip("ray")
+    from ray.cluster_utils import Cluster
+
+    from ombrl.experiments.cluster import UNMOUNTED_ENV
+
     grid = _grid(tmp_path, {"dmdn": {"hidden": [8, 16], "n_layers": [1]}})
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1})  # stopped below, and only it
+    try:
+        # a node whose disk lacks the sweep's folder (the stand-in for a second machine without the mount)
+        blind = cluster.add_node(num_cpus=1, env_vars={UNMOUNTED_ENV: str(tmp_path)})
+        cmd = _sweep_cmd(tiny, grid, tmp_path / "blind", "--address", cluster.address)
+        res = subprocess.run(cmd, capture_output=True, text=True, env=env)
+        assert res.returncode == 2 and "Traceback" not in res.stderr, res.stderr[-3000:]
+        assert "1 of the cluster's 2 nodes cannot see" in res.stderr and "mount" in res.stderr
+        assert str((tmp_path / "blind" / "hpo").resolve()) in " ".join(res.stderr.split())
+        assert not list((tmp_path / "blind").rglob("*.attempts.log"))  # refused before any trial started
+        cluster.remove_node(blind)
+        worker = cluster.add_node(num_cpus=1)
+        out = tmp_path / "ray"
+        proc = subprocess.Popen(_sweep_cmd(tiny, grid, out, "--address", cluster.address),
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
+        logs = [attempts_log(out / "hpo" / f"dmdn-hidden{h}-n_layers1") for h in (8, 16)]
+        deadline = time.time() + 120
+        while not all(p.is_file() for p in logs) and time.time() < deadline and proc.poll() is None:
+            time.sleep(0.1)
+        cluster.remove_node(worker, allow_graceful=False)  # one of the two running trials loses its node
+        _, err = proc.communicate(timeout=300)
+        assert proc.returncode == 0, err[-3000:]
+        summary = json.loads((out / "models.json").read_text())
+        assert all(t["result"] is not None for t in summary["trials"]) and not summary["failures"]
+        # the trial on the lost node started again (on the head) and finished; the other ran once
+        assert sorted(len(p.read_text().splitlines()) for p in logs) == [1, 2]
+    finally:
+        cluster.shutdown()
     from ombrl.cli import main
 
     main(_sweep_cmd(tiny, grid, tmp_path / "seq", "--no-ray")[3:])  # in this process: no second start-up
-    _run(_sweep_cmd(tiny, grid, tmp_path / "ray", "--ray"))
     seq, ray = (json.loads((tmp_path / d / "models.json").read_text()) for d in ("seq", "ray"))
     assert [t["result"] for t in seq["trials"]] == [t["result"] for t in ray["trials"]]
     # each run folder records the command that made it, from a Ray worker as from this process
@@ -123,28 +125,6 @@ def test_ray_tune_and_sequential_give_the_same_results(tiny, tmp_path):
         assert len(commands) == 1 and commands.pop().startswith("ombrl sweep models --dataset")
     # Ray's own records, TensorBoard event files included, are kept in the sweep folder
     assert list((tmp_path / "ray" / "ray" / "models-hpo").rglob("events.out.tfevents*"))
-
-
-@pytest.mark.slow  # every stage of the protocol, twice
-def test_reproduce_smoke_runs_every_stage_and_a_rerun_does_no_work(tmp_path, monkeypatch, capsys):
-    from ombrl.cli import main
-
-    monkeypatch.setenv("OMBRL_DATA", str(tmp_path / "cache"))
-    out = tmp_path / "rep"
-    main(["reproduce", "--preset", "smoke", "--out", str(out), "--no-ray"])
-    report = json.loads((out / "report" / "report.json").read_text())
-    assert sorted(r["model"] for r in report["table2"]) == ["darmdn", "dmdn", "ens"]
-    assert all(len(r["best"]) == 2 for r in report["table2"])  # the smoke preset's 2 seeds
-    for f in ("report.md", "index.html", "tables.tex"):
-        assert (out / "report" / f).stat().st_size > 0
-    logs = sorted(out.rglob("*.attempts.log"))
-    assert logs and all(len(p.read_text().splitlines()) == 1 for p in logs)
-    first = json.loads((out / "reproduce.json").read_text())["estimate"]
-    assert "updates/s" in first  # measured on MOPO rounds of each family and grid point
-    main(["reproduce", "--preset", "smoke", "--out", str(out), "--no-ray"])
-    assert all(len(p.read_text().splitlines()) == 1 for p in logs)  # nothing ran twice
-    assert json.loads((out / "reproduce.json").read_text())["estimate"] == first  # nor was it measured again
-    assert "reused" in capsys.readouterr().out
 
 
 def test_round_points_give_every_point_the_same_model_transitions():

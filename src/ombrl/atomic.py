@@ -20,3 +20,24 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
     tmp = temp_path(path)
     tmp.write_bytes(data)
     os.replace(tmp, path)
+
+
+def remove_stale_temps(folder: Path) -> list[Path]:
+    """Delete the temporary files that killed writers left under `folder` (those whose process is gone on
+    this machine); returns them. A kill during a checkpoint's save would otherwise leave a file as large as
+    the checkpoint behind on every interruption."""
+    removed = []
+    for p in Path(folder).rglob(".*.tmp*"):
+        pid = p.name.rsplit(".tmp", 1)[-1]
+        if not (pid.isdigit() and p.is_file()):
+            continue
+        try:
+            os.kill(int(pid), 0)
+            continue  # its writer is alive: not stale
+        except ProcessLookupError:
+            pass
+        except PermissionError:  # alive, another user's
+            continue
+        p.unlink(missing_ok=True)
+        removed.append(p)
+    return removed

@@ -36,6 +36,17 @@ _UNREADABLE = (ValueError, KeyError, TypeError, IndexError, AttributeError, Unic
                msgpack.exceptions.UnpackException)
 
 
+def _sorted_dicts(d: Any) -> Any:
+    return {k: _sorted_dicts(d[k]) for k in sorted(d)} if isinstance(d, dict) else d
+
+
+def tree_bytes(tree: Any) -> bytes:
+    """`flax.serialization.to_bytes` with every dict's keys in sorted order: the order a jitted update
+    returns, while a freshly restored state has its initializer's order. So a state saved right after
+    resuming (a run killed after its last checkpoint) gives the bytes the uninterrupted run wrote."""
+    return flax.serialization.msgpack_serialize(_sorted_dicts(flax.serialization.to_state_dict(tree)))
+
+
 def refusal(path: Path, why: str) -> ConfigError:
     """The one error for a checkpoint this ombrl cannot resume: where, why, and what to do instead."""
     return ConfigError(f"{path} holds a checkpoint in another layout ({why}), so this run cannot be resumed",
@@ -101,7 +112,7 @@ class Checkpointer:
             raise ValueError("a step-folder checkpoint needs the step it is saved at")
         folder = self.path / f"{self.prefix}{step}"
         folder.mkdir(parents=True, exist_ok=True)
-        atomic_write_bytes(folder / self.tree_file, flax.serialization.to_bytes(tree))
+        atomic_write_bytes(folder / self.tree_file, tree_bytes(tree))
         for name, write in (extra or {}).items():
             write(folder / name)
         atomic_write_bytes(folder / self.meta_key, json.dumps(meta).encode())

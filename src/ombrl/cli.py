@@ -283,7 +283,8 @@ class _SweepEngine:
     (same results; for debugging)."""
     address: str | None = None
     """Address of an existing Ray cluster (e.g. ray://head:10001 or auto); default: a local Ray on this
-    machine."""
+    machine. Every node must see --out and the inputs (dataset, model runs) at the same paths (NFS): this is
+    checked on every node first."""
     cpus_per_trial: int = 1
     """CPUs each trial holds (and the cores it is pinned to): a 2-core machine runs 2 one-CPU trials at a
     time."""
@@ -293,6 +294,9 @@ class _SweepEngine:
     def engine_args(self) -> dict:
         if self.cpus_per_trial < 1 or self.retries < 0:
             raise ConfigError("--cpus-per-trial must be >= 1 and --retries >= 0")
+        if self.address and not self.ray:
+            raise ConfigError("--address names a Ray cluster, but --no-ray runs the trials in this process",
+                              "drop --no-ray to run on the cluster, or drop --address")
         return {"engine": "ray" if self.ray else "sequential", "address": self.address,
                 "cpus_per_trial": self.cpus_per_trial, "retries": self.retries, "on_done": _print_outcome}
 

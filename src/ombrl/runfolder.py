@@ -13,7 +13,7 @@ import os
 import shutil
 from pathlib import Path
 
-from ombrl.atomic import atomic_write_bytes
+from ombrl.atomic import atomic_write_bytes, remove_stale_temps
 from ombrl.errors import ConfigError, DatasetError
 
 RUN_FILE = "run.json"
@@ -112,9 +112,11 @@ def claim_run(folder: Path, stage: str, identity: dict, overwrite: bool = False,
         if old is None and legacy is not None and identity_hash(legacy) == new_hash:
             write_json(info_path, {"stage": stage, "identity_hash": new_hash, "identity": identity,
                                    **(info or {})})
+            remove_stale_temps(folder)
             return True
         if old is not None and old.get("identity_hash") == new_hash and old.get("stage") == stage:
             write_json(info_path, {**old, **(info or {})})
+            remove_stale_temps(folder)  # what a killed run of it was writing
             return True
         if not overwrite:
             if old is None:

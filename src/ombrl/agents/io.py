@@ -16,13 +16,14 @@ import numpy as np
 
 from ombrl.agents.sac import SAC, SACConfig, act
 from ombrl.atomic import atomic_write_bytes
+from ombrl.checkpoint import tree_bytes
 from ombrl.errors import DatasetError
 
 
 def save_actor(path: str | os.PathLike, sac: SAC, actor, info: dict | None = None) -> Path:
     """Write `path` (.msgpack, the parameters) and `path` with .json (dims, SAC config, `info`)."""
     path = Path(path)
-    atomic_write_bytes(path, flax.serialization.to_bytes(actor))
+    atomic_write_bytes(path, tree_bytes(actor))
     meta = {"obs_dim": sac.obs_dim, "action_dim": sac.action_dim, "sac": asdict(sac.cfg), **(info or {})}
     atomic_write_bytes(path.with_suffix(".json"), json.dumps(meta, indent=2).encode())
     return path

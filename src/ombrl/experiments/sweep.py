@@ -203,6 +203,16 @@ def _ray_trainable(config: dict) -> None:
                  "cores": len(cores)})
 
 
+def trial_inputs(trials: list[Trial]) -> list[Path]:
+    """The files and folders the trials read: datasets, model runs, the models agents are evaluated in."""
+    out = set()
+    for t in trials:
+        p = t.params
+        out.update(Path(p[k]) for k in ("dataset", "model_run") if p.get(k))
+        out.update(Path(m) for m in p.get("eval_models", ()))
+    return sorted(out)
+
+
 def _trial_dirname(t) -> str:
     """Ray's folder for a trial: the trial's own name (its run folder's), not Ray's long config string."""
     return t.config["trial"]["name"]
@@ -224,6 +234,10 @@ def _run_ray(trials: list[Trial], storage: Path, name: str, address: str | None,
     if not ray.is_initialized():
         ray.init(address=address, include_dashboard=False, log_to_driver=False, logging_level="ERROR",
                  **({} if address else {"num_cpus": len(os.sched_getaffinity(0))}))
+    if address:
+        from ombrl.experiments.cluster import check_nodes_see
+
+        check_nodes_see([storage, *{Path(t.folder).parent for t in trials}], trial_inputs(trials))
     by_name = {t.name: t for t in trials}
 
     class _Progress(tune.Callback):
