@@ -63,11 +63,15 @@ def test_the_layouts_are_the_old_ones_plus_a_version(tmp_path):
     for step in (10, 20):
         ck.save(tree, {"step": step}, step=step, extra={"x.txt": lambda p: p.write_text("x")})
     assert sorted(p.name for p in (tmp_path / "run").iterdir()) == ["ckpt-20", "latest"]
-    assert (tmp_path / "run" / "ckpt-20" / "sac.msgpack").read_bytes() == flax.serialization.to_bytes(tree)
+    # flax bytes of the key-sorted tree (what a jitted update returns); before, of the tree as given
+    saved = tmp_path / "run" / "ckpt-20" / "sac.msgpack"
+    assert saved.read_bytes() == flax.serialization.to_bytes({k: tree[k] for k in sorted(tree)})
     meta_file = tmp_path / "run" / "ckpt-20" / "trainer.json"
     assert json.loads(meta_file.read_text()) == {"step": 20, "version": 1}
     back = ck.load(tree)
     assert back.meta == {"step": 20} and back.path == tmp_path / "run" / "ckpt-20"
+    saved.write_bytes(flax.serialization.to_bytes(tree))  # the older writer's key order loads alike
+    assert jax.tree_util.tree_all(jax.tree_util.tree_map(np.array_equal, ck.load(tree).tree, tree))
 
 
 def test_an_unknown_layout_is_refused_with_one_message_and_advice(tmp_path):

@@ -43,14 +43,15 @@ def _fingerprint(folder: Path) -> dict[str, str]:
     return out
 
 
-def _run_folders(out: Path) -> list[Path]:
-    """The run folders under `out`: `out` itself for one command; every trial's for a sweep (a trial's
-    attempts log is written beside its folder before the folder is claimed)."""
-    trials = [p.with_name(p.name.removesuffix(".attempts.log")) for p in out.rglob("*.attempts.log")]
-    return trials or [out]
+def _run_folders(out: Path, sweep: bool) -> list[Path]:
+    """The run folders under `out`: `out` itself for one command; for a sweep, every trial's that has
+    started (a trial's attempts log is written beside its folder before the folder is claimed)."""
+    if not sweep:
+        return [out]
+    return [p.with_name(p.name.removesuffix(".attempts.log")) for p in out.rglob("*.attempts.log")]
 
 
-def check_intact(out: Path) -> None:
+def check_intact(out: Path, sweep: bool = False) -> None:
     """What a kill may leave: every JSON (and JSON Lines) file whole, and every run folder absent, empty or
     claimed by a whole run.json; the atomic writes' temporary files are the only partial files."""
     for p in out.rglob("*.json"):
@@ -58,7 +59,7 @@ def check_intact(out: Path) -> None:
     for p in out.rglob("*.jsonl"):
         for line in p.read_text().splitlines():
             json.loads(line)
-    for folder in _run_folders(out):
+    for folder in _run_folders(out, sweep):
         if folder.is_dir() and any(folder.iterdir()):
             assert "identity_hash" in json.loads((folder / "run.json").read_text()), f"{folder} half-claimed"
 
@@ -70,12 +71,12 @@ def _progress(out: Path) -> int:
 
 
 def kill_chain(cmd: list[str], out: Path, seed: int, final_size: int | None = None, span: float = 0.0,
-               kills: int = KILLS, after_kill: Callable[[], None] | None = None) -> int:
+               kills: int = KILLS, sweep: bool = False, after_kill: Callable[[], None] | None = None) -> int:
     """Start `cmd` and SIGKILL it at a random point, check what it left (and call `after_kill`), and again,
     `kills` times; then run it to the end. The point: once the run has written a random number of bytes
     between what it holds and `final_size` (the uninterrupted run's total) and a random fraction of a second
-    more; without `final_size`, a random time within the first `span` seconds. Returns how many kills hit a
-    running process."""
+    more; without `final_size`, a random time within the first `span` seconds. `sweep`: `out` holds trials'
+    run folders, not one run. Returns how many kills hit a running process."""
     rng = np.random.default_rng(seed)
     hits = 0
     for _ in range(kills):
@@ -96,7 +97,7 @@ def kill_chain(cmd: list[str], out: Path, seed: int, final_size: int | None = No
             hits += 1
         _, err = proc.communicate()
         assert proc.returncode in (0, -signal.SIGKILL), err[-3000:]
-        check_intact(out)
+        check_intact(out, sweep)
         if after_kill is not None:
             after_kill()
     res = subprocess.run(cmd, capture_output=True, text=True, env=_env())
@@ -166,7 +167,8 @@ def test_reproduce_killed_at_random_points_ends_as_uninterrupted_and_reruns_noth
         n = starts()
         finished_at_kill.append({f: n[f] for f in n if (out / f / "trial.json").is_file()})
 
-    hits = kill_chain(_cli(*args), out, seed=1, span=40.0, kills=2, after_kill=finished)
+    hits = kill_chain(_cli(*args), out, seed=1, span=40.0, kills=2, sweep=True,
+                      after_kill=finished)
     assert hits >= 1
     report = json.loads((out / "report" / "report.json").read_text())
     assert sorted(r["model"] for r in report["table2"]) == ["darmdn", "dmdn", "ens"]
@@ -178,7 +180,7 @@ def test_reproduce_killed_at_random_points_ends_as_uninterrupted_and_reruns_noth
     for done in finished_at_kill:  # a trial finished before a kill never starts again
         assert {f: logs[f] for f in done} == done
     # each trial a kill interrupted ends as it ends uninterrupted: run it again, alone, in a fresh folder
-    for f in [f for f, n in logs.items() if n > 1][:2]:
+    for f in [f for f, n in logs.items() if n > 1]:  # one per kill at most: --no-ray runs one at a time
         rec = json.loads((out / f / "trial.json").read_text())
         alone = Trial(rec["name"], rec["kind"], str(tmp_path / "alone" / f), rec["params"])
         assert execute_trial(alone) == rec["result"]
