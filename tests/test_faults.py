@@ -19,7 +19,7 @@ import pytest
 
 from ombrl.cli import main
 
-KILLS = 3  # kill points per command
+KILLS = 2  # kill points per command: each costs a start-up and the work it undoes
 
 
 def _cli(*args: str) -> list[str]:
@@ -135,16 +135,21 @@ def _commands(name: str, hopper: Path, model_run: Path, out: Path) -> list[str]:
 
 
 @pytest.mark.slow  # each command runs KILLS + 2 times
+@pytest.mark.filterwarnings("ignore:os.fork")  # the subprocesses exec at once
 @pytest.mark.parametrize("name", ["train-model", "mopo", "data train-behavior"])
 def test_a_command_killed_at_random_points_ends_as_an_uninterrupted_run(name, hopper, model_run, tmp_path):
-    ref = subprocess.run(_commands(name, hopper, model_run, tmp_path / "ref"), capture_output=True, text=True,
-                         env=_env())
-    assert ref.returncode == 0, ref.stderr[-3000:]
+    ref = tmp_path / "ref"
+    main(_commands(name, hopper, model_run, ref)[3:])  # uninterrupted, in this process: no start-up
+    if name == "mopo":  # what `ombrl mopo` leaves
+        res = json.loads((ref / "results.json").read_text())
+        assert res["updates"] == 400 and len((ref / "curve.jsonl").read_text().splitlines()) == 2
+        assert (ref / "curve.png").stat().st_size > 1000 and (ref / "diagnostics.png").stat().st_size > 1000
+        assert np.isfinite(res["best"]["normalized"])
     out = tmp_path / "killed"
     hits = kill_chain(_commands(name, hopper, model_run, out), out, seed=len(name),
-                      final_size=_progress(tmp_path / "ref"))
+                      final_size=_progress(ref))
     assert hits >= 1  # at least one kill landed mid-run (the seeds are fixed: this is not luck)
-    assert _fingerprint(out) == _fingerprint(tmp_path / "ref")
+    assert _fingerprint(out) == _fingerprint(ref)
     assert not list(out.rglob(".*.tmp*"))  # a rerun removes the temporary files a kill left
 
 
@@ -167,7 +172,7 @@ def test_reproduce_killed_at_random_points_ends_as_uninterrupted_and_reruns_noth
         n = starts()
         finished_at_kill.append({f: n[f] for f in n if (out / f / "trial.json").is_file()})
 
-    hits = kill_chain(_cli(*args), out, seed=1, span=40.0, kills=2, sweep=True,
+    hits = kill_chain(_cli(*args), out, seed=1, span=30.0, kills=2, sweep=True,
                       after_kill=finished)
     assert hits >= 1
     report = json.loads((out / "report" / "report.json").read_text())

@@ -13,7 +13,6 @@ from hypothesis import strategies as st
 
 from conftest import random_walk_model, tiny_data
 from ombrl.agents.sac import SAC, Batch, SACConfig
-from ombrl.cli import main
 from ombrl.envs import get_env_spec
 from ombrl.errors import ConfigError
 from ombrl.mopo.results import AgentResult, EvalPoint
@@ -170,24 +169,6 @@ def test_mopo_config_errors(tmp_path):
         train_mopo(model, tiny_data(), get_env_spec("hopper"), tmp_path, MOPOConfig(heuristic="mpd"))
     with pytest.raises(ConfigError, match="unknown uncertainty"):
         MOPOConfig(heuristic="max")
-
-
-@pytest.mark.slow  # over 20 s on 2 cores; `pytest -m 'not slow'` skips it
-def test_mopo_cli(tmp_path):
-    data = tmp_path / "hopper-random.hdf5"
-    main(["data", "make", "hopper-random", "--steps", "2000", "--out", str(data), "--no-progress"])
-    run = tmp_path / "model"
-    main(["train-model", "--dataset", str(data), "--model", "ens", "--n-members", "2", "--hidden", "16",
-          "--n-layers", "1", "--max-epochs", "1", "--out", str(run), "--no-progress"])
-    out = tmp_path / "agent"
-    main(["mopo", "--model", str(run), "--horizon", "2", "--penalty", "1", "--heuristic", "esd",
-          "--rollout-batch",
-          "100", "--rollout-every", "25", "--n-updates", "50", "--eval-every", "25", "--eval-episodes", "2",
-          "--hidden", "16", "--batch-size", "32", "--out", str(out), "--no-progress"])
-    res = json.loads((out / "results.json").read_text())
-    assert res["updates"] == 50 and len((out / "curve.jsonl").read_text().splitlines()) == 2
-    assert (out / "curve.png").stat().st_size > 1000 and (out / "diagnostics.png").stat().st_size > 1000
-    assert np.isfinite(res["best"]["normalized"])
 
 
 def test_critic_converges_to_the_closed_form_value_of_a_constant_reward_model(tmp_path):

@@ -79,7 +79,7 @@ def test_a_failing_trial_is_retried_then_reported(tiny, tmp_path, monkeypatch):
 
 @pytest.mark.slow  # a two-node Ray cluster on this machine
 def test_a_cluster_sweep_checks_its_nodes_survives_losing_one_and_equals_the_sequential_sweep(tiny, tmp_path):
-    pytest.importorskip("ray")
+    ray = pytest.importorskip("ray")
     from ray.cluster_utils import Cluster
 
     from ombrl.experiments.cluster import UNMOUNTED_ENV
@@ -89,12 +89,18 @@ def test_a_cluster_sweep_checks_its_nodes_survives_losing_one_and_equals_the_seq
     cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1})  # stopped below, and only it
     try:
         # a node whose disk lacks the sweep's folder (the stand-in for a second machine without the mount)
-        blind = cluster.add_node(num_cpus=1, env_vars={UNMOUNTED_ENV: str(tmp_path)})
-        cmd = _sweep_cmd(tiny, grid, tmp_path / "blind", "--address", cluster.address)
-        res = subprocess.run(cmd, capture_output=True, text=True, env=env)
-        assert res.returncode == 2 and "Traceback" not in res.stderr, res.stderr[-3000:]
-        assert "1 of the cluster's 2 nodes cannot see" in res.stderr and "mount" in res.stderr
-        assert str((tmp_path / "blind" / "hpo").resolve()) in " ".join(res.stderr.split())
+        hidden = os.path.commonpath([tmp_path, tiny.resolve()])  # the sweep's folder and its dataset
+        blind = cluster.add_node(num_cpus=1, env_vars={UNMOUNTED_ENV: hidden})
+        try:  # in this process (the CLI's exit 2 for a ConfigError is checked for every command elsewhere)
+            with pytest.raises(ConfigError, match="1 of the cluster's 2 nodes cannot see") as refused:
+                sweep_models(tiny, tmp_path / "blind", {"dmdn": {"hidden": [8], "n_layers": [1]}},
+                             train_subset=1000, max_epochs=1, final=False, engine="ray",
+                             address=cluster.address)
+        finally:
+            ray.shutdown()  # leaves the cluster; the sweep below has its own driver
+        assert str((tmp_path / "blind" / "hpo").resolve()) in refused.value.message
+        assert f"{tiny.resolve()} (an input of the trials)" in refused.value.message
+        assert "mount" in refused.value.hint
         assert not list((tmp_path / "blind").rglob("*.attempts.log"))  # refused before any trial started
         cluster.remove_node(blind)
         worker = cluster.add_node(num_cpus=1)
