@@ -77,6 +77,28 @@ def test_a_failing_trial_is_retried_then_reported(tiny, tmp_path, monkeypatch):
     assert summary["best"]["darmdn"]["trial"] == "darmdn-hidden12-n_layers1"
 
 
+def test_a_node_sees_a_folder_only_when_it_reads_the_drivers_token_there(tmp_path, monkeypatch):
+    from ombrl.experiments import cluster
+
+    monkeypatch.setattr(cluster, "ANSWER_WAIT_S", 0.6)
+    shared, other, lone = tmp_path / "shared", tmp_path / "other", tmp_path / "lone"
+    for folder, text in ((shared, "t0k3n"), (other, "stale"), (lone, None)):
+        (folder / cluster.PROBE_DIR).mkdir(parents=True)
+        if text:
+            (folder / cluster.PROBE_DIR / "t0k3n.token").write_text(text)
+    data = tmp_path / "data.hdf5"
+    data.write_bytes(b"")
+    rep = cluster._probe([str(shared), str(other), str(lone)], "t0k3n", [str(data), str(tmp_path / "no")],
+                         "t0k3n.node.answer")
+    # another sweep's token, or none, is a folder this node does not share with the driver
+    assert rep["unseen"] == [str(other), str(lone)] and rep["unwritable"] == []
+    assert rep["missing"] == [str(tmp_path / "no")]
+    assert (shared / cluster.PROBE_DIR / "t0k3n.node.answer").is_file()  # what the driver reads back
+    monkeypatch.setenv(cluster.UNMOUNTED_ENV, str(shared))
+    rep = cluster._probe([str(shared)], "t0k3n", [str(shared / "x"), str(data)], "t0k3n.node.answer")
+    assert rep["unseen"] == [str(shared)] and rep["missing"] == [str(shared / "x")]
+
+
 @pytest.mark.slow  # a two-node Ray cluster on this machine
 def test_a_cluster_sweep_checks_its_nodes_survives_losing_one_and_equals_the_sequential_sweep(tiny, tmp_path):
     ray = pytest.importorskip("ray")

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import os
 import socket
+import time
 import uuid
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,6 +21,10 @@ from pathlib import Path
 from ombrl.errors import ConfigError
 
 PROBE_DIR = ".ombrl-node-check"
+PROBE_TIMEOUT_S = 120
+"""How long a node may take to run the check (it may have to start a worker process first)."""
+ANSWER_WAIT_S = 30
+"""How long a file written on one machine may take to appear on another's view of a shared folder."""
 # A path prefix that a node started with this variable in its environment treats as not mounted there: the
 # tests' stand-in for a second machine's disk, since every node of a one-machine test cluster shares one disk.
 UNMOUNTED_ENV = "OMBRL_TEST_UNMOUNTED"
@@ -30,23 +35,36 @@ def _mounted(path: str) -> bool:
     return not (hidden and (path == hidden or path.startswith(hidden.rstrip("/") + "/")))
 
 
+def _appeared(expected: dict[Path, str | None]) -> set[Path]:
+    """Which of the files exist (holding their text, where given) within ANSWER_WAIT_S: a network file system
+    may show a file new on one machine to another only once its attribute cache expires."""
+    seen: set[Path] = set()
+    deadline = time.monotonic() + ANSWER_WAIT_S
+    while True:
+        for path, text in expected.items():
+            try:
+                if path not in seen and path.is_file() and (text is None or path.read_text() == text):
+                    seen.add(path)
+            except OSError:
+                pass
+        if len(seen) == len(expected) or time.monotonic() > deadline:
+            return seen
+        time.sleep(0.5)
+
+
 def _probe(folders: list[str], token: str, inputs: list[str], answer_name: str) -> dict:
     """Runs on one node: the shared folders in which it cannot read the driver's token or cannot write its
     answer, and the inputs it cannot see."""
-    unseen, unwritable = [], []
+    tokens = {f: Path(f, PROBE_DIR, f"{token}.token") for f in folders if _mounted(f)}
+    seen = _appeared({p: token for p in tokens.values()})
+    unseen = [f for f in folders if tokens.get(f) not in seen]
+    unwritable = []
     for folder in folders:
-        probe_dir = Path(folder, PROBE_DIR)
-        try:
-            ok = _mounted(folder) and (probe_dir / f"{token}.token").read_text() == token
-        except OSError:
-            ok = False
-        if not ok:
-            unseen.append(folder)
-            continue
-        try:
-            (probe_dir / answer_name).write_text(socket.gethostname())
-        except OSError:
-            unwritable.append(folder)
+        if folder not in unseen:
+            try:
+                Path(folder, PROBE_DIR, answer_name).write_text(socket.gethostname())
+            except OSError:
+                unwritable.append(folder)
     missing = [p for p in inputs if not (_mounted(p) and os.path.exists(p))]
     return {"host": socket.gethostname(), "unseen": unseen, "unwritable": unwritable, "missing": missing}
 
@@ -75,22 +93,30 @@ def check_nodes_see(shared: list[Path], inputs: list[Path]) -> None:
         Path(folder, PROBE_DIR, f"{token}.token").write_text(token)
     probe = ray.remote(num_cpus=0, max_retries=0)(_probe)  # no CPU: runs even while a node is busy
     nodes = [n for n in ray.nodes() if n.get("Alive")]
+    answers = {n["NodeID"]: f"{token}.{n['NodeID'][:12]}.answer" for n in nodes}
     problems = []
     try:
+        futures = {n["NodeID"]: probe.options(scheduling_strategy=NodeAffinitySchedulingStrategy(
+            n["NodeID"], soft=False)).remote(folders, token, inputs, answers[n["NodeID"]]) for n in nodes}
         for n in nodes:
-            answer = f"{token}.{n['NodeID'][:12]}.answer"
-            strategy = NodeAffinitySchedulingStrategy(n["NodeID"], soft=False)
-            rep = ray.get(probe.options(scheduling_strategy=strategy).remote(folders, token, inputs, answer),
-                          timeout=120)
+            name = n["NodeManagerAddress"]
+            try:
+                rep = ray.get(futures[n["NodeID"]], timeout=PROBE_TIMEOUT_S)
+            except (ray.exceptions.GetTimeoutError, ray.exceptions.RayError) as e:
+                problems.append(NodeProblem(name, [f"an answer to the check within {PROBE_TIMEOUT_S} s "
+                                                   f"({type(e).__name__})"]))
+                continue
             lacks = [f"{f} (the sweep's folder: the node cannot read what this machine wrote there)"
                      for f in rep["unseen"]]
             lacks += [f"{f} (the sweep's folder: the node cannot write there)" for f in rep["unwritable"]]
-            lacks += [f"{f} (the sweep's folder: what the node wrote there does not reach this machine)"
-                      for f in folders if f not in rep["unseen"] + rep["unwritable"]
-                      and not Path(f, PROBE_DIR, answer).is_file()]
+            written = {Path(f, PROBE_DIR, answers[n["NodeID"]]): None for f in folders
+                       if f not in rep["unseen"] + rep["unwritable"]}
+            arrived = _appeared(written)
+            lacks += [f"{p.parent.parent} (the sweep's folder: what the node wrote there does not reach this "
+                      "machine)" for p in written if p not in arrived]
             lacks += [f"{p} (an input of the trials)" for p in rep["missing"]]
             if lacks:
-                problems.append(NodeProblem(f"{n['NodeManagerAddress']} ({rep['host']})", lacks))
+                problems.append(NodeProblem(f"{name} ({rep['host']})", lacks))
     finally:
         for folder in folders:
             for f in Path(folder, PROBE_DIR).glob(f"{token}.*"):
