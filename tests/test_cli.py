@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 from ombrl.cli import main
@@ -94,9 +95,18 @@ def test_train_evaluate_compare(hopper_file, tmp_path, capsys):
         result = json.loads((run / "static_metrics.json").read_text())
         assert result["dims"][-1] == "reward" and len(result["per_dim"]["KS"]) == 12
         assert len(result["long_horizon"]["R2"]) == 10
+        # the PIT histograms' data: every held-out point once per dim
+        counts = np.array(result["pit_histogram"]["counts"])
+        assert counts.shape == (12, 20) and (counts.sum(axis=1) == result["n_val"]).all()
         for fig in ("per_dim_metrics.png", "pit_histograms.png", "long_horizon.png"):
             assert (run / "figures" / fig).stat().st_size > 1000
         runs.append(run)
+    # an evaluation from before the histograms were kept is the same evaluation, redone to add them
+    old = {k: v for k, v in result.items() if k != "pit_histogram"}
+    (runs[-1] / "static_metrics.json").write_text(json.dumps(old))
+    main(["evaluate", "--model", str(runs[-1]), "--max-horizon", "10", "--n-samples", "8",
+          "--n-starts", "20"])
+    assert json.loads((runs[-1] / "static_metrics.json").read_text()) == result
     capsys.readouterr()
     main(["compare", *map(str, runs), "--out", str(tmp_path / "cmp")])
     md = capsys.readouterr().out

@@ -113,6 +113,11 @@ def test_report_tables_and_correlations(runs, tmp_path):
     assert corr["LR"]["rho"] == pytest.approx(1.0) and corr["KS"]["rho"] == pytest.approx(1.0)
     assert corr["LR"]["r"] == pytest.approx(stats.pearsonr([1000, 800, 300], [70, 33, 14]).statistic)
     assert corr["OR"]["rho"] is None  # constant across models: not computed
+    # the paper's findings beside ours: the fixture's orders are the paper's, its long-horizon R2 is equal
+    verdicts = {f["claim"].split(" ")[0] + str(i): f["verdict"] for i, f in enumerate(res["findings"])}
+    assert list(verdicts.values()) == ["confirmed", "not settled", "refuted", "confirmed", "confirmed"]
+    assert "no PIT histogram" in res["findings"][1]["why"] and "one time in 6" in res["findings"][4]["why"]
+    assert "## The paper's findings beside ours" in md and "DARMDN 66.96 ± 5.14" in md
     html = (out / "index.html").read_text()
     assert "data:image/png;base64," in html and "<table>" in html and 'src="figures' not in html
     assert "\\begin{tabular}" in (out / "tables.tex").read_text()
@@ -181,3 +186,19 @@ def test_one_table_type_renders_markdown_latex_and_html(tmp_path):
     assert '<a href="runs/m_1">m_1</a>' in page and "<td>70.0 ± 9.5</td>" in page
     assert f'src="data:image/png;base64,{base64.b64encode(b"png bytes").decode()}" alt="a figure"' in page
     assert 'src="data:image/png;base64," alt="gone"' in page  # a missing figure: an empty image, as before
+
+
+def test_pit_findings_from_the_kept_histograms():
+    from ombrl.experiments.findings import ens_pit, pit_centre_mass
+
+    def static(centre: int, edge: int) -> dict:  # 20 bins: 10 in [0.25, 0.75], 5 on each side
+        return {"pit_histogram": {"bins": 20, "counts": [[edge] * 5 + [centre] * 10 + [edge] * 5] * 3}}
+
+    assert pit_centre_mass(static(100, 100)) == (0.5, 6000)  # uniform: half of the truths in the middle half
+    assert pit_centre_mass(static(300, 100))[0] == pytest.approx(0.75)
+    piled = {"ens": static(300, 100), "dmdn": static(100, 100)}
+    assert ens_pit("d", piled).verdict == "confirmed"
+    assert ens_pit("d", {"ens": static(50, 150)}).verdict == "refuted"  # truths in the tails
+    assert ens_pit("d", {"ens": static(101, 100)}).verdict == "not settled"  # within its interval of 0.5
+    assert ens_pit("d", {"ens": static(300, 100), "dmdn": static(400, 100)}).verdict == "not settled"
+    assert ens_pit("d", {"dmdn": static(100, 100)}).why == "no ENS model evaluated"

@@ -31,6 +31,16 @@ TARGET_NAMES = {"next": "next state s' and reward r (the paper's)",
                 "delta": "state change s' - s and reward r"}
 
 
+PIT_BINS = 20
+
+
+def pit_histogram(pit: np.ndarray) -> dict:
+    """Counts of the PIT values [N, d] in PIT_BINS equal bins of [0, 1], per dim: the PIT histograms' data,
+    kept so a report can judge calibration from static_metrics.json alone."""
+    return {"bins": PIT_BINS, "counts": [np.histogram(pit[:, j], bins=PIT_BINS, range=(0.0, 1.0))[0].tolist()
+                                         for j in range(pit.shape[1])]}
+
+
 def evaluate_run(run: Path, max_horizon: int = 20, n_samples: int = 100, n_starts: int = 200, seed: int = 0,
                  figures: bool = True, target: str = "next", overwrite: bool = False,
                  show: bool = True) -> dict:
@@ -47,13 +57,14 @@ def evaluate_run(run: Path, max_horizon: int = 20, n_samples: int = 100, n_start
     path = run / METRICS_FILE
     if path.is_file() and not overwrite:
         old = json.loads(path.read_text())
-        if old.get("identity") == identity:
+        if old.get("identity") == identity and "pit_histogram" in old:
             if show:
                 print_static_table(old)
             return old
         diff = differing_fields(old.get("identity", {}), identity)
-        raise ConfigError(f"{run} was already evaluated with other settings. Differing: " + "; ".join(diff),
-                          "pass --overwrite to replace static_metrics.json")
+        if diff:  # none: evaluated before PIT histograms were kept, so the same evaluation is redone
+            raise ConfigError(f"{run} was already evaluated with other settings. Differing: "
+                              + "; ".join(diff), "pass --overwrite to replace static_metrics.json")
     model, _, val, env = load_run_data(run)
     names = list(get_env_spec(env).target_names)
     if model.net.out_dim != len(names):
@@ -64,7 +75,7 @@ def evaluate_run(run: Path, max_horizon: int = 20, n_samples: int = 100, n_start
     long = long_horizon_metrics(model, val, jax.random.PRNGKey(seed), max_horizon, n_samples, n_starts, seed)
     result = {"run": str(run), "model": model.config.kind, "env": env, "n_val": len(val), "dims": names,
               "target": target, "target_description": TARGET_NAMES[target], "identity": identity, **one_step,
-              "long_horizon": long}
+              "pit_histogram": pit_histogram(pit), "long_horizon": long}
     write_json(path, result)
     if figures:
         fig_dir = run / "figures"

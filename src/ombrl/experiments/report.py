@@ -27,7 +27,7 @@ import json
 import math
 import os
 import re
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -35,6 +35,7 @@ from scipy import stats
 
 from ombrl.errors import ConfigError, DatasetError
 from ombrl.experiments import render
+from ombrl.experiments.findings import Finding, paper_findings
 from ombrl.experiments.intervals import Estimate, mean_and_iqm, probability_of_improvement
 from ombrl.experiments.presets import PAPER_ENV, dataset_level
 from ombrl.experiments.render import Cell, Link, Table
@@ -382,6 +383,8 @@ class ReportData:
     """{scope: {metric: {rho, r, n}}}, as `correlations` returns it."""
     not_reported: tuple[AgentRun, ...]
     """Agents left out: unfinished, or their model run is not under the folder."""
+    findings: tuple[Finding, ...] = ()
+    """The paper's findings beside ours, per dataset."""
     figures: tuple[Figure, ...] = ()
     """Figures drawn or linked (none until `draw_figures`)."""
 
@@ -412,6 +415,33 @@ def select_reported(models: list[ModelRun], best: dict[str, AgentGroup]) -> tupl
             g = max(cands, key=_seeds_then_mean)  # max keeps the first of equals, so folder order breaks ties
             out.append(Reported.of(ds, kind, g))
     return tuple(out)
+
+
+def findings(models: list[ModelRun], reported: tuple[Reported, ...], imps: tuple[Improvement, ...],
+             corr: dict, role: dict[str, str]) -> tuple[Finding, ...]:
+    """The paper's findings per dataset, on one model per family: Table 2's, else the family's sweep final,
+    else its only evaluated run (a family with several and none of these is left out)."""
+    out: list[Finding] = []
+    for ds in sorted({m.dataset for m in models}):
+        env = next(m.env for m in models if m.dataset == ds)
+        static = {}
+        for kind in [k for k in KINDS if any((m.dataset, m.kind) == (ds, k) for m in models)]:
+            rep = [r.group.model for r in reported if (r.dataset, r.family) == (ds, kind)]
+            runs = [m for m in models if (m.dataset, m.kind) == (ds, kind) and m.static]
+            finals = [m for m in runs if role.get(m.identity) == "final"]
+            pick = rep or (finals if len(finals) == 1 else runs if len(runs) == 1 else [])
+            if pick and pick[0].static:
+                static[kind] = pick[0].static
+        best = {r.family: r.scores.best for r in reported if r.dataset == ds}
+        improvement = {i.y: i.best for i in imps if i.dataset == ds and i.x == "darmdn"}
+        out += paper_findings(ds, _level(ds) if env == PAPER_ENV else None, static, best, improvement,
+                              corr.get(ds))
+    return tuple(out)
+
+
+def _findings_table(fs: tuple[Finding, ...]) -> Table:
+    return Table.of(["Dataset", "The paper finds", "The paper", "Ours", "Verdict", "Why"],
+                    ([f.dataset, f.claim, f.paper, f.ours, f.verdict, f.why] for f in fs))
 
 
 def _seed_links(g: AgentGroup, out: Path) -> tuple[Link, ...]:
@@ -523,7 +553,7 @@ def select(root: Path, out: Path, note: str = "") -> ReportData:
         improvement_table=_improvement_table(imps), improvements=imps, table3=_table3(models, reported),
         table4=_table4(reported), correlation_table=_correlation_table(corr),
         configurations=_configurations(groups, link, out), reported=reported, points=points,
-        correlations=corr, not_reported=tuple(left))
+        correlations=corr, not_reported=tuple(left), findings=findings(models, reported, imps, corr, role))
 
 
 def draw_figures(data: ReportData) -> tuple[Figure, ...]:
@@ -580,6 +610,10 @@ def render_markdown(data: ReportData) -> str:
                "(ties count half), with its 95% stratified-bootstrap interval (rliable). 0.5 = no "
                "difference.", "",
                render.markdown(data.improvement_table), ""]
+    md += ["## The paper's findings beside ours", "",
+           "Each finding of the paper on the same dataset, its numbers and ours (the units of Table 1), "
+           "marked confirmed, refuted or not settled.", "",
+           table(_findings_table(data.findings), "No dataset with evaluated models."), ""]
     md += ["## Table 3: beside the literature the paper quotes", "",
            "Literature rows as printed in the paper's Table 3 (D4RL v0/v2 Hopper; ours are on the datasets "
            "above).", "", table(data.table3, "No Hopper dataset with a D4RL level name."), ""]
@@ -622,7 +656,8 @@ def render_json(data: ReportData) -> dict:
                        for r in data.reported],
             "improvements": [{"dataset": i.dataset, "x": i.x, "y": i.y, "best": i.best.to_json(),
                               "last": i.last.to_json()} for i in data.improvements],
-            "correlations": data.correlations, "not_reported": [str(a.path) for a in data.not_reported]}
+            "correlations": data.correlations, "not_reported": [str(a.path) for a in data.not_reported],
+            "findings": [asdict(f) for f in data.findings]}
 
 
 def render_html(markdown: str, out: Path) -> str:

@@ -1,0 +1,188 @@
+"""The paper's five findings, each set beside ours and marked confirmed, refuted or not settled.
+
+A pure function of what the report reads: per dataset, one model per family (the one Table 2 reports, else
+the family's sweep final, else its only run), their static_metrics.json, the families' agent scores and
+probabilities of improvement, and the correlations. Where our runs give no interval (one model per family,
+so no spread over model seeds), the finding says so instead of printing one.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ombrl.experiments.intervals import Estimate
+
+CONFIRMED, REFUTED, OPEN = "confirmed", "refuted", "not settled"
+ORDER = ("darmdn", "dmdn", "ens")
+"""The paper's order, best first."""
+# The paper's Table 1 (Hopper-v2 D4RL): LR, KS/1e-3, R2(10)/1e-4, KS(10)/1e-3 per level and family
+PAPER_STATIC = {
+    "random": {"dmdn": (976, 146, 8017, 190), "darmdn": (1141, 134, 5011, 377), "ens": (304, 217, 9442, 190)},
+    "medium": {"dmdn": (1322, 117, 9938, 84), "darmdn": (1473, 56, 9586, 112), "ens": (341, 233, 9296, 143)},
+    "medium-replay": {"dmdn": (361, 120, 9817, 141), "darmdn": (575, 65, 9580, 141),
+                      "ens": (219, 190, 6982, 115)},
+    "medium-expert": {"darmdn": (1675, 59, 8814, 160), "ens": (452, 227, 9727, 108)},
+}
+# Its Table 2: best-agent score, mean +- 90% Gaussian CI over 3 seeds
+PAPER_DYNAMIC = {"random": {"darmdn": "31.34 ± 0.41", "dmdn": "17.54 ± 7.96", "ens": "31.97 ± 0.21"},
+                 "medium": {"darmdn": "66.96 ± 5.14", "dmdn": "33.12 ± 4.84", "ens": "14.12 ± 10.76"},
+                 "medium-replay": {"darmdn": "70.57 ± 19.86", "dmdn": "33.16 ± 1.54",
+                                   "ens": "28.96 ± 12.89"},
+                 "medium-expert": {"darmdn": "64.18 ± 20.39", "ens": "32.10 ± 0.54"}}
+PIT_CENTRE = (0.25, 0.75)
+"""The middle half of the PIT's range: a calibrated model puts half of the truths there."""
+NO_SEEDS = "one model per family: no interval over model seeds (the paper gives none either)"
+
+
+@dataclass(frozen=True)
+class Finding:
+    """One of the paper's findings on one dataset, beside ours."""
+
+    dataset: str
+    claim: str
+    """What the paper finds."""
+    paper: str
+    """The paper's numbers for it ("-" where it has none for this dataset)."""
+    ours: str
+    """Ours."""
+    verdict: str
+    """confirmed, refuted or not settled."""
+    why: str
+    """The interval or the reason behind the verdict."""
+
+
+def pit_centre_mass(static: dict) -> tuple[float, int] | None:
+    """The fraction of held-out truths whose PIT lies in PIT_CENTRE, over all dims, and the number of PIT
+    values it counts; None when static_metrics.json has no PIT histogram (evaluated before they were kept)."""
+    hist = static.get("pit_histogram")
+    if not hist:
+        return None
+    counts = np.asarray(hist["counts"], np.float64)  # [dims, bins] over [0, 1]
+    edges = np.linspace(0.0, 1.0, counts.shape[1] + 1)
+    inside = (edges[:-1] >= PIT_CENTRE[0] - 1e-9) & (edges[1:] <= PIT_CENTRE[1] + 1e-9)
+    return float(counts[:, inside].sum() / counts.sum()), int(counts.sum())
+
+
+def _order_text(values: dict[str, float], higher_better: bool, fmt: str) -> str:
+    fams = sorted(values, key=lambda k: -values[k] if higher_better else values[k])
+    return (" > " if higher_better else " < ").join(f"{k.upper()} {values[k]:{fmt}}" for k in fams)
+
+
+def _paper_order(level: str | None, col: int, higher_better: bool) -> str:
+    row = PAPER_STATIC.get(level or "", {})
+    return _order_text({k: float(v[col]) for k, v in row.items()}, higher_better, ".0f") if row else "-"
+
+
+def _in_order(values: dict[str, float], higher_better: bool) -> bool:
+    fams = [k for k in ORDER if k in values]
+    seq = [values[k] if higher_better else -values[k] for k in fams]
+    return all(a > b for a, b in zip(seq, seq[1:]))
+
+
+def one_step_order(ds: str, level: str | None, static: dict[str, dict]) -> Finding:
+    claim = "one-step LR and KS order DARMDN > DMDN > ENS"
+    lr = {k: s["aggregate"]["LR"] for k, s in static.items()}
+    ks = {k: 1e3 * s["aggregate"]["KS"] for k, s in static.items()}
+    paper = f"LR {_paper_order(level, 0, True)}; KS {_paper_order(level, 1, False)}"
+    ours = f"LR {_order_text(lr, True, '.0f')}; KS {_order_text(ks, False, '.1f')}"
+    if len(static) < 2:
+        return Finding(ds, claim, paper, ours, OPEN, "fewer than two families evaluated")
+    ok = {"LR": _in_order(lr, True), "KS": _in_order(ks, False)}
+    verdict = CONFIRMED if all(ok.values()) else REFUTED
+    held = ", ".join(f"the {m} order {'holds' if v else 'does not hold'}" for m, v in ok.items())
+    return Finding(ds, claim, paper, ours, verdict, f"{held}; {NO_SEEDS}")
+
+
+def ens_pit(ds: str, static: dict[str, dict]) -> Finding:
+    claim = "ENS's PIT piled at 0.5 (it overestimates its error)"
+    paper = "truths concentrated around 0.5 (its Figure 2; no number)"
+    masses = {k: m for k, s in static.items() if (m := pit_centre_mass(s)) is not None}
+    lo, hi = PIT_CENTRE
+    if "ens" not in masses:
+        why = ("no ENS model evaluated" if "ens" not in static else
+               "its static_metrics.json has no PIT histogram: rerun `ombrl evaluate` on it")
+        return Finding(ds, claim, paper, "-", OPEN, why)
+    ours = "; ".join(f"{k.upper()} {100 * m:.1f}%" for k, (m, _) in masses.items())
+    ours = f"PIT in [{lo}, {hi}]: {ours} (calibrated: 50%)"
+    m, n = masses["ens"]
+    half = 1.96 * np.sqrt(m * (1 - m) / n)
+    ci = f"ENS 95% binomial interval [{100 * (m - half):.1f}%, {100 * (m + half):.1f}%] over {n} PIT values"
+    others = [v for k, (v, _) in masses.items() if k != "ens"]
+    verdict = CONFIRMED if m - half > 0.5 and all(m - half > v for v in others) else (
+        REFUTED if m + half < 0.5 else OPEN)
+    return Finding(ds, claim, paper, ours, verdict, f"{ci} (dims and neighbouring points are not "
+                   "independent, so it is narrower than the truth)")
+
+
+def long_horizon(ds: str, level: str | None, static: dict[str, dict]) -> Finding:
+    claim = "DARMDN worse than DMDN at R2(10) and KS(10)"
+    row = PAPER_STATIC.get(level or "", {})
+    paper = ("; ".join(f"{k.upper()} R2(10) {v[2]}, KS(10) {v[3]}" for k, v in row.items()) if row else "-")
+    lh = {k: s["long_horizon"] for k, s in static.items()
+          if len(s.get("long_horizon", {}).get("R2", [])) >= 10}
+    ours = "; ".join(f"{k.upper()} R2(10) {1e4 * v['R2'][9]:.0f}, KS(10) {1e3 * v['KS'][9]:.0f}"
+                     for k, v in lh.items()) or "-"
+    if not {"darmdn", "dmdn"} <= set(lh):
+        return Finding(ds, claim, paper, ours, OPEN, "DARMDN and DMDN need long-horizon metrics to L = 10")
+    worse = {"R2(10)": lh["darmdn"]["R2"][9] < lh["dmdn"]["R2"][9],
+             "KS(10)": lh["darmdn"]["KS"][9] > lh["dmdn"]["KS"][9]}
+    verdict = CONFIRMED if all(worse.values()) else REFUTED
+    held = ", ".join(f"{m} {'worse' if v else 'not worse'}" for m, v in worse.items())
+    return Finding(ds, claim, paper, ours, verdict, f"{held}; {NO_SEEDS}")
+
+
+def dynamic(ds: str, level: str | None, best: dict[str, tuple[float, ...]],
+            improvement: dict[str, Estimate]) -> Finding:
+    """`best`: per family, its reported configuration's best-agent scores over seeds; `improvement`: per
+    other family, P(DARMDN > it) over best agents."""
+    claim = "MOPO on DARMDN beats MOPO on DMDN and on ENS (best agents)"
+    paper = "; ".join(f"{k.upper()} {v}" for k, v in PAPER_DYNAMIC.get(level or "", {}).items()) or "-"
+    ours = "; ".join(f"{k.upper()} {np.mean(v):.1f} ({len(v)} seed{'s' * (len(v) > 1)})"
+                     for k, v in best.items()) or "-"
+    if "darmdn" not in best or not improvement:
+        return Finding(ds, claim, paper, ours, OPEN, "DARMDN and another family need finished agents")
+    why = "; ".join(f"P(DARMDN > {k.upper()}) {e.text(2)}" for k, e in improvement.items())
+    if min(len(v) for v in best.values()) < 2:
+        return Finding(ds, claim, paper, ours, OPEN, f"{why}; one seed of a family: no interval")
+    if all(e.low > 0.5 for e in improvement.values()):
+        verdict = CONFIRMED
+    elif any(e.high < 0.5 for e in improvement.values()):
+        verdict = REFUTED
+    else:
+        verdict = OPEN
+    return Finding(ds, claim, paper, ours, verdict, f"{why} (95% stratified-bootstrap intervals, rliable; "
+                   "confirmed when every interval lies above 0.5, refuted when one lies below)")
+
+
+def predictive(ds: str, corr: dict | None) -> Finding:
+    claim = "LR and KS(1) rank the models as their agents rank (Spearman rho = 1)"
+    paper = "medium: LR rho 1.0 (r 0.93), KS(1) rho 1.0 (r 0.83); most datasets alike"
+    if not corr:
+        return Finding(ds, claim, paper, "-", OPEN, "no model has finished agents")
+    c = {m: corr[m] for m in ("LR", "KS(1)")}
+
+    def num(x: float | None) -> str:
+        return "-" if x is None else f"{x:.2f}"
+
+    ours = "; ".join(f"{m} rho {num(v['rho'])} (r {num(v['r'])}, n {v['n']})" for m, v in c.items())
+    if any(v["rho"] is None for v in c.values()):
+        return Finding(ds, claim, paper, ours, OPEN, "fewer than 3 models with finished agents (or a tie)")
+    n = min(v["n"] for v in c.values())
+    if all(v["rho"] == 1.0 for v in c.values()):
+        verdict = CONFIRMED
+    elif any(v["rho"] <= 0 for v in c.values()):
+        verdict = REFUTED
+    else:
+        verdict = OPEN
+    return Finding(ds, claim, paper, ours, verdict, f"over {n} models: a rank correlation of n = 3 is 1 by "
+                   "chance one time in 6" if n == 3 else f"over {n} models")
+
+
+def paper_findings(ds: str, level: str | None, static: dict[str, dict], best: dict[str, tuple[float, ...]],
+                   improvement: dict[str, Estimate], corr: dict | None) -> tuple[Finding, ...]:
+    """The five findings on dataset `ds` (D4RL `level`, None for one the paper did not use). `static`: per
+    family, the static_metrics.json of its model; `corr`: the report's correlations for `ds`."""
+    return (one_step_order(ds, level, static), ens_pit(ds, static), long_horizon(ds, level, static),
+            dynamic(ds, level, best, improvement), predictive(ds, corr))
