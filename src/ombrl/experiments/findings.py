@@ -16,7 +16,8 @@ from ombrl.experiments.intervals import Estimate
 
 CONFIRMED, REFUTED, OPEN = "confirmed", "refuted", "not settled"
 ORDER = ("darmdn", "dmdn", "ens")
-"""The paper's order, best first."""
+"""The paper's families, in the order it finds them, best first (its claims name them, so this module
+does, as the presets name Table 4's)."""
 # The paper's Table 1 (Hopper-v2 D4RL): LR, KS/1e-3, R2(10)/1e-4, KS(10)/1e-3 per level and family
 PAPER_STATIC = {
     "random": {"dmdn": (976, 146, 8017, 190), "darmdn": (1141, 134, 5011, 377), "ens": (304, 217, 9442, 190)},
@@ -100,16 +101,17 @@ def ens_pit(ds: str, static: dict[str, dict]) -> Finding:
     paper = "truths concentrated around 0.5 (its Figure 2; no number)"
     masses = {k: m for k, s in static.items() if (m := pit_centre_mass(s)) is not None}
     lo, hi = PIT_CENTRE
-    if "ens" not in masses:
-        why = ("no ENS model evaluated" if "ens" not in static else
+    ens = ORDER[2]
+    if ens not in masses:
+        why = ("no ENS model evaluated" if ens not in static else
                "its static_metrics.json has no PIT histogram: rerun `ombrl evaluate` on it")
         return Finding(ds, claim, paper, "-", OPEN, why)
     ours = "; ".join(f"{k.upper()} {100 * m:.1f}%" for k, (m, _) in masses.items())
     ours = f"PIT in [{lo}, {hi}]: {ours} (calibrated: 50%)"
-    m, n = masses["ens"]
+    m, n = masses[ens]
     half = 1.96 * np.sqrt(m * (1 - m) / n)
     ci = f"ENS 95% binomial interval [{100 * (m - half):.1f}%, {100 * (m + half):.1f}%] over {n} PIT values"
-    others = [v for k, (v, _) in masses.items() if k != "ens"]
+    others = [v for k, (v, _) in masses.items() if k != ens]
     verdict = CONFIRMED if m - half > 0.5 and all(m - half > v for v in others) else (
         REFUTED if m + half < 0.5 else OPEN)
     return Finding(ds, claim, paper, ours, verdict, f"{ci} (dims and neighbouring points are not "
@@ -124,24 +126,25 @@ def long_horizon(ds: str, level: str | None, static: dict[str, dict]) -> Finding
           if len(s.get("long_horizon", {}).get("R2", [])) >= 10}
     ours = "; ".join(f"{k.upper()} R2(10) {1e4 * v['R2'][9]:.0f}, KS(10) {1e3 * v['KS'][9]:.0f}"
                      for k, v in lh.items()) or "-"
-    if not {"darmdn", "dmdn"} <= set(lh):
+    ar, single = ORDER[0], ORDER[1]
+    if not {ar, single} <= set(lh):
         return Finding(ds, claim, paper, ours, OPEN, "DARMDN and DMDN need long-horizon metrics to L = 10")
-    worse = {"R2(10)": lh["darmdn"]["R2"][9] < lh["dmdn"]["R2"][9],
-             "KS(10)": lh["darmdn"]["KS"][9] > lh["dmdn"]["KS"][9]}
+    worse = {"R2(10)": lh[ar]["R2"][9] < lh[single]["R2"][9], "KS(10)": lh[ar]["KS"][9] > lh[single]["KS"][9]}
     verdict = CONFIRMED if all(worse.values()) else REFUTED
     held = ", ".join(f"{m} {'worse' if v else 'not worse'}" for m, v in worse.items())
     return Finding(ds, claim, paper, ours, verdict, f"{held}; {NO_SEEDS}")
 
 
 def dynamic(ds: str, level: str | None, best: dict[str, tuple[float, ...]],
-            improvement: dict[str, Estimate]) -> Finding:
-    """`best`: per family, its reported configuration's best-agent scores over seeds; `improvement`: per
-    other family, P(DARMDN > it) over best agents."""
+            improvements: dict[tuple[str, str], Estimate]) -> Finding:
+    """`best`: per family, its reported configuration's best-agent scores over seeds; `improvements`: P(X >
+    Y) over best agents per (X, Y)."""
     claim = "MOPO on DARMDN beats MOPO on DMDN and on ENS (best agents)"
+    improvement = {y: e for (x, y), e in improvements.items() if x == ORDER[0]}
     paper = "; ".join(f"{k.upper()} {v}" for k, v in PAPER_DYNAMIC.get(level or "", {}).items()) or "-"
     ours = "; ".join(f"{k.upper()} {np.mean(v):.1f} ({len(v)} seed{'s' * (len(v) > 1)})"
                      for k, v in best.items()) or "-"
-    if "darmdn" not in best or not improvement:
+    if ORDER[0] not in best or not improvement:
         return Finding(ds, claim, paper, ours, OPEN, "DARMDN and another family need finished agents")
     why = "; ".join(f"P(DARMDN > {k.upper()}) {e.text(2)}" for k, e in improvement.items())
     if min(len(v) for v in best.values()) < 2:
@@ -181,8 +184,9 @@ def predictive(ds: str, corr: dict | None) -> Finding:
 
 
 def paper_findings(ds: str, level: str | None, static: dict[str, dict], best: dict[str, tuple[float, ...]],
-                   improvement: dict[str, Estimate], corr: dict | None) -> tuple[Finding, ...]:
+                   improvements: dict[tuple[str, str], Estimate], corr: dict | None) -> tuple[Finding, ...]:
     """The five findings on dataset `ds` (D4RL `level`, None for one the paper did not use). `static`: per
-    family, the static_metrics.json of its model; `corr`: the report's correlations for `ds`."""
+    family, the static_metrics.json of its model; `best`: per family, Table 2's best-agent scores;
+    `improvements`: P(X > Y) per pair of families; `corr`: the report's correlations for `ds`."""
     return (one_step_order(ds, level, static), ens_pit(ds, static), long_horizon(ds, level, static),
-            dynamic(ds, level, best, improvement), predictive(ds, corr))
+            dynamic(ds, level, best, improvements), predictive(ds, corr))

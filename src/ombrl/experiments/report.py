@@ -433,7 +433,7 @@ def findings(models: list[ModelRun], reported: tuple[Reported, ...], imps: tuple
             if pick and pick[0].static:
                 static[kind] = pick[0].static
         best = {r.family: r.scores.best for r in reported if r.dataset == ds}
-        improvement = {i.y: i.best for i in imps if i.dataset == ds and i.x == "darmdn"}
+        improvement = {(i.x, i.y): i.best for i in imps if i.dataset == ds}
         out += paper_findings(ds, _level(ds) if env == PAPER_ENV else None, static, best, improvement,
                               corr.get(ds))
     return tuple(out)
