@@ -150,6 +150,27 @@ def test_packed_round_trip_is_exact(tmp_path):
         write_packed(tmp_path / "q.h5", shuffled)
 
 
+def test_a_buffer_too_large_for_one_file_is_packed_in_parts_and_read_back_whole(tmp_path):
+    from ombrl.data.packed import packed_exists, part_paths, read_packed_parts, write_packed_parts
+
+    t = named.make_named("hopper-random", 3000, 1, 3, False)
+    one = write_packed_parts(tmp_path / "b.h5", t)
+    assert one == [tmp_path / "b.h5"]
+    limit = one[0].stat().st_size // 2  # too large for one file: parts of whole episodes, each under it
+    parts = write_packed_parts(tmp_path / "b.h5", t, max_bytes=limit)
+    assert len(parts) >= 2 and parts == part_paths(tmp_path / "b.h5", len(parts))
+    assert all(p.stat().st_size <= limit for p in parts) and not (tmp_path / "b.h5").exists()
+    back = read_packed_parts(tmp_path / "b.h5")
+    for k in ("obs", "actions", "rewards", "next_obs", "terminals", "timeouts", "episode_ids"):
+        assert np.array_equal(getattr(back, k), getattr(t, k)), k
+    parts[-1].unlink()  # a part lost: refused, not a shorter buffer
+    with pytest.raises(DatasetError, match="parts, but the folder holds"):
+        read_packed_parts(tmp_path / "b.h5")
+    assert packed_exists(tmp_path / "b.h5") and not packed_exists(tmp_path / "c.h5")
+    assert write_packed_parts(tmp_path / "b.h5", t) == [tmp_path / "b.h5"]  # rewritten whole: parts go
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["b.h5"]
+
+
 def test_medium_replay_reads_the_shipped_buffer(tmp_path, monkeypatch):
     from ombrl.data.packed import write_packed
 

@@ -25,7 +25,7 @@ from ombrl.agents.sac import SAC
 from ombrl.behavior.generate import generate
 from ombrl.data.cache import verify_checksum, write_with_checksum
 from ombrl.data.d4rl import read_d4rl
-from ombrl.data.packed import read_packed
+from ombrl.data.packed import packed_exists, read_packed_parts
 from ombrl.data.transitions import Transitions
 from ombrl.envs import EnvSpec, get_env_spec
 from ombrl.errors import ConfigError, DatasetError
@@ -33,7 +33,8 @@ from ombrl.errors import ConfigError, DatasetError
 LEVELS = ("random", "medium", "medium-replay", "expert", "medium-expert")
 POLICY_DIR = Path(__file__).resolve().parent.parent / "policies"
 """Where the shipped behavior policies and replay buffers live (package data)."""
-REPLAY_NOT_SHIPPED = {"walker2d": "its 320k transitions make a 25 MB file, over the repository's size limit"}
+REPLAY_NOT_SHIPPED = {"walker2d": "its 320k transitions pack to 25 MB, two files under the repository's 20 MiB "
+                                   "limit, and the run that collected them has to be rerun to write them"}
 """Envs whose medium-replay buffer is deliberately not in the package, and why."""
 logger = logging.getLogger(__name__)
 
@@ -47,12 +48,12 @@ def medium_replay(spec: EnvSpec, steps: int | None = None) -> Transitions:
     """The shipped medium-replay buffer, or its first `steps` transitions (the cut episode ends in a
     timeout)."""
     path = POLICY_DIR / spec.name / "medium-replay.h5"
-    if not path.is_file():
+    if not packed_exists(path):
         why = REPLAY_NOT_SHIPPED.get(spec.name, "not shipped yet")
         raise DatasetError(f"{spec.name}-medium-replay is the replay buffer of the run that trained the "
                            f"medium policy, which is not in the package ({why}; {path} is missing)",
                            f"use {spec.name}-medium, or a D4RL/Minari file you have")
-    t = read_packed(path)
+    t = read_packed_parts(path)
     if steps is None or steps == len(t):
         return t
     if steps > len(t):

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from ombrl.agents.io import load_actor, save_actor
-from ombrl.data.packed import write_packed
+from ombrl.data.packed import write_packed_parts
 from ombrl.data.transitions import Transitions, episode_ids_from_ends
 from ombrl.errors import DatasetError
 
@@ -63,7 +63,7 @@ def replay_dataset(run: Path, until_step: int) -> Transitions:
 
 def ship_policies(run: Path, dest: Path) -> dict:
     """Copy the selected actors of `run` (with their evaluation), its learning curve (json and figure) and the
-    replay buffer up to the medium policy (`medium-replay.h5`) into `dest`."""
+    replay buffer up to the medium policy (`medium-replay.h5`, or its parts) into `dest`."""
     curve_file = run / "curve.json"
     if not curve_file.is_file():
         raise DatasetError(f"{run} has no curve.json", "pass a folder written by `ombrl data train-behavior`")
@@ -76,7 +76,7 @@ def ship_policies(run: Path, dest: Path) -> dict:
         save_actor(dest / f"{level}.msgpack", sac, actor, {**point, "level": level, "source_run": str(run)})
     shutil.copyfile(curve_file, dest / "curve.json")
     plot_behavior_curve(curve, chosen, dest / "curve.png")
-    write_packed(dest / "medium-replay.h5", replay)
+    write_packed_parts(dest / "medium-replay.h5", replay)  # in parts if one file would be too large
     return chosen
 
 
