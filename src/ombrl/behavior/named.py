@@ -34,7 +34,7 @@ LEVELS = ("random", "medium", "medium-replay", "expert", "medium-expert")
 POLICY_DIR = Path(__file__).resolve().parent.parent / "policies"
 """Where the shipped behavior policies and replay buffers live (package data)."""
 REPLAY_NOT_SHIPPED = {"walker2d": "its 320k transitions pack to 25 MB, two files under the repository's "
-                                   "20 MiB limit, and the run that collected them must be rerun to write them"}
+                                   "20 MiB limit, and the run that collected them must be rerun to write it"}
 """Envs whose medium-replay buffer is deliberately not in the package, and why."""
 logger = logging.getLogger(__name__)
 
