@@ -83,6 +83,7 @@ def _in_order(values: dict[str, float], higher_better: bool) -> bool:
 
 
 def one_step_order(ds: str, level: str | None, static: dict[str, dict]) -> Finding:
+    """The paper's DARMDN > DMDN > ENS on the one-step LR (higher) and KS (lower), both."""
     claim = "one-step LR and KS order DARMDN > DMDN > ENS"
     lr = {k: s["aggregate"]["LR"] for k, s in static.items()}
     ks = {k: 1e3 * s["aggregate"]["KS"] for k, s in static.items()}
@@ -97,21 +98,22 @@ def one_step_order(ds: str, level: str | None, static: dict[str, dict]) -> Findi
 
 
 def ens_pit(ds: str, static: dict[str, dict]) -> Finding:
+    """ENS's PIT piled at 0.5: more than half of the truths in the middle half of its predictions, and more
+    than in the single models'."""
     claim = "ENS's PIT piled at 0.5 (it overestimates its error)"
     paper = "truths concentrated around 0.5 (its Figure 2; no number)"
     masses = {k: m for k, s in static.items() if (m := pit_centre_mass(s)) is not None}
     lo, hi = PIT_CENTRE
-    ens = ORDER[2]
-    if ens not in masses:
-        why = ("no ENS model evaluated" if ens not in static else
+    if "ens" not in masses:
+        why = ("no ENS model evaluated" if "ens" not in static else
                "its static_metrics.json has no PIT histogram: rerun `ombrl evaluate` on it")
         return Finding(ds, claim, paper, "-", OPEN, why)
     ours = "; ".join(f"{k.upper()} {100 * m:.1f}%" for k, (m, _) in masses.items())
     ours = f"PIT in [{lo}, {hi}]: {ours} (calibrated: 50%)"
-    m, n = masses[ens]
+    m, n = masses["ens"]
     half = 1.96 * np.sqrt(m * (1 - m) / n)
     ci = f"ENS 95% binomial interval [{100 * (m - half):.1f}%, {100 * (m + half):.1f}%] over {n} PIT values"
-    others = [v for k, (v, _) in masses.items() if k != ens]
+    others = [v for k, (v, _) in masses.items() if k != "ens"]
     verdict = CONFIRMED if m - half > 0.5 and all(m - half > v for v in others) else (
         REFUTED if m + half < 0.5 else OPEN)
     return Finding(ds, claim, paper, ours, verdict, f"{ci} (dims and neighbouring points are not "
@@ -119,6 +121,7 @@ def ens_pit(ds: str, static: dict[str, dict]) -> Finding:
 
 
 def long_horizon(ds: str, level: str | None, static: dict[str, dict]) -> Finding:
+    """DARMDN below DMDN at R2(10) and above it at KS(10)."""
     claim = "DARMDN worse than DMDN at R2(10) and KS(10)"
     row = PAPER_STATIC.get(level or "", {})
     paper = ("; ".join(f"{k.upper()} R2(10) {v[2]}, KS(10) {v[3]}" for k, v in row.items()) if row else "-")
@@ -126,10 +129,10 @@ def long_horizon(ds: str, level: str | None, static: dict[str, dict]) -> Finding
           if len(s.get("long_horizon", {}).get("R2", [])) >= 10}
     ours = "; ".join(f"{k.upper()} R2(10) {1e4 * v['R2'][9]:.0f}, KS(10) {1e3 * v['KS'][9]:.0f}"
                      for k, v in lh.items()) or "-"
-    ar, single = ORDER[0], ORDER[1]
-    if not {ar, single} <= set(lh):
+    if not {"darmdn", "dmdn"} <= set(lh):
         return Finding(ds, claim, paper, ours, OPEN, "DARMDN and DMDN need long-horizon metrics to L = 10")
-    worse = {"R2(10)": lh[ar]["R2"][9] < lh[single]["R2"][9], "KS(10)": lh[ar]["KS"][9] > lh[single]["KS"][9]}
+    worse = {"R2(10)": lh["darmdn"]["R2"][9] < lh["dmdn"]["R2"][9],
+             "KS(10)": lh["darmdn"]["KS"][9] > lh["dmdn"]["KS"][9]}
     verdict = CONFIRMED if all(worse.values()) else REFUTED
     held = ", ".join(f"{m} {'worse' if v else 'not worse'}" for m, v in worse.items())
     return Finding(ds, claim, paper, ours, verdict, f"{held}; {NO_SEEDS}")
@@ -140,11 +143,11 @@ def dynamic(ds: str, level: str | None, best: dict[str, tuple[float, ...]],
     """`best`: per family, its reported configuration's best-agent scores over seeds; `improvements`: P(X >
     Y) over best agents per (X, Y)."""
     claim = "MOPO on DARMDN beats MOPO on DMDN and on ENS (best agents)"
-    improvement = {y: e for (x, y), e in improvements.items() if x == ORDER[0]}
+    improvement = {y: e for (x, y), e in improvements.items() if x == "darmdn"}
     paper = "; ".join(f"{k.upper()} {v}" for k, v in PAPER_DYNAMIC.get(level or "", {}).items()) or "-"
     ours = "; ".join(f"{k.upper()} {np.mean(v):.1f} ({len(v)} seed{'s' * (len(v) > 1)})"
                      for k, v in best.items()) or "-"
-    if ORDER[0] not in best or not improvement:
+    if "darmdn" not in best or not improvement:
         return Finding(ds, claim, paper, ours, OPEN, "DARMDN and another family need finished agents")
     why = "; ".join(f"P(DARMDN > {k.upper()}) {e.text(2)}" for k, e in improvement.items())
     if min(len(v) for v in best.values()) < 2:
@@ -160,6 +163,7 @@ def dynamic(ds: str, level: str | None, best: dict[str, tuple[float, ...]],
 
 
 def predictive(ds: str, corr: dict | None) -> Finding:
+    """LR and KS(1) ranking the models as their agents' scores do (`corr`: the report's correlations)."""
     claim = "LR and KS(1) rank the models as their agents rank (Spearman rho = 1)"
     paper = "medium: LR rho 1.0 (r 0.93), KS(1) rho 1.0 (r 0.83); most datasets alike"
     if not corr:
