@@ -148,10 +148,10 @@ def candidates(root: Path, dataset: str | None = None) -> dict[str, list[Candida
         mopo = {k: v for k, v in ident["mopo"].items() if k != "seed"}
         key = json.dumps({"model": ident["inputs"].get("model_identity"), "mopo": mopo, "sac": ident["sac"]},
                          sort_keys=True)
-        kind = (config.get("model") or {}).get("kind", "?")
+        kind = (config.get("model") or {}).get("kind")  # config.json is not archived: then the model's name
         model_name = Path(ident["inputs"].get("model_run", "?")).name
-        label = (f"{kind} ({model_name}) h {mopo.get('horizon')} lam {mopo.get('penalty'):g} "
-                 f"{mopo.get('heuristic')}")
+        label = (f"{kind} ({model_name})" if kind else model_name) + (
+            f" h {mopo.get('horizon')} lam {mopo.get('penalty'):g} {mopo.get('heuristic')}")
         seed = int(ident["mopo"].get("seed", 0))
         out.setdefault(label_ds, []).extend(Candidate(label_ds, run, key, label, seed, int(p["updates"]), p)
                                             for p in curve)
