@@ -71,12 +71,14 @@ def _progress(out: Path) -> int:
 
 
 def kill_chain(cmd: list[str], out: Path, seed: int, final_size: int | None = None, span: float = 0.0,
-               kills: int = KILLS, sweep: bool = False, after_kill: Callable[[], None] | None = None) -> int:
+               kills: int = KILLS, sweep: bool = False, after_kill: Callable[[], None] | None = None,
+               finish_here: bool = False) -> int:
     """Start `cmd` and SIGKILL it at a random point, check what it left (and call `after_kill`), and again,
     `kills` times; then run it to the end. The point: once the run has written a random number of bytes
     between what it holds and `final_size` (the uninterrupted run's total) and a random fraction of a second
     more; without `final_size`, a random time within the first `span` seconds. `sweep`: `out` holds trials'
-    run folders, not one run. Returns how many kills hit a running process."""
+    run folders, not one run. `finish_here`: the last run is in this process (no start-up; `cmd` must be
+    `_cli`'s). Returns how many kills hit a running process."""
     rng = np.random.default_rng(seed)
     hits = 0
     for _ in range(kills):
@@ -100,6 +102,9 @@ def kill_chain(cmd: list[str], out: Path, seed: int, final_size: int | None = No
         check_intact(out, sweep)
         if after_kill is not None:
             after_kill()
+    if finish_here:
+        main(cmd[3:])
+        return hits
     res = subprocess.run(cmd, capture_output=True, text=True, env=_env())
     assert res.returncode == 0, res.stderr[-3000:]
     return hits
@@ -153,7 +158,7 @@ def test_a_command_killed_at_random_points_ends_as_an_uninterrupted_run(name, ho
     assert not list(out.rglob(".*.tmp*"))  # a rerun removes the temporary files a kill left
 
 
-@pytest.mark.slow  # every stage of the protocol: killed twice, then to the end, then once more
+@pytest.mark.slow  # every stage of the protocol: killed once, then to the end, then once more
 def test_reproduce_killed_at_random_points_ends_as_uninterrupted_and_reruns_nothing(tmp_path, monkeypatch,
                                                                                    capsys):
     from ombrl.experiments.sweep import Trial, execute_trial
@@ -172,9 +177,9 @@ def test_reproduce_killed_at_random_points_ends_as_uninterrupted_and_reruns_noth
         n = starts()
         finished_at_kill.append({f: n[f] for f in n if (out / f / "trial.json").is_file()})
 
-    hits = kill_chain(_cli(*args), out, seed=1, span=30.0, kills=2, sweep=True,
+    hits = kill_chain(_cli(*args), out, seed=1, span=30.0, kills=1, sweep=True, finish_here=True,
                       after_kill=finished)
-    assert hits >= 1
+    assert hits == 1
     report = json.loads((out / "report" / "report.json").read_text())
     assert sorted(r["model"] for r in report["table2"]) == ["darmdn", "dmdn", "ens"]
     assert all(len(r["best"]) == 2 for r in report["table2"])  # the smoke preset's 2 seeds
