@@ -18,7 +18,7 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(VENV)/bin/ruff check src tests bench
-	$(PY) -m pytest -q -n 3 --dist load --durations=25
+	$(PY) -m pytest -q -n 3 --dist worksteal --durations=25
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache

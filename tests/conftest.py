@@ -21,18 +21,6 @@ import numpy as np
 import pytest
 
 
-def _expected_seconds(item) -> float:
-    """A test's `slow` mark's seconds (`@pytest.mark.slow(120)`; 20 without any), 0 if it is not slow."""
-    mark = item.get_closest_marker("slow")
-    return 0.0 if mark is None else float(mark.args[0]) if mark.args else 20.0
-
-
-def pytest_collection_modifyitems(config, items):
-    """The slowest tests first (a stable sort): handed out first, they run beside the many short ones
-    instead of leaving the suite waiting on one at its end."""
-    items.sort(key=lambda item: -_expected_seconds(item))
-
-
 @pytest.fixture(autouse=True)
 def few_bootstrap_reps(monkeypatch):
     """Reports in tests bootstrap their intervals 200 times, not 2000: what the tests check does not

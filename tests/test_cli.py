@@ -56,7 +56,7 @@ def test_errors_are_clean(argv, message, capsys, tmp_path, monkeypatch):
     assert message in err.replace("\n", " ") and "Traceback" not in err
 
 
-@pytest.mark.slow(100)  # over 20 s on 2 cores; `pytest -m 'not slow'` skips it
+@pytest.mark.slow  # over 20 s on 2 cores; `pytest -m 'not slow'` skips it
 def test_demo(tmp_path):
     main(["demo", "--out", str(tmp_path), "--steps", "1500", "--epochs", "2", "--mopo-updates", "500"])
     report = (tmp_path / "report.md").read_text()

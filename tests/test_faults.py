@@ -158,7 +158,7 @@ def test_a_command_killed_at_random_points_ends_as_an_uninterrupted_run(name, ho
     assert not list(out.rglob(".*.tmp*"))  # a rerun removes the temporary files a kill left
 
 
-@pytest.mark.slow(100)  # every stage of the protocol: killed once, then to the end, then once more
+@pytest.mark.slow  # every stage of the protocol: killed once, then to the end, then once more
 def test_reproduce_killed_at_random_points_ends_as_uninterrupted_and_reruns_nothing(tmp_path, monkeypatch,
                                                                                    capsys):
     from ombrl.experiments.sweep import Trial, execute_trial

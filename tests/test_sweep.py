@@ -99,7 +99,7 @@ def test_a_node_sees_a_folder_only_when_it_reads_the_drivers_token_there(tmp_pat
     assert rep["unseen"] == [str(shared)] and rep["missing"] == [str(shared / "x")]
 
 
-@pytest.mark.slow(120)  # a two-node Ray cluster on this machine
+@pytest.mark.slow  # a two-node Ray cluster on this machine
 def test_a_cluster_sweep_checks_its_nodes_survives_losing_one_and_equals_the_sequential_sweep(tiny, tmp_path):
     ray = pytest.importorskip("ray")
     from ray.cluster_utils import Cluster
