@@ -8,11 +8,14 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+TMP_MARK = ".tmp"
+"""A temporary file is named .<name>.tmp<pid of its writer>."""
+
 
 def temp_path(path: Path) -> Path:
     """A sibling temporary path for `path` (its folder is created); `os.replace` it onto `path` when done."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    return path.with_name(f".{path.name}.tmp{os.getpid()}")
+    return path.with_name(f".{path.name}{TMP_MARK}{os.getpid()}")
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
@@ -27,8 +30,8 @@ def remove_stale_temps(folder: Path) -> list[Path]:
     this machine); returns them. A kill during a checkpoint's save would otherwise leave a file as large as
     the checkpoint behind on every interruption."""
     removed = []
-    for p in Path(folder).rglob(".*.tmp*"):
-        pid = p.name.rsplit(".tmp", 1)[-1]
+    for p in Path(folder).rglob(f".*{TMP_MARK}*"):
+        pid = p.name.rsplit(TMP_MARK, 1)[-1]
         if not (pid.isdigit() and p.is_file()):
             continue
         try:
