@@ -13,6 +13,11 @@ if "PYTEST_XDIST_WORKER" not in os.environ and "JAX_COMPILATION_CACHE_DIR" not i
 
     os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="ombrl-test-xla-")
     os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.3")
+if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    # the tests' programs are tiny: compiling them costs far more CPU than running them, and LLVM at -O0
+    # compiles them about a quarter cheaper (tests/test_mopo.py + test_models.py: 216 -> 164 CPU s). XLA's
+    # own graph passes are unchanged: the same fusions, the same arithmetic, only less optimized machine code
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
 
 from pathlib import Path
 
