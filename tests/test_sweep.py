@@ -261,6 +261,13 @@ def test_archive_keeps_summaries_only_and_restore_never_touches_a_run(tmp_path):
         "b/trial.json", "models.json"]
     assert json.loads((arch / "models.json").read_text())["final"]["a"]["folder"] == "a"
     assert archive_all(runs, arch) == []  # nothing changed: nothing written
+    # a summary redone in the archive after the run's copy is kept; one redone in the run folder later wins
+    os.utime(runs / "a" / "trial.json", (1e9, 1e9))
+    (arch / "a" / "trial.json").write_text(json.dumps({"result": {"best": 2.0}}))
+    assert archive_all(runs, arch) == [] and "2.0" in (arch / "a" / "trial.json").read_text()
+    (runs / "a" / "trial.json").write_text(json.dumps({"result": {"best": 3.0}}))
+    assert archive_all(runs, arch) == [arch / "a" / "trial.json"]
+    assert "3.0" in (arch / "a" / "trial.json").read_text()
     fresh = tmp_path / "fresh"
     (fresh / "a").mkdir(parents=True)
     (fresh / "a" / "run.json").write_text(json.dumps({"run": "another"}))  # a run here: left alone

@@ -31,10 +31,13 @@ MAX_BYTES = 16 * 2**20
 """A file larger than this is not archived (the repository's files stay under 20 MiB)."""
 
 
-def _write(dst: Path, data: bytes) -> bool:
-    """Write `data` to `dst` atomically unless `dst` already holds those bytes; True when written."""
-    if dst.is_file() and dst.read_bytes() == data:
-        return False
+def _write(dst: Path, data: bytes, src_mtime: float | None = None) -> bool:
+    """Write `data` to `dst` atomically unless `dst` already holds those bytes, or (given the source's
+    `src_mtime`) holds other bytes written after the source was: an archived summary redone in place (say, a
+    final re-evaluated in the archive) is not reverted by the run folder's older copy. True when written."""
+    if dst.is_file():
+        if dst.read_bytes() == data or (src_mtime is not None and dst.stat().st_mtime > src_mtime):
+            return False
     dst.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(dst, data)
     return True
@@ -55,7 +58,7 @@ def archive_trial(folder: Path, runs: Path, archive: Path) -> list[Path]:
         return []
     dst = Path(archive) / folder.relative_to(runs)
     targets = [(f, dst / f.relative_to(folder)) for f in summary_files(folder)]
-    return [t for f, t in targets if _write(t, f.read_bytes())]
+    return [t for f, t in targets if _write(t, f.read_bytes(), f.stat().st_mtime)]
 
 
 def _relative_folders(obj, base: Path):
