@@ -17,7 +17,8 @@ if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
     # the tests' programs are tiny: compiling them costs far more CPU than running them, and LLVM at -O0
     # compiles them about a quarter cheaper (tests/test_mopo.py + test_models.py: 216 -> 164 CPU s). XLA's
     # own graph passes are unchanged: the same fusions, the same arithmetic, only less optimized machine code
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
+    flags = os.environ.get("XLA_FLAGS", "")
+    os.environ["XLA_FLAGS"] = f"{flags} --xla_backend_optimization_level=0".strip()
 
 from pathlib import Path
 
