@@ -92,8 +92,9 @@ def test_select_policies_by_the_d4rl_band():
         select_policies([{"step": 1, "return_mean": 10.0}, {"step": 2, "return_mean": 1000.0}])
 
 
-def test_ship_policies_cli(tmp_path):
+def test_ship_policies_cli(tmp_path, capsys):
     import json
+    from dataclasses import replace
 
     from ombrl.agents.sac import SACConfig
     from ombrl.behavior.online import OnlineConfig, train_online
@@ -136,6 +137,24 @@ def test_ship_policies_cli(tmp_path):
     assert replay.n_episodes == len(ends) + (ends[-1] != 100 if ends else 1)
     assert replay.timeouts[-1] or replay.terminals[-1]
     validate(replay, get_env_spec("hopper"))
+    # --replay-only: a rerun of the run (its buffer gone) writes the same buffer beside the shipped policies
+    (tmp_path / "ship" / "medium-replay.h5").unlink()
+    rerun = tmp_path / "rerun"
+    train_online(get_env_spec("hopper"), rerun, online, SACConfig(hidden=16, batch_size=32), progress=False)
+    main(["data", "ship-policies", str(rerun), "--dest", str(tmp_path / "ship"), "--replay-only"])
+    again = read_packed(tmp_path / "ship" / "medium-replay.h5")
+    assert all(np.array_equal(getattr(again, k), getattr(replay, k)) for k in ("obs", "actions", "next_obs"))
+    # a run that is not a rerun (another seed) is refused: its buffer did not train the shipped policy
+    other = tmp_path / "other"
+    train_online(get_env_spec("hopper"), other, replace(online, seed=1), SACConfig(hidden=16, batch_size=32),
+                 progress=False)
+    for run_, dest, says in ((other, "ship", "differs from the shipped medium policy"),
+                             (rerun, "empty", "has no medium policy")):
+        capsys.readouterr()
+        with pytest.raises(SystemExit) as exited:
+            main(["data", "ship-policies", str(run_), "--dest", str(tmp_path / dest), "--replay-only"])
+        assert exited.value.code == 2 and says in capsys.readouterr().err
+    assert not (tmp_path / "empty").exists()
 
 
 def test_packed_round_trip_is_exact(tmp_path):
@@ -195,7 +214,7 @@ def test_shipped_artifacts_are_consistent(env):
     import json
 
     from ombrl.agents.io import load_actor
-    from ombrl.data.packed import read_packed
+    from ombrl.data.packed import read_packed_parts
 
     ship = named.POLICY_DIR / env
     expert, medium = (json.loads((ship / f"{lv}.json").read_text()) for lv in ("expert", "medium"))
@@ -208,12 +227,9 @@ def test_shipped_artifacts_are_consistent(env):
         sac, _, _ = load_actor(ship / f"{lv}.msgpack")
         assert (sac.obs_dim, sac.action_dim) == (spec.obs_dim, spec.action_dim)
     assert (ship / "curve.png").stat().st_size > 0
-    if env in named.REPLAY_NOT_SHIPPED:
-        assert not (ship / "medium-replay.h5").exists()
-        with pytest.raises(DatasetError, match=f"{env}-medium-replay is the replay buffer"):
-            named.make_named(f"{env}-medium-replay")
-        return
-    replay = read_packed(ship / "medium-replay.h5")
+    replay = read_packed_parts(ship / "medium-replay.h5")  # one file, or parts (walker2d: 320K transitions)
+    assert all(p.stat().st_size < 19 * 2**20 for p in ship.glob("medium-replay*.h5"))  # the file-size rule
+    assert len(named.make_named(f"{env}-medium-replay")) == len(replay)  # what `ombrl data make` writes
     validate(replay, spec)
     assert len(replay) == medium["step"]
     # each finished episode of the buffer has the return the run logged for it

@@ -157,13 +157,22 @@ class ShipPolicies:
     """Environment the run trained on."""
     dest: Path | None = None
     """Destination folder; default the package's policies/<env>/ (what `ombrl data make` reads)."""
+    replay_only: bool = False
+    """Write only the medium-replay buffer, up to the step of the medium policy already in the destination,
+    after checking that RUN's actor at that step is that policy: RUN is a rerun of the run the policies came
+    from (the same env, seed and options), e.g. to ship a buffer the first run did not keep."""
 
     def run(self) -> None:
         from ombrl.behavior.named import POLICY_DIR
-        from ombrl.behavior.select import ship_policies
+        from ombrl.behavior.select import ship_policies, ship_replay
         from ombrl.envs import get_env_spec
 
         spec = get_env_spec(self.env)
+        if self.replay_only:
+            r = ship_replay(self.source, self.dest or POLICY_DIR / spec.name)
+            console.print(f"medium-replay: the first {r['transitions']} transitions (up to the medium "
+                          f"policy, step {r['step']}) in {', '.join(str(f) for f in r['files'])}")
+            return
         chosen = ship_policies(self.source, self.dest or POLICY_DIR / spec.name)
         for level, p in chosen.items():
             console.print(f"{level}: step {p['step']}, return {p['return_mean']:.1f} "

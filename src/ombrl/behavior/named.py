@@ -33,9 +33,6 @@ from ombrl.errors import ConfigError, DatasetError
 LEVELS = ("random", "medium", "medium-replay", "expert", "medium-expert")
 POLICY_DIR = Path(__file__).resolve().parent.parent / "policies"
 """Where the shipped behavior policies and replay buffers live (package data)."""
-REPLAY_NOT_SHIPPED = {"walker2d": "its 320k transitions pack to 25 MB, two files under the repository's "
-                                   "20 MiB limit, and the run that collected them must be rerun to write it"}
-"""Envs whose medium-replay buffer is deliberately not in the package, and why."""
 logger = logging.getLogger(__name__)
 
 
@@ -49,9 +46,8 @@ def medium_replay(spec: EnvSpec, steps: int | None = None) -> Transitions:
     timeout)."""
     path = POLICY_DIR / spec.name / "medium-replay.h5"
     if not packed_exists(path):
-        why = REPLAY_NOT_SHIPPED.get(spec.name, "not shipped yet")
         raise DatasetError(f"{spec.name}-medium-replay is the replay buffer of the run that trained the "
-                           f"medium policy, which is not in the package ({why}; {path} is missing)",
+                           f"medium policy, which is not in the package ({path} is missing)",
                            f"use {spec.name}-medium, or a D4RL/Minari file you have")
     t = read_packed_parts(path)
     if steps is None or steps == len(t):

@@ -1,6 +1,9 @@
 """Pick the shipped behavior artifacts from an online SAC run: expert = best evaluation, medium = the
 first checkpoint whose return is within D4RL's band of a third to a half of the expert's (the policy
-"trained until" medium level), and medium-replay = the run's replay buffer up to that checkpoint."""
+"trained until" medium level), and medium-replay = the run's replay buffer up to that checkpoint.
+
+`ship_replay` writes only the buffer, from a rerun of the run the shipped policies came from (a buffer too
+large to have been kept the first time): the rerun's actor at the medium step must be the shipped one."""
 
 from __future__ import annotations
 
@@ -8,6 +11,7 @@ import json
 import shutil
 from pathlib import Path
 
+import jax
 import numpy as np
 
 from ombrl.agents.io import load_actor, save_actor
@@ -100,3 +104,29 @@ def plot_behavior_curve(curve: list[dict], chosen: dict[str, dict], path: Path) 
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
+
+
+def ship_replay(run: Path, dest: Path) -> dict:
+    """Write the medium-replay buffer of `run` into `dest` (in parts if one file would be too large), up to
+    the step of the medium policy already shipped in `dest`, after checking that the run's actor at that step
+    has exactly the shipped policy's parameters; returns {"step", "transitions", "files"}."""
+    meta_file = dest / "medium.json"
+    if not meta_file.is_file():
+        raise DatasetError(f"{dest} has no medium policy (medium.json) to match the buffer to",
+                           "ship the policies first: `ombrl data ship-policies RUN` without --replay-only")
+    step = json.loads(meta_file.read_text())["step"]
+    actor_file = run / "policies" / f"actor-{step}.msgpack"
+    if not actor_file.is_file():
+        raise DatasetError(f"{run} has no actor at step {step}, the shipped medium policy's",
+                           f"run `ombrl data train-behavior` into it with --total-steps {step} or more")
+    _, ours, _ = load_actor(actor_file)
+    _, shipped, _ = load_actor(dest / "medium.msgpack")
+    same = jax.tree_util.tree_all(jax.tree_util.tree_map(
+        lambda a, b: bool(np.array_equal(np.asarray(a), np.asarray(b))), ours, shipped))
+    if not same:
+        raise DatasetError(f"the actor of {run} at step {step} differs from the shipped medium policy, so "
+                           "its buffer is not the one that policy was trained on",
+                           "rerun the run the policies came from: the same env, seed, options and code")
+    replay = replay_dataset(run, step)
+    files = write_packed_parts(dest / "medium-replay.h5", replay)
+    return {"step": step, "transitions": len(replay), "files": files}
