@@ -158,7 +158,7 @@ def test_a_command_killed_at_random_points_ends_as_an_uninterrupted_run(name, ho
     assert not list(out.rglob(".*.tmp*"))  # a rerun removes the temporary files a kill left
 
 
-@pytest.mark.slow  # every stage of the protocol: killed once, then to the end, then once more
+@pytest.mark.slow  # every stage of the protocol: killed twice, then to the end, then once more
 def test_reproduce_killed_at_random_points_ends_as_uninterrupted_and_reruns_nothing(tmp_path, monkeypatch,
                                                                                    capsys):
     from ombrl.experiments.sweep import Trial, execute_trial
@@ -177,9 +177,9 @@ def test_reproduce_killed_at_random_points_ends_as_uninterrupted_and_reruns_noth
         n = starts()
         finished_at_kill.append({f: n[f] for f in n if (out / f / "trial.json").is_file()})
 
-    hits = kill_chain(_cli(*args), out, seed=1, span=30.0, kills=1, sweep=True, finish_here=True,
+    hits = kill_chain(_cli(*args), out, seed=1, span=30.0, kills=2, sweep=True, finish_here=True,
                       after_kill=finished)
-    assert hits == 1
+    assert hits == 2
     report = json.loads((out / "report" / "report.json").read_text())
     assert sorted(r["model"] for r in report["table2"]) == ["darmdn", "dmdn", "ens"]
     assert all(len(r["best"]) == 2 for r in report["table2"])  # the smoke preset's 2 seeds
