@@ -12,7 +12,9 @@ if "PYTEST_XDIST_WORKER" not in os.environ and "JAX_COMPILATION_CACHE_DIR" not i
     import tempfile
 
     os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="ombrl-test-xla-")
-    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.3")
+    # every program compiled in over 0.05 s: at -O0 (below) most take 0.05-0.3 s, and the kill tests compile
+    # each again in every process they start (tests/test_faults.py -k "reproduce or mopo": 171 -> 155 CPU s)
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.05")
 if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
     # the tests' programs are tiny: compiling them costs far more CPU than running them, and LLVM at -O0
     # compiles them about a quarter cheaper (tests/test_mopo.py + test_models.py: 216 -> 164 CPU s). XLA's
