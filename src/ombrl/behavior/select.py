@@ -11,10 +11,10 @@ import json
 import shutil
 from pathlib import Path
 
-import jax
 import numpy as np
 
 from ombrl.agents.io import load_actor, save_actor
+from ombrl.checkpoint import tree_bytes
 from ombrl.data.packed import write_packed_parts
 from ombrl.data.transitions import Transitions, episode_ids_from_ends
 from ombrl.errors import DatasetError
@@ -121,9 +121,7 @@ def ship_replay(run: Path, dest: Path) -> dict:
                            f"run `ombrl data train-behavior` into it with --total-steps {step} or more")
     _, ours, _ = load_actor(actor_file)
     _, shipped, _ = load_actor(dest / "medium.msgpack")
-    same = jax.tree_util.tree_all(jax.tree_util.tree_map(
-        lambda a, b: bool(np.array_equal(np.asarray(a), np.asarray(b))), ours, shipped))
-    if not same:
+    if tree_bytes(ours) != tree_bytes(shipped):  # key-sorted bytes: equal exactly when every parameter is
         raise DatasetError(f"the actor of {run} at step {step} differs from the shipped medium policy, so "
                            "its buffer is not the one that policy was trained on",
                            "rerun the run the policies came from: the same env, seed, options and code")
