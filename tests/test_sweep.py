@@ -106,10 +106,9 @@ def test_a_cluster_sweep_checks_its_nodes_survives_losing_one_and_equals_the_seq
 
     from ombrl.experiments.cluster import UNMOUNTED_ENV
 
-    grid = _grid(tmp_path, {"dmdn": {"hidden": [8], "n_layers": [1]}})  # one trial: it loses its node
+    grid = _grid(tmp_path, {"dmdn": {"hidden": [8, 16], "n_layers": [1]}})
     env = {**os.environ, "JAX_PLATFORMS": "cpu"}
-    # no CPU on the head: trials run on the worker nodes only, so the one trial runs where the kill lands
-    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 0})  # stopped below, and only it
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1})  # stopped below, and only it
     try:
         # a node whose disk lacks the sweep's folder (the stand-in for a second machine without the mount)
         hidden = os.path.commonpath([tmp_path, tiny.resolve()])  # the sweep's folder and its dataset
@@ -130,18 +129,17 @@ def test_a_cluster_sweep_checks_its_nodes_survives_losing_one_and_equals_the_seq
         out = tmp_path / "ray"
         proc = subprocess.Popen(_sweep_cmd(tiny, grid, out, "--address", cluster.address),
                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
-        log = attempts_log(out / "hpo" / "dmdn-hidden8-n_layers1")
+        logs = [attempts_log(out / "hpo" / f"dmdn-hidden{h}-n_layers1") for h in (8, 16)]
         deadline = time.time() + 120
-        while not log.is_file() and time.time() < deadline and proc.poll() is None:
+        while not all(p.is_file() for p in logs) and time.time() < deadline and proc.poll() is None:
             time.sleep(0.1)
-        assert log.is_file(), "the trial did not start"
-        cluster.add_node(num_cpus=1)  # the machine the trial moves to
-        cluster.remove_node(worker, allow_graceful=False)  # the trial loses its node mid-run
+        cluster.remove_node(worker, allow_graceful=False)  # one of the two running trials loses its node
         _, err = proc.communicate(timeout=300)
         assert proc.returncode == 0, err[-3000:]
         summary = json.loads((out / "models.json").read_text())
         assert all(t["result"] is not None for t in summary["trials"]) and not summary["failures"]
-        assert len(log.read_text().splitlines()) == 2  # it started again on the other node and finished
+        # the trial on the lost node started again (on the head) and finished; the other ran once
+        assert sorted(len(p.read_text().splitlines()) for p in logs) == [1, 2]
     finally:
         cluster.shutdown()
     from ombrl.cli import main
