@@ -79,6 +79,15 @@ def test_rliable_estimates_against_closed_forms():
     assert mean.value == pytest.approx(np.mean(x)) and iqm.value == pytest.approx(np.mean([3, 4, 5, 6]))
     assert mean.low <= mean.value <= mean.high and iqm.low <= iqm.value <= iqm.high
     assert iqm.high < mean.high  # the outlier widens the mean's interval, not the IQM's
+    # the bootstrap is a function of its seed alone: not of numpy's global generator, which it leaves as found
+    np.random.seed(123)
+    before = np.random.get_state()[1].copy()
+    assert mean_and_iqm(x) == (mean, iqm) and mean_and_iqm(x, seed=1) != (mean, iqm)
+    assert np.array_equal(np.random.get_state()[1], before)
+    np.random.seed(7)
+    pi = probability_of_improvement([1.0, 5.0, 2.0], [3.0, 0.0, 4.0])
+    np.random.seed(8)
+    assert probability_of_improvement([1.0, 5.0, 2.0], [3.0, 0.0, 4.0]) == pi
     # P(X > Y) = P(x > y) + P(x = y) / 2 over all pairs of seeds
     a, b = [1.0, 2.0, 3.0], [2.0, 2.0, 0.0]
     pairs = [(u > v) + 0.5 * (u == v) for u in a for v in b]

@@ -7,9 +7,10 @@ Each dataset is one task: scores are arranged [seeds, 1], as rliable's (runs x t
 
 from __future__ import annotations
 
+import contextlib
 import warnings
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Iterator, Sequence
 
 import numpy as np
 
@@ -42,6 +43,20 @@ def _rliable():
     return library, metrics
 
 
+@contextlib.contextmanager
+def _seeded(seed: int) -> Iterator[np.random.RandomState]:
+    """A RandomState for rliable, with numpy's global generator seeded the same way for the call and restored
+    after: rliable 1.2.0's bootstrap draws its resampling indices from the global `np.random.choice`,
+    ignoring the `random_state` it is given, so without this an interval depends on whatever drew from the
+    global generator before it (seen: a test's IQM interval that failed in one CI run in thirty)."""
+    saved = np.random.get_state()
+    np.random.seed(seed)
+    try:
+        yield np.random.RandomState(seed)
+    finally:
+        np.random.set_state(saved)
+
+
 def _matrix(scores: Sequence[float]) -> np.ndarray:
     return np.asarray(scores, dtype=float).reshape(-1, 1)
 
@@ -55,11 +70,10 @@ def mean_and_iqm(scores: Sequence[float], reps: int | None = None, seed: int = 0
     def both(s: np.ndarray) -> np.ndarray:
         return np.array([metrics.aggregate_mean(s), metrics.aggregate_iqm(s)])
 
-    with warnings.catch_warnings():
+    with warnings.catch_warnings(), _seeded(seed) as rs:
         warnings.simplefilter("ignore")
         point, ci = library.get_interval_estimates({"x": _matrix(scores)}, both, reps=reps,
-                                                   confidence_interval_size=CONFIDENCE,
-                                                   random_state=np.random.RandomState(seed))
+                                                   confidence_interval_size=CONFIDENCE, random_state=rs)
     p, c = point["x"], ci["x"]
     return Estimate(float(p[0]), float(c[0, 0]), float(c[1, 0])), Estimate(float(p[1]), float(c[0, 1]),
                                                                             float(c[1, 1]))
@@ -71,11 +85,10 @@ def probability_of_improvement(x: Sequence[float], y: Sequence[float], reps: int
     stratified-bootstrap interval (`reps` None: REPS)."""
     library, metrics = _rliable()
     reps = reps or REPS
-    with warnings.catch_warnings():
+    with warnings.catch_warnings(), _seeded(seed) as rs:
         warnings.simplefilter("ignore")
         point, ci = library.get_interval_estimates({"xy": [_matrix(x), _matrix(y)]},
                                                    metrics.probability_of_improvement, reps=reps,
-                                                   confidence_interval_size=CONFIDENCE,
-                                                   random_state=np.random.RandomState(seed))
+                                                   confidence_interval_size=CONFIDENCE, random_state=rs)
     return Estimate(float(np.squeeze(point["xy"])), float(np.squeeze(ci["xy"][0])),
                     float(np.squeeze(ci["xy"][1])))
