@@ -41,7 +41,8 @@ one() {  # one seed's run of STAGE, pinned to core $2
     if [ "$STAGE" = models ]; then
         [ -f $ARCHIVE/$model/static_metrics.json ] && { echo "$model: archived"; return; }
         XLA_FLAGS="$ONE_CORE" taskset -c "$core" $OMBRL train-model --dataset "$DATA" --model darmdn \
-            --hidden 200 --n-layers 1 --lr 0.001 --max-epochs 40 --seed "$seed" --out $RUNS/$model --no-progress
+            --hidden 200 --n-layers 1 --lr 0.001 --max-epochs 40 --seed "$seed" --out $RUNS/$model \
+            --no-progress
         XLA_FLAGS="$ONE_CORE" taskset -c "$core" $OMBRL evaluate --model $RUNS/$model --max-horizon 10
         archive $RUNS/$model $ARCHIVE/$model
     else
