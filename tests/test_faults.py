@@ -192,6 +192,7 @@ def test_reproduce_killed_at_random_points_ends_as_uninterrupted_and_reruns_noth
     # each trial a kill interrupted ends as it ends uninterrupted: run it again, alone, in a fresh folder
     for f in [f for f, n in logs.items() if n > 1]:  # one per kill at most: --no-ray runs one at a time
         rec = json.loads((out / f / "trial.json").read_text())
+        assert rec["timing"]["starts"] == logs[f]  # its record counts the interruption it resumed from
         alone = Trial(rec["name"], rec["kind"], str(tmp_path / "alone" / f), rec["params"])
         assert execute_trial(alone) == rec["result"]
     first = json.loads((out / "reproduce.json").read_text())["estimate"]

@@ -133,6 +133,34 @@ def test_report_tables_and_correlations(runs, tmp_path):
     assert (out / "figures" / "correlations.png").stat().st_size > 0
 
 
+def test_compute_section_sums_the_timing_the_trials_record(runs, tmp_path):
+    def timed(name, starts, seconds):
+        write_json(runs / name / "trial.json", {"name": name, "result": {}, "timing": {
+            "starts": starts, "last_start": "2026-12-17T10:00:00", "finished": "2026-12-17T11:00:00",
+            "last_attempt_s": seconds}})
+
+    timed("m-darmdn", 1, 1800.0)
+    timed("m-ens", 2, 5400.0)
+    timed("a-darmdn-s0", 1, 3600.0)
+    timed("a-darmdn-s1", 3, 1800.0)
+    write_json(runs / "a-darmdn-s2" / "trial.json", {"name": "a-darmdn-s2", "result": {}})  # before timing
+    res = build_report(runs, tmp_path / "report", figures=False)
+    rows = {r["stage"]: r for r in res["compute"]}
+    assert sorted(rows) == ["darmdn agents", "models"]  # no dmdn or ens agent records its timing
+    assert rows["models"] == {"dataset": "hopper-medium-n1000-s0", "stage": "models", "runs": 3, "timed": 2,
+                              "starts": 3, "wall_h": pytest.approx(2.0)}
+    # darmdn's four finished agents (three seeds and the lambda 25 point), two of them timed
+    assert (rows["darmdn agents"]["runs"], rows["darmdn agents"]["timed"]) == (4, 2)
+    assert rows["darmdn agents"]["starts"] == 4 and rows["darmdn agents"]["wall_h"] == pytest.approx(1.5)
+    md = (tmp_path / "report" / "report.md").read_text()
+    assert "## Compute" in md and "| hopper-medium-n1000-s0 | darmdn agents | 4 | 2 | 4 | 1.5 |" in md
+    (runs / "m-darmdn" / "trial.json").unlink()
+    for name in ("m-ens", "a-darmdn-s0", "a-darmdn-s1"):
+        (runs / name / "trial.json").unlink()
+    res = build_report(runs, tmp_path / "report", figures=False)
+    assert res["compute"] == [] and "## Compute" not in (tmp_path / "report" / "report.md").read_text()
+
+
 def test_literature_rows_only_beside_hopper(runs, tmp_path):
     """The paper quotes Hopper scores only: a Walker2d dataset of the same level gets no literature row."""
     mid = _model(runs, "w-darmdn", "darmdn", 900.0, 0.05, "/data/walker2d-medium-n1000-s0.hdf5", "walker2d")

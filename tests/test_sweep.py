@@ -140,6 +140,8 @@ def test_a_cluster_sweep_checks_its_nodes_survives_losing_one_and_equals_the_seq
         assert all(t["result"] is not None for t in summary["trials"]) and not summary["failures"]
         # the trial on the lost node started again (on the head) and finished; the other ran once
         assert sorted(len(p.read_text().splitlines()) for p in logs) == [1, 2]
+        folders = [p.with_name(p.name.removesuffix(".attempts.log")) for p in logs]
+        assert sorted(json.loads((f / "trial.json").read_text())["timing"]["starts"] for f in folders) == [1, 2]
     finally:
         cluster.shutdown()
     from ombrl.cli import main
@@ -234,7 +236,11 @@ def test_sweep_agents_cli_selects_a_point_and_reruns_it_with_seeds(tiny, tmp_pat
     sel = entry["selected_point"]
     seed0 = max(entry["grid"], key=lambda r: r["result"]["best"])
     assert sel["point"] == seed0["point"] and len(sel["seeds"]) == 2 and sel["seeds"][0] == seed0["folder"]
-    trials = [json.loads((Path(f) / "trial.json").read_text())["result"] for f in sel["seeds"]]
+    records = [json.loads((Path(f) / "trial.json").read_text()) for f in sel["seeds"]]
+    trials = [r["result"] for r in records]
+    for r in records:  # when each ran: started once, finished after it started
+        t = r["timing"]
+        assert t["starts"] == 1 and t["last_start"] <= t["finished"] and 0 < t["last_attempt_s"] < 600
     assert sel["best_agent_scores"] == [t["best"] for t in trials]
     assert sel["last_agent_scores"] == [t["last"] for t in trials]
     assert sel["best_agent_mean"] == pytest.approx(sum(sel["best_agent_scores"]) / 2)

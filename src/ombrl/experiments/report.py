@@ -15,6 +15,8 @@ a folder is read; agents join their model by the model's identity hash, so moved
 - Table 4: the hyperparameters of the reported models and agents.
 - Correlations: Spearman rho and Pearson r of each static metric (negated where lower is better) against
   the model's dynamic score, per dataset and pooled over datasets (n >= 3 models; else not computed).
+- Compute: per dataset and stage, the sweep trials' starts and wall hours, as their trial.json records them
+  (`sweep.TrialTiming`), so a long study's committed summaries say what it cost and how often it resumed.
 
 `select` reads the folders into a `ReportData` (the tables as `render.Table`s, the statistics, the runs);
 `render_markdown`, `render_latex`, `render_json` and `render_html` only format it, and `build_report` writes
@@ -39,6 +41,7 @@ from ombrl.experiments.findings import Finding, paper_findings
 from ombrl.experiments.intervals import Estimate, mean_and_iqm, probability_of_improvement
 from ombrl.experiments.presets import PAPER_ENV, dataset_level
 from ombrl.experiments.render import Cell, Link, Table
+from ombrl.experiments.sweep import TRIAL_FILE, TrialTiming
 from ombrl.experiments.tables import COLUMNS, table1_row
 from ombrl.models.registry import KINDS
 from ombrl.mopo.results import CURVE_FILE
@@ -385,6 +388,8 @@ class ReportData:
     """Agents left out: unfinished, or their model run is not under the folder."""
     findings: tuple[Finding, ...] = ()
     """The paper's findings beside ours, per dataset."""
+    compute: tuple[dict, ...] = ()
+    """Wall time and starts of the sweep trials per dataset and stage (`compute_rows`)."""
     figures: tuple[Figure, ...] = ()
     """Figures drawn or linked (none until `draw_figures`)."""
 
@@ -524,6 +529,38 @@ def _correlation_table(corr: dict) -> Table:
                      for scope, ms in corr.items() for name, v in ms.items()))
 
 
+def compute_rows(models: list[ModelRun], agents: list[AgentRun]) -> list[dict]:
+    """Per dataset and stage (its models; each family's finished agents) with sweep trials that record their
+    timing: {dataset, stage, runs, timed, starts, wall_h}, wall_h summing the attempts that finished them."""
+    by_id = {m.identity: m for m in models}
+    groups: dict[tuple[str, str], list[TrialTiming | None]] = {}
+    for m in models:
+        groups.setdefault((m.dataset, "models"), []).append(_timing(m.path))
+    for a in agents:
+        m = by_id.get(a.model_identity)
+        if m is not None and a.results is not None:
+            groups.setdefault((m.dataset, f"{m.kind} agents"), []).append(_timing(a.path))
+    rows = []
+    for (dataset, stage), ts in sorted(groups.items()):
+        timed = [t for t in ts if t is not None]
+        if timed:
+            rows.append({"dataset": dataset, "stage": stage, "runs": len(ts), "timed": len(timed),
+                         "starts": sum(t.starts for t in timed),
+                         "wall_h": sum(t.last_attempt_s for t in timed) / 3600})
+    return rows
+
+
+def _compute_table(rows: list[dict]) -> Table:
+    return Table.of(["Dataset", "Stage", "runs", "timed", "starts", "wall h"],
+                    ([r["dataset"], r["stage"], str(r["runs"]), str(r["timed"]), str(r["starts"]),
+                      f"{r['wall_h']:.1f}"] for r in rows))
+
+
+def _timing(run: Path) -> TrialTiming | None:
+    rec = read_json(run / TRIAL_FILE)
+    return TrialTiming.of(rec) if rec else None
+
+
 def select(root: Path, out: Path, note: str = "") -> ReportData:
     """Read every run under `root` and select what the report says, with links relative to `out`.
     `note` (what made the runs, what was cut) defaults to what a `reproduce` folder's reproduce.json says."""
@@ -553,7 +590,8 @@ def select(root: Path, out: Path, note: str = "") -> ReportData:
         improvement_table=_improvement_table(imps), improvements=imps, table3=_table3(models, reported),
         table4=_table4(reported), correlation_table=_correlation_table(corr),
         configurations=_configurations(groups, link, out), reported=reported, points=points,
-        correlations=corr, not_reported=tuple(left), findings=findings(models, reported, imps, corr, role))
+        correlations=corr, not_reported=tuple(left), findings=findings(models, reported, imps, corr, role),
+        compute=tuple(compute_rows(models, agents)))
 
 
 def draw_figures(data: ReportData) -> tuple[Figure, ...]:
@@ -626,6 +664,14 @@ def render_markdown(data: ReportData) -> str:
     if data.not_reported:
         md += ["Not reported (unfinished, or their model run is not under the folder): "
                + ", ".join(f"[{a.path.name}]({_rel(a.path, out)})" for a in data.not_reported), ""]
+    if data.compute:
+        md += ["## Compute", "",
+               "Sweep trials that record their timing (trial.json; trials finished before ombrl recorded it "
+               "are counted in runs only): starts = 1 per trial + the interruptions it resumed from; wall h "
+               "sums the attempts that finished them (work lost to an interruption is not counted; a trial "
+               "resumed from a checkpoint counts only its last part).", "",
+               render.markdown(_compute_table(list(data.compute))),
+               ""]
     md += ["## Figures", ""] + [f"![{f.caption}]({f.path})\n\n{f.caption}\n" for f in data.figures]
     runs = [(m.path, m.command) for m in data.models] + [(a.path, a.command) for a in data.agents]
     md += ["## Provenance", "", "Every number above links to its run folder; the command that made each:", ""]
@@ -657,6 +703,7 @@ def render_json(data: ReportData) -> dict:
             "improvements": [{"dataset": i.dataset, "x": i.x, "y": i.y, "best": i.best.to_json(),
                               "last": i.last.to_json()} for i in data.improvements],
             "correlations": data.correlations, "not_reported": [str(a.path) for a in data.not_reported],
+            "compute": list(data.compute),
             "findings": [asdict(f) for f in data.findings]}
 
 

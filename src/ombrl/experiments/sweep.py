@@ -1,7 +1,7 @@
 """Sweeps: the paper's model and agent grids as trials, each an ombrl run folder, run by Ray Tune or here.
 
 A trial is a name, a folder and JSON parameters. `execute_trial` runs one (model: train + static metrics;
-agent: MOPO) and writes `trial.json` with its parameters and result when it ends; a trial whose folder holds
+agent: MOPO) and writes `trial.json` with its parameters, result and timing when it ends; a trial whose folder holds
 a `trial.json` of the same parameters is returned without running, and an interrupted one resumes from its
 run folder's checkpoint. So rerunning a killed sweep redoes nothing that finished.
 
@@ -18,7 +18,7 @@ import json
 import os
 import time
 import traceback
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Callable
 
@@ -140,14 +140,47 @@ def execute_trial(trial: Trial) -> dict:
         return done
     folder = Path(trial.folder)
     folder.parent.mkdir(parents=True, exist_ok=True)
+    started = time.time()
     with open(attempts_log(trial.folder), "a") as f:  # one line per start, beside the run folder
-        f.write(f"{time.strftime('%Y-%m-%dT%H:%M:%S')} pid {os.getpid()}\n")
+        f.write(f"{_stamp(started)} pid {os.getpid()}\n")
     if os.environ.get("OMBRL_TEST_FAIL_TRIAL") == trial.name:  # lets the tests make one trial raise
         raise RuntimeError(f"trial {trial.name} failed on purpose (OMBRL_TEST_FAIL_TRIAL)")
     result = RUNNERS[trial.kind](trial.params, folder)
+    ended = time.time()
+    starts = len(attempts_log(trial.folder).read_text().splitlines())
     write_json(folder / TRIAL_FILE, {"name": trial.name, "kind": trial.kind, "params": trial.params,
-                                     "params_hash": identity_hash(trial.params), "result": result})
+                                     "params_hash": identity_hash(trial.params), "result": result,
+                                     "timing": TrialTiming(starts, _stamp(started), _stamp(ended),
+                                                           round(ended - started, 1)).to_json()})
     return result
+
+
+def _stamp(t: float) -> str:
+    return time.strftime("%Y-%m-%dT%H:%M:%S", time.localtime(t))
+
+
+@dataclass(frozen=True)
+class TrialTiming:
+    """When a finished trial ran, as its trial.json records it (the study's wall time and interruptions,
+    committed with its summary; a trial finished before ombrl recorded this has none)."""
+
+    starts: int
+    """Times the trial was started (its attempts log's lines): 1 + the interruptions it resumed from."""
+    last_start: str
+    """Local time the attempt that finished started (ISO, seconds)."""
+    finished: str
+    """Local time it finished."""
+    last_attempt_s: float
+    """Wall seconds of that attempt: the whole run when starts is 1, the part after the last resume else."""
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def of(cls, record: dict) -> "TrialTiming | None":
+        """The timing in a trial.json record, None when it has none."""
+        t = record.get("timing")
+        return cls(**t) if t else None
 
 
 def _run_sequential(trials: list[Trial], retries: int, on_done: Callable[[TrialOutcome], None] | None
