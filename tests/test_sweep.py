@@ -141,7 +141,8 @@ def test_a_cluster_sweep_checks_its_nodes_survives_losing_one_and_equals_the_seq
         # the trial on the lost node started again (on the head) and finished; the other ran once
         assert sorted(len(p.read_text().splitlines()) for p in logs) == [1, 2]
         folders = [p.with_name(p.name.removesuffix(".attempts.log")) for p in logs]
-        assert sorted(json.loads((f / "trial.json").read_text())["timing"]["starts"] for f in folders) == [1, 2]
+        timings = [json.loads((f / "trial.json").read_text())["timing"] for f in folders]
+        assert sorted(t["starts"] for t in timings) == [1, 2]  # the record counts the restart
     finally:
         cluster.shutdown()
     from ombrl.cli import main
