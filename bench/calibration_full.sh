@@ -1,64 +1,88 @@
 #!/usr/bin/env bash
 # Issue "Model calibration", the all-data check: DARMDN with the paper's hopper-medium architecture (1 x 200,
 # lr 1e-3) trained on all of generated hopper-medium (1M, seed 0) under the default recipe (cosine + EMA),
-# 40 epochs, one model per seed (seed 0 is the study's DARMDN final, not retrained here), each scored with
-# `ombrl evaluate --max-horizon 10`; then one MOPO agent per model seed at the README's working setting
-# (h = 50, 5K starts a round, lambda 1), 150K updates, on the seed of its model, with its returns in the
-# study's DMDN and ENS finals logged for `ombrl select`. The seeds run side by side, one core each. Each
-# finished run's summary (no checkpoints) is copied to results/calibration/full/ (commit it); a rerun resumes
-# interrupted runs from their checkpoints in runs/calibration and skips what is archived.
-# About 65 min per model and 45 min per agent on one core.
+# 40 epochs, one model per seed (seed 0 is the study's DARMDN final, not retrained here), each scored as the
+# final was (`ombrl evaluate --max-horizon 10 --n-samples 50 --n-starts 100`); then one MOPO agent per model
+# seed at the README's working setting (h = 50, 5K starts a round, lambda 1), 150K updates, on the seed of
+# its model, with its returns in the study's DMDN and ENS finals logged for `ombrl select`. One or two seeds
+# at a time, side by side, one core each. Each finished run's summary (no checkpoints) is copied to
+# results/calibration/full/ (commit it); a rerun resumes interrupted runs from their checkpoints in
+# runs/calibration (the same machine only) and skips what is archived. About 65 min per model and 45 min per
+# agent on one core of a machine with a 230 GFLOP/s matmul (bench/machine.py), twice that at 100.
 #
-# Usage: nice bash bench/calibration_full.sh models|agents SEED [SEED ...]
+# Usage: nice bash bench/calibration_full.sh models|agents SEED [SEED]
 set -euo pipefail
 cd "$(dirname "$0")/.."
-STAGE=$1
-shift
+STAGE=${1:-}
+case "$STAGE" in
+    models | agents) shift ;;
+    *) echo "usage: bash bench/calibration_full.sh models|agents SEED [SEED]" >&2; exit 2 ;;
+esac
+if [ $# -lt 1 ] || [ $# -gt 2 ]; then
+    echo "give one or two seeds (one core each, on 2 cores)" >&2
+    exit 2
+fi
 OMBRL=.venv/bin/ombrl
 DATA=${OMBRL_DATA:-$HOME/.cache/ombrl/datasets}/hopper-medium-n1000000-s0.hdf5
 [ -f "$DATA" ] || $OMBRL data make hopper-medium --no-progress
 RUNS=runs/calibration
 ARCHIVE=results/calibration/full
-FINALS=results/study/runs/hopper-medium/models/final  # the study's DMDN and ENS: cross-model returns (select)
+FINALS=results/study/runs/hopper-medium/models/final  # the study's finals (DARMDN's is seed 0)
 ONE_CORE="--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
 mkdir -p $RUNS $ARCHIVE
 
 archive() {  # the run folder's summary files (the archive's own selection: no checkpoints, no buffers)
-    .venv/bin/python - "$1" "$2" <<'EOF'
+    .venv/bin/python - "$1" "$2" "$3" <<'PY'
 import shutil, sys
 from pathlib import Path
 from ombrl.experiments.archive import summary_files
-src, dst = Path(sys.argv[1]), Path(sys.argv[2])
-for f in summary_files(src):
+src, dst, last = Path(sys.argv[1]), Path(sys.argv[2]), sys.argv[3]
+# the file a rerun checks to skip this run is copied last: an archive cut short is redone
+for f in sorted(summary_files(src), key=lambda f: f.name == last):
     (dst / f.relative_to(src)).parent.mkdir(parents=True, exist_ok=True)
     shutil.copy2(f, dst / f.relative_to(src))
 print(f"archived {src} -> {dst}")
-EOF
+PY
 }
 
 one() {  # one seed's run of STAGE, pinned to core $2
     local seed=$1 core=$2 model=darmdn-full-s$1 agent=mopo-h50-lam1-s$1
     if [ "$STAGE" = models ]; then
-        [ -f $ARCHIVE/$model/static_metrics.json ] && { echo "$model: archived"; return; }
+        if [ "$seed" = 0 ]; then
+            echo "seed 0 is the study's final ($FINALS/darmdn): not retrained"
+            return
+        fi
+        if [ -f $ARCHIVE/$model/static_metrics.json ]; then echo "$model: archived"; return; fi
         XLA_FLAGS="$ONE_CORE" taskset -c "$core" $OMBRL train-model --dataset "$DATA" --model darmdn \
             --hidden 200 --n-layers 1 --lr 0.001 --max-epochs 40 --seed "$seed" --out $RUNS/$model \
             --no-progress
-        XLA_FLAGS="$ONE_CORE" taskset -c "$core" $OMBRL evaluate --model $RUNS/$model --max-horizon 10
-        archive $RUNS/$model $ARCHIVE/$model
+        XLA_FLAGS="$ONE_CORE" taskset -c "$core" $OMBRL evaluate --model $RUNS/$model --max-horizon 10 \
+            --n-samples 50 --n-starts 100
+        archive $RUNS/$model $ARCHIVE/$model static_metrics.json
     else
-        [ -f $ARCHIVE/$agent/results.json ] && { echo "$agent: archived"; return; }
+        if [ -f $ARCHIVE/$agent/results.json ]; then echo "$agent: archived"; return; fi
         local m=$RUNS/$model
-        [ -f $m/model.msgpack ] || m=$ARCHIVE/$model  # a fresh machine: the committed model
+        if [ "$seed" = 0 ]; then
+            m=$FINALS/darmdn
+        elif [ ! -f $m/model.msgpack ]; then
+            m=$ARCHIVE/$model  # a fresh machine: the committed model
+        fi
         XLA_FLAGS="$ONE_CORE" taskset -c "$core" $OMBRL mopo --model $m --horizon 50 --rollout-batch 5000 \
             --penalty 1 --n-updates 150000 --seed "$seed" --eval-model $FINALS/dmdn $FINALS/ens \
             --out $RUNS/$agent --no-progress
-        archive $RUNS/$agent $ARCHIVE/$agent
+        archive $RUNS/$agent $ARCHIVE/$agent results.json
     fi
 }
 
+pids=()
 core=0
 for seed in "$@"; do
-    one "$seed" $((core % 2)) > $RUNS/$STAGE-s$seed.log 2>&1 &
+    one "$seed" $core >> $RUNS/$STAGE-s$seed.log 2>&1 &
+    pids+=($!)
     core=$((core + 1))
 done
-wait
+status=0
+for p in "${pids[@]}"; do
+    wait "$p" || status=$?  # a failed seed fails the script (its log says why)
+done
+exit $status

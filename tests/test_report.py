@@ -81,9 +81,11 @@ def test_rliable_estimates_against_closed_forms():
     assert iqm.high < mean.high  # the outlier widens the mean's interval, not the IQM's
     # the bootstrap is a function of its seed alone: not of numpy's global generator, which it leaves as found
     np.random.seed(123)
-    before = np.random.get_state()[1].copy()
+    np.random.random(5)  # a position inside the generator's state, not only its key
+    before = np.random.get_state()
     assert mean_and_iqm(x) == (mean, iqm) and mean_and_iqm(x, seed=1) != (mean, iqm)
-    assert np.array_equal(np.random.get_state()[1], before)
+    after = np.random.get_state()
+    assert np.array_equal(after[1], before[1]) and after[2:] == before[2:]
     np.random.seed(7)
     pi = probability_of_improvement([1.0, 5.0, 2.0], [3.0, 0.0, 4.0])
     np.random.seed(8)
@@ -139,23 +141,30 @@ def test_compute_section_sums_the_timing_the_trials_record(runs, tmp_path):
             "starts": starts, "last_start": "2026-12-17T10:00:00", "finished": "2026-12-17T11:00:00",
             "last_attempt_s": seconds}})
 
-    timed("m-darmdn", 1, 1800.0)
     timed("m-ens", 2, 5400.0)
     timed("a-darmdn-s0", 1, 3600.0)
     timed("a-darmdn-s1", 3, 1800.0)
     write_json(runs / "a-darmdn-s2" / "trial.json", {"name": "a-darmdn-s2", "result": {}})  # before timing
+    # damaged records count as untimed, never fail the report
+    for name, timing in (("a-darmdn-lam25", {"starts": "2"}), ("a-dmdn-s0", [1, 2]), ("a-ens-s0", {
+            "starts": True, "last_start": "x", "finished": "y", "last_attempt_s": 1.0})):
+        write_json(runs / name / "trial.json", {"name": name, "result": {}, "timing": timing})
+    write_json(runs / "a-orphan" / "trial.json", {"name": "a-orphan", "result": {}, "timing": {
+        "starts": 1, "last_start": "t", "finished": "t", "last_attempt_s": 9e9}})  # its model is not here
+    (runs / "m-darmdn" / "trial.json").write_text("{")  # unreadable: untimed too
+    timed("m-dmdn", 1, 1800.0)
     res = build_report(runs, tmp_path / "report", figures=False)
     rows = {r["stage"]: r for r in res["compute"]}
     assert sorted(rows) == ["darmdn agents", "models"]  # no dmdn or ens agent records its timing
     assert rows["models"] == {"dataset": "hopper-medium-n1000-s0", "stage": "models", "runs": 3, "timed": 2,
-                              "starts": 3, "wall_h": pytest.approx(2.0)}
+                              "starts": 3, "trial_h": pytest.approx(2.0),
+                              "first_start": "2026-12-17T10:00:00", "last_finish": "2026-12-17T11:00:00"}
     # darmdn's four finished agents (three seeds and the lambda 25 point), two of them timed
     assert (rows["darmdn agents"]["runs"], rows["darmdn agents"]["timed"]) == (4, 2)
-    assert rows["darmdn agents"]["starts"] == 4 and rows["darmdn agents"]["wall_h"] == pytest.approx(1.5)
+    assert rows["darmdn agents"]["starts"] == 4 and rows["darmdn agents"]["trial_h"] == pytest.approx(1.5)
     md = (tmp_path / "report" / "report.md").read_text()
     assert "## Compute" in md and "| hopper-medium-n1000-s0 | darmdn agents | 4 | 2 | 4 | 1.5 |" in md
-    (runs / "m-darmdn" / "trial.json").unlink()
-    for name in ("m-ens", "a-darmdn-s0", "a-darmdn-s1"):
+    for name in ("m-dmdn", "m-ens", "a-darmdn-s0", "a-darmdn-s1"):
         (runs / name / "trial.json").unlink()
     res = build_report(runs, tmp_path / "report", figures=False)
     assert res["compute"] == [] and "## Compute" not in (tmp_path / "report" / "report.md").read_text()

@@ -15,8 +15,9 @@ a folder is read; agents join their model by the model's identity hash, so moved
 - Table 4: the hyperparameters of the reported models and agents.
 - Correlations: Spearman rho and Pearson r of each static metric (negated where lower is better) against
   the model's dynamic score, per dataset and pooled over datasets (n >= 3 models; else not computed).
-- Compute: per dataset and stage, the sweep trials' starts and wall hours, as their trial.json records them
-  (`sweep.TrialTiming`), so a long study's committed summaries say what it cost and how often it resumed.
+- Compute: per dataset and stage, the sweep trials' starts and trial hours (summed over trials, so two run
+  side by side count twice), as their trial.json records them (`sweep.TrialTiming`), and the span from the
+  first start to the last finish.
 
 `select` reads the folders into a `ReportData` (the tables as `render.Table`s, the statistics, the runs);
 `render_markdown`, `render_latex`, `render_json` and `render_html` only format it, and `build_report` writes
@@ -531,7 +532,8 @@ def _correlation_table(corr: dict) -> Table:
 
 def compute_rows(models: list[ModelRun], agents: list[AgentRun]) -> list[dict]:
     """Per dataset and stage (its models; each family's finished agents) with sweep trials that record their
-    timing: {dataset, stage, runs, timed, starts, wall_h}, wall_h summing the attempts that finished them."""
+    timing: {dataset, stage, runs, timed, starts, trial_h, first_start, last_finish}; trial_h sums the wall
+    time of the attempts that finished them (trials run side by side each count)."""
     by_id = {m.identity: m for m in models}
     groups: dict[tuple[str, str], list[TrialTiming | None]] = {}
     for m in models:
@@ -546,14 +548,16 @@ def compute_rows(models: list[ModelRun], agents: list[AgentRun]) -> list[dict]:
         if timed:
             rows.append({"dataset": dataset, "stage": stage, "runs": len(ts), "timed": len(timed),
                          "starts": sum(t.starts for t in timed),
-                         "wall_h": sum(t.last_attempt_s for t in timed) / 3600})
+                         "trial_h": sum(t.last_attempt_s for t in timed) / 3600,
+                         "first_start": min(t.last_start for t in timed),
+                         "last_finish": max(t.finished for t in timed)})
     return rows
 
 
 def _compute_table(rows: list[dict]) -> Table:
-    return Table.of(["Dataset", "Stage", "runs", "timed", "starts", "wall h"],
+    return Table.of(["Dataset", "Stage", "runs", "timed", "starts", "trial h", "from", "to"],
                     ([r["dataset"], r["stage"], str(r["runs"]), str(r["timed"]), str(r["starts"]),
-                      f"{r['wall_h']:.1f}"] for r in rows))
+                      f"{r['trial_h']:.1f}", r["first_start"], r["last_finish"]] for r in rows))
 
 
 def _timing(run: Path) -> TrialTiming | None:
@@ -667,9 +671,11 @@ def render_markdown(data: ReportData) -> str:
     if data.compute:
         md += ["## Compute", "",
                "Sweep trials that record their timing (trial.json; trials finished before ombrl recorded it "
-               "are counted in runs only): starts = 1 per trial + the interruptions it resumed from; wall h "
-               "sums the attempts that finished them (work lost to an interruption is not counted; a trial "
-               "resumed from a checkpoint counts only its last part).", "",
+               "are counted in runs only): starts = 1 per trial + its restarts (after an interruption or a "
+               "retried failure); trial h sums the wall time of the attempts that finished them (trials run "
+               "side by side each count; work lost to an interruption is not counted, and a trial resumed "
+               "from a checkpoint counts only its last part); from/to: the first of those attempts' starts "
+               "and the last finish (UTC).", "",
                render.markdown(_compute_table(list(data.compute))),
                ""]
     md += ["## Figures", ""] + [f"![{f.caption}]({f.path})\n\n{f.caption}\n" for f in data.figures]

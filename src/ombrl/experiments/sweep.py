@@ -156,31 +156,39 @@ def execute_trial(trial: Trial) -> dict:
 
 
 def _stamp(t: float) -> str:
-    return time.strftime("%Y-%m-%dT%H:%M:%S", time.localtime(t))
+    return time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(t))
 
 
 @dataclass(frozen=True)
 class TrialTiming:
-    """When a finished trial ran, as its trial.json records it (the study's wall time and interruptions,
-    committed with its summary; a trial finished before ombrl recorded this has none)."""
+    """When a finished trial ran, as its trial.json records it (with its summary, so a long study's committed
+    runs say what they cost and how often they resumed; a trial finished before ombrl recorded this has
+    none)."""
 
     starts: int
-    """Times the trial was started (its attempts log's lines): 1 + the interruptions it resumed from."""
+    """Times the trial was started (its attempts log's lines): 1 + its restarts, whether after an
+    interruption or after a failure the sweep retried."""
     last_start: str
-    """Local time the attempt that finished started (ISO, seconds)."""
+    """UTC time the attempt that finished started (ISO 8601, seconds)."""
     finished: str
-    """Local time it finished."""
+    """UTC time it finished."""
     last_attempt_s: float
-    """Wall seconds of that attempt: the whole run when starts is 1, the part after the last resume else."""
+    """Wall seconds of that attempt: the whole run when starts is 1, the part after the last restart else."""
 
     def to_json(self) -> dict:
+        """The record trial.json keeps under "timing"."""
         return asdict(self)
 
     @classmethod
     def of(cls, record: dict) -> "TrialTiming | None":
-        """The timing in a trial.json record, None when it has none."""
+        """The timing in a trial.json record; None when it has none or a damaged one (a report counts such a
+        trial as untimed rather than failing)."""
         t = record.get("timing")
-        return cls(**t) if t else None
+        types = {"starts": int, "last_start": str, "finished": str, "last_attempt_s": (int, float)}
+        if not isinstance(t, dict) or set(t) != set(types) or isinstance(t["starts"], bool) or \
+                not all(isinstance(t[k], ty) for k, ty in types.items()):
+            return None
+        return cls(t["starts"], t["last_start"], t["finished"], float(t["last_attempt_s"]))
 
 
 def _run_sequential(trials: list[Trial], retries: int, on_done: Callable[[TrialOutcome], None] | None
