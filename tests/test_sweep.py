@@ -134,7 +134,7 @@ def test_a_cluster_sweep_checks_its_nodes_survives_losing_one_and_equals_the_seq
         while not all(p.is_file() for p in logs) and time.time() < deadline and proc.poll() is None:
             time.sleep(0.1)
         cluster.remove_node(worker, allow_graceful=False)  # one of the two running trials loses its node
-        _, err = proc.communicate(timeout=300)
+        _, err = proc.communicate(timeout=600)  # slow machines: 300 s was passed under the full suite once
         assert proc.returncode == 0, err[-3000:]
         summary = json.loads((out / "models.json").read_text())
         assert all(t["result"] is not None for t in summary["trials"]) and not summary["failures"]
