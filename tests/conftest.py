@@ -11,7 +11,7 @@ if "PYTEST_XDIST_WORKER" not in os.environ and "JAX_COMPILATION_CACHE_DIR" not i
     # another; a fresh folder per run, so no run depends on an earlier one
     import tempfile
 
-    os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="ombrl-test-xla-")
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="ombrl-test-xla-")  # = XLA_CACHE_PREFIX
     # every program compiled in over 0.05 s: at -O0 (below) most take 0.05-0.3 s, and the kill tests compile
     # each again in every process they start (tests/test_faults.py -k "reproduce or mopo": 171 -> 155 CPU s)
     os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.05")
@@ -22,11 +22,21 @@ if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
     flags = os.environ.get("XLA_FLAGS", "")
     os.environ["XLA_FLAGS"] = f"{flags} --xla_backend_optimization_level=0".strip()
 
+import shutil
 from pathlib import Path
 
 import h5py
 import numpy as np
 import pytest
+
+XLA_CACHE_PREFIX = "ombrl-test-xla-"
+"""The compilation cache a test run makes for itself (above) is a temporary folder of this prefix."""
+
+
+def pytest_unconfigure(config) -> None:
+    cache = Path(os.environ["JAX_COMPILATION_CACHE_DIR"])
+    if "PYTEST_XDIST_WORKER" not in os.environ and cache.name.startswith(XLA_CACHE_PREFIX):
+        shutil.rmtree(cache, ignore_errors=True)  # the run's own (above), not one a user gave
 
 
 @pytest.fixture(autouse=True)

@@ -4,8 +4,10 @@ Killed sweeps and `reproduce` are in test_faults."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -100,6 +102,46 @@ def test_a_node_sees_a_folder_only_when_it_reads_the_drivers_token_there(tmp_pat
 
 
 @pytest.mark.slow  # a two-node Ray cluster on this machine
+def test_an_attempt_outlived_by_a_later_one_leaves_the_record_to_it(tmp_path, monkeypatch):
+    # a node lost mid-trial whose process lives on: while it runs, the sweep starts the trial again elsewhere,
+    # and that attempt finishes first; the outlived one must not overwrite its record when it ends
+    from ombrl.experiments import sweep
+
+    trial = sweep.Trial("t", "model", str(tmp_path / "t"), {"x": 1})
+    depth = []
+
+    def runner(params: dict, folder: Path) -> dict:
+        depth.append(1)
+        if len(depth) == 1:  # the first attempt: the later one starts, runs and finishes inside it
+            assert sweep.execute_trial(trial) == {"by": "second"}
+            return {"by": "first"}
+        return {"by": "second"}
+
+    monkeypatch.setitem(sweep.RUNNERS, "model", runner)
+    assert sweep.execute_trial(trial) == {"by": "first"}
+    rec = json.loads((tmp_path / "t" / "trial.json").read_text())
+    assert rec["result"] == {"by": "second"} and rec["timing"]["starts"] == 2
+    assert len(attempts_log(trial.folder).read_text().splitlines()) == 2
+    assert sweep.execute_trial(trial) == {"by": "second"} and len(depth) == 2  # finished: not run again
+
+
+def _descendants(pid: int) -> list[int]:
+    """The processes below `pid` (Linux /proc): a test node's Ray workers, which outlive its raylet."""
+    children: dict[int, list[int]] = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            ppid = int(stat.read_text().rsplit(")", 1)[1].split()[1])
+        except (OSError, IndexError, ValueError):
+            continue  # a process that ended while being read
+        children.setdefault(ppid, []).append(int(stat.parent.name))
+    out, todo = [], [pid]
+    while todo:
+        kids = children.get(todo.pop(), [])
+        out += kids
+        todo += kids
+    return out
+
+
 def test_a_cluster_sweep_checks_its_nodes_survives_losing_one_and_equals_the_sequential_sweep(tiny, tmp_path):
     ray = pytest.importorskip("ray")
     from ray.cluster_utils import Cluster
@@ -108,7 +150,7 @@ def test_a_cluster_sweep_checks_its_nodes_survives_losing_one_and_equals_the_seq
 
     grid = _grid(tmp_path, {"dmdn": {"hidden": [8, 16], "n_layers": [1]}})
     env = {**os.environ, "JAX_PLATFORMS": "cpu"}
-    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1})  # stopped below, and only it
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1, "include_dashboard": False})
     try:
         # a node whose disk lacks the sweep's folder (the stand-in for a second machine without the mount)
         hidden = os.path.commonpath([tmp_path, tiny.resolve()])  # the sweep's folder and its dataset
@@ -133,12 +175,19 @@ def test_a_cluster_sweep_checks_its_nodes_survives_losing_one_and_equals_the_seq
         deadline = time.time() + 120
         while not all(p.is_file() for p in logs) and time.time() < deadline and proc.poll() is None:
             time.sleep(0.1)
-        cluster.remove_node(worker, allow_graceful=False)  # one of the two running trials loses its node
-        _, err = proc.communicate(timeout=600)  # slow machines: 300 s was passed under the full suite once
+        # one of the two running trials loses its node, the whole machine: its raylet and, as Ray's test
+        # cluster leaves them running, its workers; a replacement node joins, where the trial starts again
+        lost = _descendants(worker.all_processes["raylet"][0].process.pid)
+        cluster.remove_node(worker, allow_graceful=False)
+        for pid in lost:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+        cluster.add_node(num_cpus=1)
+        _, err = proc.communicate(timeout=600)
         assert proc.returncode == 0, err[-3000:]
         summary = json.loads((out / "models.json").read_text())
         assert all(t["result"] is not None for t in summary["trials"]) and not summary["failures"]
-        # the trial on the lost node started again (on the head) and finished; the other ran once
+        # the trial on the lost node started again and finished; the other ran once
         assert sorted(len(p.read_text().splitlines()) for p in logs) == [1, 2]
         folders = [p.with_name(p.name.removesuffix(".attempts.log")) for p in logs]
         timings = [json.loads((f / "trial.json").read_text())["timing"] for f in folders]

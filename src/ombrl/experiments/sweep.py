@@ -141,13 +141,21 @@ def execute_trial(trial: Trial) -> dict:
     folder = Path(trial.folder)
     folder.parent.mkdir(parents=True, exist_ok=True)
     started = time.time()
-    with open(attempts_log(trial.folder), "a") as f:  # one line per start, beside the run folder
-        f.write(f"{_stamp(started)} pid {os.getpid()}\n")
+    log = attempts_log(trial.folder)
+    with open(log, "ab") as f:  # one line per start, beside the run folder
+        f.write(f"{_stamp(started)} pid {os.getpid()}\n".encode())
+        mine = f.tell()  # the log's end just after this attempt's line (appends are atomic)
     if os.environ.get("OMBRL_TEST_FAIL_TRIAL") == trial.name:  # lets the tests make one trial raise
         raise RuntimeError(f"trial {trial.name} failed on purpose (OMBRL_TEST_FAIL_TRIAL)")
     result = RUNNERS[trial.kind](trial.params, folder)
     ended = time.time()
-    starts = len(attempts_log(trial.folder).read_text().splitlines())
+    lines = log.read_bytes()
+    if len(lines) > mine:
+        # a later attempt started while this one ran: this one's node was lost to the cluster but its process
+        # lived on (Ray does not kill a lost node's workers). The later attempt records the trial; were this
+        # one to write too, the record would be whichever wrote last, its timing counting too few starts
+        return result
+    starts = lines.count(b"\n")
     write_json(folder / TRIAL_FILE, {"name": trial.name, "kind": trial.kind, "params": trial.params,
                                      "params_hash": identity_hash(trial.params), "result": result,
                                      "timing": TrialTiming(starts, _stamp(started), _stamp(ended),
