@@ -142,11 +142,16 @@ def _descendants(pid: int) -> list[int]:
     return out
 
 
-def test_a_cluster_sweep_checks_its_nodes_survives_losing_one_and_equals_the_sequential_sweep(tiny, tmp_path):
+def test_a_cluster_sweep_checks_its_nodes_survives_losing_one_and_equals_the_sequential_sweep(tiny, tmp_path,
+                                                                                             monkeypatch):
     ray = pytest.importorskip("ray")
     from ray.cluster_utils import Cluster
 
     from ombrl.experiments.cluster import UNMOUNTED_ENV
+    from ombrl.experiments.sweep import HOLD_ENV
+
+    release = tmp_path / "release"  # every trial waits, once started, until it exists
+    monkeypatch.setenv(HOLD_ENV, str(release))  # before the cluster starts: its nodes' workers inherit it
 
     grid = _grid(tmp_path, {"dmdn": {"hidden": [8, 16], "n_layers": [1]}})
     env = {**os.environ, "JAX_PLATFORMS": "cpu"}
@@ -172,17 +177,20 @@ def test_a_cluster_sweep_checks_its_nodes_survives_losing_one_and_equals_the_seq
         proc = subprocess.Popen(_sweep_cmd(tiny, grid, out, "--address", cluster.address),
                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
         logs = [attempts_log(out / "hpo" / f"dmdn-hidden{h}-n_layers1") for h in (8, 16)]
-        deadline = time.time() + 120
+        deadline = time.time() + 300
         while not all(p.is_file() for p in logs) and time.time() < deadline and proc.poll() is None:
             time.sleep(0.1)
-        # one of the two running trials loses its node, the whole machine: its raylet and, as Ray's test
-        # cluster leaves them running, its workers; a replacement node joins, where the trial starts again
+        assert all(p.is_file() for p in logs), f"the trials did not both start: {proc.poll()=}"
+        # both trials are started and held (unfinished, however loaded the machine): one loses its node, the
+        # whole machine: its raylet and, as Ray's test cluster leaves them running, its workers; a replacement
+        # node joins, where that trial starts again; then the trials go on
         lost = _descendants(worker.all_processes["raylet"][0].process.pid)
         cluster.remove_node(worker, allow_graceful=False)
         for pid in lost:
             with contextlib.suppress(ProcessLookupError):
                 os.kill(pid, signal.SIGKILL)
         cluster.add_node(num_cpus=1)
+        release.touch()
         _, err = proc.communicate(timeout=600)
         assert proc.returncode == 0, err[-3000:]
         summary = json.loads((out / "models.json").read_text())

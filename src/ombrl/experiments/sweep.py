@@ -147,6 +147,8 @@ def execute_trial(trial: Trial) -> dict:
         mine = f.tell()  # the log's end just after this attempt's line (appends are atomic)
     if os.environ.get("OMBRL_TEST_FAIL_TRIAL") == trial.name:  # lets the tests make one trial raise
         raise RuntimeError(f"trial {trial.name} failed on purpose (OMBRL_TEST_FAIL_TRIAL)")
+    if os.environ.get(HOLD_ENV):
+        _hold(Path(os.environ[HOLD_ENV]))
     result = RUNNERS[trial.kind](trial.params, folder)
     ended = time.time()
     lines = log.read_bytes()
@@ -161,6 +163,19 @@ def execute_trial(trial: Trial) -> dict:
                                      "timing": TrialTiming(starts, _stamp(started), _stamp(ended),
                                                            round(ended - started, 1)).to_json()})
     return result
+
+
+HOLD_ENV = "OMBRL_TEST_HOLD_TRIALS"
+"""Lets the tests hold every trial just after its start is logged, until the file this names exists (so a
+test can lose a node while its trial is surely unfinished, however loaded the machine)."""
+
+
+def _hold(release: Path, timeout_s: float = 900.0) -> None:
+    deadline = time.time() + timeout_s
+    while not release.exists():
+        if time.time() > deadline:
+            raise RuntimeError(f"{HOLD_ENV}: {release} did not appear within {timeout_s:.0f} s")
+        time.sleep(0.1)
 
 
 def _stamp(t: float) -> str:
