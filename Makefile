@@ -3,6 +3,10 @@ PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
+# Let Python cache the bytecode of what it imports, even where the environment turns that off (this project's
+# machines set PYTHONDONTWRITEBYTECODE=1): every process the tests start imports JAX, and compiling it from
+# source each time cost about 6 of a fresh process's 12 CPU seconds here (`python -c "import ombrl.cli, ray"`)
+export PYTHONDONTWRITEBYTECODE :=
 
 .PHONY: demo test install clean bench
 
