@@ -4,6 +4,7 @@ run folder."""
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -65,9 +66,15 @@ def check_intact(out: Path, sweep: bool = False) -> None:
 
 
 def _progress(out: Path) -> int:
-    """Bytes the run has written so far (checkpoints, temporary files included; not event files)."""
-    return sum(p.stat().st_size for p in out.rglob("*") if p.is_file() and "tfevents" not in p.name) \
-        if out.is_dir() else 0
+    """Bytes the run has written so far (checkpoints, temporary files included; not event files). The run
+    is live: a file or folder (an old checkpoint it rotates out) may vanish while this walks."""
+    total = 0
+    for root, _, files in os.walk(out):  # a folder removed mid-walk is skipped (onerror: none)
+        for name in files:
+            if "tfevents" not in name:
+                with contextlib.suppress(FileNotFoundError):
+                    total += os.stat(os.path.join(root, name)).st_size
+    return total
 
 
 def kill_chain(cmd: list[str], out: Path, seed: int, final_size: int | None = None, span: float = 0.0,
