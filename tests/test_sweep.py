@@ -101,7 +101,6 @@ def test_a_node_sees_a_folder_only_when_it_reads_the_drivers_token_there(tmp_pat
     assert rep["unseen"] == [str(shared)] and rep["missing"] == [str(shared / "x")]
 
 
-@pytest.mark.slow  # a two-node Ray cluster on this machine
 def test_an_attempt_outlived_by_a_later_one_leaves_the_record_to_it(tmp_path, monkeypatch):
     # a node lost mid-trial whose process lives on: while it runs, the sweep starts the trial again elsewhere,
     # and that attempt finishes first; the outlived one must not overwrite its record when it ends
@@ -142,6 +141,7 @@ def _descendants(pid: int) -> list[int]:
     return out
 
 
+@pytest.mark.slow  # a two-node Ray cluster on this machine
 def test_a_cluster_sweep_checks_its_nodes_survives_losing_one_and_equals_the_sequential_sweep(tiny, tmp_path,
                                                                                              monkeypatch):
     ray = pytest.importorskip("ray")
