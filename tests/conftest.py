@@ -11,7 +11,8 @@ if "PYTEST_XDIST_WORKER" not in os.environ and "JAX_COMPILATION_CACHE_DIR" not i
     # another; a fresh folder per run, so no run depends on an earlier one
     import tempfile
 
-    os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="ombrl-test-xla-")  # = XLA_CACHE_PREFIX
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="ombrl-test-xla-")
+    os.environ["OMBRL_TEST_XLA_CACHE_OWNER"] = str(os.getpid())  # removes it at the end (below)
     # every program compiled in over 0.05 s: at -O0 (below) most take 0.05-0.3 s, and the kill tests compile
     # each again in every process they start (tests/test_faults.py -k "reproduce or mopo": 171 -> 155 CPU s)
     os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.05")
@@ -29,14 +30,12 @@ import h5py
 import numpy as np
 import pytest
 
-XLA_CACHE_PREFIX = "ombrl-test-xla-"
-"""The compilation cache a test run makes for itself (above) is a temporary folder of this prefix."""
-
 
 def pytest_unconfigure(config) -> None:
-    cache = Path(os.environ["JAX_COMPILATION_CACHE_DIR"])
-    if "PYTEST_XDIST_WORKER" not in os.environ and cache.name.startswith(XLA_CACHE_PREFIX):
-        shutil.rmtree(cache, ignore_errors=True)  # the run's own (above), not one a user gave
+    # the process that made the run's compilation cache (above) removes it; not an xdist worker, not a pytest
+    # this run starts (both inherit the variables), not a cache a user gave
+    if os.environ.get("OMBRL_TEST_XLA_CACHE_OWNER") == str(os.getpid()):
+        shutil.rmtree(os.environ["JAX_COMPILATION_CACHE_DIR"], ignore_errors=True)
 
 
 @pytest.fixture(autouse=True)

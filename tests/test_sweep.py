@@ -201,6 +201,9 @@ def test_a_cluster_sweep_checks_its_nodes_survives_losing_one_and_equals_the_seq
         timings = [json.loads((f / "trial.json").read_text())["timing"] for f in folders]
         assert sorted(t["starts"] for t in timings) == [1, 2]  # the record counts the restart
     finally:
+        if "proc" in locals() and proc.poll() is None:  # a failed check: the driver must not outlive the test
+            proc.kill()
+            proc.communicate()
         cluster.shutdown()
     from ombrl.cli import main
 

@@ -144,7 +144,8 @@ def execute_trial(trial: Trial) -> dict:
     log = attempts_log(trial.folder)
     with open(log, "ab") as f:  # one line per start, beside the run folder
         f.write(f"{_stamp(started)} pid {os.getpid()}\n".encode())
-        mine = f.tell()  # the log's end just after this attempt's line (appends are atomic)
+        f.flush()  # the O_APPEND write lands at the log's end now, and the offset after it ends this line
+        mine = f.tell()  # (on one machine's disk: appends over NFS from several machines are not atomic)
     if os.environ.get("OMBRL_TEST_FAIL_TRIAL") == trial.name:  # lets the tests make one trial raise
         raise RuntimeError(f"trial {trial.name} failed on purpose (OMBRL_TEST_FAIL_TRIAL)")
     if os.environ.get(HOLD_ENV):
