@@ -156,6 +156,7 @@ def test_a_cluster_sweep_checks_its_nodes_survives_losing_one_and_equals_the_seq
     grid = _grid(tmp_path, {"dmdn": {"hidden": [8, 16], "n_layers": [1]}})
     env = {**os.environ, "JAX_PLATFORMS": "cpu"}
     cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1, "include_dashboard": False})
+    proc = None
     try:
         # a node whose disk lacks the sweep's folder (the stand-in for a second machine without the mount)
         hidden = os.path.commonpath([tmp_path, tiny.resolve()])  # the sweep's folder and its dataset
@@ -201,7 +202,7 @@ def test_a_cluster_sweep_checks_its_nodes_survives_losing_one_and_equals_the_seq
         timings = [json.loads((f / "trial.json").read_text())["timing"] for f in folders]
         assert sorted(t["starts"] for t in timings) == [1, 2]  # the record counts the restart
     finally:
-        if "proc" in locals() and proc.poll() is None:  # a failed check: the driver must not outlive the test
+        if proc is not None and proc.poll() is None:  # a failed check: the driver must not outlive the test
             proc.kill()
             proc.communicate()
         cluster.shutdown()

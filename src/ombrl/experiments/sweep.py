@@ -152,13 +152,13 @@ def execute_trial(trial: Trial) -> dict:
         _hold(Path(os.environ[HOLD_ENV]))
     result = RUNNERS[trial.kind](trial.params, folder)
     ended = time.time()
-    lines = log.read_bytes()
-    if len(lines) > mine:
+    logged = log.read_bytes()
+    if len(logged) > mine:
         # a later attempt started while this one ran: this one's node was lost to the cluster but its process
         # lived on (Ray does not kill a lost node's workers). The later attempt records the trial; were this
         # one to write too, the record would be whichever wrote last, its timing counting too few starts
         return result
-    starts = lines.count(b"\n")
+    starts = logged.count(b"\n")
     write_json(folder / TRIAL_FILE, {"name": trial.name, "kind": trial.kind, "params": trial.params,
                                      "params_hash": identity_hash(trial.params), "result": result,
                                      "timing": TrialTiming(starts, _stamp(started), _stamp(ended),
