@@ -11,7 +11,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 SCRIPTS = ["agents.py", "models.py", "sac_vs_sb3.py", "sb3_online.py", "sweep.py", "dataset_cards.py",
-           "recipes.py"]
+           "recipes.py", "intervals.py"]
 """The Python benchmarks (bench/machine.py and bench/extras.py are their helpers)."""
 SLOW: set[str] = set()
 """Scripts whose smoke run takes over 20 s on 2 cores (sweep.py's --smoke leaves Ray out; the sweep tests

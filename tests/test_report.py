@@ -71,6 +71,39 @@ def test_interval_formulas():
     assert math.isnan(gaussian_ci90(np.array([1.0]))) and math.isnan(t_ci90(np.array([1.0])))
 
 
+def test_interval_metrics_equal_rliables():
+    """The per-replication metrics the bootstrap calls (numpy, for speed) give rliable's own numbers, ties and
+    unequal run counts included; and so do the intervals built on them."""
+    from rliable import library, metrics
+
+    from ombrl.experiments import intervals
+
+    rng = np.random.default_rng(0)
+    for trial in range(200):
+        nx, ny, tasks = rng.integers(1, 7), rng.integers(1, 7), rng.integers(1, 4)
+        x = rng.integers(0, 4, (nx, tasks)).astype(float) if trial % 2 else rng.normal(size=(nx, tasks))
+        y = rng.integers(0, 4, (ny, tasks)).astype(float) if trial % 2 else rng.normal(size=(ny, tasks))
+        if trial % 5 == 0:
+            y = x.copy()
+        assert intervals.improvement(x, y) == metrics.probability_of_improvement(x, y)
+        assert intervals.iqm(x) == metrics.aggregate_iqm(x)
+    a, b = [3.0, 1.0, 4.0, 1.0, 5.0], [2.0, 7.0, 1.0]
+    got = intervals.probability_of_improvement(a, b, reps=300)
+    with intervals._seeded(0) as rs:
+        point, ci = library.get_interval_estimates(
+            {"xy": [np.c_[a], np.c_[b]]}, metrics.probability_of_improvement, reps=300, random_state=rs)
+    assert [got.value, got.low, got.high] == [float(np.squeeze(v)) for v in (point["xy"], *ci["xy"])]
+    mean, iqm = intervals.mean_and_iqm(a, reps=300)
+
+    def both(s: np.ndarray) -> np.ndarray:
+        return np.array([metrics.aggregate_mean(s), metrics.aggregate_iqm(s)])
+
+    with intervals._seeded(0) as rs:
+        point, ci = library.get_interval_estimates({"x": np.c_[a]}, both, reps=300, random_state=rs)
+    assert (iqm.value, iqm.low, iqm.high) == (point["x"][1], ci["x"][0, 1], ci["x"][1, 1])
+    assert (mean.value, mean.low, mean.high) == (point["x"][0], ci["x"][0, 0], ci["x"][1, 0])
+
+
 def test_rliable_estimates_against_closed_forms():
     from ombrl.experiments.intervals import mean_and_iqm, probability_of_improvement
 

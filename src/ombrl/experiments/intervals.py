@@ -58,6 +58,31 @@ def _seeded(seed: int) -> Iterator[np.random.RandomState]:
         np.random.set_state(saved)
 
 
+# rliable's two per-replication metrics below, in numpy: rliable calls scipy once per replication and task
+# (`trim_mean`; `mannwhitneyu`, the bulk), whose argument checks cost about 1 ms a call, so one report's
+# intervals took 56 of the smoke protocol's 230 s (cProfile of `ombrl reproduce --preset smoke --no-ray`);
+# the bootstrap itself stays rliable's. tests/test_report.py checks both equal to rliable's on random scores.
+
+
+def iqm(scores: np.ndarray) -> float:
+    """rliable's `metrics.aggregate_iqm` (scipy's 25%-trimmed mean over all runs and tasks), computed as
+    scipy computes it (the same partition, the same slice), so its numbers are the same."""
+    a = np.asarray(scores, dtype=float).ravel()
+    cut = int(0.25 * a.size)
+    return float(np.mean(np.partition(a, (cut, a.size - cut - 1))[cut:a.size - cut]))
+
+
+def improvement(x: np.ndarray, y: np.ndarray) -> float:
+    """rliable's `metrics.probability_of_improvement`: per task, P(X > Y) with ties counted half (the
+    Mann-Whitney U of X over runs_x * runs_y; 0.5 where the two columns are equal), averaged over tasks.
+    x: [runs_x, tasks], y: [runs_y, tasks]."""
+    x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    xs, ys = x[:, None, :], y[None, :, :]  # every pair of runs: [runs_x, runs_y, tasks]
+    u = (xs > ys).sum(axis=(0, 1)) + 0.5 * (xs == ys).sum(axis=(0, 1))
+    same = np.array([np.array_equal(x[:, t], y[:, t]) for t in range(x.shape[1])])
+    return float(np.mean(np.where(same, 0.5, u / (x.shape[0] * y.shape[0]))))
+
+
 def _matrix(scores: Sequence[float]) -> np.ndarray:
     return np.asarray(scores, dtype=float).reshape(-1, 1)
 
@@ -69,7 +94,7 @@ def mean_and_iqm(scores: Sequence[float], reps: int | None = None, seed: int = 0
     reps = reps or REPS
 
     def both(s: np.ndarray) -> np.ndarray:
-        return np.array([metrics.aggregate_mean(s), metrics.aggregate_iqm(s)])
+        return np.array([metrics.aggregate_mean(s), iqm(s)])
 
     with warnings.catch_warnings(), _seeded(seed) as rs:
         warnings.simplefilter("ignore")
@@ -84,12 +109,12 @@ def probability_of_improvement(x: Sequence[float], y: Sequence[float], reps: int
                                seed: int = 0) -> Estimate:
     """P(X > Y): the chance that a seed of X scores above a seed of Y (ties count half), with its 95%
     stratified-bootstrap interval (`reps` None: REPS)."""
-    library, metrics = _rliable()
+    library, _ = _rliable()
     reps = reps or REPS
     with warnings.catch_warnings(), _seeded(seed) as rs:
         warnings.simplefilter("ignore")
         point, ci = library.get_interval_estimates({"xy": [_matrix(x), _matrix(y)]},
-                                                   metrics.probability_of_improvement, reps=reps,
+                                                   improvement, reps=reps,
                                                    confidence_interval_size=CONFIDENCE, random_state=rs)
     return Estimate(float(np.squeeze(point["xy"])), float(np.squeeze(ci["xy"][0])),
                     float(np.squeeze(ci["xy"][1])))
