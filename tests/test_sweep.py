@@ -243,8 +243,21 @@ def test_study_preset_trains_table4_finals_without_hpo_and_stops_after_models(tm
     preset = replace(PRESETS["study"], steps=3000, final_epochs=1, model_overrides={"ens": {"dropout": 0.1}},
                      evaluate={"max_horizon": 2, "n_samples": 3, "n_starts": 5, "seed": 0})
     out, archive = tmp_path / "rep", tmp_path / "committed"
+
+    class Interrupted(Exception):
+        pass
+
+    def interrupt(stage: str) -> None:
+        raise Interrupted(stage)
+
+    # a call interrupted at its first stage (a session's end) has already archived what it is
+    with pytest.raises(Interrupted):
+        reproduce("study", out, models=("darmdn",), preset=preset, stop_after="models",
+                  engine_args={"engine": "sequential"}, archive=archive, on_stage=interrupt)
+    assert json.loads((archive / "reproduce.json").read_text())["families"] == ["darmdn"]
     reproduce("study", out, models=("darmdn", "ens"), preset=preset, stop_after="models",
               engine_args={"engine": "sequential"}, archive=archive)
+    assert json.loads((archive / "reproduce.json").read_text())["families"] == ["darmdn", "ens"]
     models = out / "hopper-medium" / "models"
     ms = json.loads((models / "models.json").read_text())
     assert not (models / "hpo").exists() and ms["trials"] == []

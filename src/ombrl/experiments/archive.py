@@ -80,12 +80,13 @@ def _relative_folders(obj, base: Path):
     return obj
 
 
-def archive_sweeps(runs: Path, archive: Path) -> list[Path]:
-    """Copy the sweep summaries under `runs` to the archive, their folder paths made relative to the file's
-    own folder (so the report finds the archived folders they name); returns the files written."""
+def archive_sweeps(runs: Path, archive: Path, names: tuple[str, ...] = SWEEP_FILES) -> list[Path]:
+    """Copy the sweep summaries (`names`, of SWEEP_FILES) under `runs` to the archive, their folder paths made
+    relative to the file's own folder (so the report finds the archived folders they name); returns the files
+    written."""
     runs = Path(runs).resolve()
     out = []
-    for name in SWEEP_FILES:
+    for name in names:
         for src in sorted(runs.rglob(name)):
             data = _relative_folders(json.loads(src.read_text()), src.parent)
             dst = Path(archive) / src.relative_to(runs)

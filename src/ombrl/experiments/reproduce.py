@@ -12,7 +12,7 @@ from typing import Callable
 from rich.console import Console
 
 from ombrl.errors import ConfigError
-from ombrl.experiments.archive import archive_all, archive_trial, restore
+from ombrl.experiments.archive import archive_all, archive_sweeps, archive_trial, restore
 from ombrl.experiments.grids import PAPER_AGENT_GRID, PAPER_MODEL_GRID
 from ombrl.experiments.protocol import EVALUATE
 
@@ -319,6 +319,10 @@ def reproduce(preset_name: str, out: Path, datasets: tuple[str, ...] = (), model
     write_json(out / "reproduce.json", {"preset": preset_name, "datasets": preset.datasets,
                                         "families": sorted(wanted), "seeds": preset.seeds, "cut": cut,
                                         "estimate": line})
+    if archive is not None:
+        # now, not only at the end: a study's calls mostly end with a session, and the report built from the
+        # archive would say what an earlier call measured (seen: another call's families and rate)
+        archive_sweeps(out, Path(archive), ("reproduce.json",))
     failures: list[dict] = []
 
     def stage(msg: str) -> None:
