@@ -203,6 +203,35 @@ def test_compute_section_sums_the_timing_the_trials_record(runs, tmp_path):
     assert res["compute"] == [] and "## Compute" not in (tmp_path / "report" / "report.md").read_text()
 
 
+def test_diagnostics_count_the_evaluations_that_show_exploitation_and_overestimation(tmp_path):
+    root = tmp_path / "runs"
+    mid = _model(root, "m", "darmdn", 1000.0, 0.05)
+    _agent(root, "a", mid, 0, 40.0, 10.0)
+    # three evaluations: honest; exploited (model return 2x the real one); overestimated (Q 2x the value)
+    keys = ("updates", "normalized", "return_mean", "length", "model_return", "model_length", "q_data",
+            "model_value_data")
+    curve = [dict(zip(keys, v)) for v in ((1000, 20.0, 600.0, 200.0, 620.0, 190.0, 100.0, 95.0),
+                                          (2000, 40.0, 1200.0, 300.0, 2400.0, 400.0, 150.0, 140.0),
+                                          (3000, 10.0, 300.0, 100.0, 310.0, 100.0, 260.0, 130.0))]
+    (root / "a" / "curve.jsonl").write_text("".join(json.dumps(c) + "\n" for c in curve))
+    write_json(root / "a" / "results.json", {"best": {"normalized": 40.0, "updates": 2000},
+                                             "last": {"normalized": 10.0}, "updates": 3000})
+    out = tmp_path / "report"
+    (d,) = build_report(root, out, figures=False)["diagnostics"]
+    assert (d["model"], d["horizon"], d["penalty"], d["seed"], d["evaluations"]) == ("darmdn", 5, 1.0, 0, 3)
+    assert (d["exploited"], d["overestimated"]) == (1, 1)
+    assert (d["return_mean"], d["model_return"], d["q_data"], d["model_value_data"]) == (300, 310, 260, 130)
+    md = (out / "report.md").read_text()
+    assert "## Diagnostics of every agent run" in md and "over 1.5x the real one" in md
+    assert "| 40.0 (2K) | 10.0 | 300 / 310 | 260 / 130 | 1 of 3 | 1 of 3 |" in md
+    # runs that logged no model evaluations (older ones): no flags, dashes for the values
+    _agent(root, "b", mid, 1, 30.0, 5.0)
+    rows = build_report(root, out, figures=False)["diagnostics"]
+    b = next(r for r in rows if r["seed"] == 1)
+    assert (b["exploited"], b["overestimated"], b["model_return"]) == (0, 0, None)
+    assert "| - / - | - / - | 0 of 3 | 0 of 3 |" in (out / "report.md").read_text()
+
+
 def test_literature_rows_only_beside_hopper(runs, tmp_path):
     """The paper quotes Hopper scores only: a Walker2d dataset of the same level gets no literature row."""
     mid = _model(runs, "w-darmdn", "darmdn", 900.0, 0.05, "/data/walker2d-medium-n1000-s0.hdf5", "walker2d")

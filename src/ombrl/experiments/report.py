@@ -15,6 +15,9 @@ a folder is read; agents join their model by the model's identity hash, so moved
 - Table 4: the hyperparameters of the reported models and agents.
 - Correlations: Spearman rho and Pearson r of each static metric (negated where lower is better) against
   the model's dynamic score, per dataset and pooled over datasets (n >= 3 models; else not computed).
+- Diagnostics: per finished agent run, what says why it learned or not (its return in the model beside the
+  real one, the critic's Q beside the policy's value in the model, and how many of its evaluations
+  `ombrl.mopo.train.diagnose` flags for model exploitation and for critic overestimation).
 - Compute: per dataset and stage, the sweep trials' starts and trial hours (summed over trials, so two run
   side by side count twice), as their trial.json records them (`sweep.TrialTiming`), and the span from the
   first start to the last finish.
@@ -46,6 +49,7 @@ from ombrl.experiments.sweep import TRIAL_FILE, TrialTiming
 from ombrl.experiments.tables import COLUMNS, table1_row
 from ombrl.models.registry import KINDS
 from ombrl.mopo.results import CURVE_FILE
+from ombrl.mopo.train import diagnose
 from ombrl.runfolder import RUN_FILE, read_json, write_json
 
 Z90 = 1.6448536269514722  # two-sided 90%: the normal's 95% quantile
@@ -391,6 +395,8 @@ class ReportData:
     """The paper's findings beside ours, per dataset."""
     compute: tuple[dict, ...] = ()
     """Wall time and starts of the sweep trials per dataset and stage (`compute_rows`)."""
+    diagnostics: tuple[dict, ...] = ()
+    """Per finished agent run, its exploitation and overestimation diagnostics (`diagnostic_rows`)."""
     figures: tuple[Figure, ...] = ()
     """Figures drawn or linked (none until `draw_figures`)."""
 
@@ -530,6 +536,50 @@ def _correlation_table(corr: dict) -> Table:
                      for scope, ms in corr.items() for name, v in ms.items()))
 
 
+EXPLOITED, OVERESTIMATED = "model exploitation", "critic overestimation"
+"""How `diagnose`'s two warnings begin."""
+
+
+def diagnostic_rows(groups: list[AgentGroup]) -> list[dict]:
+    """Per finished agent run (in `groups` order, then by seed), from its evaluations (curve.jsonl): its best
+    score (and the updates it came at) and last score; at its last evaluation, the real return beside its
+    return in the model, and the critic's Q(s, pi(s)) at dataset states beside the policy's discounted
+    penalized return in the model from them; and how many of its evaluations `diagnose` flags for model
+    exploitation and for critic overestimation. Values a run did not log (older runs) are None."""
+    rows = []
+    for g in groups:
+        for a in g.runs:
+            curve, last = a.curve, (a.curve[-1] if a.curve else {})
+            notes = [diagnose(c) for c in curve if "return_mean" in c]
+            rows.append({
+                "dataset": g.model.dataset, "model": g.model.kind, "horizon": g.mopo.get("horizon"),
+                "penalty": g.mopo.get("penalty"), "heuristic": g.mopo.get("heuristic"), "seed": a.seed,
+                "run": str(a.path), "best": a.results["best"]["normalized"],
+                "best_updates": a.results["best"].get("updates"), "last": a.results["last"]["normalized"],
+                "evaluations": len(curve), **{k: last.get(k) for k in (
+                    "return_mean", "model_return", "q_data", "model_value_data")},
+                "exploited": sum(any(n.startswith(EXPLOITED) for n in ns) for ns in notes),
+                "overestimated": sum(any(n.startswith(OVERESTIMATED) for n in ns) for ns in notes)})
+    return rows
+
+
+def _diagnostics_table(rows: list[dict], out: Path) -> Table:
+    def num(x: float | None) -> str:
+        return "-" if x is None else f"{x:.0f}"
+
+    def row(r: dict) -> list[Cell]:
+        at = f" ({r['best_updates'] // 1000}K)" if r["best_updates"] else ""
+        return [r["dataset"], r["model"], str(r["horizon"]), f"{r['penalty']:g}", str(r["heuristic"]),
+                Link(str(r["seed"]), _rel(Path(r["run"]), out)), f"{r['best']:.1f}{at}", f"{r['last']:.1f}",
+                f"{num(r['return_mean'])} / {num(r['model_return'])}",
+                f"{num(r['q_data'])} / {num(r['model_value_data'])}",
+                f"{r['exploited']} of {r['evaluations']}", f"{r['overestimated']} of {r['evaluations']}"]
+
+    return Table.of(["Dataset", "Model", "h", "lambda", "u", "seed", "best (at)", "last",
+                     "return: real / model", "Q / model value", "exploited", "overestimated"],
+                    (row(r) for r in rows))
+
+
 def compute_rows(models: list[ModelRun], agents: list[AgentRun]) -> list[dict]:
     """Per dataset and stage (its models; each family's finished agents) with sweep trials that record their
     timing: {dataset, stage, runs, timed, starts, trial_h, first_start, last_finish}; trial_h sums the wall
@@ -595,7 +645,7 @@ def select(root: Path, out: Path, note: str = "") -> ReportData:
         table4=_table4(reported), correlation_table=_correlation_table(corr),
         configurations=_configurations(groups, link, out), reported=reported, points=points,
         correlations=corr, not_reported=tuple(left), findings=findings(models, reported, imps, corr, role),
-        compute=tuple(compute_rows(models, agents)))
+        compute=tuple(compute_rows(models, agents)), diagnostics=tuple(diagnostic_rows(groups)))
 
 
 def draw_figures(data: ReportData) -> tuple[Figure, ...]:
@@ -668,6 +718,18 @@ def render_markdown(data: ReportData) -> str:
     if data.not_reported:
         md += ["Not reported (unfinished, or their model run is not under the folder): "
                + ", ".join(f"[{a.path.name}]({_rel(a.path, out)})" for a in data.not_reported), ""]
+    if data.diagnostics:
+        exploit, over = diagnose.__defaults__  # its thresholds, as the section applies them
+        md += ["## Diagnostics of every agent run", "",
+               "Why an agent learns or not, from its evaluations (curve.jsonl). At its last evaluation: the "
+               "real return beside its return in the model from dataset start states (far above the real "
+               "one: the policy exploits the model), and the critic's Q(s, pi(s)) at dataset states beside "
+               "the policy's discounted penalized return in the model from them (far above it: the critic "
+               "overestimates). Exploited / overestimated: how many of its evaluations "
+               f"`ombrl.mopo.train.diagnose` flags (model return over {exploit:g}x the real one; Q over "
+               f"{over:g}x the model value). Best (at): the best agent's score and the updates it came at.",
+               "",
+               render.markdown(_diagnostics_table(list(data.diagnostics), out)), ""]
     if data.compute:
         md += ["## Compute", "",
                "Sweep trials that record their timing (trial.json; trials finished before ombrl recorded it "
@@ -709,7 +771,7 @@ def render_json(data: ReportData) -> dict:
             "improvements": [{"dataset": i.dataset, "x": i.x, "y": i.y, "best": i.best.to_json(),
                               "last": i.last.to_json()} for i in data.improvements],
             "correlations": data.correlations, "not_reported": [str(a.path) for a in data.not_reported],
-            "compute": list(data.compute),
+            "compute": list(data.compute), "diagnostics": list(data.diagnostics),
             "findings": [asdict(f) for f in data.findings]}
 
 
