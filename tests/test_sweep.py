@@ -124,6 +124,29 @@ def test_an_attempt_outlived_by_a_later_one_leaves_the_record_to_it(tmp_path, mo
     assert sweep.execute_trial(trial) == {"by": "second"} and len(depth) == 2  # finished: not run again
 
 
+def test_a_finished_trial_is_reused_whatever_its_checkpoint_interval(tmp_path, monkeypatch):
+    # how often a MOPO run checkpoints does not change its result: a study that checkpoints more often
+    # from some session on reuses the trials it finished before, and reruns a trial whose result would differ
+    from ombrl.experiments import sweep
+
+    params = {"model_run": "/m", "mopo": {"penalty": 1.0, "checkpoint_every": 50_000, "seed": 0}}
+    ran = []
+
+    def runner(p: dict, folder: Path) -> dict:
+        ran.append(p["mopo"])
+        return {"best": 1.0}
+
+    monkeypatch.setitem(sweep.RUNNERS, "agent", runner)
+    folder = str(tmp_path / "t")
+    sweep.execute_trial(sweep.Trial("t", "agent", folder, params))
+    often = {**params, "mopo": {**params["mopo"], "checkpoint_every": 10_000}}
+    assert sweep.finished_result(sweep.Trial("t", "agent", folder, often)) == {"best": 1.0}
+    sweep.execute_trial(sweep.Trial("t", "agent", folder, often))
+    assert len(ran) == 1  # reused, not run again
+    other = {**often, "mopo": {**often["mopo"], "penalty": 5.0}}
+    assert sweep.finished_result(sweep.Trial("t", "agent", folder, other)) is None
+
+
 def _descendants(pid: int) -> list[int]:
     """The processes below `pid` (Linux /proc): a test node's Ray workers, which outlive its raylet."""
     children: dict[int, list[int]] = {}

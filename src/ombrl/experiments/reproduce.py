@@ -93,13 +93,15 @@ PRESETS: dict[str, ReproducePreset] = {
     "study": ReproducePreset(
         ("hopper-medium",), None, {}, 0, 0.1, 40, 40,
         {"horizon": [5, 50], "penalty": [1.0, 5.0], "heuristic": ["ma", "esd"]}, 3,
-        {"n_updates": 200_000, "eval_every": 10_000, "eval_episodes": 10},
+        {"n_updates": 200_000, "eval_every": 10_000, "eval_episodes": 10, "checkpoint_every": 10_000},
         "{datasets} only; no model HPO (the paper's Table 4 architectures, its HPO result), each family's "
         "final on all the training data for 40 epochs; agent grid h {5, 50} x lambda {1, 5} (x u {ma, esd} "
         "for ENS) instead of 4 x 4 (x 3), each point with 250K model transitions per round (50K start "
         "states at h = 5, 5K at h = 50); 200K SAC updates per agent instead of 1M; 3 seeds as in the paper",
         # no batch norm, no dropout: on 50K-transition subsets each lost to neither, on both LR and KS, for
         # DARMDN and DMDN (results/study/regularizers/recipes.md); ENS's members are those DMDN nets
+        # checkpoint_every 10K (from 2026-12-17; 50K before): its trials mostly stop with a session, and each
+        # stop loses the updates since the last checkpoint; the interval changes no result (RESULT_NEUTRAL)
         STUDY_EVALUATE, model_archs="table4", model_overrides={}, round_transitions=250_000,
         cross_eval=True),
 }

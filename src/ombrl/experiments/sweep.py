@@ -60,8 +60,21 @@ class TrialOutcome:
     """True when the trial had finished before and was not run again."""
 
 
+RESULT_NEUTRAL = {"mopo": ("checkpoint_every",)}
+"""Trial parameters that do not change a trial's result (how often a MOPO run checkpoints; resuming from any
+checkpoint ends as the uninterrupted run, tests/test_faults.py): a finished trial is reused whatever they
+were, as its run folder is (the run identity leaves them out too)."""
+
+
+def result_params(params: dict) -> dict:
+    """`params` without the RESULT_NEUTRAL settings: what a finished trial's result depends on."""
+    return {k: ({f: x for f, x in v.items() if f not in RESULT_NEUTRAL[k]}
+                if k in RESULT_NEUTRAL and isinstance(v, dict) else v) for k, v in params.items()}
+
+
 def finished_result(trial: Trial) -> dict | None:
-    """The recorded result of a finished trial with these parameters, else None."""
+    """The recorded result of a finished trial with these parameters (up to RESULT_NEUTRAL ones), else
+    None."""
     path = Path(trial.folder) / TRIAL_FILE
     if not path.is_file():
         return None
@@ -69,7 +82,11 @@ def finished_result(trial: Trial) -> dict | None:
         rec = json.loads(path.read_text())
     except ValueError:
         return None
-    return rec["result"] if rec.get("params_hash") == identity_hash(trial.params) else None
+    if "params" in rec:
+        same = identity_hash(result_params(rec["params"])) == identity_hash(result_params(trial.params))
+    else:  # a record without its parameters: only its hash of all of them
+        same = rec.get("params_hash") == identity_hash(trial.params)
+    return rec["result"] if same else None
 
 
 def _run_model_trial(p: dict, folder: Path) -> dict:
