@@ -2,7 +2,7 @@
 `trim_mean` and `mannwhitneyu`, called once per bootstrap replication) against ombrl's numpy ones, timed in
 the same run on the groups one study report bootstraps, with the numbers checked equal.
 
-    python bench/intervals.py            # the study report's intervals: 3 families x best/last, 3 pairs
+    python bench/intervals.py            # a study report's: 3 families x best/last, 3 pairs of them
     python bench/intervals.py --smoke    # 50 replications, one group: the code path in seconds (CI)
 """
 
@@ -59,10 +59,11 @@ def main() -> None:
     reps = 50 if args.smoke else args.reps
     print_machine(256 if args.smoke else 2048)
     rng = np.random.default_rng(0)
-    # a study report: per family (3) its best and last agents' scores over 3 seeds; P(improvement) of
-    # DARMDN over DMDN and over ENS, best and last (4 pairs) -- the numbers themselves do not matter
+    # a study report: per family (3) its best and last agents' scores over 3 seeds (groups 2f and 2f + 1);
+    # P(improvement) for each pair of families, best and last -- the numbers themselves do not matter
     groups = [list(rng.uniform(0, 100, 3)) for _ in range(1 if args.smoke else 6)]
-    pairs = [(groups[0], groups[-1])] if args.smoke else [(groups[0], g) for g in groups[1:5]]
+    pairs = [(groups[0], groups[-1])] if args.smoke else [
+        (groups[2 * a + k], groups[2 * b + k]) for a in range(3) for b in range(a + 1, 3) for k in (0, 1)]
     warnings.simplefilter("ignore")
     intervals._rliable()  # its import (arch, scipy) outside the timings
     rows = []
