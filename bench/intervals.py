@@ -3,7 +3,7 @@
 the same run on the groups one study report bootstraps, with the numbers checked equal.
 
     python bench/intervals.py            # a study report's: 3 families x best/last, 3 pairs of them
-    python bench/intervals.py --smoke    # 50 replications, one group: the code path in seconds (CI)
+    python bench/intervals.py --smoke    # 50 replications, two groups: the code path in seconds (CI)
 """
 
 from __future__ import annotations
@@ -54,15 +54,15 @@ def ours_improvement(x: list[float], y: list[float], reps: int) -> list[float]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--reps", type=int, default=intervals.REPS, help="bootstrap replications (the report's)")
-    ap.add_argument("--smoke", action="store_true", help="50 replications, one group (CI)")
+    ap.add_argument("--smoke", action="store_true", help="50 replications, two groups (CI)")
     args = ap.parse_args()
     reps = 50 if args.smoke else args.reps
     print_machine(256 if args.smoke else 2048)
     rng = np.random.default_rng(0)
     # a study report: per family (3) its best and last agents' scores over 3 seeds (groups 2f and 2f + 1);
     # P(improvement) for each pair of families, best and last -- the numbers themselves do not matter
-    groups = [list(rng.uniform(0, 100, 3)) for _ in range(1 if args.smoke else 6)]
-    pairs = [(groups[0], groups[-1])] if args.smoke else [
+    groups = [list(rng.uniform(0, 100, 3)) for _ in range(2 if args.smoke else 6)]
+    pairs = [(groups[0], groups[1])] if args.smoke else [
         (groups[2 * a + k], groups[2 * b + k]) for a in range(3) for b in range(a + 1, 3) for k in (0, 1)]
     warnings.simplefilter("ignore")
     intervals._rliable()  # its import (arch, scipy) outside the timings

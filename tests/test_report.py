@@ -87,6 +87,11 @@ def test_interval_metrics_equal_rliables():
             y = x.copy()
         assert intervals.improvement(x, y) == metrics.probability_of_improvement(x, y)
         assert intervals.iqm(x) == metrics.aggregate_iqm(x)
+    # a nan score: nan, as rliable gives, not a number that hides it
+    nan4 = np.array([[1.0], [2.0], [3.0], [np.nan]])
+    assert np.isnan(metrics.aggregate_iqm(nan4)) and np.isnan(intervals.iqm(nan4))
+    assert np.isnan(intervals.improvement(nan4, np.ones((2, 1))))
+    assert np.isnan(metrics.probability_of_improvement(nan4, np.ones((2, 1))))
     a, b = [3.0, 1.0, 4.0, 1.0, 5.0], [2.0, 7.0, 1.0]
     got = intervals.probability_of_improvement(a, b, reps=300)
     with intervals._seeded(0) as rs:

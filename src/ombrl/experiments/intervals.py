@@ -68,6 +68,8 @@ def iqm(scores: np.ndarray) -> float:
     """rliable's `metrics.aggregate_iqm` (scipy's 25%-trimmed mean over all runs and tasks), computed as
     scipy computes it (the same partition, the same slice), so its numbers are the same."""
     a = np.asarray(scores, dtype=float).ravel()
+    if np.isnan(a).any():  # scipy's mean of what it keeps is nan then; a sort would trim the nan away
+        return float("nan")
     cut = int(0.25 * a.size)
     return float(np.mean(np.partition(a, (cut, a.size - cut - 1))[cut:a.size - cut]))
 
@@ -77,6 +79,8 @@ def improvement(x: np.ndarray, y: np.ndarray) -> float:
     Mann-Whitney U of X over runs_x * runs_y; 0.5 where the two columns are equal), averaged over tasks.
     x: [runs_x, tasks], y: [runs_y, tasks]."""
     x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    if np.isnan(x).any() or np.isnan(y).any():  # scipy's U is nan then; a comparison would count it False
+        return float("nan")
     xs, ys = x[:, None, :], y[None, :, :]  # every pair of runs: [runs_x, runs_y, tasks]
     u = (xs > ys).sum(axis=(0, 1)) + 0.5 * (xs == ys).sum(axis=(0, 1))
     same = np.array([np.array_equal(x[:, t], y[:, t]) for t in range(x.shape[1])])

@@ -29,6 +29,7 @@ their outputs.
 
 from __future__ import annotations
 
+import inspect
 import json
 import math
 import os
@@ -719,7 +720,8 @@ def render_markdown(data: ReportData) -> str:
         md += ["Not reported (unfinished, or their model run is not under the folder): "
                + ", ".join(f"[{a.path.name}]({_rel(a.path, out)})" for a in data.not_reported), ""]
     if data.diagnostics:
-        exploit, over = diagnose.__defaults__  # its thresholds, as the section applies them
+        params = inspect.signature(diagnose).parameters  # its thresholds, as the section applies them
+        exploit, over = params["exploit_ratio"].default, params["overestimate_ratio"].default
         md += ["## Diagnostics of every agent run", "",
                "Why an agent learns or not, from its evaluations (curve.jsonl). At its last evaluation: the "
                "real return beside its return in the model from dataset start states (far above the real "

@@ -2,8 +2,9 @@
 
 A trial is a name, a folder and JSON parameters. `execute_trial` runs one (model: train + static metrics;
 agent: MOPO) and writes `trial.json` with its parameters, result and timing when it ends; a trial whose
-folder holds a `trial.json` of the same parameters is returned without running, and an interrupted one
-resumes from its run folder's checkpoint. So rerunning a killed sweep redoes nothing that finished.
+folder holds a `trial.json` of the same parameters (up to RESULT_NEUTRAL ones) is returned without running,
+and an interrupted one resumes from its run folder's checkpoint. So rerunning a killed sweep redoes nothing
+that finished.
 
 Engines: Ray Tune (`engine="ray"`: a local Ray by default, an existing cluster with `address`), each trial an
 actor process holding `cpus_per_trial` CPUs and pinned to that many cores of its machine, so JAX does not
