@@ -91,6 +91,19 @@ def test_validate_finds_the_known_pick_and_the_exploited_one(exploited_runs):
     assert "last" not in cf and cf["random"]["regret_at_1"] == pytest.approx(0.5)
 
 
+def test_picks_name_runs_of_the_same_folder_name_apart(tmp_path):
+    # a study's layout: each family's runs in its own folder, under the same point names
+    root = tmp_path / "runs"
+    _agent(root / "darmdn" / "h5-s0", 0, 5, [_point(10, 40, 400)], model="m1")
+    other = _agent(root / "dmdn" / "h5-s0", 0, 5, [_point(10, 60, 600)], model="m2")
+    info = json.loads(other.joinpath("run.json").read_text())  # another run: its own identity
+    other.joinpath("run.json").write_text(json.dumps({**info, "identity_hash": "dmdn-h5-s0"}))
+    ck = sel.validate(root)["hopper-medium"]["checkpoints"]
+    assert ck["own-model"]["pick"] == "dmdn/h5-s0 @ 10"
+    x, y = root / "a" / "x", root / "b" / "y"
+    assert sel.run_names([x, y]) == {x: "x", y: "y"}  # no parent where the names differ already
+
+
 def test_a_copy_of_a_run_counts_once_and_missing_estimates_are_not_ranked(tmp_path):
     root = tmp_path / "runs"
     a = _agent(root / "a", 0, 5, [_point(10, 1, 10), _point(20, 2, 20)])

@@ -312,10 +312,22 @@ def _last_estimates(cands: list[Candidate]) -> list[float]:
     return [1.0 if c.updates == last[c.run] else 0.0 for c in cands]
 
 
+def run_names(runs: Sequence[Path]) -> dict[Path, str]:
+    """Each run folder's name, with as many of its parent folders as it takes to tell the runs apart (a
+    study's families hold folders of the same names: agents/darmdn/h5-s0, agents/dmdn/h5-s0)."""
+    runs = sorted(set(runs))
+    for k in range(1, max((len(r.parts) for r in runs), default=1) + 1):
+        names = {r: "/".join(r.parts[-k:]) for r in runs}
+        if len(set(names.values())) == len(runs):
+            return names
+    return {r: str(r) for r in runs}
+
+
 def score_checkpoints(cands: list[Candidate]) -> list[Scored]:
     """Every estimator and baseline over (run, checkpoint) candidates."""
     truth = [c.real for c in cands]
-    names = [f"{c.run.name} @ {c.updates}" for c in cands]
+    run_name = run_names([c.run for c in cands])
+    names = [f"{run_name[c.run]} @ {c.updates}" for c in cands]
     out = [_score(n, [f(c.point) for c in cands], truth, names) for n, f in ESTIMATORS.items()]
     out.append(_score("last", _last_estimates(cands), truth, names))
     out.append(Scored("random", len(cands), None, random_regret(truth), "uniform", float(np.mean(truth))))
