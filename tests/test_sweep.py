@@ -79,6 +79,21 @@ def test_a_failing_trial_is_retried_then_reported(tiny, tmp_path, monkeypatch):
     assert summary["best"]["darmdn"]["trial"] == "darmdn-hidden12-n_layers1"
 
 
+def test_a_ray_result_without_config_is_matched_to_its_trial_by_folder():
+    # Ray gives a trial killed before it reported (a session's end took the study's pair so) a result whose
+    # metrics hold only its id: no config. The sweep once crashed there with a TypeError.
+    from ray.air.result import Result
+
+    from ombrl.experiments.sweep import _result_trial_name
+
+    lost = Result(metrics={"trial_id": "a1"}, checkpoint=None, error=RuntimeError("actor died"),
+                  path="/s/ray/agents-dmdn-hpo/dmdn-horizon50-penalty1-rollout_batch5000-s0")
+    assert lost.config is None and _result_trial_name(lost) == "dmdn-horizon50-penalty1-rollout_batch5000-s0"
+    done = Result(metrics={"trial_id": "b2", "config": {"trial": {"name": "darmdn-h8"}}}, checkpoint=None,
+                  error=None, path="/s/ray/x/elsewhere")
+    assert _result_trial_name(done) == "darmdn-h8"
+
+
 def test_a_node_sees_a_folder_only_when_it_reads_the_drivers_token_there(tmp_path, monkeypatch):
     from ombrl.experiments import cluster
 

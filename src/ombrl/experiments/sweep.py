@@ -301,6 +301,13 @@ def _trial_dirname(t) -> str:
     return t.config["trial"]["name"]
 
 
+def _result_trial_name(res) -> str:
+    """The trial a Ray Tune result belongs to."""
+    # a trial that failed or was killed before its one report has no metrics, so Ray gives its result no
+    # config; its folder is still named after the trial (_trial_dirname)
+    return res.config["trial"]["name"] if res.config is not None else Path(res.path).name
+
+
 def _run_ray(trials: list[Trial], storage: Path, name: str, address: str | None, cpus_per_trial: int,
              retries: int, on_done: Callable[[TrialOutcome], None] | None = None) -> list[TrialOutcome]:
     try:
@@ -349,7 +356,7 @@ def _run_ray(trials: list[Trial], storage: Path, name: str, address: str | None,
     grid = tuner.fit()
     out = {}
     for res in grid:
-        t = by_name[res.config["trial"]["name"]]
+        t = by_name[_result_trial_name(res)]
         if res.error is None:
             out[t.name] = TrialOutcome(t, finished_result(t), attempts=1)
         else:
