@@ -23,6 +23,7 @@ if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
     flags = os.environ.get("XLA_FLAGS", "")
     os.environ["XLA_FLAGS"] = f"{flags} --xla_backend_optimization_level=0".strip()
 
+import resource
 import shutil
 from pathlib import Path
 
@@ -36,6 +37,41 @@ def pytest_unconfigure(config) -> None:
     # this run starts (both inherit the variables), not a cache a user gave
     if os.environ.get("OMBRL_TEST_XLA_CACHE_OWNER") == str(os.getpid()):
         shutil.rmtree(os.environ["JAX_COMPILATION_CACHE_DIR"], ignore_errors=True)
+
+
+def _cpu_s() -> float:
+    """CPU seconds of this process and of its children it has waited for (subprocess CLIs, kill chains)."""
+    own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_setup(item):
+    before = _cpu_s()
+    yield
+    item.user_properties.append(("cpu_s", _cpu_s() - before))
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_call(item):
+    before = _cpu_s()
+    yield
+    item.user_properties.append(("cpu_s", _cpu_s() - before))
+
+
+def pytest_terminal_summary(terminalreporter) -> None:
+    # --durations gives wall time, which `make test`'s 3 workers on 2 cores inflate by what runs beside each
+    # test; CPU time is what a test costs the suite (Ray's daemons and unwaited processes are not in it)
+    cpu: dict[str, float] = {}
+    for reports in terminalreporter.stats.values():
+        for r in reports:
+            if getattr(r, "when", None) == "call":
+                cpu[r.nodeid] = sum(v for k, v in getattr(r, "user_properties", ()) if k == "cpu_s")
+    if not cpu:
+        return
+    terminalreporter.write_sep("=", f"most CPU time (setup + call; {sum(cpu.values()):.0f} CPU s in all)")
+    for nodeid, s in sorted(cpu.items(), key=lambda kv: -kv[1])[:25]:
+        terminalreporter.write_line(f"{s:8.2f}s cpu  {nodeid}")
 
 
 @pytest.fixture(autouse=True)
