@@ -15,7 +15,7 @@ from ombrl.cli import main
 from ombrl.errors import DatasetError
 from ombrl.experiments import render
 from ombrl.experiments.render import Link, Table
-from ombrl.experiments.report import build_report, gaussian_ci90, t_ci90
+from ombrl.experiments.report import build_report, gaussian_ci90, t_ci90, table2_line
 from ombrl.runfolder import claim_run, write_json
 
 DATASET = "/data/hopper-medium-n1000-s0.hdf5"
@@ -262,7 +262,11 @@ def test_table1_says_which_runs_a_sweep_selected(runs, tmp_path):
 
 def test_report_cli_and_errors(runs, tmp_path, capsys):
     main(["report", str(runs), "--out", str(tmp_path / "r"), "--no-figures"])
-    assert "darmdn: best agent 70.0" in capsys.readouterr().out
+    printed = " ".join(capsys.readouterr().out.split())  # rich wraps at the terminal's width
+    assert "darmdn: best agent 70.0 ± 9.5 (3 seeds), last agent 57.0 ± 13.8" in printed
+    one = {"dataset": "d", "model": "dmdn", "best": [85.9], "best_mean": 85.9, "best_ci90": math.nan,
+           "last": [23.4], "last_mean": 23.4, "last_t90": math.nan}
+    assert table2_line(one) == "d dmdn: best agent 85.9 (1 seed), last agent 23.4 (1 seed)"  # no "+- nan"
     assert (tmp_path / "r" / "report.md").is_file()
     with pytest.raises(DatasetError, match="no model run folders"):
         build_report(tmp_path / "r", tmp_path / "r2")

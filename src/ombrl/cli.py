@@ -474,10 +474,10 @@ class Reproduce(_SweepEngine):
                         archive=self.archive)
         if self.dry_run:
             return
+        from ombrl.experiments.report import table2_line
+
         for row in res["table2"]:
-            console.print(f"{row['dataset']} {row['model']}: best agent {row['best_mean']:.1f} "
-                          f"(+- {row['best_ci90']:.1f}, {len(row['best'])} seeds), last "
-                          f"{row['last_mean']:.1f}")
+            console.print(table2_line(row))
         console.print(f"report: {self.out / 'report' / 'report.md'}")
         _report_failures(res)
 
@@ -531,13 +531,11 @@ class Report:
     """Draw the correlation and learning-curve figures (and link the models' own figures)."""
 
     def run(self) -> None:
-        from ombrl.experiments.report import build_report
+        from ombrl.experiments.report import build_report, table2_line
 
         res = build_report(self.runs, self.out, self.figures)
         for row in res["table2"]:
-            console.print(f"{row['dataset']} {row['model']}: best agent {row['best_mean']:.1f} "
-                          f"(+- {row['best_ci90']:.1f}, {len(row['best'])} seed(s)), last "
-                          f"{row['last_mean']:.1f}")
+            console.print(table2_line(row))
         if res["not_reported"]:
             console.print(f"[yellow]{len(res['not_reported'])} agent run(s) not reported[/] (unfinished, or "
                           "their model run is not under the folder): see report.md")

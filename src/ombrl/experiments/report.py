@@ -151,6 +151,13 @@ def _pm(mean: float, half: float, n: int) -> str:
     return f"{mean:.1f} ± {half:.1f}" if n > 1 else f"{mean:.1f} (1 seed)"
 
 
+def table2_line(row: dict) -> str:
+    """One report.json Table 2 row as the commands print it: best agent +- its interval, last agent."""
+    n = len(row["best"])
+    return (f"{row['dataset']} {row['model']}: best agent {_pm(row['best_mean'], row['best_ci90'], n)}"
+            f"{f' ({n} seeds)' if n > 1 else ''}, last agent {_pm(row['last_mean'], row['last_t90'], n)}")
+
+
 def read_curve(run: Path) -> list[dict]:
     """The evaluation points of a MOPO run folder's curve.jsonl, in order (none when it has none yet)."""
     path = Path(run) / CURVE_FILE
