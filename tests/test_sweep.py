@@ -82,7 +82,7 @@ def test_a_failing_trial_is_retried_then_reported(tiny, tmp_path, monkeypatch):
 def test_a_ray_result_without_config_is_matched_to_its_trial_by_folder():
     # Ray gives a trial killed before it reported (a session's end took the study's pair so) a result whose
     # metrics hold only its id: no config. The sweep once crashed there with a TypeError.
-    from ray.air.result import Result
+    Result = pytest.importorskip("ray.air.result").Result
 
     from ombrl.experiments.sweep import _result_trial_name
 
