@@ -4,6 +4,7 @@ written where an offscreen OpenGL backend exists (skipped, with the reason, wher
 from __future__ import annotations
 
 import os
+import re
 
 import pytest
 
@@ -39,6 +40,8 @@ def test_play_is_reproducible_and_refuses_bad_input(tmp_path):
         play(MEDIUM, episodes=1, env="halfcheetah")
     with pytest.raises(ConfigError, match="episodes"):
         play(MEDIUM, episodes=0)
+    with pytest.raises(ConfigError, match="--video-steps must be >= 1"):  # before any episode runs
+        play(MEDIUM, episodes=1, video=tmp_path / "clip.gif", video_steps=0)
 
 
 def test_play_returns_the_recorded_return():
@@ -59,12 +62,16 @@ def test_play_cli_and_video(tmp_path, capsys):
     reason = _can_render()
     video = tmp_path / "clip.gif"
     args = ["play", "--agent", str(MEDIUM), "--episodes", "1", "--seed", "3"]
-    main(args + (["--video", str(video)] if reason is None else []))
+    main(args + (["--video", str(video), "--video-steps", "40"] if reason is None else []))
     out = capsys.readouterr().out
     assert "D4RL normalized" in out and "recorded when saved" in out
     if reason is not None:
         pytest.skip(f"no offscreen rendering here ({reason}); the returns were checked")
     assert video.stat().st_size > 1000 and video.read_bytes()[:6] in (b"GIF89a", b"GIF87a")
+    from PIL import Image
+
+    # --video-steps 40: the first frame and every 2nd step's (the medium agent hops on past step 40)
+    assert re.search(r"\(21\s+frames\)", out) and Image.open(video).n_frames <= 21  # GIF merges repeats
 
 
 def test_video_follows_a_running_agent(tmp_path):

@@ -500,11 +500,14 @@ class Play:
     """Run folders: the best evaluated agent or the last one."""
     video: Path | None = None
     """Render one episode offscreen to this .gif (or .mp4 with imageio-ffmpeg); needs EGL or OSMesa."""
+    video_steps: int = 300
+    """Steps of that episode the video shows at most (every 2nd frame; software rendering takes about a
+    tenth of a second per frame)."""
 
     def run(self) -> None:
         from ombrl.experiments.play import play
 
-        res = play(self.agent, self.episodes, self.seed, self.env, self.which, self.video)
+        res = play(self.agent, self.episodes, self.seed, self.env, self.which, self.video, self.video_steps)
         t = Table(title=f"{res['agent']} on {res['env']}, seed {self.seed}")
         for col in ("episode", "return", "length"):
             t.add_column(col, justify="right")

@@ -38,7 +38,9 @@ def load_actor(path: str | os.PathLike) -> tuple[SAC, dict, dict]:
                            "pass a file written by `ombrl data train-behavior` or `ombrl mopo`")
     meta = json.loads(meta_path.read_text())
     sac = SAC(meta["obs_dim"], meta["action_dim"], SACConfig(**meta["sac"]))
-    template = sac.init(jax.random.PRNGKey(0)).actor
+    # the actor's tree structure only: eval_shape traces SAC's init without running it (running it, critics
+    # and optimizers included, cost about 5 CPU s per load, most of `ombrl play`'s start)
+    template = jax.eval_shape(sac.init, jax.random.PRNGKey(0)).actor
     try:
         actor = flax.serialization.from_bytes(template, path.read_bytes())
     except (ValueError, KeyError) as e:

@@ -76,11 +76,14 @@ def render_video(spec: EnvSpec, policy, path: Path, seed: int, max_steps: int = 
 
 
 def play(agent: Path, episodes: int = 10, seed: int = 0, env: str | None = None, which: str = "best",
-         video: Path | None = None) -> dict:
-    """Evaluate a saved agent's deterministic policy for `episodes` episodes in the real env (and render one
-    to `video`); returns per-episode returns and lengths, the mean and its D4RL normalized score."""
+         video: Path | None = None, video_steps: int = 300) -> dict:
+    """Evaluate a saved agent's deterministic policy for `episodes` episodes in the real env (and render one,
+    at most `video_steps` steps of it, to `video`); returns per-episode returns and lengths, the mean and its
+    D4RL normalized score."""
     if episodes < 1:
         raise ConfigError(f"--episodes must be >= 1, got {episodes}")
+    if video_steps < 1:
+        raise ConfigError(f"--video-steps must be >= 1, got {video_steps}")
     file, recorded_env = resolve_agent(agent, which)
     sac, actor, meta = load_actor(file)
     name = env or recorded_env
@@ -97,5 +100,6 @@ def play(agent: Path, episodes: int = 10, seed: int = 0, env: str | None = None,
            "normalized": float(spec.normalized_score(rets.mean())), "recorded": meta.get("return_mean")}
     if video is not None:
         out["video"] = str(video)
-        out["frames"] = render_video(spec, batch_policy(sac, actor, True), Path(video), seed)
+        out["frames"] = render_video(spec, batch_policy(sac, actor, True), Path(video), seed,
+                                     max_steps=video_steps)
     return out

@@ -137,7 +137,9 @@ class FittedModel:
         except (ValueError, OSError) as e:
             raise DatasetError(f"model files in {folder} are unreadable ({e})", "retrain the model") from None
         net = build_net(ModelConfig.from_dict(meta["config"]), meta["in_dim"], meta["out_dim"])
-        template = net.init(jax.random.PRNGKey(0))
+        # only the tree's structure is needed: eval_shape traces the init without running it (running it
+        # compiled every initializer separately, about a second per load)
+        template = jax.eval_shape(net.init, jax.random.PRNGKey(0))
         variables = flax.serialization.from_state_dict(template, variables)
         return FittedModel(net, jax.tree_util.tree_map(jnp.asarray, variables),
                            Normalizer.from_dict(meta["x_norm"]), Normalizer.from_dict(meta["y_norm"]),
