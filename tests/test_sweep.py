@@ -76,7 +76,9 @@ def test_a_failing_trial_is_retried_then_reported(tiny, tmp_path, monkeypatch):
     assert summary["failures"][0]["attempts"] == 2 and "failed on purpose" in summary["failures"][0]["error"]
     ok = [t for t in summary["trials"] if t["result"] is not None]
     assert [t["name"] for t in ok] == ["darmdn-hidden12-n_layers1"]  # the others still ran
-    assert summary["best"]["darmdn"]["trial"] == "darmdn-hidden12-n_layers1"
+    # but no best is picked from them: the whole grid's could be the one that failed
+    assert "darmdn" not in summary["best"]
+    assert summary["unselected"]["darmdn"].startswith("1 of 2 grid points failed (darmdn-hidden8-n_layers1)")
 
 
 def test_a_ray_result_without_config_is_matched_to_its_trial_by_folder():
@@ -332,7 +334,7 @@ def test_study_preset_trains_table4_finals_without_hpo_and_stops_after_models(tm
 
 
 @pytest.mark.slow  # a model and four tiny MOPO runs
-def test_sweep_agents_cli_selects_a_point_and_reruns_it_with_seeds(tiny, tmp_path):
+def test_sweep_agents_cli_selects_a_point_and_reruns_it_with_seeds(tiny, tmp_path, monkeypatch, capsys):
     from ombrl.cli import main
 
     model = tmp_path / "model"  # in this process: the runs share their compiled functions
@@ -340,9 +342,13 @@ def test_sweep_agents_cli_selects_a_point_and_reruns_it_with_seeds(tiny, tmp_pat
           "--max-epochs", "1", "--no-progress", "--no-tensorboard"])
     grid = _grid(tmp_path, {"horizon": [1, 2], "penalty": [1.0]})
     out = tmp_path / "agents"
-    main(["sweep", "agents", "--model", str(model), "--grid", str(grid),
-          "--round-transitions", "64", "--seeds", "2", "--out", str(out), "--no-ray", "--n-updates", "100",
-          "--rollout-every", "50", "--eval-every", "50", "--eval-episodes", "1", "--model-eval-starts", "2"])
+
+    def sweep(out: Path) -> list[str]:
+        return ["sweep", "agents", "--model", str(model), "--grid", str(grid), "--round-transitions", "64",
+                "--seeds", "2", "--out", str(out), "--no-ray", "--n-updates", "100", "--rollout-every", "50",
+                "--eval-every", "50", "--eval-episodes", "1", "--model-eval-starts", "2"]
+
+    main(sweep(out))
     entry = json.loads((out / "agents.json").read_text())["models"]["model"]
     # each point's rollout batch makes 64 model transitions a round
     assert [(r["point"]["horizon"], r["point"]["rollout_batch"]) for r in entry["grid"]] == [(1, 64), (2, 32)]
@@ -357,6 +363,19 @@ def test_sweep_agents_cli_selects_a_point_and_reruns_it_with_seeds(tiny, tmp_pat
     assert sel["best_agent_scores"] == [t["best"] for t in trials]
     assert sel["last_agent_scores"] == [t["last"] for t in trials]
     assert sel["best_agent_mean"] == pytest.approx(sum(sel["best_agent_scores"]) / 2)
+    # a grid point that fails (as a session's end kills points mid-run): no point is selected from the rest,
+    # which could be another than the whole grid's, and no seed of it runs
+    failing = "model-" + Path(entry["grid"][1]["folder"]).name
+    monkeypatch.setenv("OMBRL_TEST_FAIL_TRIAL", failing)
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exit_:
+        main(sweep(tmp_path / "partial"))
+    assert exit_.value.code == 1
+    part = json.loads((tmp_path / "partial" / "agents.json").read_text())["models"]["model"]
+    assert part["selected_point"] is None and f"1 of 2 grid points failed ({failing})" in part["unselected"]
+    assert part["grid"][0]["result"] is not None  # the other point ran
+    assert not list((tmp_path / "partial" / "model").glob("*-s1"))
+    assert "no point selected" in capsys.readouterr().out
 
 
 def test_archive_keeps_summaries_only_and_restore_never_touches_a_run(tmp_path):

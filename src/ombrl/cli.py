@@ -320,6 +320,11 @@ def _print_outcome(o) -> None:
                       + ", ".join(f"{k} {v:.4g}" for k, v in shown.items()))
 
 
+def _report_unselected(lines: list[str]) -> None:
+    for line in lines:
+        console.print(f"[yellow]no point selected[/]: {escape(line)}")
+
+
 def _report_failures(summary: dict) -> None:
     if summary["failures"]:
         for f in summary["failures"]:
@@ -387,6 +392,7 @@ class SweepModels(_SweepEngine):
         for fam, f in summary["final"].items():
             console.print(f"final {fam}: {f['folder']}")
         console.print(f"wrote {self.out / 'models.json'}")
+        _report_unselected([f"{fam}: {why}" for fam, why in summary["unselected"].items()])
         _report_failures(summary)
 
 
@@ -431,6 +437,8 @@ class SweepAgents(_SweepEngine):
                 console.print(f"{tag}: selected point {b.point}: best agent {b.best_agent_mean:.1f} over "
                               f"{len(b.seeds)} seed(s), last agent {b.last_agent_mean:.1f}")
         console.print(f"wrote {self.out / 'agents.json'}")
+        _report_unselected([f"{tag}: {m['unselected']}" for tag, m in summary["models"].items()
+                            if m.get("unselected")])
         _report_failures(summary)
 
 
@@ -479,6 +487,7 @@ class Reproduce(_SweepEngine):
         for row in res["table2"]:
             console.print(table2_line(row))
         console.print(f"report: {self.out / 'report' / 'report.md'}")
+        _report_unselected(res["unselected"])
         _report_failures(res)
 
 

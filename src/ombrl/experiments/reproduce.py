@@ -326,6 +326,7 @@ def reproduce(preset_name: str, out: Path, datasets: tuple[str, ...] = (), model
         # archive would say what an earlier call measured (seen: another call's families and rate)
         archive_sweeps(out, Path(archive), ("reproduce.json",))
     failures: list[dict] = []
+    unselected: list[str] = []  # grids with a failed point, where no point was selected (and why)
 
     def stage(msg: str) -> None:
         console.rule(msg)
@@ -348,6 +349,7 @@ def reproduce(preset_name: str, out: Path, datasets: tuple[str, ...] = (), model
                               final_epochs=preset.final_epochs, seed=seed, evaluate=preset.evaluate,
                               **engine_args)
         failures += ms["failures"]
+        unselected += [f"{name} {fam} models: {why}" for fam, why in ms.get("unselected", {}).items()]
         finals = [Path(f["folder"]) for fam, f in ms["final"].items() if fam in wanted and f["result"]]
         if stop_after == "models":
             continue
@@ -357,10 +359,12 @@ def reproduce(preset_name: str, out: Path, datasets: tuple[str, ...] = (), model
                           cross_eval=preset.cross_eval, keep_actors=preset.cross_eval,
                           **engine_args)
         failures += ag["failures"]
+        unselected += [f"{name} agents on {tag}: {m['unselected']}" for tag, m in ag["models"].items()
+                       if m.get("unselected")]
     if archive is not None:
         archive_all(out, archive)
     stage("report")
     note = (f"Made by `ombrl reproduce --preset {preset_name}`. Cut from the paper's protocol: {cut}. "
             f"{line}.")
     res = build_report(out, out / "report", note=note)
-    return {**res, "failures": failures}
+    return {**res, "failures": failures, "unselected": unselected}
