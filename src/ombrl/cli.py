@@ -510,8 +510,8 @@ class Play:
     video: Path | None = None
     """Render one episode offscreen to this .gif (or .mp4 with imageio-ffmpeg); needs EGL or OSMesa."""
     video_steps: int = 300
-    """Steps of that episode the video shows at most (every 2nd frame; software rendering takes about a
-    tenth of a second per frame)."""
+    """Steps of that episode the video shows at most (every 2nd step's frame; software rendering took 0.16 s
+    a frame here)."""
 
     def run(self) -> None:
         from ombrl.experiments.play import play
