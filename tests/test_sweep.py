@@ -333,7 +333,7 @@ def test_study_preset_trains_table4_finals_without_hpo_and_stops_after_models(tm
     assert (tmp_path / "report" / "report.md").read_text().count(" | final | ") == 2
 
 
-@pytest.mark.slow  # a model and four tiny MOPO runs
+@pytest.mark.slow  # a model and five tiny MOPO runs (then one grid point made to fail)
 def test_sweep_agents_cli_selects_a_point_and_reruns_it_with_seeds(tiny, tmp_path, monkeypatch, capsys):
     from ombrl.cli import main
 
