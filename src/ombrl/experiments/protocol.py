@@ -74,19 +74,17 @@ def _failures(outcomes: list[TrialOutcome]) -> list[dict]:
             for o in outcomes if o.result is None]
 
 
-def _incomplete(groups: dict[str, list[TrialOutcome]]) -> dict[str, str]:
-    """Why each group of grid trials (a family's model points, a model's agent points) with a failed trial
-    has no selected point. The selection is over the whole grid: picking among the points that happened to
-    finish (a session's end kills some mid-run) would pick another point than the protocol does, and train
-    finals or run seeds of it."""
-    out = {}
-    for name, outs in groups.items():
-        failed = [o.trial.name for o in outs if o.result is None]
-        if failed:
-            out[name] = (f"{len(failed)} of {len(outs)} grid points failed ({', '.join(failed)}): the "
-                         "selection needs every point; rerun to retry them (finished points are reused), or "
-                         "leave the failing ones out of the grid")
-    return out
+def _unselected(outs: list[TrialOutcome]) -> str | None:
+    """Why a group of grid trials (a family's model points, a model's agent points) with a failed trial has
+    no selected point; None when every point finished. The selection is over the whole grid: picking among
+    the points that happened to finish (a session's end kills some mid-run) would pick another point than
+    the protocol does, and train finals or run seeds of it."""
+    failed = [o.trial.name for o in outs if o.result is None]
+    if not failed:
+        return None
+    return (f"{len(failed)} of {len(outs)} grid points failed ({', '.join(failed)}): the selection needs "
+            "every point; rerun to retry them (finished points are reused), or leave the failing ones out of "
+            "the grid")
 
 
 def _model_trial(name: str, folder: Path, dataset: Path, cfg: dict, train: dict, val_fraction: float,
@@ -131,7 +129,7 @@ def sweep_models(dataset: Path, out: Path, grid: dict, *, train_subset: int = 50
         summary["trials"].append({"name": o.trial.name, "folder": o.trial.folder, "family": fam,
                                   "params": over, "result": o.result, "error": o.error})
         by_family.setdefault(fam, []).append(o)
-    summary["unselected"] = _incomplete(by_family)
+    summary["unselected"] = {fam: why for fam, outs in by_family.items() if (why := _unselected(outs))}
     for fam, outs in by_family.items():
         if fam in summary["unselected"]:
             continue
@@ -266,13 +264,12 @@ def sweep_agents(model_runs: list[Path], out: Path, grid: dict, base, sac, *, se
         summary["failures"] += _failures(hpo)
         grid_rows = [{"point": p, "folder": o.trial.folder, "result": o.result, "error": o.error}
                      for p, o in zip(pts, hpo)]
-        ok = [(p, o) for p, o in zip(pts, hpo) if o.result is not None]
         entry = {"run": str(run), "kind": kind, "grid": grid_rows, "selected_point": None}
-        why = _incomplete({tag: hpo}).get(tag)
+        why = _unselected(hpo)
         if why:
             entry["unselected"] = why
-        if ok and not why:
-            best_point, best_o = max(ok, key=lambda po: po[1].result["best"])
+        elif hpo:
+            best_point, best_o = max(zip(pts, hpo), key=lambda po: po[1].result["best"])
             rest = run_trials([trial(best_point, s) for s in range(1, seeds)], out / "ray",
                               f"agents-{tag}-seeds", engine, address, cpus_per_trial, retries, on_done)
             summary["failures"] += _failures(rest)
