@@ -213,3 +213,48 @@ def test_kept_actors_scored_later_match_the_returns_logged_in_training(tmp_path,
         assert set(c.point["cross_model_returns"]) == {"ens", "later"}
     main(["select", str(tmp_path / "agents"), "--eval-model", *map(str, folders), "--no-progress"])
     assert "0 new return(s)" in capsys.readouterr().out
+
+    # FQE on the same kept actors: each value is the one its actor gets fitted alone (the run's dataset,
+    # its episode starts, the deterministic policy), a rerun adds nothing, other settings are refused
+    from ombrl.agents.fqe import FQEConfig, fit_fqe
+    from ombrl.agents.io import load_actor
+    from ombrl.mopo.train import episode_starts
+
+    fqe_args = ["--fqe-config.n-steps", "200", "--fqe-config.hidden", "8", "--no-progress"]
+    main(["select", str(tmp_path / "agents"), "--fqe", *fqe_args])
+    assert "2 new value(s)" in capsys.readouterr().out
+    lines = [json.loads(line) for line in (agent / "fqe.jsonl").read_text().splitlines()]
+    assert [d["updates"] for d in lines] == [20, 40]
+    sac, actor, _ = load_actor(agent / ACTORS / "40.msgpack")
+    starts = episode_starts(data)
+    alone = fit_fqe(data, np.asarray(sac.act(actor, data.next_obs))[None], starts,
+                    np.asarray(sac.act(actor, starts))[None], FQEConfig(n_steps=200, hidden=8), [40])
+    assert lines[1]["fqe"] == pytest.approx(alone.values[0], rel=1e-4)
+    cands = sel.candidates(tmp_path / "agents")[dataset.stem]
+    assert [c.point["fqe"] for c in cands] == [d["fqe"] for d in lines]
+    main(["select", str(tmp_path / "agents"), "--fqe", *fqe_args])
+    assert "0 new value(s)" in capsys.readouterr().out
+    with pytest.raises(SystemExit) as e:
+        main(["select", str(tmp_path / "agents"), "--fqe", *fqe_args, "--fqe-config.gamma", "0.9"])
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and "fitted with other settings: gamma 0.995 (now 0.9)" in err.replace("\n", " ")
+
+
+def test_an_estimator_logged_for_some_runs_is_validated_over_them_beside_the_others(exploited_runs):
+    """FQE needs kept actors; runs without them leave it "not logged" over all candidates, and the runs it
+    scored get their own tables, where every estimator is scored over the same candidates."""
+    fqe = {"h5-s0": (10, 20), "h5-s1": (30, 25), "h50-s0": (5, 1)}  # h50-s1 kept no actors
+    for run, values in fqe.items():
+        (exploited_runs / run / "fqe.jsonl").write_text("".join(
+            json.dumps({"updates": u, "fqe": v, "td_loss": 0.0, "fqe_config": {}}) + "\n"
+            for u, v in zip((10, 20), values)))
+    v = sel.validate(exploited_runs)["hopper-medium"]
+    assert v["checkpoints"]["fqe"]["pick"] == "not logged" and v["n_checkpoints"] == 8
+    assert list(v["subsets"]) == ["fqe"]
+    sub = v["subsets"]["fqe"]
+    assert (sub["n_runs"], sub["n_checkpoints"], sub["n_configurations"]) == (3, 6, 2)
+    truth = [40, 50, 30, 90, 20, 5]  # min 5, max 90
+    ck = sub["checkpoints"]
+    assert ck["fqe"]["pick"] == "h5-s1 @ 10" and ck["fqe"]["regret_at_1"] == pytest.approx(1 - 25 / 85)
+    assert ck["fqe"]["spearman"] == pytest.approx(sel.spearman([10, 20, 30, 25, 5, 1], truth))
+    assert ck["own-model"]["pick"] == "h50-s0 @ 20" and ck["own-model"]["n"] == 6

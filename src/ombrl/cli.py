@@ -13,6 +13,7 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
+from ombrl.agents.fqe import FQEConfig
 from ombrl.agents.sac import SACConfig
 from ombrl.behavior.online import OnlineConfig
 from ombrl.data.cache import cache_dir
@@ -554,6 +555,19 @@ class Report:
         console.print(f"wrote {self.out / 'report.md'}, index.html, tables.tex, report.json")
 
 
+def _print_validation(title: str, v: dict) -> None:
+    """`select --validate`'s tables of one candidate set: checkpoints, then configurations."""
+    for level in ("checkpoints", "configurations"):
+        table = Table(title=f"{title}: {v['n_' + level]} {level} ({v['n_runs']} runs)")
+        for col in ("estimator", "Spearman", "regret@1", "pick", "its real score"):
+            table.add_column(col)
+        for name, s in v[level].items():
+            table.add_row(name, "-" if s["spearman"] is None else f"{s['spearman']:.2f}",
+                          "-" if s["regret_at_1"] is None else f"{s['regret_at_1']:.2f}",
+                          escape(s["pick"]), "-" if s["pick_real"] is None else f"{s['pick_real']:.1f}")
+        console.print(table)
+
+
 @dataclass
 class Select:
     """Choose the model, the agent configuration and the checkpoint offline: no real-env return is used
@@ -567,9 +581,10 @@ class Select:
     estimator: str = "pessimistic"
     """Offline estimator ranking the checkpoints: own-model (return in the agent's own model),
     own-model-penalized, critic (its min-Q on dataset states), cross-model (mean return in the models it was
-    not trained on), pessimistic (mean - std of its returns over all those models) or worst-model. The
-    cross-model three need agents trained with --eval-model / --cross-eval; own-model-penalized is the
-    fallback when a run lacks them."""
+    not trained on), pessimistic (mean - std of its returns over all those models), worst-model, or fqe
+    (fitted Q evaluation on the dataset; see --fqe). The cross-model three need agents trained with
+    --eval-model / --cross-eval; own-model-penalized is the fallback when a run lacks what the estimator
+    needs."""
     metric: str = "LR"
     """Static metric ranking the models: LR, OR, R2, KS, R2(1), KS(1), R2(10) or KS(10) (the paper: LR and
     KS(1) rank agents at rho = 1)."""
@@ -586,8 +601,13 @@ class Select:
     actor in first (runs trained with --keep-actors; never an actor's own model): from the same starts with
     the same key as its evaluations, appended to each run's cross_eval.jsonl, then used by the cross-model
     estimators beside the returns logged during training."""
+    fqe: bool = False
+    """First fit FQE (fitted Q evaluation: each policy's Q regressed on the dataset's transitions, no model)
+    for every kept actor (runs trained with --keep-actors) that has no FQE value yet, and append its value
+    to the run's fqe.jsonl; the fqe estimator ranks by it. The CPU-heavy part: see the README for its cost."""
+    fqe_config: FQEConfig = field(default_factory=FQEConfig)
     progress: bool = True
-    """Show a progress bar while scoring kept actors in --eval-model runs."""
+    """Show a progress bar while scoring kept actors (--eval-model, --fqe)."""
 
     def run(self) -> None:
         from ombrl.experiments import selection as sel
@@ -601,19 +621,15 @@ class Select:
         if self.eval_model:  # after the checks: it is the slow part
             added = sel.cross_evaluate(self.runs, self.eval_model, self.progress)
             console.print(f"scored kept actors in {len(self.eval_model)} model(s): {added} new return(s)")
+        if self.fqe:
+            added = sel.fqe_evaluate(self.runs, self.fqe_config, self.progress)
+            console.print(f"fitted FQE for the kept actors: {added} new value(s)")
         if self.validate:
             res = sel.validate(self.runs, self.dataset)
             for ds, v in res.items():
-                for level in ("checkpoints", "configurations"):
-                    table = Table(title=f"{ds}: {v['n_' + level]} {level} ({v['n_runs']} runs)")
-                    for col in ("estimator", "Spearman", "regret@1", "pick", "its real score"):
-                        table.add_column(col)
-                    for name, s in v[level].items():
-                        table.add_row(name, "-" if s["spearman"] is None else f"{s['spearman']:.2f}",
-                                      "-" if s["regret_at_1"] is None else f"{s['regret_at_1']:.2f}",
-                                      escape(s["pick"]), "-" if s["pick_real"] is None else
-                                      f"{s['pick_real']:.1f}")
-                    console.print(table)
+                _print_validation(ds, v)
+                for name, sub in v.get("subsets", {}).items():
+                    _print_validation(f"{ds}, the runs {name} scored", sub)
             out = self.out or Path("selection.json")
             write_json(out, res)
             console.print(f"wrote {out}")

@@ -19,12 +19,14 @@ from pathlib import Path
 
 from ombrl.atomic import atomic_write_bytes
 from ombrl.experiments.sweep import TRIAL_FILE
-from ombrl.mopo.results import CROSS_FILE
+from ombrl.mopo.results import CROSS_FILE, FQE_FILE
 
 SUMMARY_FILES = ("run.json", TRIAL_FILE, "results.json", "curve.jsonl", "rounds.jsonl", "static_metrics.json",
-                 "metrics.jsonl", "train_config.json", "model.json", "model.msgpack", CROSS_FILE)
+                 "metrics.jsonl", "train_config.json", "model.json", "model.msgpack", CROSS_FILE,
+                 FQE_FILE)
 """A finished run's small files (model.msgpack: a model run's fitted parameters, which its agents need;
-cross_eval.jsonl: its kept actors' returns in models scored later, archived again when re-archived)."""
+cross_eval.jsonl and fqe.jsonl: its kept actors' returns in models scored later and their FQE values,
+archived again when re-archived)."""
 SWEEP_FILES = ("models.json", "agents.json", "reproduce.json")
 """Sweep summaries, archived beside the trial folders they name."""
 MAX_BYTES = 16 * 2**20

@@ -13,15 +13,18 @@ real return):
 - `pessimistic`: over all the models it was evaluated in (its own and the others), the mean return minus
   their standard deviation: a policy the models disagree on is scored down;
 - `worst-model`: the lowest of those returns.
+- `fqe`: fitted Q evaluation on the dataset alone (no model): the policy's value Q(s0, pi(s0)) over the
+  dataset's episode starts, from `ombrl select --fqe` on kept actors (fqe.jsonl).
 
 Two baselines take no estimate at all: `last` (the last checkpoint of every run, ties broken at random) and
 `random`. `validate` sets each pick against the real returns the runs also logged: Spearman's rho over the
 candidates, and DOPE's regret@1 (the true values min-max normalized over the candidates, 1 minus the
 normalized true value of the top pick; a tie at the top counts as the mean over the tied candidates, so a
-tie is a random pick among them). The coarser choice ranks configurations (model run x MOPO settings, seeds
-pooled): its true value is the configuration's best-agent score (the mean over seeds of each run's best
-evaluation, the paper's measure), its estimate the mean over seeds of the estimator's best evaluation;
-its baseline is a random configuration.
+tie is a random pick among them). An estimator logged for only some runs (FQE needs kept actors) is also
+validated over those runs alone, beside every other estimator over the same runs. The coarser choice ranks
+configurations (model run x MOPO settings, seeds pooled): its true value is the configuration's
+best-agent score (the mean over seeds of each run's best evaluation, the paper's measure), its estimate the
+mean over seeds of the estimator's best evaluation; its baseline is a random configuration.
 
 Models are ranked by one static metric (`MODEL_METRIC` by default; see its comment for why).
 """
@@ -39,7 +42,7 @@ from scipy import stats
 
 from ombrl.errors import ConfigError, DatasetError
 from ombrl.experiments.report import CORR_METRICS, collect, read_curve, static_metric
-from ombrl.mopo.results import CROSS_FILE
+from ombrl.mopo.results import CROSS_FILE, FQE_FILE
 from ombrl.runfolder import RUN_FILE, read_json
 
 MODEL_METRIC = "LR"
@@ -83,9 +86,13 @@ def _worst(p: dict) -> float | None:
     return float(min(r)) if r else None
 
 
+def _fqe(p: dict) -> float | None:
+    return p.get("fqe")
+
+
 ESTIMATORS: dict[str, Callable[[dict], float | None]] = {
     "own-model": _own, "own-model-penalized": _own_penalized, "critic": _critic, "cross-model": _cross,
-    "pessimistic": _pessimistic, "worst-model": _worst}
+    "pessimistic": _pessimistic, "worst-model": _worst, "fqe": _fqe}
 """Offline estimators of a checkpoint's value, each from one curve.jsonl line (None: not logged)."""
 BASELINES = ("last", "random")
 """Picks that use no estimate: the last checkpoint of each run, and a uniformly random candidate."""
@@ -131,11 +138,13 @@ def candidates(root: Path, dataset: str | None = None) -> dict[str, list[Candida
             continue
         run = info_path.parent
         config = read_json(run / "config.json") or {}
-        curve, later = read_curve(run), _cross_lines(run)
+        curve, later, (_, fqe) = read_curve(run), _cross_lines(run), _fqe_lines(run)
         for p in curve:  # returns in models scored after training join those logged during it
             extra = later.get(int(p["updates"]))
             if extra:
                 p["cross_model_returns"] = {**(p.get("cross_model_returns") or {}), **extra}
+            if int(p["updates"]) in fqe:
+                p["fqe"] = fqe[int(p["updates"])]
         key = info["identity_hash"]
         if curve and (key not in runs or len(curve) > len(runs[key][3])):
             runs[key] = (run, info, config, curve)
@@ -162,6 +171,29 @@ def candidates(root: Path, dataset: str | None = None) -> dict[str, list[Candida
     return out
 
 
+def _kept_actor_runs(root: Path) -> list[tuple[Path, dict, list[Path]]]:
+    """(run folder, run.json, its kept actors by updates) of every MOPO run under `root` that kept them."""
+    from ombrl.mopo.train import ACTORS
+
+    jobs = []
+    for info_path in sorted(Path(root).rglob(RUN_FILE)):
+        run = info_path.parent
+        info = read_json(info_path)
+        if not info or info.get("stage") != "mopo" or not (run / ACTORS).is_dir():
+            continue
+        actors = sorted((run / ACTORS).glob("*.msgpack"), key=lambda p: int(p.stem))
+        if actors:
+            if "dataset" not in info:
+                raise DatasetError(f"{run}'s run.json names no dataset, so its evaluation starts cannot be "
+                                   "rebuilt", "score runs made by `ombrl mopo` or a sweep")
+            jobs.append((run, info, actors))
+    if not jobs:
+        raise DatasetError(f"no MOPO run under {root} kept its actors",
+                           "train agents with --keep-actors (the study preset does) to score them in models "
+                           "trained later")
+    return jobs
+
+
 def cross_evaluate(root: Path, eval_models: Sequence[Path], progress: bool = True) -> int:
     """Score every kept actor (a MOPO run's actors/, `--keep-actors`) under `root` in each model run of
     `eval_models` it has no return in yet (never its own model): from the same episode starts, with the same
@@ -172,25 +204,12 @@ def cross_evaluate(root: Path, eval_models: Sequence[Path], progress: bool = Tru
     from ombrl.envs import get_env_spec
     from ombrl.experiments.stages import eval_model_runs
     from ombrl.models import FittedModel
-    from ombrl.mopo.train import ACTORS, episode_starts, evaluation_seed, model_eval_starts, return_in_model
+    from ombrl.mopo.train import episode_starts, evaluation_seed, model_eval_starts, return_in_model
     from ombrl.progress import progress_bar
 
     infos = eval_model_runs(tuple(eval_models))
     loaded: dict[str, object] = {}
-
-    jobs = []
-    for info_path in sorted(Path(root).rglob(RUN_FILE)):
-        run = info_path.parent
-        info = read_json(info_path)
-        if not info or info.get("stage") != "mopo" or not (run / ACTORS).is_dir():
-            continue
-        actors = sorted((run / ACTORS).glob("*.msgpack"), key=lambda p: int(p.stem))
-        if actors:
-            jobs.append((run, info, actors))
-    if not jobs:
-        raise DatasetError(f"no MOPO run under {root} kept its actors",
-                           "train agents with --keep-actors (the study preset does) to score them in models "
-                           "trained later")
+    jobs = _kept_actor_runs(root)
     added, cache = 0, {}
     total = sum(len(a) for _, _, a in jobs)
     with progress_bar(total, "cross-model evaluation", progress) as advance:
@@ -206,9 +225,6 @@ def cross_evaluate(root: Path, eval_models: Sequence[Path], progress: bool = Tru
             done = _cross_lines(run)
             curve = {int(p["updates"]): p for p in read_curve(run)}
             cfg = (read_json(run / "config.json") or {}).get("mopo", {})
-            if "dataset" not in info:
-                raise DatasetError(f"{run}'s run.json names no dataset, so its evaluation starts cannot be "
-                                   "rebuilt", "score runs made by `ombrl mopo` or a sweep")
             if info["dataset"] not in cache:
                 data, _ = load_dataset(info["dataset"], info["env"])
                 cache = {info["dataset"]: episode_starts(data)}
@@ -228,6 +244,80 @@ def cross_evaluate(root: Path, eval_models: Sequence[Path], progress: bool = Tru
                     added += len(todo)
                 advance(1)
     return added
+
+
+FQE_GROUP = 20
+"""Kept actors fitted together in one FQE program (a MOPO run's evaluations at 200K updates: 20)."""
+
+
+def _policy_actions(sac, actor, obs: np.ndarray, chunk: int = 65_536) -> np.ndarray:
+    """[N, da] the deterministic policy's actions (the ones evaluated in the real env), in chunks."""
+    from ombrl.agents.sac import act
+
+    return np.concatenate([np.asarray(act(sac, actor, obs[i:i + chunk], None, True))
+                           for i in range(0, len(obs), chunk)])
+
+
+def fqe_evaluate(root: Path, cfg=None, progress: bool = True) -> int:
+    """Fit FQE for every kept actor (a MOPO run's actors/, `--keep-actors`) under `root` that has no FQE
+    value yet, on its run's dataset, from that dataset's episode starts; the actors of one run are fitted
+    together, up to FQE_GROUP at a time. Appends to each run's fqe.jsonl (a rerun adds only what is missing;
+    a file of other FQE settings is refused rather than mixed); returns how many values it added."""
+    from dataclasses import asdict
+
+    from ombrl.agents.fqe import FQEConfig, fit_fqe
+    from ombrl.agents.io import load_actor
+    from ombrl.data import load_dataset
+    from ombrl.mopo.train import episode_starts
+    from ombrl.progress import progress_bar
+
+    cfg = FQEConfig() if cfg is None else cfg
+    cfg.check()
+    settings = asdict(cfg)
+    jobs = []
+    for run, info, actors in _kept_actor_runs(root):
+        logged, have = _fqe_lines(run)
+        if logged is not None and logged != settings:
+            diff = ", ".join(f"{k} {logged.get(k)} (now {v})" for k, v in settings.items()
+                             if logged.get(k) != v)
+            raise ConfigError(f"{run / FQE_FILE} holds FQE values fitted with other settings: {diff}",
+                              "pass the settings it was fitted with, or delete the file to refit every actor "
+                              "with the new ones")
+        todo = [a for a in actors if int(a.stem) not in have]
+        jobs += [(run, info, todo[i:i + FQE_GROUP]) for i in range(0, len(todo), FQE_GROUP)]
+    added, cache = 0, {}
+    with progress_bar(len(jobs) * cfg.n_steps, "FQE", progress) as advance:
+        for run, info, group in jobs:
+            if info["dataset"] not in cache:
+                data, _ = load_dataset(info["dataset"], info["env"])
+                cache = {info["dataset"]: (data, episode_starts(data))}
+            data, starts = cache[info["dataset"]]
+            loaded = [load_actor(a)[:2] for a in group]
+            res = fit_fqe(data, np.stack([_policy_actions(s, a, data.next_obs) for s, a in loaded]), starts,
+                          np.stack([_policy_actions(s, a, starts) for s, a in loaded]), cfg,
+                          policy_seeds=[int(a.stem) for a in group], advance=advance)
+            lines = "".join(json.dumps({"updates": int(a.stem), "fqe": float(v), "td_loss": res.td_loss,
+                                        "fqe_config": settings}) + "\n" for a, v in zip(group, res.values))
+            with open(run / FQE_FILE, "a") as f:
+                f.write(lines)
+            added += len(group)
+    return added
+
+
+def _fqe_lines(run: Path) -> tuple[dict | None, dict[int, float]]:
+    """(the FQE settings, {updates: value}) of a run's fqe.jsonl ((None, {}) without one; a torn last line,
+    from a kill, is skipped)."""
+    settings, out = None, {}
+    path = run / FQE_FILE
+    if path.is_file():
+        for line in path.read_text().splitlines():
+            try:
+                d = json.loads(line)
+            except ValueError:
+                continue
+            settings = settings or d["fqe_config"]
+            out[int(d["updates"])] = float(d["fqe"])
+    return settings, out
 
 
 def _cross_lines(run: Path) -> dict[int, dict[str, float]]:
@@ -380,15 +470,35 @@ def score_configurations(cands: list[Candidate]) -> list[Scored]:
     return out
 
 
+def _validation(cands: list[Candidate]) -> dict:
+    return {"n_runs": len({c.run for c in cands}), "n_checkpoints": len(cands),
+            "n_configurations": len(_configurations(cands)),
+            "checkpoints": {s.name: s.to_json() for s in score_checkpoints(cands)},
+            "configurations": {s.name: s.to_json() for s in score_configurations(cands)}}
+
+
+def logged_runs(cands: list[Candidate], estimator: str) -> list[Candidate]:
+    """The candidates of the runs the estimator scored at every checkpoint."""
+    f = ESTIMATORS[estimator]
+    lacking = {c.run for c in cands if f(c.point) is None}
+    return [c for c in cands if c.run not in lacking]
+
+
 def validate(root: Path, dataset: str | None = None) -> dict:
     """selection.json's content: per dataset, each estimator's and baseline's Spearman and regret@1 over the
-    (run, checkpoint) candidates ("checkpoints") and over the configurations ("configurations")."""
+    (run, checkpoint) candidates ("checkpoints") and over the configurations ("configurations"); and for
+    each estimator logged for some runs but not all, the same over those runs alone ("subsets": {estimator:
+    the same entries}), where every other estimator is set beside it on equal terms."""
     out = {}
     for ds, cands in sorted(candidates(root, dataset).items()):
-        out[ds] = {"n_runs": len({c.run for c in cands}), "n_checkpoints": len(cands),
-                   "n_configurations": len(_configurations(cands)),
-                   "checkpoints": {s.name: s.to_json() for s in score_checkpoints(cands)},
-                   "configurations": {s.name: s.to_json() for s in score_configurations(cands)}}
+        out[ds] = _validation(cands)
+        subsets = {}
+        for name in ESTIMATORS:
+            sub = logged_runs(cands, name)
+            if 0 < len(sub) < len(cands) and len({c.run for c in sub}) >= 2:
+                subsets[name] = _validation(sub)
+        if subsets:
+            out[ds]["subsets"] = subsets
     return out
 
 

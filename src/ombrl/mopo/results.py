@@ -20,6 +20,9 @@ ROUNDS_FILE = "rounds.jsonl"
 CROSS_FILE = "cross_eval.jsonl"
 """The kept actors' returns in models scored after training (`ombrl select --eval-model`): {"updates",
 "cross_model_returns"} a line, merged with the curve's by `ombrl select`."""
+FQE_FILE = "fqe.jsonl"
+"""The kept actors' FQE values (`ombrl select --fqe`): {"updates", "fqe", "td_loss", "fqe_config"} a line,
+merged with the curve's by `ombrl select`."""
 
 
 @dataclass(frozen=True)
