@@ -37,17 +37,22 @@ def plot_pit_histograms(pit: np.ndarray, names: list[str], ks: list[float], path
     """Histogram of F_j(y_ij) per dim; a calibrated model is uniform (the dotted line)."""
     cols = 4
     rows = int(np.ceil(len(names) / cols))
-    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.4 * rows), squeeze=False)
+    height = 2.4 * rows
+    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, height), squeeze=False)
     for j, ax in enumerate(axes.flat):
         if j >= len(names):
             ax.axis("off")
             continue
-        ax.hist(pit[:, j], bins=bins, range=(0, 1), density=True, color="tab:blue",
-                label=f"KS={ks[j] * 1e3:.0f}e-3")
+        # one filled step artist per panel, not a patch per bin; the same densities as ax.hist
+        density, edges = np.histogram(pit[:, j], bins=bins, range=(0, 1), density=True)
+        ax.stairs(density, edges, fill=True, color="tab:blue", label=f"KS={ks[j] * 1e3:.0f}e-3")
         ax.axhline(1.0, color="red", linestyle=":")
         ax.set_title(names[j], fontsize=9)
         ax.legend(fontsize=7, loc="upper center")
-    fig.tight_layout()
+    # fixed margins (in inches, whatever the rows) instead of tight_layout, which draws the whole figure once
+    # more to measure it: half of this figure's time (bench: 3.4 -> 1.7 CPU s for 12 dims)
+    fig.subplots_adjust(left=0.04, right=0.99, bottom=0.36 / height, top=1 - 0.36 / height, wspace=0.25,
+                        hspace=0.45)
     fig.savefig(path, dpi=100)
     plt.close(fig)
 
