@@ -43,6 +43,19 @@ def test_a_constant_reward_is_worth_its_discounted_sum_or_one_step_before_a_term
     assert res.scale == pytest.approx(10.0)
 
 
+def test_states_far_from_zero_are_normalized_alike_in_training_and_at_the_starts():
+    """r = s[0] with states around 50 and every s' terminal: Q(s, a) = s[0], so V = the starts' mean s[0] (a
+    fit on raw states, or starts left unnormalized, lands far off)."""
+    rng = np.random.default_rng(0)
+    n = 2000
+    obs = rng.normal(50.0, 5.0, (n, 4))
+    data = Transitions.from_arrays(obs, rng.uniform(-1, 1, (n, 1)), obs[:, 0], rng.normal(50.0, 5.0, (n, 4)),
+                                   np.ones(n), np.zeros(n), np.arange(n))
+    s0 = rng.normal(55.0, 2.0, (50, 4))
+    res = fit_fqe(data, _constant([0.0], n), s0, _constant([0.0], 50), CFG)
+    assert res.values[0] == pytest.approx(s0[:, 0].mean(), rel=0.03)  # raw starts: 469
+
+
 def test_each_policy_gets_the_value_of_its_own_actions():
     """r = a, pi_k = c_k: Q_k(s, a) = a + gamma c_k / (1 - gamma), so V_k(s0) = c_k / (1 - gamma): two
     policies fitted together on the same batches must come out at +5 and -5 (a mixed-up one would be 0)."""

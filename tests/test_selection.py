@@ -243,7 +243,8 @@ def test_kept_actors_scored_later_match_the_returns_logged_in_training(tmp_path,
 def test_an_estimator_logged_for_some_runs_is_validated_over_them_beside_the_others(exploited_runs):
     """FQE needs kept actors; runs without them leave it "not logged" over all candidates, and the runs it
     scored get their own tables, where every estimator is scored over the same candidates."""
-    fqe = {"h5-s0": (10, 20), "h5-s1": (30, 25), "h50-s0": (5, 1)}  # h50-s1 kept no actors
+    # h50-s1's fit diverged at 10 and has no value at 20: it is not among the runs FQE scored
+    fqe = {"h5-s0": (10, 20), "h5-s1": (30, 25), "h50-s0": (5, 1), "h50-s1": (float("nan"),)}
     for run, values in fqe.items():
         (exploited_runs / run / "fqe.jsonl").write_text("".join(
             json.dumps({"updates": u, "fqe": v, "td_loss": 0.0, "fqe_config": {}}) + "\n"
@@ -258,3 +259,11 @@ def test_an_estimator_logged_for_some_runs_is_validated_over_them_beside_the_oth
     assert ck["fqe"]["pick"] == "h5-s1 @ 10" and ck["fqe"]["regret_at_1"] == pytest.approx(1 - 25 / 85)
     assert ck["fqe"]["spearman"] == pytest.approx(sel.spearman([10, 20, 30, 25, 5, 1], truth))
     assert ck["own-model"]["pick"] == "h50-s0 @ 20" and ck["own-model"]["n"] == 6
+
+
+def test_a_torn_last_line_stays_one_skipped_line(tmp_path):
+    """A kill mid-write leaves a line without its newline; the next append must not glue onto it."""
+    path = tmp_path / "fqe.jsonl"
+    path.write_text('{"updates": 10, "fqe": 1.0, "fqe_config": {}}\n{"updates": 20, "fq')
+    sel.append_lines(path, '{"updates": 30, "fqe": 3.0, "fqe_config": {}}\n')
+    assert sel._fqe_lines(tmp_path) == ({}, {10: 1.0, 30: 3.0})

@@ -606,6 +606,7 @@ class Select:
     for every kept actor (runs trained with --keep-actors) that has no FQE value yet, and append its value
     to the run's fqe.jsonl; the fqe estimator ranks by it. The CPU-heavy part: see the README for its cost."""
     fqe_config: FQEConfig = field(default_factory=FQEConfig)
+    """FQE's network and fit (with --fqe)."""
     progress: bool = True
     """Show a progress bar while scoring kept actors (--eval-model, --fqe)."""
 
@@ -638,11 +639,11 @@ class Select:
         result: dict = {}
         for ds, cands in sorted(sel.candidates(self.runs, self.dataset).items()):
             name = self.estimator
-            lacking = sum(sel.ESTIMATORS[name](c.point) is None for c in cands)
+            lacking = sum(not sel.finite(sel.ESTIMATORS[name](c.point)) for c in cands)
             if lacking:  # never rank a subset silently
                 name = "own-model-penalized"
                 console.print(f"[yellow]{ds}: {lacking} of {len(cands)} checkpoints have no "
-                              f"{self.estimator} estimate[/] (their runs logged no returns in other models); "
+                              f"{self.estimator} estimate[/] ({sel.NEEDS[self.estimator]}); "
                               f"ranking by {name}")
             ranked = sel.rank_checkpoints(cands, name)
             table = Table(title=f"{ds}: checkpoints by {name} (no real return used)")

@@ -83,8 +83,12 @@ class _Data(NamedTuple):
 
 @dataclass(frozen=True)
 class _FQE:
+    """The jitted programs' static part: K stacked Q networks and the fit's settings."""
+
     n_policies: int
+    """K, the policies fitted together."""
     cfg: FQEConfig
+    """The network and the fit."""
 
     @property
     def net(self) -> StackedMLP:
@@ -95,7 +99,7 @@ class _FQE:
         obs = jnp.broadcast_to(obs, actions.shape[:2] + obs.shape[-1:])
         return self.net.apply(params, jnp.concatenate([obs, actions], -1))[0][..., 0]
 
-    def update(self, state: FQEState, data: _Data, key) -> tuple[FQEState, jnp.ndarray]:
+    def update(self, state: FQEState, data: _Data, key: jax.Array) -> tuple[FQEState, jnp.ndarray]:
         idx = jax.random.randint(key, (self.cfg.batch_size,), 0, data.obs.shape[0])
         obs, actions = data.obs[idx][None], jnp.broadcast_to(data.actions[idx], (self.n_policies,)
                                                                + data.actions[idx].shape)
@@ -112,7 +116,8 @@ class _FQE:
 
 
 @partial(jax.jit, static_argnums=(0, 3))
-def _blocks(fqe: _FQE, state: FQEState, data: _Data, n_blocks: int, key) -> tuple[FQEState, jnp.ndarray]:
+def _blocks(fqe: _FQE, state: FQEState, data: _Data, n_blocks: int, key: jax.Array
+            ) -> tuple[FQEState, jnp.ndarray]:
     """`n_blocks` fitted-Q iterations: `target_every` updates against a fixed target, then a refresh."""
     def block(s: FQEState, k):
         s, losses = jax.lax.scan(lambda s2, k2: fqe.update(s2, data, k2), s,
@@ -181,8 +186,8 @@ def fit_fqe(data: Transitions, next_actions: np.ndarray, start_obs: np.ndarray, 
     done, loss = 0, jnp.zeros(())
     while done < total:
         n_blocks = min(per_call, total - done)
-        k_fit, k = jax.random.split(k_fit)
-        state, losses = _blocks(fqe, state, dev, n_blocks, k)
+        k_fit, k_call = jax.random.split(k_fit)
+        state, losses = _blocks(fqe, state, dev, n_blocks, k_call)
         loss = losses[-1]
         done += n_blocks
         if advance is not None:

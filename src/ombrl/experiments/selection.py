@@ -36,6 +36,7 @@ import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy import stats
@@ -44,6 +45,9 @@ from ombrl.errors import ConfigError, DatasetError
 from ombrl.experiments.report import CORR_METRICS, collect, read_curve, static_metric
 from ombrl.mopo.results import CROSS_FILE, FQE_FILE
 from ombrl.runfolder import RUN_FILE, read_json
+
+if TYPE_CHECKING:
+    from ombrl.agents.fqe import FQEConfig
 
 MODEL_METRIC = "LR"
 """The static metric models are ranked by: the paper's correlation study finds LR (and KS(1)) rank the
@@ -94,6 +98,13 @@ ESTIMATORS: dict[str, Callable[[dict], float | None]] = {
     "own-model": _own, "own-model-penalized": _own_penalized, "critic": _critic, "cross-model": _cross,
     "pessimistic": _pessimistic, "worst-model": _worst, "fqe": _fqe}
 """Offline estimators of a checkpoint's value, each from one curve.jsonl line (None: not logged)."""
+NEEDS = {**{name: "it is logged by every run with model evaluation on; pick another with --estimator"
+            for name in ("own-model", "own-model-penalized", "critic")},
+         **{name: "it needs agents trained with --eval-model (or --cross-eval), or kept actors scored in "
+                  "other models by `select --eval-model`" for name in ("cross-model", "pessimistic",
+                                                                        "worst-model")},
+         "fqe": "it needs kept actors (--keep-actors) fitted by `select --fqe`"}
+"""What each estimator needs, for the message of a run that lacks it."""
 BASELINES = ("last", "random")
 """Picks that use no estimate: the last checkpoint of each run, and a uniformly random candidate."""
 
@@ -171,6 +182,14 @@ def candidates(root: Path, dataset: str | None = None) -> dict[str, list[Candida
     return out
 
 
+def append_lines(path: Path, text: str) -> None:
+    """Append JSON lines to `path`; a torn last line (a kill mid-write) is ended first, so it stays one
+    skipped line instead of swallowing the first new one."""
+    torn = path.is_file() and path.stat().st_size > 0 and not path.read_bytes().endswith(b"\n")
+    with open(path, "a") as f:
+        f.write(("\n" if torn else "") + text)
+
+
 def _kept_actor_runs(root: Path) -> list[tuple[Path, dict, list[Path]]]:
     """(run folder, run.json, its kept actors by updates) of every MOPO run under `root` that kept them."""
     from ombrl.mopo.train import ACTORS
@@ -239,8 +258,7 @@ def cross_evaluate(root: Path, eval_models: Sequence[Path], progress: bool = Tru
                     _, s0 = model_eval_starts(starts, seed, int(cfg.get("model_eval_starts", 50)))
                     line = {"updates": updates, "cross_model_returns": {
                         n: return_in_model(sac, actor, m, env, seed, s0) for n, m in todo.items()}}
-                    with open(run / CROSS_FILE, "a") as f:
-                        f.write(json.dumps(line) + "\n")
+                    append_lines(run / CROSS_FILE, json.dumps(line) + "\n")
                     added += len(todo)
                 advance(1)
     return added
@@ -258,7 +276,7 @@ def _policy_actions(sac, actor, obs: np.ndarray, chunk: int = 65_536) -> np.ndar
                            for i in range(0, len(obs), chunk)])
 
 
-def fqe_evaluate(root: Path, cfg=None, progress: bool = True) -> int:
+def fqe_evaluate(root: Path, cfg: FQEConfig | None = None, progress: bool = True) -> int:
     """Fit FQE for every kept actor (a MOPO run's actors/, `--keep-actors`) under `root` that has no FQE
     value yet, on its run's dataset, from that dataset's episode starts; the actors of one run are fitted
     together, up to FQE_GROUP at a time. Appends to each run's fqe.jsonl (a rerun adds only what is missing;
@@ -296,10 +314,13 @@ def fqe_evaluate(root: Path, cfg=None, progress: bool = True) -> int:
             res = fit_fqe(data, np.stack([_policy_actions(s, a, data.next_obs) for s, a in loaded]), starts,
                           np.stack([_policy_actions(s, a, starts) for s, a in loaded]), cfg,
                           policy_seeds=[int(a.stem) for a in group], advance=advance)
-            lines = "".join(json.dumps({"updates": int(a.stem), "fqe": float(v), "td_loss": res.td_loss,
-                                        "fqe_config": settings}) + "\n" for a, v in zip(group, res.values))
-            with open(run / FQE_FILE, "a") as f:
-                f.write(lines)
+            if not np.isfinite(res.values).all():  # nothing written: a rerun fits them again
+                raise ConfigError(f"FQE diverged on {run} (values {res.values.tolist()})",
+                                  "lower --fqe-config.lr, or refresh the target less often "
+                                  "(--fqe-config.target-every)")
+            append_lines(run / FQE_FILE, "".join(
+                json.dumps({"updates": int(a.stem), "fqe": float(v), "td_loss": res.td_loss,
+                            "fqe_config": settings}) + "\n" for a, v in zip(group, res.values)))
             added += len(group)
     return added
 
@@ -315,7 +336,7 @@ def _fqe_lines(run: Path) -> tuple[dict | None, dict[int, float]]:
                 d = json.loads(line)
             except ValueError:
                 continue
-            settings = settings or d["fqe_config"]
+            settings = settings or d.get("fqe_config")
             out[int(d["updates"])] = float(d["fqe"])
     return settings, out
 
@@ -385,8 +406,13 @@ class Scored:
                 "pick_real": self.pick_real}
 
 
+def finite(v: float | None) -> bool:
+    """Whether an estimate is there (logged, and neither nan nor infinite)."""
+    return v is not None and math.isfinite(v)
+
+
 def _score(name: str, estimates: list[float | None], truth: list[float], names: list[str]) -> Scored:
-    if any(e is None or not math.isfinite(e) for e in estimates):
+    if not all(finite(e) for e in estimates):
         return Scored(name, 0, None, None, "not logged", None)
     x = np.asarray(estimates, float)
     top = np.flatnonzero(x == x.max())
@@ -480,7 +506,7 @@ def _validation(cands: list[Candidate]) -> dict:
 def logged_runs(cands: list[Candidate], estimator: str) -> list[Candidate]:
     """The candidates of the runs the estimator scored at every checkpoint."""
     f = ESTIMATORS[estimator]
-    lacking = {c.run for c in cands if f(c.point) is None}
+    lacking = {c.run for c in cands if not finite(f(c.point))}
     return [c for c in cands if c.run not in lacking]
 
 
@@ -538,9 +564,7 @@ def rank_checkpoints(cands: list[Candidate], estimator: str) -> list[tuple[Candi
     if estimator not in ESTIMATORS:
         raise ConfigError(f"unknown estimator {estimator!r}", f"use one of: {', '.join(ESTIMATORS)}")
     f = ESTIMATORS[estimator]
-    scored = [(c, v) for c in cands if (v := f(c.point)) is not None]
+    scored = [(c, v) for c in cands if finite(v := f(c.point))]
     if not scored:
-        raise DatasetError(f"no evaluation logged what the {estimator!r} estimator needs",
-                           "cross-model estimators need agents trained with --eval-model (or --cross-eval); "
-                           "pick another with --estimator")
+        raise DatasetError(f"no evaluation logged what the {estimator!r} estimator needs", NEEDS[estimator])
     return sorted(scored, key=lambda cv: -cv[1])
