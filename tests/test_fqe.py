@@ -11,6 +11,8 @@ from ombrl.errors import ConfigError
 
 CFG = FQEConfig(hidden=32, gamma=0.9, batch_size=128, n_steps=6000, target_every=60, lr=1e-3)
 """gamma 0.9: 100 fitted-Q iterations leave 0.9^100 of the start's error, and an inexact inner fit less."""
+N = 2000
+"""Transitions of every test's data, and two policies in each: the tests share one compiled program."""
 
 
 def _data(n: int, rewards, terminal: bool, seed: int = 0) -> Transitions:
@@ -35,11 +37,10 @@ def _constant(k_values, n: int, m: int = 1) -> np.ndarray:
 def test_a_constant_reward_is_worth_its_discounted_sum_or_one_step_before_a_terminal(terminal, expected):
     """r = 1 everywhere: V = 1 / (1 - gamma) = 10 where time limits bootstrap; 1 where every s' is
     terminal."""
-    data = _data(2000, 1.0, terminal)
+    data = _data(N, 1.0, terminal)
     s0 = np.random.default_rng(1).normal(size=(50, 4))
-    res = fit_fqe(data, _constant([0.3], len(data)), s0, _constant([0.3], 50), CFG)
-    assert res.values.shape == (1,)
-    assert res.values[0] == pytest.approx(expected, rel=0.02)
+    res = fit_fqe(data, _constant([0.3, -0.3], N), s0, _constant([0.3, -0.3], 50), CFG)
+    assert res.values == pytest.approx([expected, expected], rel=0.02)
     assert res.scale == pytest.approx(10.0)
 
 
@@ -47,21 +48,21 @@ def test_states_far_from_zero_are_normalized_alike_in_training_and_at_the_starts
     """r = s[0] with states around 50 and every s' terminal: Q(s, a) = s[0], so V = the starts' mean s[0] (a
     fit on raw states, or starts left unnormalized, lands far off)."""
     rng = np.random.default_rng(0)
-    n = 2000
+    n = N
     obs = rng.normal(50.0, 5.0, (n, 4))
     data = Transitions.from_arrays(obs, rng.uniform(-1, 1, (n, 1)), obs[:, 0], rng.normal(50.0, 5.0, (n, 4)),
                                    np.ones(n), np.zeros(n), np.arange(n))
     s0 = rng.normal(55.0, 2.0, (50, 4))
-    res = fit_fqe(data, _constant([0.0], n), s0, _constant([0.0], 50), CFG)
-    assert res.values[0] == pytest.approx(s0[:, 0].mean(), rel=0.03)  # raw starts: 469
+    res = fit_fqe(data, _constant([0.0, 0.5], n), s0, _constant([0.0, 0.5], 50), CFG)
+    assert res.values == pytest.approx([s0[:, 0].mean()] * 2, rel=0.03)  # raw starts: 469
 
 
 def test_each_policy_gets_the_value_of_its_own_actions():
     """r = a, pi_k = c_k: Q_k(s, a) = a + gamma c_k / (1 - gamma), so V_k(s0) = c_k / (1 - gamma): two
     policies fitted together on the same batches must come out at +5 and -5 (a mixed-up one would be 0)."""
-    data = _data(2000, lambda a: a[:, 0], False)
+    data = _data(N, lambda a: a[:, 0], False)
     s0 = np.random.default_rng(1).normal(size=(50, 4))
-    res = fit_fqe(data, _constant([0.5, -0.5], len(data)), s0, _constant([0.5, -0.5], 50), CFG)
+    res = fit_fqe(data, _constant([0.5, -0.5], N), s0, _constant([0.5, -0.5], 50), CFG)
     assert res.values == pytest.approx([5.0, -5.0], abs=0.15)
     assert res.td_loss < 1e-2  # in units of the value scale (10) squared
 
@@ -71,12 +72,12 @@ def test_a_policys_value_does_not_depend_on_the_policies_fitted_beside_it():
     its run, or alone on a rerun, gets the same value."""
     from dataclasses import replace
 
-    data = _data(500, lambda a: a[:, 0], False)
-    s0 = np.random.default_rng(1).normal(size=(20, 4))
+    data = _data(N, lambda a: a[:, 0], False)
+    s0 = np.random.default_rng(1).normal(size=(50, 4))
     cfg = replace(CFG, n_steps=600)
-    pair = fit_fqe(data, _constant([0.5, -0.2], len(data)), s0, _constant([0.5, -0.2], 20), cfg, [7, 9])
-    alone = fit_fqe(data, _constant([-0.2], len(data)), s0, _constant([-0.2], 20), cfg, [9])
-    other_seed = fit_fqe(data, _constant([-0.2], len(data)), s0, _constant([-0.2], 20), cfg, [8])
+    pair = fit_fqe(data, _constant([0.5, -0.2], N), s0, _constant([0.5, -0.2], 50), cfg, [7, 9])
+    alone = fit_fqe(data, _constant([-0.2], N), s0, _constant([-0.2], 50), cfg, [9])
+    other_seed = fit_fqe(data, _constant([-0.2], N), s0, _constant([-0.2], 50), cfg, [8])
     assert alone.values[0] == pytest.approx(pair.values[1], rel=1e-4)
     assert other_seed.values[0] != pytest.approx(pair.values[1], rel=1e-4)  # the seed is what is shared
 
