@@ -4,7 +4,8 @@
 # 40 epochs, one model per seed (seed 0 is the study's DARMDN final, not retrained here), each scored as the
 # final was (`ombrl evaluate --max-horizon 10 --n-samples 50 --n-starts 100`); then one MOPO agent per model
 # seed at the README's working setting (h = 50, 5K starts a round, lambda 1), 150K updates, on the seed of
-# its model, with its returns in the study's DMDN and ENS finals logged for `ombrl select`. One or two seeds
+# its model, with its returns in the study's DMDN and ENS finals logged for `ombrl select` (seed 0's is the
+# study's DARMDN trial of that setting, not rerun). One or two seeds
 # at a time, side by side, one core each. Each finished run's summary (no checkpoints) is copied to
 # results/calibration/full/ (commit it); a rerun resumes interrupted runs from their checkpoints in
 # runs/calibration (the same machine only) and skips what is archived. About 65 min per model and 45 min per
@@ -28,6 +29,7 @@ DATA=${OMBRL_DATA:-$HOME/.cache/ombrl/datasets}/hopper-medium-n1000000-s0.hdf5
 RUNS=runs/calibration
 ARCHIVE=results/calibration/full
 FINALS=results/study/runs/hopper-medium/models/final  # the study's finals (DARMDN's is seed 0)
+STUDY_S0=results/study/runs/hopper-medium/agents/darmdn/horizon50-penalty1-rollout_batch5000-s0
 ONE_CORE="--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
 mkdir -p $RUNS $ARCHIVE
 
@@ -61,10 +63,15 @@ one() {  # one seed's run of STAGE, pinned to core $2
         archive $RUNS/$model $ARCHIVE/$model static_metrics.json
     else
         if [ -f $ARCHIVE/$agent/results.json ]; then echo "$agent: archived"; return; fi
-        local m=$RUNS/$model
         if [ "$seed" = 0 ]; then
-            m=$FINALS/darmdn
-        elif [ ! -f $m/model.msgpack ]; then
+            # the same run.json identity (model, dataset, eval models, every MOPO and SAC setting but the
+            # length, which is not part of it): a round's key does not depend on the run's length, so a 150K
+            # run is the first 150K updates of the study's 200K trial, evaluated at the same points
+            echo "seed 0's agent is the study's trial $STUDY_S0 (its first 150K updates): not rerun"
+            return
+        fi
+        local m=$RUNS/$model
+        if [ ! -f $m/model.msgpack ]; then
             m=$ARCHIVE/$model  # a fresh machine: the committed model
         fi
         XLA_FLAGS="$ONE_CORE" taskset -c "$core" $OMBRL mopo --model $m --horizon 50 --rollout-batch 5000 \
