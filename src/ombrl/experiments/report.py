@@ -17,7 +17,8 @@ a folder is read; agents join their model by the model's identity hash, so moved
   the model's dynamic score, per dataset and pooled over datasets (n >= 3 models; else not computed).
 - Diagnostics: per finished agent run, what says why it learned or not (its return in the model beside the
   real one, the critic's Q beside the policy's value in the model, and how many of its evaluations
-  `ombrl.mopo.train.diagnose` flags for model exploitation and for critic overestimation).
+  `ombrl.mopo.train` flags for model exploitation and for critic overestimation: `exploits_model`,
+  `overestimates`).
 - Compute: per dataset and stage, the sweep trials' starts and trial hours (summed over trials, so two run
   side by side count twice), as their trial.json records them (`sweep.TrialTiming`), and the span from the
   first start to the last finish.
@@ -29,7 +30,6 @@ their outputs.
 
 from __future__ import annotations
 
-import inspect
 import json
 import math
 import os
@@ -50,7 +50,7 @@ from ombrl.experiments.sweep import TRIAL_FILE, TrialTiming
 from ombrl.experiments.tables import COLUMNS, table1_row
 from ombrl.models.registry import KINDS
 from ombrl.mopo.results import CURVE_FILE
-from ombrl.mopo.train import diagnose
+from ombrl.mopo.train import EXPLOIT_RATIO, OVERESTIMATE_RATIO, exploits_model, overestimates
 from ombrl.runfolder import RUN_FILE, read_json, write_json
 
 Z90 = 1.6448536269514722  # two-sided 90%: the normal's 95% quantile
@@ -544,10 +544,6 @@ def _correlation_table(corr: dict) -> Table:
                      for scope, ms in corr.items() for name, v in ms.items()))
 
 
-EXPLOITED, OVERESTIMATED = "model exploitation", "critic overestimation"
-"""How `diagnose`'s two warnings begin."""
-
-
 def diagnostic_rows(groups: list[AgentGroup]) -> list[dict]:
     """Per finished agent run (in `groups` order, then by seed), from its evaluations (curve.jsonl): its best
     score (and the updates it came at) and last score; at its last evaluation, the real return beside its
@@ -558,7 +554,7 @@ def diagnostic_rows(groups: list[AgentGroup]) -> list[dict]:
     for g in groups:
         for a in g.runs:
             curve, last = a.curve, (a.curve[-1] if a.curve else {})
-            notes = [diagnose(c) for c in curve if "return_mean" in c]
+            evals = [c for c in curve if "return_mean" in c]
             rows.append({
                 "dataset": g.model.dataset, "model": g.model.kind, "horizon": g.mopo.get("horizon"),
                 "penalty": g.mopo.get("penalty"), "heuristic": g.mopo.get("heuristic"), "seed": a.seed,
@@ -566,8 +562,8 @@ def diagnostic_rows(groups: list[AgentGroup]) -> list[dict]:
                 "best_updates": a.results["best"].get("updates"), "last": a.results["last"]["normalized"],
                 "evaluations": len(curve), **{k: last.get(k) for k in (
                     "return_mean", "model_return", "q_data", "model_value_data")},
-                "exploited": sum(any(n.startswith(EXPLOITED) for n in ns) for ns in notes),
-                "overestimated": sum(any(n.startswith(OVERESTIMATED) for n in ns) for ns in notes)})
+                "exploited": sum(map(exploits_model, evals)),
+                "overestimated": sum(map(overestimates, evals))})
     return rows
 
 
@@ -727,8 +723,7 @@ def render_markdown(data: ReportData) -> str:
         md += ["Not reported (unfinished, or their model run is not under the folder): "
                + ", ".join(f"[{a.path.name}]({_rel(a.path, out)})" for a in data.not_reported), ""]
     if data.diagnostics:
-        params = inspect.signature(diagnose).parameters  # its thresholds, as the section applies them
-        exploit, over = params["exploit_ratio"].default, params["overestimate_ratio"].default
+        exploit, over = EXPLOIT_RATIO, OVERESTIMATE_RATIO  # the thresholds the section applies
         md += ["## Diagnostics of every agent run", "",
                "Why an agent learns or not, from its evaluations (curve.jsonl). At its last evaluation: the "
                "real return beside its return in the model from dataset start states (far above the real "

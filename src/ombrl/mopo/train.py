@@ -457,21 +457,39 @@ def return_in_model(sac: SAC, actor, model: FittedModel, env: EnvSpec, seed: int
     return float(jnp.mean(ret))
 
 
-def diagnose(point: EvalPoint | dict, exploit_ratio: float = 1.5, overestimate_ratio: float = 1.3
-             ) -> list[str]:
+EXPLOIT_RATIO = 1.5
+"""Model exploitation: the policy's return in the model over this many times its real return."""
+OVERESTIMATE_RATIO = 1.3
+"""Critic overestimation: Q(s, pi(s)) on dataset states over this many times the policy's discounted
+penalized return in the model from them."""
+
+
+def exploits_model(point: dict, ratio: float = EXPLOIT_RATIO) -> bool:
+    """Whether an evaluation point (a line of curve.jsonl) shows model exploitation (False where the run
+    logged no model return)."""
+    return point.get("model_return") is not None and point["model_return"] > ratio * max(
+        point["return_mean"], 1.0)
+
+
+def overestimates(point: dict, ratio: float = OVERESTIMATE_RATIO) -> bool:
+    """Whether an evaluation point shows critic overestimation (False where the run logged no Q)."""
+    return point.get("q_data") is not None and point["q_data"] > ratio * max(point["model_value_data"], 1.0)
+
+
+def diagnose(point: EvalPoint | dict, exploit_ratio: float = EXPLOIT_RATIO,
+             overestimate_ratio: float = OVERESTIMATE_RATIO) -> list[str]:
     """Plain-language warnings from one evaluation point (or a line of `curve.jsonl`): the policy exploiting
-    the model (its return in the model well above its real return) and the critic overestimating (its
-    Q(s, pi(s)) on dataset states well above the policy's discounted penalized return in the model from
-    them)."""
+    the model (`exploits_model`) and the critic overestimating (`overestimates`)."""
     point = point.to_json() if isinstance(point, EvalPoint) else point
     notes = []
     real = max(point["return_mean"], 1.0)
-    if "model_return" in point and point["model_return"] > exploit_ratio * real:
+    if exploits_model(point, exploit_ratio):
         notes.append(f"model exploitation: the policy's return in the model ({point['model_return']:.0f}, "
-                     f"{point['model_length']:.0f} steps) is {point['model_return'] / real:.1f}x its real "
-                     f"return ({point['return_mean']:.0f}, {point.get('length', float('nan')):.0f} steps); a "
-                     "larger --penalty or a better-calibrated model may help")
-    if "q_data" in point and point["q_data"] > overestimate_ratio * max(point["model_value_data"], 1.0):
+                     f"{point.get('model_length', float('nan')):.0f} steps) is "
+                     f"{point['model_return'] / real:.1f}x its real return ({point['return_mean']:.0f}, "
+                     f"{point.get('length', float('nan')):.0f} steps); a larger --penalty or a "
+                     "better-calibrated model may help")
+    if overestimates(point, overestimate_ratio):
         notes.append(f"critic overestimation: Q(s, pi(s)) on dataset states is {point['q_data']:.0f}, the "
                      "policy's discounted penalized return in the model from them "
                      f"{point['model_value_data']:.0f}; longer rollouts (--horizon) let the critic see where "
