@@ -237,7 +237,7 @@ def test_kept_actors_scored_later_match_the_returns_logged_in_training(tmp_path,
     with pytest.raises(SystemExit) as e:
         main(["select", str(tmp_path / "agents"), "--fqe", *fqe_args, "--fqe-config.gamma", "0.9"])
     err = capsys.readouterr().err
-    assert e.value.code == 2 and "fitted with other settings: gamma 0.995 (now 0.9)" in err.replace("\n", " ")
+    assert e.value.code == 2 and "fitted with other settings: gamma 0.99 (now 0.9)" in err.replace("\n", " ")
 
 
 def test_an_estimator_logged_for_some_runs_is_validated_over_them_beside_the_others(exploited_runs):

@@ -37,9 +37,9 @@ class FQEConfig:
     """Hidden ReLU layers of each Q network."""
     lr: float = 3e-4
     """Adam learning rate."""
-    gamma: float = 0.995
-    """Discount; the default's effective horizon, 1 / (1 - gamma) = 200 steps, is long enough to tell a policy
-    that falls within it from one that goes on (the real score is an undiscounted 1000-step return)."""
+    gamma: float = 0.99
+    """Discount (SAC's, and d3rlpy's FQE default). On a study run's 20 checkpoints, 0.995 (a 200-step
+    horizon) left a 10x larger Bellman error and values from -626 to 1625; 0.99 gave 110 to 451 (README)."""
     batch_size: int = 256
     """Transitions per update (the same ones for every policy)."""
     n_steps: int = 30_000
