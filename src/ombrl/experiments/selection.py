@@ -325,33 +325,30 @@ def fqe_evaluate(root: Path, cfg: FQEConfig | None = None, progress: bool = True
     return added
 
 
+def _jsonl(path: Path) -> list[dict]:
+    """The lines of a JSONL file appended to after training (none without the file); a torn line, from a
+    kill mid-write, is skipped."""
+    out = []
+    for line in (path.read_text().splitlines() if path.is_file() else ()):
+        try:
+            out.append(json.loads(line))
+        except ValueError:
+            continue
+    return out
+
+
 def _fqe_lines(run: Path) -> tuple[dict | None, dict[int, float]]:
-    """(the FQE settings, {updates: value}) of a run's fqe.jsonl ((None, {}) without one; a torn last line,
-    from a kill, is skipped)."""
-    settings, out = None, {}
-    path = run / FQE_FILE
-    if path.is_file():
-        for line in path.read_text().splitlines():
-            try:
-                d = json.loads(line)
-            except ValueError:
-                continue
-            settings = settings or d.get("fqe_config")
-            out[int(d["updates"])] = float(d["fqe"])
-    return settings, out
+    """(the FQE settings, {updates: value}) of a run's fqe.jsonl ((None, {}) without one)."""
+    lines = _jsonl(run / FQE_FILE)
+    settings = next((d["fqe_config"] for d in lines if d.get("fqe_config") is not None), None)
+    return settings, {int(d["updates"]): float(d["fqe"]) for d in lines}
 
 
 def _cross_lines(run: Path) -> dict[int, dict[str, float]]:
-    """{updates: {model: return}} of a run's cross_eval.jsonl (a torn last line, from a kill, is skipped)."""
+    """{updates: {model: return}} of a run's cross_eval.jsonl."""
     out: dict[int, dict[str, float]] = {}
-    path = run / CROSS_FILE
-    if path.is_file():
-        for line in path.read_text().splitlines():
-            try:
-                d = json.loads(line)
-            except ValueError:
-                continue
-            out.setdefault(int(d["updates"]), {}).update(d["cross_model_returns"])
+    for d in _jsonl(run / CROSS_FILE):
+        out.setdefault(int(d["updates"]), {}).update(d["cross_model_returns"])
     return out
 
 
