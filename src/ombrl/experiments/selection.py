@@ -213,17 +213,29 @@ def _kept_actor_runs(root: Path) -> list[tuple[Path, dict, list[Path]]]:
     return jobs
 
 
+def _run_data(info: dict, cache: dict) -> tuple:
+    """(the dataset, its [E, ds] episode starts) of the MOPO run whose run.json is `info`; `cache` keeps the
+    last dataset loaded (runs are visited folder by folder, so a dataset's runs mostly come together)."""
+    from ombrl.data import load_dataset
+    from ombrl.mopo.train import episode_starts
+
+    if info["dataset"] not in cache:
+        data, _ = load_dataset(info["dataset"], info["env"])
+        cache.clear()
+        cache[info["dataset"]] = (data, episode_starts(data))
+    return cache[info["dataset"]]
+
+
 def cross_evaluate(root: Path, eval_models: Sequence[Path], progress: bool = True) -> int:
     """Score every kept actor (a MOPO run's actors/, `--keep-actors`) under `root` in each model run of
     `eval_models` it has no return in yet (never its own model): from the same episode starts, with the same
     key, as its evaluation during training. Appends to each run's cross_eval.jsonl (a rerun adds only what is
     missing); returns how many returns it added."""
     from ombrl.agents.io import load_actor
-    from ombrl.data import load_dataset
     from ombrl.envs import get_env_spec
     from ombrl.experiments.stages import eval_model_runs
     from ombrl.models import FittedModel
-    from ombrl.mopo.train import episode_starts, evaluation_seed, model_eval_starts, return_in_model
+    from ombrl.mopo.train import evaluation_seed, model_eval_starts, return_in_model
     from ombrl.progress import progress_bar
 
     infos = eval_model_runs(tuple(eval_models))
@@ -244,10 +256,7 @@ def cross_evaluate(root: Path, eval_models: Sequence[Path], progress: bool = Tru
             done = _cross_lines(run)
             curve = {int(p["updates"]): p for p in read_curve(run)}
             cfg = (read_json(run / "config.json") or {}).get("mopo", {})
-            if info["dataset"] not in cache:
-                data, _ = load_dataset(info["dataset"], info["env"])
-                cache = {info["dataset"]: episode_starts(data)}
-            starts = cache[info["dataset"]]
+            _, starts = _run_data(info, cache)
             for path in actors:
                 updates = int(path.stem)
                 have = {**(curve.get(updates, {}).get("cross_model_returns") or {}), **done.get(updates, {})}
@@ -285,8 +294,6 @@ def fqe_evaluate(root: Path, cfg: FQEConfig | None = None, progress: bool = True
 
     from ombrl.agents.fqe import FQEConfig, fit_fqe
     from ombrl.agents.io import load_actor
-    from ombrl.data import load_dataset
-    from ombrl.mopo.train import episode_starts
     from ombrl.progress import progress_bar
 
     cfg = FQEConfig() if cfg is None else cfg
@@ -306,10 +313,7 @@ def fqe_evaluate(root: Path, cfg: FQEConfig | None = None, progress: bool = True
     added, cache = 0, {}
     with progress_bar(len(jobs) * cfg.n_steps, "FQE", progress) as advance:
         for run, info, group in jobs:
-            if info["dataset"] not in cache:
-                data, _ = load_dataset(info["dataset"], info["env"])
-                cache = {info["dataset"]: (data, episode_starts(data))}
-            data, starts = cache[info["dataset"]]
+            data, starts = _run_data(info, cache)
             loaded = [load_actor(a)[:2] for a in group]
             res = fit_fqe(data, np.stack([_policy_actions(s, a, data.next_obs) for s, a in loaded]), starts,
                           np.stack([_policy_actions(s, a, starts) for s, a in loaded]), cfg,
