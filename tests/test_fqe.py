@@ -92,3 +92,5 @@ def test_fqe_refuses_actions_that_do_not_match_the_data():
     with pytest.raises(ConfigError, match="multiple of target_every"):
         fit_fqe(data, _constant([0.0], 100), s0, _constant([0.0], 5),
                 FQEConfig(n_steps=150, target_every=100))
+    with pytest.raises(ConfigError, match="lr must be > 0"):
+        FQEConfig(lr=0.0).check()

@@ -29,6 +29,8 @@ def test_regret_and_spearman_match_hand_values():
     assert sel.spearman([1, 2, 3], [1, 3, 2]) == pytest.approx(0.5)
     assert sel.spearman([1, 2, 3], [3, 2, 1]) == pytest.approx(-1.0)
     assert sel.spearman([1, 1, 1], [3, 2, 1]) is None
+    # ties take their average rank: (1.5, 1.5, 3) against (1, 2, 3), Pearson's r of the ranks = sqrt(3) / 2
+    assert sel.spearman([1, 1, 2], [1, 2, 3]) == pytest.approx(np.sqrt(3) / 2)
     assert sel.regret_at_1([1, 2], [4.0, 4.0]) == 0.0  # every candidate is as good
 
 
@@ -42,11 +44,14 @@ def _point(updates: int, real: float, own: float, cross: dict | None = None) -> 
 
 
 def _agent(folder: Path, seed: int, horizon: int, points: list[dict], model: str = "abc",
-           dataset: str = "/data/hopper-medium.hdf5") -> Path:
+           dataset: str = "/data/hopper-medium.hdf5", model_run: str = "/runs/darmdn",
+           finished: bool = True) -> Path:
     folder.mkdir(parents=True)
     mopo = {"horizon": horizon, "penalty": 1.0, "heuristic": "std", "seed": seed}
-    ident = {"env": "hopper", "inputs": {"model_run": "/runs/darmdn", "model_identity": model}, "mopo": mopo,
+    ident = {"env": "hopper", "inputs": {"model_run": model_run, "model_identity": model}, "mopo": mopo,
              "sac": {}}
+    if finished:
+        (folder / "results.json").write_text("{}")
     (folder / "run.json").write_text(json.dumps({"stage": "mopo", "identity_hash": f"{folder.name}",
                                                  "identity": ident, "dataset": dataset}))
     (folder / "config.json").write_text(json.dumps({"model": {"kind": "darmdn"}, "mopo": mopo}))
@@ -82,8 +87,11 @@ def test_validate_finds_the_known_pick_and_the_exploited_one(exploited_runs):
     assert ck["random"]["regret_at_1"] == pytest.approx(1 - np.mean((truth - 5) / 85))
     # the last checkpoints of the 4 runs tie: the mean of their normalized values
     assert ck["last"]["regret_at_1"] == pytest.approx(1 - np.mean((np.array([50, 90, 5, 10]) - 5) / 85))
-    own = [400, 500, 300, 900, 600, 3000, 700, 2000]
-    assert ck["own-model"]["spearman"] == pytest.approx(sel.spearman(own, truth))
+    # own-model returns 400 500 300 900 600 3000 700 2000 rank 2 3 1 6 4 8 5 7, the truths 6 7 5 8 3 1 4 2:
+    # sum d^2 = 128, rho = 1 - 6 * 128 / (8 * 63)
+    assert ck["own-model"]["spearman"] == pytest.approx(1 - 6 * 128 / 504)
+    assert ck["last"]["spearman"] is None
+    assert ck["last"]["pick"] == "the last checkpoint of each of the 4 runs"
     # configurations: h5's best-agent score is (50 + 90) / 2 = 70, h50's (20 + 25) / 2 = 22.5
     cf = v["configurations"]
     assert cf["own-model"]["pick_real"] == pytest.approx(22.5) and cf["own-model"]["regret_at_1"] == 1.0
@@ -254,10 +262,10 @@ def test_an_estimator_logged_for_some_runs_is_validated_over_them_beside_the_oth
     assert list(v["subsets"]) == ["fqe"]
     sub = v["subsets"]["fqe"]
     assert (sub["n_runs"], sub["n_checkpoints"], sub["n_configurations"]) == (3, 6, 2)
-    truth = [40, 50, 30, 90, 20, 5]  # min 5, max 90
-    ck = sub["checkpoints"]
+    ck = sub["checkpoints"]  # the truths 40 50 30 90 20 5: min 5, max 90
     assert ck["fqe"]["pick"] == "h5-s1 @ 10" and ck["fqe"]["regret_at_1"] == pytest.approx(1 - 25 / 85)
-    assert ck["fqe"]["spearman"] == pytest.approx(sel.spearman([10, 20, 30, 25, 5, 1], truth))
+    # fqe 10 20 30 25 5 1 ranks 3 4 6 5 2 1, the truths 4 5 3 6 2 1: sum d^2 = 1 + 1 + 9 + 1 = 12
+    assert ck["fqe"]["spearman"] == pytest.approx(1 - 6 * 12 / (6 * 35))
     assert ck["own-model"]["pick"] == "h50-s0 @ 20" and ck["own-model"]["n"] == 6
 
 
@@ -267,3 +275,99 @@ def test_a_torn_last_line_stays_one_skipped_line(tmp_path):
     path.write_text('{"updates": 10, "fqe": 1.0, "fqe_config": {}}\n{"updates": 20, "fq')
     sel.append_lines(path, '{"updates": 30, "fqe": 3.0, "fqe_config": {}}\n')
     assert sel._fqe_lines(tmp_path) == ({}, {10: 1.0, 30: 3.0})
+
+
+def test_unfinished_runs_are_left_out_of_validation_and_a_torn_curve_line_is_skipped(tmp_path, capsys):
+    from ombrl.errors import DatasetError
+
+    root = tmp_path / "runs"
+    _agent(root / "done", 0, 5, [_point(10, 10, 100), _point(20, 50, 500)])
+    running = _agent(root / "running", 1, 5, [_point(10, 90, 900)], finished=False)
+    with open(running / "curve.jsonl", "a") as f:
+        f.write('{"updates": 20, "normal')  # killed mid-append
+    cands = sel.candidates(root)["hopper-medium"]
+    assert sorted((c.run.name, c.updates, c.finished) for c in cands) == [
+        ("done", 10, True), ("done", 20, True), ("running", 10, False)]
+    v = sel.validate(root)["hopper-medium"]  # the running one's 90 would be the truth's max otherwise
+    assert (v["n_runs"], v["unfinished_runs"]) == (1, 1) and v["checkpoints"]["own-model"]["regret_at_1"] == 0
+    main(["select", str(root), "--validate", "--out", str(tmp_path / "s.json")])
+    assert "1 unfinished run(s) left out" in capsys.readouterr().out
+    main(["select", str(root)])  # ranking includes it, and says so
+    assert "1 run(s) still training" in capsys.readouterr().out
+    (root / "done" / "results.json").unlink()
+    with pytest.raises(DatasetError, match="none of its 2 MOPO run"):
+        sel.validate(root)
+    running.joinpath("curve.jsonl").write_text('{"updates": 10, "nor\n' + json.dumps(_point(20, 1, 1)) + "\n")
+    with pytest.raises(DatasetError, match="line 1 of 2 is not JSON"):
+        sel.candidates(root)
+
+
+def test_returns_in_other_models_count_only_over_every_model_but_its_own(tmp_path, capsys):
+    """A study's agents are each scored in the other families' finals; a model scored later in one run
+    only would make that run's mean over other models than its rivals': its cross-model estimates are
+    left out, and the runs scored in every model get their own table."""
+    root = tmp_path / "runs"
+    _agent(root / "a", 0, 5, [_point(10, 10, 100, {"dmdn": 100, "ens": 100})], model_run="/m/darmdn",
+           model="ma")
+    _agent(root / "b", 0, 5, [_point(10, 50, 500, {"darmdn": 500, "ens": 500})], model_run="/m/dmdn",
+           model="mb")
+    # its own family's seed 1 scored it later; the others were not
+    _agent(root / "c", 0, 5, [_point(10, 90, 900, {"dmdn": 900, "ens": 900, "darmdn-s1": 2000})],
+           model_run="/m/darmdn", model="mc")
+    _agent(root / "d", 0, 5, [_point(10, 70, 700, {"darmdn": 700, "ens": 700, "darmdn-s1": 700})],
+           model_run="/m/dmdn", model="md")
+    v = sel.validate(root)["hopper-medium"]
+    assert v["cross_model_incomplete"] == 2  # a's and b's checkpoints lack darmdn-s1
+    assert v["checkpoints"]["cross-model"]["pick"] == "not logged"
+    sub = v["subsets"]["cross-model"]
+    assert sub["n_runs"] == 2 and sub["checkpoints"]["cross-model"]["pick"] == "c @ 10"
+    main(["select", str(root), "--validate", "--out", str(tmp_path / "s.json")])
+    assert "2 checkpoint(s) lack returns in some of the models" in capsys.readouterr().out.replace("\n", " ")
+    for run, cross in (("c", {"dmdn": 900, "ens": 900}), ("d", {"darmdn": 700, "ens": 700})):
+        (root / run / "curve.jsonl").write_text(json.dumps(_point(10, 90, 900, cross)) + "\n")
+    v = sel.validate(root)["hopper-medium"]  # every run in the other two families' models: all compared
+    assert v["cross_model_incomplete"] == 0 and v["checkpoints"]["cross-model"]["pick"] == "c @ 10"
+
+
+def test_fqe_values_of_other_settings_in_one_dataset_are_refused(exploited_runs):
+    for run, gamma in (("h5-s0", 0.99), ("h5-s1", 0.995)):
+        (exploited_runs / run / "fqe.jsonl").write_text(json.dumps(
+            {"updates": 10, "fqe": 1.0, "fqe_config": {"gamma": gamma}}) + "\n")
+    with pytest.raises(ConfigError, match="different settings"):
+        sel.candidates(exploited_runs)
+
+
+def test_each_dataset_is_normalized_on_its_own_and_named_by_label_or_path(tmp_path):
+    root = tmp_path / "runs"
+    # own-model picks the worse checkpoint on one dataset and the better on the other; pooled, the second
+    # dataset's 100-200 would make the first's 0-10 all look equally bad
+    _agent(root / "a", 0, 5, [_point(10, 0, 900), _point(20, 10, 100)], dataset="/d/one.v1.hdf5")
+    _agent(root / "b", 0, 5, [_point(10, 100, 100), _point(20, 200, 900)], dataset="/d/two.hdf5")
+    res = sel.validate(root)
+    assert sorted(res) == ["one.v1", "two"]
+    assert res["one.v1"]["checkpoints"]["own-model"]["regret_at_1"] == 1.0
+    assert res["two"]["checkpoints"]["own-model"]["regret_at_1"] == 0.0
+    assert list(sel.validate(root, "/elsewhere/two.hdf5")) == ["two"]  # a path names its label
+    assert list(sel.candidates(root, "one.v1")) == ["one.v1"]
+
+
+def test_select_falls_back_to_the_penalized_return_and_refuses_without_it(tmp_path, capsys):
+    root = tmp_path / "runs"
+    _agent(root / "a", 0, 5, [_point(10, 10, 100), _point(20, 50, 500)])  # no returns in other models
+    main(["select", str(root)])
+    out = capsys.readouterr().out.replace("\n", " ")
+    assert "have no pessimistic estimate" in out and "ranking by own-model-penalized" in out
+    assert "no model runs under" in out
+    (root / "a" / "curve.jsonl").write_text("".join(
+        json.dumps({k: v for k, v in _point(u, 1, 1).items() if k != "model_penalized_return"}) + "\n"
+        for u in (10, 20)))
+    for estimator in ("pessimistic", "own-model-penalized"):
+        with pytest.raises(SystemExit) as e:
+            main(["select", str(root), "--estimator", estimator])
+        assert e.value.code == 2 and "have no" in capsys.readouterr().err
+
+
+def test_the_cli_default_metric_is_the_module_s():
+    from ombrl.cli import Select
+
+    assert Select.metric == sel.MODEL_METRIC

@@ -557,6 +557,13 @@ class Report:
 
 def _print_validation(title: str, v: dict) -> None:
     """`select --validate`'s tables of one candidate set: checkpoints, then configurations."""
+    if v.get("unfinished_runs"):
+        console.print(f"[yellow]{title}: {v['unfinished_runs']} unfinished run(s) left out[/] (their last "
+                      "checkpoint and best agent are not final yet)")
+    if v.get("cross_model_incomplete"):
+        console.print(f"[yellow]{title}: {v['cross_model_incomplete']} checkpoint(s) lack returns in some of "
+                      "the models the others were scored in[/]: the cross-model estimators leave them out "
+                      "(score their kept actors with --eval-model, or see their own table below)")
     for level in ("checkpoints", "configurations"):
         table = Table(title=f"{title}: {v['n_' + level]} {level} ({v['n_runs']} runs)")
         for col in ("estimator", "Spearman", "regret@1", "pick", "its real score"):
@@ -585,14 +592,15 @@ class Select:
     (fitted Q evaluation on the dataset; see --fqe). The cross-model three need agents trained with
     --eval-model / --cross-eval; own-model-penalized is the fallback when a run lacks what the estimator
     needs."""
-    metric: str = "LR"
+    metric: str = "LR"  # selection.MODEL_METRIC (a test keeps them equal; not imported at the CLI's start)
     """Static metric ranking the models: LR, OR, R2, KS, R2(1), KS(1), R2(10) or KS(10) (the paper: LR and
     KS(1) rank agents at rho = 1)."""
     top: int = 5
-    """Checkpoints and models shown per dataset."""
+    """Checkpoints, configurations and models shown per dataset."""
     validate: bool = False
     """Set every estimator's picks (and the baselines last checkpoint and random) against the real returns:
-    Spearman and DOPE's regret@1 per dataset, over checkpoints and over configurations."""
+    Spearman and DOPE's regret@1 per dataset, over checkpoints and over configurations, of the finished
+    runs (--estimator, --metric and --top do not apply: every estimator is scored)."""
     out: Path | None = None
     """JSON file for the result (with --validate, default selection.json: regret_at_1 and spearman per
     estimator and dataset)."""
@@ -612,6 +620,7 @@ class Select:
 
     def run(self) -> None:
         from ombrl.experiments import selection as sel
+        from ombrl.experiments.report import CORR_METRICS
         from ombrl.runfolder import write_json
 
         if self.estimator not in sel.ESTIMATORS:
@@ -619,11 +628,17 @@ class Select:
                               f"use one of: {', '.join(sel.ESTIMATORS)}")
         if self.top < 1:
             raise ConfigError(f"--top must be >= 1, got {self.top}")
+        metrics = [name for name, _, _ in CORR_METRICS]
+        if self.metric not in metrics:
+            raise ConfigError(f"unknown static metric {self.metric!r}", f"use one of: {', '.join(metrics)}")
+        if self.fqe:
+            self.fqe_config.check()
+        sel.candidates(self.runs, self.dataset)  # no runs (of --dataset) is said before the slow part
         if self.eval_model:  # after the checks: it is the slow part
-            added = sel.cross_evaluate(self.runs, self.eval_model, self.progress)
+            added = sel.cross_evaluate(self.runs, self.eval_model, self.progress, self.dataset)
             console.print(f"scored kept actors in {len(self.eval_model)} model(s): {added} new return(s)")
         if self.fqe:
-            added = sel.fqe_evaluate(self.runs, self.fqe_config, self.progress)
+            added = sel.fqe_evaluate(self.runs, self.fqe_config, self.progress, self.dataset)
             console.print(f"fitted FQE for the kept actors: {added} new value(s)")
         if self.validate:
             res = sel.validate(self.runs, self.dataset)
@@ -641,10 +656,21 @@ class Select:
             name = self.estimator
             lacking = sum(not sel.finite(sel.ESTIMATORS[name](c.point)) for c in cands)
             if lacking:  # never rank a subset silently
-                name = "own-model-penalized"
+                fallback = sel.FALLBACK
+                still = sum(not sel.finite(sel.ESTIMATORS[fallback](c.point)) for c in cands)
+                if name == fallback or still:
+                    also = "" if name == fallback else f", and {still} have none of the fallback {fallback}"
+                    raise DatasetError(f"{ds}: {lacking} of {len(cands)} checkpoints have no {name} "
+                                       f"estimate{also}", f"{sel.NEEDS[name]}; or pass --dataset to rank "
+                                       "another dataset's runs")
+                name = fallback
                 console.print(f"[yellow]{ds}: {lacking} of {len(cands)} checkpoints have no "
                               f"{self.estimator} estimate[/] ({sel.NEEDS[self.estimator]}); "
                               f"ranking by {name}")
+            unfinished = len({c.run for c in cands if not c.finished})
+            if unfinished:
+                console.print(f"{ds}: {unfinished} run(s) still training: their checkpoints so far are "
+                              "ranked")
             ranked = sel.rank_checkpoints(cands, name)
             table = Table(title=f"{ds}: checkpoints by {name} (no real return used)")
             for col in ("rank", "run", "updates", name):
@@ -660,6 +686,8 @@ class Select:
                 ct.add_row(str(i), escape(label), str(n_seeds), f"{v:.1f}")
             console.print(ct)
             ms = models.get(ds, [])
+            if not ms:
+                console.print(f"{ds}: no model runs under {self.runs}, so no models are ranked")
             if ms:
                 mt = Table(title=f"{ds}: models by {self.metric}")
                 for col in ("rank", "model run", "family", self.metric):

@@ -54,6 +54,8 @@ class FQEConfig:
         """Raise ConfigError on settings FQE cannot run with."""
         if not 0.0 < self.gamma < 1.0:
             raise ConfigError(f"FQE's gamma must be in (0, 1), got {self.gamma}")
+        if not self.lr > 0.0:
+            raise ConfigError(f"FQE's lr must be > 0, got {self.lr}", "Adam's step size, e.g. 3e-4")
         for name in ("hidden", "n_layers", "batch_size", "n_steps", "target_every"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"FQE's {name} must be >= 1, got {getattr(self, name)}")

@@ -159,10 +159,31 @@ def table2_line(row: dict) -> str:
 
 
 def read_curve(run: Path) -> list[dict]:
-    """The evaluation points of a MOPO run folder's curve.jsonl, in order (none when it has none yet)."""
+    """The evaluation points of a MOPO run folder's curve.jsonl, in order (none when it has none yet).
+
+    A torn last line (a run killed mid-append; its resume rewrites the file) is left out; a bad line
+    before the last is a damaged file, named in the error."""
     path = Path(run) / CURVE_FILE
-    return ([json.loads(line) for line in path.read_text().splitlines() if line.strip()]
-            if path.is_file() else [])
+    lines = [line for line in path.read_text().splitlines() if line.strip()] if path.is_file() else []
+    out = []
+    for i, line in enumerate(lines):
+        try:
+            out.append(json.loads(line))
+        except ValueError:
+            if i == len(lines) - 1:
+                break
+            raise DatasetError(f"{path}: line {i + 1} of {len(lines)} is not JSON",
+                               "the file is damaged: restore the run from its checkpoint (rerun the "
+                               "command that made it) or move the run out of the folder") from None
+    return out
+
+
+def dataset_label(path: str | Path) -> str:
+    """The label a dataset's runs are grouped under: its file name without .hdf5 / .h5."""
+    name = Path(path).name
+    for suffix in (".hdf5", ".h5"):
+        name = name.removesuffix(suffix)
+    return name
 
 
 def collect(root: Path) -> tuple[list[ModelRun], list[AgentRun]]:
@@ -177,7 +198,7 @@ def collect(root: Path) -> tuple[list[ModelRun], list[AgentRun]]:
             continue
         if info.get("stage") == "model":
             cfg = info["identity"]["model"]
-            models.append(ModelRun(run, info["identity_hash"], Path(info["dataset"]).name.split(".")[0],
+            models.append(ModelRun(run, info["identity_hash"], dataset_label(info["dataset"]),
                                    cfg["kind"], cfg, info.get("command"),
                                    read_json(run / "static_metrics.json"),
                                    info["identity"].get("env", "hopper")))

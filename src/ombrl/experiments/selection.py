@@ -34,7 +34,7 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -42,8 +42,8 @@ import numpy as np
 from scipy import stats
 
 from ombrl.errors import ConfigError, DatasetError
-from ombrl.experiments.report import CORR_METRICS, collect, read_curve, static_metric
-from ombrl.mopo.results import CROSS_FILE, FQE_FILE
+from ombrl.experiments.report import CORR_METRICS, collect, dataset_label, read_curve, static_metric
+from ombrl.mopo.results import CROSS_FILE, FQE_FILE, RESULTS_FILE
 from ombrl.runfolder import RUN_FILE, read_json
 
 if TYPE_CHECKING:
@@ -98,13 +98,17 @@ ESTIMATORS: dict[str, Callable[[dict], float | None]] = {
     "own-model": _own, "own-model-penalized": _own_penalized, "critic": _critic, "cross-model": _cross,
     "pessimistic": _pessimistic, "worst-model": _worst, "fqe": _fqe}
 """Offline estimators of a checkpoint's value, each from one curve.jsonl line (None: not logged)."""
-NEEDS = {**{name: "it is logged by every run with model evaluation on; pick another with --estimator"
+NEEDS = {**{name: "it is logged by runs trained with model evaluation on (--model-eval-starts > 0, the "
+                  "default); pick another with --estimator"
             for name in ("own-model", "own-model-penalized", "critic")},
          **{name: "it needs agents trained with --eval-model (or --cross-eval), or kept actors scored in "
                   "other models by `select --eval-model`" for name in ("cross-model", "pessimistic",
                                                                         "worst-model")},
          "fqe": "it needs kept actors (--keep-actors) fitted by `select --fqe`"}
 """What each estimator needs, for the message of a run that lacks it."""
+FALLBACK = "own-model-penalized"
+"""The estimator `select` ranks by where a run lacks what the one asked for needs (every run with model
+evaluation on logs it)."""
 BASELINES = ("last", "random")
 """Picks that use no estimate: the last checkpoint of each run, and a uniformly random candidate."""
 
@@ -127,6 +131,11 @@ class Candidate:
     """SAC updates at the evaluation."""
     point: dict
     """The curve.jsonl line: the estimators' inputs, and the real return (validation only)."""
+    model: str = ""
+    """The folder name of the model run it was trained on (what returns in models are keyed by)."""
+    finished: bool = True
+    """Whether its run has finished (results.json written): validation leaves unfinished runs out, as their
+    last checkpoint and best agent are not yet what they will be."""
 
     @property
     def real(self) -> float:
@@ -135,22 +144,29 @@ class Candidate:
 
 
 def candidates(root: Path, dataset: str | None = None) -> dict[str, list[Candidate]]:
-    """{dataset label: candidates} of every MOPO run under `root` (or of the dataset labelled `dataset`).
+    """{dataset label: candidates} of every MOPO run under `root` (or of the dataset `dataset`: its label or
+    its path).
 
     Runs with the same identity (a copy of a run, or an earlier, shorter state of it) count once, by their
-    longest curve."""
+    longest curve. Within a dataset, estimates that would not be comparable are left out rather than
+    mixed: returns in other models count only where a checkpoint has them in every model of the dataset but
+    its own (`_common_models`), and FQE values only when every run's were fitted with the same settings."""
     root = Path(root)
     if not root.is_dir():
         raise DatasetError(f"{root} is not a folder", "pass the folder holding your MOPO run folders")
-    runs: dict[str, tuple[Path, dict, dict, list[dict]]] = {}
+    wanted = None if dataset is None else dataset_label(dataset)
+    runs: dict[str, tuple[Path, dict, dict, list[dict], dict | None]] = {}
     for info_path in sorted(root.rglob(RUN_FILE)):
         info = read_json(info_path)
         if not info or info.get("stage") != "mopo" or "identity" not in info:
             continue
         run = info_path.parent
         config = read_json(run / "config.json") or {}
-        curve, later, (_, fqe) = read_curve(run), _cross_lines(run), _fqe_lines(run)
+        curve, later, (settings, fqe) = read_curve(run), _cross_lines(run), _fqe_lines(run)
         for p in curve:  # returns in models scored after training join those logged during it
+            if "updates" not in p or "normalized" not in p:
+                raise DatasetError(f"{run / 'curve.jsonl'} has an evaluation without updates or normalized "
+                                   "return", "pass run folders written by `ombrl mopo` (or a sweep)")
             extra = later.get(int(p["updates"]))
             if extra:
                 p["cross_model_returns"] = {**(p.get("cross_model_returns") or {}), **extra}
@@ -158,11 +174,12 @@ def candidates(root: Path, dataset: str | None = None) -> dict[str, list[Candida
                 p["fqe"] = fqe[int(p["updates"])]
         key = info["identity_hash"]
         if curve and (key not in runs or len(curve) > len(runs[key][3])):
-            runs[key] = (run, info, config, curve)
+            runs[key] = (run, info, config, curve, settings if fqe else None)
     out: dict[str, list[Candidate]] = {}
-    for run, info, config, curve in runs.values():
-        label_ds = Path(info.get("dataset", "unknown")).name.split(".")[0]
-        if dataset is not None and dataset not in (label_ds, info.get("dataset")):
+    fqe_settings: dict[str, dict[str, Path]] = {}
+    for run, info, config, curve, settings in runs.values():
+        label_ds = dataset_label(info.get("dataset", "unknown"))
+        if wanted is not None and wanted != label_ds:
             continue
         ident = info["identity"]
         mopo = {k: v for k, v in ident["mopo"].items() if k != "seed"}
@@ -173,13 +190,36 @@ def candidates(root: Path, dataset: str | None = None) -> dict[str, list[Candida
         label = (f"{kind} ({model_name})" if kind else model_name) + (
             f" h {mopo.get('horizon')} lam {mopo.get('penalty'):g} {mopo.get('heuristic')}")
         seed = int(ident["mopo"].get("seed", 0))
-        out.setdefault(label_ds, []).extend(Candidate(label_ds, run, key, label, seed, int(p["updates"]), p)
-                                            for p in curve)
+        if settings is not None:
+            fqe_settings.setdefault(label_ds, {}).setdefault(json.dumps(settings, sort_keys=True), run)
+        finished = (run / RESULTS_FILE).is_file()
+        out.setdefault(label_ds, []).extend(
+            Candidate(label_ds, run, key, label, seed, int(p["updates"]), p, model_name, finished)
+            for p in curve)
     if not out:
         where = f" of dataset {dataset!r}" if dataset else ""
         raise DatasetError(f"no MOPO runs{where} with evaluations under {root}",
                            "pass a folder holding `ombrl mopo` (or sweep/reproduce) run folders")
+    for ds, cands in out.items():
+        if len(fqe_settings.get(ds, {})) > 1:
+            shown = "; ".join(f"{run}: {s}" for s, run in fqe_settings[ds].items())
+            raise ConfigError(f"{ds}: runs hold FQE values fitted with different settings ({shown})",
+                              "refit them with one setting: delete the fqe.jsonl files of the other settings "
+                              "and run `ombrl select --fqe` with the settings you keep")
+        _common_models(cands)
     return out
+
+
+def _common_models(cands: list[Candidate]) -> None:
+    """Leave out, in place, the returns in other models of each checkpoint that lacks some: its set must be
+    every model the dataset's checkpoints were scored in but its own, or its mean and spread would be over
+    other models than its rivals' (e.g. a model scored later only in the runs that kept their actors)."""
+    scored = set().union(*((c.point.get("cross_model_returns") or {}).keys() for c in cands))
+    for c in cands:
+        cross = c.point.get("cross_model_returns")
+        if cross and set(cross) != scored - {c.model}:
+            c.point["cross_model_missing"] = sorted(scored - {c.model} - set(cross))
+            del c.point["cross_model_returns"]
 
 
 def append_lines(path: Path, text: str) -> None:
@@ -190,8 +230,9 @@ def append_lines(path: Path, text: str) -> None:
         f.write(("\n" if torn else "") + text)
 
 
-def _kept_actor_runs(root: Path) -> list[tuple[Path, dict, list[Path]]]:
-    """(run folder, run.json, its kept actors by updates) of every MOPO run under `root` that kept them."""
+def _kept_actor_runs(root: Path, dataset: str | None = None) -> list[tuple[Path, dict, list[Path]]]:
+    """(run folder, run.json, its kept actors by updates) of every MOPO run under `root` (on the dataset
+    `dataset`, a label or path, if given) that kept them."""
     from ombrl.mopo.train import ACTORS
 
     jobs = []
@@ -200,6 +241,8 @@ def _kept_actor_runs(root: Path) -> list[tuple[Path, dict, list[Path]]]:
         info = read_json(info_path)
         if not info or info.get("stage") != "mopo" or not (run / ACTORS).is_dir():
             continue
+        if dataset is not None and dataset_label(info.get("dataset", "")) != dataset_label(dataset):
+            continue
         actors = sorted((run / ACTORS).glob("*.msgpack"), key=lambda p: int(p.stem))
         if actors:
             if "dataset" not in info:
@@ -207,7 +250,8 @@ def _kept_actor_runs(root: Path) -> list[tuple[Path, dict, list[Path]]]:
                                    "rebuilt", "score runs made by `ombrl mopo` or a sweep")
             jobs.append((run, info, actors))
     if not jobs:
-        raise DatasetError(f"no MOPO run under {root} kept its actors",
+        where = f" on dataset {dataset!r}" if dataset else ""
+        raise DatasetError(f"no MOPO run under {root}{where} kept its actors",
                            "train agents with --keep-actors (the study preset does) to score them in models "
                            "trained later")
     return jobs
@@ -226,11 +270,13 @@ def _run_data(info: dict, cache: dict) -> tuple:
     return cache[info["dataset"]]
 
 
-def cross_evaluate(root: Path, eval_models: Sequence[Path], progress: bool = True) -> int:
-    """Score every kept actor (a MOPO run's actors/, `--keep-actors`) under `root` in each model run of
-    `eval_models` it has no return in yet (never its own model): from the same episode starts, with the same
-    key, as its evaluation during training. Appends to each run's cross_eval.jsonl (a rerun adds only what is
-    missing); returns how many returns it added."""
+def cross_evaluate(root: Path, eval_models: Sequence[Path], progress: bool = True,
+                   dataset: str | None = None) -> int:
+    """Score every kept actor (a MOPO run's actors/, `--keep-actors`) under `root` (of the dataset `dataset`
+    only, if given) in each model run of `eval_models` trained on its dataset that it has no return in yet
+    (never its own model): from the same episode starts, with the same key, as its evaluation during
+    training. Appends to each run's cross_eval.jsonl (a rerun adds only what is missing); returns how many
+    returns it added."""
     from ombrl.agents.io import load_actor
     from ombrl.envs import get_env_spec
     from ombrl.experiments.stages import eval_model_runs
@@ -240,7 +286,7 @@ def cross_evaluate(root: Path, eval_models: Sequence[Path], progress: bool = Tru
 
     infos = eval_model_runs(tuple(eval_models))
     loaded: dict[str, object] = {}
-    jobs = _kept_actor_runs(root)
+    jobs = _kept_actor_runs(root, dataset)
     added, cache = 0, {}
     total = sum(len(a) for _, _, a in jobs)
     with progress_bar(total, "cross-model evaluation", progress) as advance:
@@ -248,8 +294,12 @@ def cross_evaluate(root: Path, eval_models: Sequence[Path], progress: bool = Tru
             env = get_env_spec(info["env"])
             own = info["identity"]["inputs"].get("model_identity")
             models = {}
-            for name, (folder, minfo) in infos.items():  # other models of the same env, loaded once
-                if minfo.get("identity_hash") != own and minfo.get("env") == env.name:
+            # other models of the same env and dataset (another dataset's model is no rival estimate of
+            # this one's agents), loaded once
+            for name, (folder, minfo) in infos.items():
+                theirs = dataset_label(minfo.get("dataset", info["dataset"]))
+                same_data = theirs == dataset_label(info["dataset"])
+                if minfo.get("identity_hash") != own and minfo.get("env") == env.name and same_data:
                     if name not in loaded:
                         loaded[name] = FittedModel.load(folder)
                     models[name] = loaded[name]
@@ -274,6 +324,9 @@ def cross_evaluate(root: Path, eval_models: Sequence[Path], progress: bool = Tru
 
 
 FQE_GROUP = 20
+DIVERGED = 1.5
+"""An FQE value beyond this many times the value scale max|r| / (1 - gamma) (which bounds every value
+function) counts as diverged (some slack: a fit near the bound may overshoot it a little)."""
 """Kept actors fitted together in one FQE program (a MOPO run's evaluations at 200K updates: 20)."""
 
 
@@ -285,11 +338,13 @@ def _policy_actions(sac, actor, obs: np.ndarray, chunk: int = 65_536) -> np.ndar
                            for i in range(0, len(obs), chunk)])
 
 
-def fqe_evaluate(root: Path, cfg: FQEConfig | None = None, progress: bool = True) -> int:
-    """Fit FQE for every kept actor (a MOPO run's actors/, `--keep-actors`) under `root` that has no FQE
-    value yet, on its run's dataset, from that dataset's episode starts; the actors of one run are fitted
-    together, up to FQE_GROUP at a time. Appends to each run's fqe.jsonl (a rerun adds only what is missing;
-    a file of other FQE settings is refused rather than mixed); returns how many values it added."""
+def fqe_evaluate(root: Path, cfg: FQEConfig | None = None, progress: bool = True,
+                 dataset: str | None = None) -> int:
+    """Fit FQE for every kept actor (a MOPO run's actors/, `--keep-actors`) under `root` (of the dataset
+    `dataset` only, if given) that has no FQE value yet, on its run's dataset, from that dataset's episode
+    starts; the actors of one run are fitted together, up to FQE_GROUP at a time. Appends to each run's
+    fqe.jsonl (a rerun adds only what is missing; a file of other FQE settings is refused rather than
+    mixed); returns how many values it added."""
     from dataclasses import asdict
 
     from ombrl.agents.fqe import FQEConfig, fit_fqe
@@ -300,7 +355,7 @@ def fqe_evaluate(root: Path, cfg: FQEConfig | None = None, progress: bool = True
     cfg.check()
     settings = asdict(cfg)
     jobs = []
-    for run, info, actors in _kept_actor_runs(root):
+    for run, info, actors in _kept_actor_runs(root, dataset):
         logged, have = _fqe_lines(run)
         if logged is not None and logged != settings:
             diff = ", ".join(f"{k} {logged.get(k)} (now {v})" for k, v in settings.items()
@@ -318,10 +373,15 @@ def fqe_evaluate(root: Path, cfg: FQEConfig | None = None, progress: bool = True
             res = fit_fqe(data, np.stack([_policy_actions(s, a, data.next_obs) for s, a in loaded]), starts,
                           np.stack([_policy_actions(s, a, starts) for s, a in loaded]), cfg,
                           policy_seeds=[int(a.stem) for a in group], advance=advance)
-            if not np.isfinite(res.values).all():  # nothing written: a rerun fits them again
-                raise ConfigError(f"FQE diverged on {run} (values {res.values.tolist()})",
+            # nothing written: a rerun fits them again; no value function exceeds the scale
+            # max|r| / (1 - gamma), so a value well beyond it has diverged as surely as a nan
+            if not (np.isfinite(res.values).all() and (np.abs(res.values) <= DIVERGED * res.scale).all()):
+                raise ConfigError(f"FQE diverged on {run} (values {res.values.tolist()}; no value can exceed "
+                                  f"max|r| / (1 - gamma) = {res.scale:.4g})",
                                   "lower --fqe-config.lr, or refresh the target less often "
-                                  "(--fqe-config.target-every)")
+                                  "(--fqe-config.target-every); values already written for other runs used "
+                                  "the settings of this call, so change them only with those runs' "
+                                  "fqe.jsonl files deleted")
             append_lines(run / FQE_FILE, "".join(
                 json.dumps({"updates": int(a.stem), "fqe": float(v), "td_loss": res.td_loss,
                             "fqe_config": settings}) + "\n" for a, v in zip(group, res.values)))
@@ -343,7 +403,7 @@ def _jsonl(path: Path) -> list[dict]:
 
 def _fqe_lines(run: Path) -> tuple[dict | None, dict[int, float]]:
     """(the FQE settings, {updates: value}) of a run's fqe.jsonl ((None, {}) without one)."""
-    lines = _jsonl(run / FQE_FILE)
+    lines = [d for d in _jsonl(run / FQE_FILE) if isinstance(d, dict) and {"updates", "fqe"} <= d.keys()]
     settings = next((d["fqe_config"] for d in lines if d.get("fqe_config") is not None), None)
     return settings, {int(d["updates"]): float(d["fqe"]) for d in lines}
 
@@ -352,7 +412,8 @@ def _cross_lines(run: Path) -> dict[int, dict[str, float]]:
     """{updates: {model: return}} of a run's cross_eval.jsonl."""
     out: dict[int, dict[str, float]] = {}
     for d in _jsonl(run / CROSS_FILE):
-        out.setdefault(int(d["updates"]), {}).update(d["cross_model_returns"])
+        if isinstance(d, dict) and "updates" in d and isinstance(d.get("cross_model_returns"), dict):
+            out.setdefault(int(d["updates"]), {}).update(d["cross_model_returns"])
     return out
 
 
@@ -446,7 +507,9 @@ def score_checkpoints(cands: list[Candidate]) -> list[Scored]:
     run_name = run_names([c.run for c in cands])
     names = [f"{run_name[c.run]} @ {c.updates}" for c in cands]
     out = [_score(n, [f(c.point) for c in cands], truth, names) for n, f in ESTIMATORS.items()]
-    out.append(_score("last", _last_estimates(cands), truth, names))
+    # a 0/1 indicator has no ranking to correlate, and its pick is one checkpoint per run
+    last = _score("last", _last_estimates(cands), truth, names)
+    out.append(replace(last, spearman=None, pick=f"the last checkpoint of each of the {len(run_name)} runs"))
     out.append(Scored("random", len(cands), None, random_regret(truth), "uniform", float(np.mean(truth))))
     return out
 
@@ -500,6 +563,7 @@ def score_configurations(cands: list[Candidate]) -> list[Scored]:
 def _validation(cands: list[Candidate]) -> dict:
     return {"n_runs": len({c.run for c in cands}), "n_checkpoints": len(cands),
             "n_configurations": len(_configurations(cands)),
+            "cross_model_incomplete": sum("cross_model_missing" in c.point for c in cands),
             "checkpoints": {s.name: s.to_json() for s in score_checkpoints(cands)},
             "configurations": {s.name: s.to_json() for s in score_configurations(cands)}}
 
@@ -515,10 +579,16 @@ def validate(root: Path, dataset: str | None = None) -> dict:
     """selection.json's content: per dataset, each estimator's and baseline's Spearman and regret@1 over the
     (run, checkpoint) candidates ("checkpoints") and over the configurations ("configurations"); and for
     each estimator logged for some runs but not all, the same over those runs alone ("subsets": {estimator:
-    the same entries}), where every other estimator is set beside it on equal terms."""
+    the same entries}), where every other estimator is set beside it on equal terms. Unfinished runs are
+    left out (their last checkpoint and best agent are not final; "unfinished_runs" counts them)."""
     out = {}
-    for ds, cands in sorted(candidates(root, dataset).items()):
-        out[ds] = _validation(cands)
+    for ds, every in sorted(candidates(root, dataset).items()):
+        cands = [c for c in every if c.finished]
+        unfinished = len({c.run for c in every if not c.finished})
+        if not cands:
+            raise DatasetError(f"{ds}: none of its {unfinished} MOPO run(s) under {root} has finished",
+                               "validate when runs have written results.json (their last evaluation)")
+        out[ds] = {**_validation(cands), "unfinished_runs": unfinished}
         subsets = {}
         for name in ESTIMATORS:
             sub = logged_runs(cands, name)
@@ -551,7 +621,7 @@ def rank_models(root: Path, metric: str = MODEL_METRIC, dataset: str | None = No
     models, _ = collect(root)
     out: dict[str, list[RankedModel]] = {}
     for m in models:
-        if dataset is None or m.dataset == dataset:
+        if dataset is None or m.dataset == dataset_label(dataset):
             value = static_metric(m.static, path) if m.static else None
             out.setdefault(m.dataset, []).append(RankedModel(m.path, m.kind, value))
     for ranked in out.values():
