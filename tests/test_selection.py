@@ -371,3 +371,15 @@ def test_the_cli_default_metric_is_the_module_s():
     from ombrl.cli import Select
 
     assert Select.metric == sel.MODEL_METRIC
+
+
+def test_configurations_with_the_same_short_label_are_told_apart(tmp_path):
+    root = tmp_path / "runs"
+    for name, batch in (("b5k", 5000), ("b50k", 50_000)):
+        run = _agent(root / name, 0, 5, [_point(10, 10 if batch == 5000 else 20, 100)])
+        info = json.loads((run / "run.json").read_text())
+        info["identity"]["mopo"]["rollout_batch"] = batch
+        (run / "run.json").write_text(json.dumps(info))
+    labels = sorted({c.label for c in sel.candidates(root)["hopper-medium"]})
+    assert labels == ["darmdn (darmdn) h 5 lam 1 std (mopo.rollout_batch 5000)",
+                      "darmdn (darmdn) h 5 lam 1 std (mopo.rollout_batch 50000)"]

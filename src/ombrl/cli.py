@@ -555,6 +555,10 @@ class Report:
         console.print(f"wrote {self.out / 'report.md'}, index.html, tables.tex, report.json")
 
 
+ModelRuns = Annotated[tuple[Path, ...], tyro.conf.arg(metavar="RUN", help_behavior_hint="(default: none)")]
+"""A list of model run folders (empty by default)."""
+
+
 def _print_validation(title: str, v: dict) -> None:
     """`select --validate`'s tables of one candidate set: checkpoints, then configurations."""
     if v.get("unfinished_runs"):
@@ -590,8 +594,8 @@ class Select:
     own-model-penalized, critic (its min-Q on dataset states), cross-model (mean return in the models it was
     not trained on), pessimistic (mean - std of its returns over all those models), worst-model, or fqe
     (fitted Q evaluation on the dataset; see --fqe). The cross-model three need agents trained with
-    --eval-model / --cross-eval; own-model-penalized is the fallback when a run lacks what the estimator
-    needs."""
+    --eval-model / --cross-eval, or kept actors scored in other models by --eval-model here;
+    own-model-penalized is the fallback when a run lacks what the estimator needs."""
     metric: str = "LR"  # selection.MODEL_METRIC (a test keeps them equal; not imported at the CLI's start)
     """Static metric ranking the models: LR, OR, R2, KS, R2(1), KS(1), R2(10) or KS(10) (the paper: LR and
     KS(1) rank agents at rho = 1)."""
@@ -604,7 +608,7 @@ class Select:
     out: Path | None = None
     """JSON file for the result (with --validate, default selection.json: regret_at_1 and spearman per
     estimator and dataset)."""
-    eval_model: Annotated[tuple[Path, ...], tyro.conf.arg(metavar="RUN")] = ()
+    eval_model: ModelRuns = ()
     """Model runs (e.g. trained after the agents, or another seed of their family) to score every kept
     actor in first (runs trained with --keep-actors; never an actor's own model): from the same starts with
     the same key as its evaluations, appended to each run's cross_eval.jsonl, then used by the cross-model
@@ -728,7 +732,7 @@ class Mopo:
     """Replace a run of another configuration in --out (without it, such a folder is refused)."""
     tensorboard: bool = True
     """Write TensorBoard event files into the run folder's tensorboard/ (`tensorboard --logdir runs`)."""
-    eval_model: Annotated[tuple[Path, ...], tyro.conf.arg(metavar="RUN")] = ()
+    eval_model: ModelRuns = ()
     """Other model runs (same env) to evaluate the agent in too, at every evaluation: its return in each
     goes to curve.jsonl's cross_model_returns, for `ombrl select`; training is unchanged."""
     keep_actors: bool = False

@@ -207,6 +207,36 @@ def candidates(root: Path, dataset: str | None = None) -> dict[str, list[Candida
                               "refit them with one setting: delete the fqe.jsonl files of the other settings "
                               "and run `ombrl select --fqe` with the settings you keep")
         _common_models(cands)
+        out[ds] = _distinct_labels(cands)
+    return out
+
+
+def _distinct_labels(cands: list[Candidate]) -> list[Candidate]:
+    """The candidates, with the labels of configurations that share one (they differ in settings the short
+    label leaves out: rollout batch, SAC, or a model run of the same folder name) extended by what differs."""
+    keys: dict[str, set[str]] = {}
+    for c in cands:
+        keys.setdefault(c.label, set()).add(c.config)
+    extra: dict[str, str] = {}
+    for label, configs in keys.items():
+        if len(configs) < 2:
+            continue
+        flat = {k: _flatten(json.loads(k)) for k in configs}
+        fields = {f for d in flat.values() for f in d}
+        differ = sorted(f for f in fields if len({str(d.get(f)) for d in flat.values()}) > 1)
+        for k, d in flat.items():
+            extra[k] = ", ".join(f"{f} {d.get(f)}" for f in differ)
+    return [replace(c, label=f"{c.label} ({extra[c.config]})") if c.config in extra else c for c in cands]
+
+
+def _flatten(d: dict, prefix: str = "") -> dict:
+    """{"a.b": value} of a nested dict."""
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
     return out
 
 
