@@ -238,14 +238,19 @@ def test_kept_actors_scored_later_match_the_returns_logged_in_training(tmp_path,
     alone = fit_fqe(data, np.asarray(sac.act(actor, data.next_obs))[None], starts,
                     np.asarray(sac.act(actor, starts))[None], FQEConfig(n_steps=200, hidden=8), [40])
     assert lines[1]["fqe"] == pytest.approx(alone.values[0], rel=1e-4)
-    cands = sel.candidates(tmp_path / "agents")[dataset.stem]
+    small = FQEConfig(n_steps=200, hidden=8)
+    cands = sel.candidates(tmp_path / "agents", fqe=small)[dataset.stem]
     assert [c.point["fqe"] for c in cands] == [d["fqe"] for d in lines]
+    assert all("fqe" not in c.point for c in sel.candidates(tmp_path / "agents")[dataset.stem])  # defaults
     main(["select", str(tmp_path / "agents"), "--fqe", *fqe_args])
     assert "0 new value(s)" in capsys.readouterr().out
-    with pytest.raises(SystemExit) as e:
-        main(["select", str(tmp_path / "agents"), "--fqe", *fqe_args, "--fqe-config.gamma", "0.9"])
-    err = capsys.readouterr().err
-    assert e.value.code == 2 and "fitted with other settings: gamma 0.99 (now 0.9)" in err.replace("\n", " ")
+    # other settings: fitted beside the first ones, each read with its own settings only
+    main(["select", str(tmp_path / "agents"), "--fqe", *fqe_args, "--fqe-config.gamma", "0.9"])
+    assert "2 new value(s)" in capsys.readouterr().out
+    other = sel.candidates(tmp_path / "agents", fqe=FQEConfig(n_steps=200, hidden=8, gamma=0.9))
+    assert [c.point["fqe"] for c in cands] == [
+        c.point["fqe"] for c in sel.candidates(tmp_path / "agents", fqe=small)[dataset.stem]]
+    assert [c.point["fqe"] for c in other[dataset.stem]] != [c.point["fqe"] for c in cands]
 
 
 def test_an_estimator_logged_for_some_runs_is_validated_over_them_beside_the_others(exploited_runs):
@@ -255,7 +260,7 @@ def test_an_estimator_logged_for_some_runs_is_validated_over_them_beside_the_oth
     fqe = {"h5-s0": (10, 20), "h5-s1": (30, 25), "h50-s0": (5, 1), "h50-s1": (float("nan"),)}
     for run, values in fqe.items():
         (exploited_runs / run / "fqe.jsonl").write_text("".join(
-            json.dumps({"updates": u, "fqe": v, "td_loss": 0.0, "fqe_config": {}}) + "\n"
+            json.dumps({"updates": u, "fqe": v, "td_loss": 0.0, "fqe_config": sel.fqe_settings()}) + "\n"
             for u, v in zip((10, 20), values)))
     v = sel.validate(exploited_runs)["hopper-medium"]
     assert v["checkpoints"]["fqe"]["pick"] == "not logged" and v["n_checkpoints"] == 8
@@ -274,7 +279,7 @@ def test_a_torn_last_line_stays_one_skipped_line(tmp_path):
     path = tmp_path / "fqe.jsonl"
     path.write_text('{"updates": 10, "fqe": 1.0, "fqe_config": {}}\n{"updates": 20, "fq')
     sel.append_lines(path, '{"updates": 30, "fqe": 3.0, "fqe_config": {}}\n')
-    assert sel._fqe_lines(tmp_path) == ({}, {10: 1.0, 30: 3.0})
+    assert sel._fqe_lines(tmp_path, {}) == {10: 1.0, 30: 3.0}
 
 
 def test_unfinished_runs_are_left_out_of_validation_and_a_torn_curve_line_is_skipped(tmp_path, capsys):
@@ -329,12 +334,15 @@ def test_returns_in_other_models_count_only_over_every_model_but_its_own(tmp_pat
     assert v["cross_model_incomplete"] == 0 and v["checkpoints"]["cross-model"]["pick"] == "c @ 10"
 
 
-def test_fqe_values_of_other_settings_in_one_dataset_are_refused(exploited_runs):
+def test_fqe_values_are_read_with_their_own_settings_only(exploited_runs):
+    from ombrl.agents.fqe import FQEConfig
+
     for run, gamma in (("h5-s0", 0.99), ("h5-s1", 0.995)):
         (exploited_runs / run / "fqe.jsonl").write_text(json.dumps(
-            {"updates": 10, "fqe": 1.0, "fqe_config": {"gamma": gamma}}) + "\n")
-    with pytest.raises(ConfigError, match="different settings"):
-        sel.candidates(exploited_runs)
+            {"updates": 10, "fqe": 1.0, "fqe_config": sel.fqe_settings(FQEConfig(gamma=gamma))}) + "\n")
+    for gamma, run in ((0.99, "h5-s0"), (0.995, "h5-s1")):
+        cands = sel.candidates(exploited_runs, fqe=FQEConfig(gamma=gamma))["hopper-medium"]
+        assert {c.run.name for c in cands if "fqe" in c.point} == {run}
 
 
 def test_each_dataset_is_normalized_on_its_own_and_named_by_label_or_path(tmp_path):

@@ -618,7 +618,8 @@ class Select:
     for every kept actor (runs trained with --keep-actors) that has no FQE value yet, and append its value
     to the run's fqe.jsonl; the fqe estimator ranks by it. The CPU-heavy part: see the README for its cost."""
     fqe_config: FQEConfig = field(default_factory=FQEConfig)
-    """FQE's network and fit (with --fqe)."""
+    """FQE's network and fit: the settings --fqe fits with, and whose values the fqe estimator reads (values
+    fitted with other settings are kept beside them in fqe.jsonl, never mixed)."""
     progress: bool = True
     """Show a progress bar while scoring kept actors (--eval-model, --fqe)."""
 
@@ -645,7 +646,7 @@ class Select:
             added = sel.fqe_evaluate(self.runs, self.fqe_config, self.progress, self.dataset)
             console.print(f"fitted FQE for the kept actors: {added} new value(s)")
         if self.validate:
-            res = sel.validate(self.runs, self.dataset)
+            res = sel.validate(self.runs, self.dataset, self.fqe_config)
             for ds, v in res.items():
                 _print_validation(ds, v)
                 for name, sub in v.get("subsets", {}).items():
@@ -656,7 +657,7 @@ class Select:
             return
         models = sel.rank_models(self.runs, self.metric, self.dataset)
         result: dict = {}
-        for ds, cands in sorted(sel.candidates(self.runs, self.dataset).items()):
+        for ds, cands in sorted(sel.candidates(self.runs, self.dataset, self.fqe_config).items()):
             name = self.estimator
             lacking = sum(not sel.finite(sel.ESTIMATORS[name](c.point)) for c in cands)
             if lacking:  # never rank a subset silently

@@ -143,26 +143,28 @@ class Candidate:
         return float(self.point["normalized"])
 
 
-def candidates(root: Path, dataset: str | None = None) -> dict[str, list[Candidate]]:
+def candidates(root: Path, dataset: str | None = None, fqe: FQEConfig | None = None
+               ) -> dict[str, list[Candidate]]:
     """{dataset label: candidates} of every MOPO run under `root` (or of the dataset `dataset`: its label or
-    its path).
+    its path), with the FQE values fitted with the settings `fqe` (None: FQEConfig's defaults).
 
     Runs with the same identity (a copy of a run, or an earlier, shorter state of it) count once, by their
     longest curve. Within a dataset, estimates that would not be comparable are left out rather than
     mixed: returns in other models count only where a checkpoint has them in every model of the dataset but
-    its own (`_common_models`), and FQE values only when every run's were fitted with the same settings."""
+    its own (`_common_models`); FQE values of other settings are not read."""
     root = Path(root)
     if not root.is_dir():
         raise DatasetError(f"{root} is not a folder", "pass the folder holding your MOPO run folders")
     wanted = None if dataset is None else dataset_label(dataset)
-    runs: dict[str, tuple[Path, dict, dict, list[dict], dict | None]] = {}
+    settings = fqe_settings(fqe)
+    runs: dict[str, tuple[Path, dict, dict, list[dict]]] = {}
     for info_path in sorted(root.rglob(RUN_FILE)):
         info = read_json(info_path)
         if not info or info.get("stage") != "mopo" or "identity" not in info:
             continue
         run = info_path.parent
         config = read_json(run / "config.json") or {}
-        curve, later, (settings, fqe) = read_curve(run), _cross_lines(run), _fqe_lines(run)
+        curve, later, values = read_curve(run), _cross_lines(run), _fqe_lines(run, settings)
         for p in curve:  # returns in models scored after training join those logged during it
             if "updates" not in p or "normalized" not in p:
                 raise DatasetError(f"{run / 'curve.jsonl'} has an evaluation without updates or normalized "
@@ -170,14 +172,13 @@ def candidates(root: Path, dataset: str | None = None) -> dict[str, list[Candida
             extra = later.get(int(p["updates"]))
             if extra:
                 p["cross_model_returns"] = {**(p.get("cross_model_returns") or {}), **extra}
-            if int(p["updates"]) in fqe:
-                p["fqe"] = fqe[int(p["updates"])]
+            if int(p["updates"]) in values:
+                p["fqe"] = values[int(p["updates"])]
         key = info["identity_hash"]
         if curve and (key not in runs or len(curve) > len(runs[key][3])):
-            runs[key] = (run, info, config, curve, settings if fqe else None)
+            runs[key] = (run, info, config, curve)
     out: dict[str, list[Candidate]] = {}
-    fqe_settings: dict[str, dict[str, Path]] = {}
-    for run, info, config, curve, settings in runs.values():
+    for run, info, config, curve in runs.values():
         label_ds = dataset_label(info.get("dataset", "unknown"))
         if wanted is not None and wanted != label_ds:
             continue
@@ -190,8 +191,6 @@ def candidates(root: Path, dataset: str | None = None) -> dict[str, list[Candida
         label = (f"{kind} ({model_name})" if kind else model_name) + (
             f" h {mopo.get('horizon')} lam {mopo.get('penalty'):g} {mopo.get('heuristic')}")
         seed = int(ident["mopo"].get("seed", 0))
-        if settings is not None:
-            fqe_settings.setdefault(label_ds, {}).setdefault(json.dumps(settings, sort_keys=True), run)
         finished = (run / RESULTS_FILE).is_file()
         out.setdefault(label_ds, []).extend(
             Candidate(label_ds, run, key, label, seed, int(p["updates"]), p, model_name, finished)
@@ -201,11 +200,6 @@ def candidates(root: Path, dataset: str | None = None) -> dict[str, list[Candida
         raise DatasetError(f"no MOPO runs{where} with evaluations under {root}",
                            "pass a folder holding `ombrl mopo` (or sweep/reproduce) run folders")
     for ds, cands in out.items():
-        if len(fqe_settings.get(ds, {})) > 1:
-            shown = "; ".join(f"{run}: {s}" for s, run in fqe_settings[ds].items())
-            raise ConfigError(f"{ds}: runs hold FQE values fitted with different settings ({shown})",
-                              "refit them with one setting: delete the fqe.jsonl files of the other settings "
-                              "and run `ombrl select --fqe` with the settings you keep")
         _common_models(cands)
         out[ds] = _distinct_labels(cands)
     return out
@@ -373,26 +367,18 @@ def fqe_evaluate(root: Path, cfg: FQEConfig | None = None, progress: bool = True
     """Fit FQE for every kept actor (a MOPO run's actors/, `--keep-actors`) under `root` (of the dataset
     `dataset` only, if given) that has no FQE value yet, on its run's dataset, from that dataset's episode
     starts; the actors of one run are fitted together, up to FQE_GROUP at a time. Appends to each run's
-    fqe.jsonl (a rerun adds only what is missing; a file of other FQE settings is refused rather than
-    mixed); returns how many values it added."""
-    from dataclasses import asdict
-
+    fqe.jsonl, each line with its settings (a rerun adds only what is missing for these settings; values of
+    other settings stay beside them, each read only with its own); returns how many values it added."""
     from ombrl.agents.fqe import FQEConfig, fit_fqe
     from ombrl.agents.io import load_actor
     from ombrl.progress import progress_bar
 
     cfg = FQEConfig() if cfg is None else cfg
     cfg.check()
-    settings = asdict(cfg)
+    settings = fqe_settings(cfg)
     jobs = []
     for run, info, actors in _kept_actor_runs(root, dataset):
-        logged, have = _fqe_lines(run)
-        if logged is not None and logged != settings:
-            diff = ", ".join(f"{k} {logged.get(k)} (now {v})" for k, v in settings.items()
-                             if logged.get(k) != v)
-            raise ConfigError(f"{run / FQE_FILE} holds FQE values fitted with other settings: {diff}",
-                              "pass the settings it was fitted with, or delete the file to refit every actor "
-                              "with the new ones")
+        have = _fqe_lines(run, settings)
         todo = [a for a in actors if int(a.stem) not in have]
         jobs += [(run, info, todo[i:i + FQE_GROUP]) for i in range(0, len(todo), FQE_GROUP)]
     added, cache = 0, {}
@@ -409,9 +395,8 @@ def fqe_evaluate(root: Path, cfg: FQEConfig | None = None, progress: bool = True
                 raise ConfigError(f"FQE diverged on {run} (values {res.values.tolist()}; no value can exceed "
                                   f"max|r| / (1 - gamma) = {res.scale:.4g})",
                                   "lower --fqe-config.lr, or refresh the target less often "
-                                  "(--fqe-config.target-every); values already written for other runs used "
-                                  "the settings of this call, so change them only with those runs' "
-                                  "fqe.jsonl files deleted")
+                                  "(--fqe-config.target-every): the values of other settings are kept "
+                                  "apart, so runs already fitted with these ones are not mixed with them")
             append_lines(run / FQE_FILE, "".join(
                 json.dumps({"updates": int(a.stem), "fqe": float(v), "td_loss": res.td_loss,
                             "fqe_config": settings}) + "\n" for a, v in zip(group, res.values)))
@@ -431,11 +416,19 @@ def _jsonl(path: Path) -> list[dict]:
     return out
 
 
-def _fqe_lines(run: Path) -> tuple[dict | None, dict[int, float]]:
-    """(the FQE settings, {updates: value}) of a run's fqe.jsonl ((None, {}) without one)."""
-    lines = [d for d in _jsonl(run / FQE_FILE) if isinstance(d, dict) and {"updates", "fqe"} <= d.keys()]
-    settings = next((d["fqe_config"] for d in lines if d.get("fqe_config") is not None), None)
-    return settings, {int(d["updates"]): float(d["fqe"]) for d in lines}
+def fqe_settings(cfg: FQEConfig | None = None) -> dict:
+    """The settings FQE values are filed under in fqe.jsonl (FQEConfig's fields; None: the defaults)."""
+    from dataclasses import asdict
+
+    from ombrl.agents.fqe import FQEConfig
+
+    return asdict(FQEConfig() if cfg is None else cfg)
+
+
+def _fqe_lines(run: Path, settings: dict) -> dict[int, float]:
+    """{updates: value} of a run's fqe.jsonl lines fitted with `settings` (`fqe_settings`)."""
+    return {int(d["updates"]): float(d["fqe"]) for d in _jsonl(run / FQE_FILE)
+            if isinstance(d, dict) and {"updates", "fqe"} <= d.keys() and d.get("fqe_config") == settings}
 
 
 def _cross_lines(run: Path) -> dict[int, dict[str, float]]:
@@ -605,14 +598,15 @@ def logged_runs(cands: list[Candidate], estimator: str) -> list[Candidate]:
     return [c for c in cands if c.run not in lacking]
 
 
-def validate(root: Path, dataset: str | None = None) -> dict:
+def validate(root: Path, dataset: str | None = None, fqe: FQEConfig | None = None) -> dict:
     """selection.json's content: per dataset, each estimator's and baseline's Spearman and regret@1 over the
     (run, checkpoint) candidates ("checkpoints") and over the configurations ("configurations"); and for
     each estimator logged for some runs but not all, the same over those runs alone ("subsets": {estimator:
     the same entries}), where every other estimator is set beside it on equal terms. Unfinished runs are
-    left out (their last checkpoint and best agent are not final; "unfinished_runs" counts them)."""
+    left out (their last checkpoint and best agent are not final; "unfinished_runs" counts them). FQE: the
+    values fitted with `fqe`'s settings (None: the defaults)."""
     out = {}
-    for ds, every in sorted(candidates(root, dataset).items()):
+    for ds, every in sorted(candidates(root, dataset, fqe).items()):
         cands = [c for c in every if c.finished]
         unfinished = len({c.run for c in every if not c.finished})
         if not cands:
