@@ -391,3 +391,27 @@ def test_configurations_with_the_same_short_label_are_told_apart(tmp_path):
     labels = sorted({c.label for c in sel.candidates(root)["hopper-medium"]})
     assert labels == ["darmdn (darmdn) h 5 lam 1 std (mopo.rollout_batch 5000)",
                       "darmdn (darmdn) h 5 lam 1 std (mopo.rollout_batch 50000)"]
+
+
+def test_validate_scores_each_static_metric_as_the_ranking_of_the_models(tmp_path):
+    root = tmp_path / "runs"
+    # three models whose agents score 90, 50, 10; LR ranks them right, KS (lower is better) picks the worst
+    for ident, lr, ks, real in (("m1", 3.0, 2.0, 90), ("m2", 2.0, 3.0, 50), ("m3", 1.0, 1.0, 10)):
+        model = root / "models" / ident
+        model.mkdir(parents=True)
+        (model / "run.json").write_text(json.dumps({
+            "stage": "model", "identity_hash": ident, "dataset": "/data/hopper-medium.hdf5",
+            "identity": {"env": "hopper", "model": {"kind": "darmdn", "hidden": 8, "n_layers": 1}}}))
+        (model / "static_metrics.json").write_text(json.dumps({"aggregate": {"LR": lr, "KS": ks}}))
+        agent = _agent(root / "agents" / ident, 0, 5, [_point(10, real / 2, 1), _point(20, real, 2)],
+                       model=ident, model_run=str(model))
+        (agent / "results.json").write_text(json.dumps({"best": {"normalized": real},
+                                                        "last": {"normalized": real}}))
+    v = sel.validate(root)["hopper-medium"]
+    assert v["n_models"] == 3
+    lr, ks = v["models"]["LR"], v["models"]["KS"]
+    assert lr["pick"] == "m1" and lr["regret_at_1"] == 0.0 and lr["spearman"] == pytest.approx(1.0)
+    # -KS = -2, -3, -1 ranks 2 1 3 against the truths' 3 2 1: sum d^2 = 6, rho = 1 - 36 / 24
+    assert ks["pick"] == "m3" and ks["regret_at_1"] == 1.0 and ks["spearman"] == pytest.approx(-0.5)
+    assert v["models"]["R2(1)"]["pick"] == "not logged"  # no long-horizon metrics in these runs
+    assert v["models"]["random"]["regret_at_1"] == pytest.approx(0.5)

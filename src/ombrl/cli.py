@@ -560,7 +560,7 @@ ModelRuns = Annotated[tuple[Path, ...], tyro.conf.arg(metavar="RUN", help_behavi
 
 
 def _print_validation(title: str, v: dict) -> None:
-    """`select --validate`'s tables of one candidate set: checkpoints, then configurations."""
+    """`select --validate`'s tables of one candidate set: checkpoints, configurations, then models."""
     if v.get("unfinished_runs"):
         console.print(f"[yellow]{title}: {v['unfinished_runs']} unfinished run(s) left out[/] (their last "
                       "checkpoint and best agent are not final yet)")
@@ -568,9 +568,12 @@ def _print_validation(title: str, v: dict) -> None:
         console.print(f"[yellow]{title}: {v['cross_model_incomplete']} checkpoint(s) lack returns in some of "
                       "the models the others were scored in[/]: the cross-model estimators leave them out "
                       "(score their kept actors with --eval-model, or see their own table below)")
-    for level in ("checkpoints", "configurations"):
+    for level in ("checkpoints", "configurations", "models"):
+        if level not in v:  # models: none with agents and static metrics
+            continue
         table = Table(title=f"{title}: {v['n_' + level]} {level} ({v['n_runs']} runs)")
-        for col in ("estimator", "Spearman", "regret@1", "pick", "its real score"):
+        first = "static metric" if level == "models" else "estimator"
+        for col in (first, "Spearman", "regret@1", "pick", "its real score"):
             table.add_column(col)
         for name, s in v[level].items():
             table.add_row(name, "-" if s["spearman"] is None else f"{s['spearman']:.2f}",

@@ -583,12 +583,44 @@ def score_configurations(cands: list[Candidate]) -> list[Scored]:
     return out
 
 
-def _validation(cands: list[Candidate]) -> dict:
+def model_scores(root: Path) -> tuple[list, dict[str, float]]:
+    """(the model runs under `root`, {model identity: its best-agent score}), as the report's Table 2 and
+    correlation section have them: the mean over seeds of each run's best real evaluation, in the
+    configuration that ran the most seeds (a sweep's selected one; among those the highest)."""
+    from ombrl.experiments.report import agent_groups, best_groups
+
+    models, agents = collect(root)
+    best = best_groups(agent_groups(models, agents)[0])
+    return models, {ident: float(np.mean(g.best)) for ident, g in best.items()}
+
+
+def score_models(models: Sequence, truth: dict[str, float]) -> list[Scored]:
+    """Every static metric (and the random baseline) as the ranking of the model runs of `models` (report
+    ModelRuns) that have a score in `truth` (`model_scores`) and were scored by `ombrl evaluate`."""
+    ms = [m for m in models if m.identity in truth and m.static]
+    if not ms:
+        return []
+    names = run_names([m.path for m in ms])
+    y = [truth[m.identity] for m in ms]
+    out = []
+    for name, path, sign in CORR_METRICS:
+        values = [static_metric(m.static, path) for m in ms]
+        signed = [None if v is None else sign * v for v in values]
+        scored = _score(name, signed, y, [names[m.path] for m in ms])
+        # two models always rank at +-1: a correlation needs three, as in the report's correlation section
+        out.append(scored if len(ms) >= 3 else replace(scored, spearman=None))
+    out.append(Scored("random", len(ms), None, random_regret(y), "uniform", float(np.mean(y))))
+    return out
+
+
+def _validation(cands: list[Candidate], models: Sequence = (), truth: dict[str, float] | None = None) -> dict:
+    scored = {s.name: s.to_json() for s in score_models(models, truth or {})}
     return {"n_runs": len({c.run for c in cands}), "n_checkpoints": len(cands),
             "n_configurations": len(_configurations(cands)),
             "cross_model_incomplete": sum("cross_model_missing" in c.point for c in cands),
             "checkpoints": {s.name: s.to_json() for s in score_checkpoints(cands)},
-            "configurations": {s.name: s.to_json() for s in score_configurations(cands)}}
+            "configurations": {s.name: s.to_json() for s in score_configurations(cands)},
+            **({"n_models": scored["random"]["n"], "models": scored} if scored else {})}
 
 
 def logged_runs(cands: list[Candidate], estimator: str) -> list[Candidate]:
@@ -602,17 +634,21 @@ def validate(root: Path, dataset: str | None = None, fqe: FQEConfig | None = Non
     """selection.json's content: per dataset, each estimator's and baseline's Spearman and regret@1 over the
     (run, checkpoint) candidates ("checkpoints") and over the configurations ("configurations"); and for
     each estimator logged for some runs but not all, the same over those runs alone ("subsets": {estimator:
-    the same entries}), where every other estimator is set beside it on equal terms. Unfinished runs are
+    the same entries}), where every other estimator is set beside it on equal terms; and every static
+    metric as the ranking of the dataset's models with agents ("models": truth, each model's best-agent
+    score; what `--metric` should be, measured on your own runs). Unfinished runs are
     left out (their last checkpoint and best agent are not final; "unfinished_runs" counts them). FQE: the
     values fitted with `fqe`'s settings (None: the defaults)."""
     out = {}
+    models, truth = model_scores(root)
     for ds, every in sorted(candidates(root, dataset, fqe).items()):
         cands = [c for c in every if c.finished]
         unfinished = len({c.run for c in every if not c.finished})
         if not cands:
             raise DatasetError(f"{ds}: none of its {unfinished} MOPO run(s) under {root} has finished",
                                "validate when runs have written results.json (their last evaluation)")
-        out[ds] = {**_validation(cands), "unfinished_runs": unfinished}
+        ds_models = [m for m in models if m.dataset == ds]
+        out[ds] = {**_validation(cands, ds_models, truth), "unfinished_runs": unfinished}
         subsets = {}
         for name in ESTIMATORS:
             sub = logged_runs(cands, name)
