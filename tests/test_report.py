@@ -6,6 +6,7 @@ from __future__ import annotations
 import base64
 import json
 import math
+import os
 
 import numpy as np
 import pytest
@@ -147,7 +148,9 @@ def test_report_tables_and_correlations(runs, tmp_path):
     md = (out / "report.md").read_text()
     # the paper's Gaussian form beside rliable's IQM with its bootstrap interval; the updates trained
     assert "| darmdn | 70.0 ± 9.5 | 70.0 [" in md and "| 57.0 ± 13.8 | 57.0 [" in md and "| 3 | 3,000 |" in md
-    assert t2["darmdn"]["n_updates"] == 3000
+    assert t2["darmdn"]["n_updates"] == 3000 and t2["darmdn"]["n_updates_per_seed"] == [3000] * 3
+    last_ci90 = 1.6448536269514722 * np.std(t2["darmdn"]["last"], ddof=1) / 3 ** 0.5
+    assert t2["darmdn"]["last_ci90"] == pytest.approx(last_ci90)
     lo, hi = t2["darmdn"]["rliable"]["best_iqm"]["ci95"]
     assert 60 <= lo <= 70 <= hi <= 80
     # every darmdn seed beats every dmdn seed, and dmdn every ens seed: P(X > Y) = 1 with no spread
@@ -156,7 +159,9 @@ def test_report_tables_and_correlations(runs, tmp_path):
     assert imp[("darmdn", "dmdn")]["best"] == {"value": 1.0, "ci95": [1.0, 1.0]}
     assert "### Probability of improvement" in md and "| darmdn > ens |" in md
     assert "66.9 ± 5.1" in md  # the paper's row beside ours (Table 3)
-    assert sorted(res["not_reported"]) == sorted(str(runs / n) for n in ("a-orphan", "a-unfinished"))
+    # paths relative to the report, as its links are
+    assert sorted(res["not_reported"]) == sorted(os.path.relpath(runs / n, out)
+                                                 for n in ("a-orphan", "a-unfinished"))
     # LR and -KS rank the three models as their scores do; Pearson equals scipy's on the same points
     corr = res["correlations"]["hopper-medium-n1000-s0"]
     assert corr["LR"]["rho"] == pytest.approx(1.0) and corr["KS"]["rho"] == pytest.approx(1.0)
@@ -164,8 +169,10 @@ def test_report_tables_and_correlations(runs, tmp_path):
     assert corr["OR"]["rho"] is None  # constant across models: not computed
     # the paper's findings beside ours: the fixture's orders are the paper's, its long-horizon R2 is equal
     verdicts = {f["claim"].split(" ")[0] + str(i): f["verdict"] for i, f in enumerate(res["findings"])}
-    assert list(verdicts.values()) == ["confirmed", "not settled", "refuted", "confirmed", "confirmed"]
-    assert "no PIT histogram" in res["findings"][1]["why"] and "one time in 6" in res["findings"][4]["why"]
+    # three models ranked right: rho = 1, which three models reach by chance one time in 6, so not settled
+    assert list(verdicts.values()) == ["confirmed", "not settled", "refuted", "confirmed", "not settled"]
+    assert "no PIT histogram" in res["findings"][1]["why"]
+    assert "p = 1 / 3! = 0.167" in res["findings"][4]["why"]
     assert "## The paper's findings beside ours" in md and "DARMDN 66.96 ± 5.14" in md
     html = (out / "index.html").read_text()
     assert "data:image/png;base64," in html and "<table>" in html and 'src="figures' not in html
@@ -283,7 +290,8 @@ def test_table2_takes_a_familys_most_seeded_model_run_before_a_lucky_one(runs, t
                                       "final": {"darmdn": {"folder": str(runs / "m-darmdn")}}})
     res = build_report(runs, tmp_path / "report", figures=False)
     t2 = {r["model"]: r for r in res["table2"]}
-    assert t2["darmdn"]["model_run"] == str(runs / "m-darmdn") and t2["darmdn"]["best"] == [60, 70, 80]
+    assert t2["darmdn"]["model_run"] == os.path.relpath(runs / "m-darmdn", tmp_path / "report")
+    assert t2["darmdn"]["best"] == [60, 70, 80]
     md = (tmp_path / "report" / "report.md").read_text()
     assert "| hopper-medium-n1000-s0 | darmdn | 70.0 ± 9.5 | 70.0 [" in md
     assert "95.0 (1 seed)" in md.split("## Every agent configuration")[1]  # still listed in the appendix
@@ -311,11 +319,49 @@ def test_pit_findings_from_the_kept_histograms():
     def static(centre: int, edge: int) -> dict:  # 20 bins: 10 in [0.25, 0.75], 5 on each side
         return {"pit_histogram": {"bins": 20, "counts": [[edge] * 5 + [centre] * 10 + [edge] * 5] * 3}}
 
-    assert pit_centre_mass(static(100, 100)) == (0.5, 6000)  # uniform: half of the truths in the middle half
+    mass, dims, n = pit_centre_mass(static(100, 100))  # uniform: half of the truths in the middle half
+    assert mass == 0.5 and dims.tolist() == [0.5] * 3 and n.tolist() == [2000] * 3
     assert pit_centre_mass(static(300, 100))[0] == pytest.approx(0.75)
+    ten = {"pit_histogram": {"bins": 10, "counts": [[1] * 10]}}  # no edges at 0.25 and 0.75
+    assert pit_centre_mass(ten) is None
     piled = {"ens": static(300, 100), "dmdn": static(100, 100)}
     assert ens_pit("d", piled).verdict == "confirmed"
     assert ens_pit("d", {"ens": static(50, 150)}).verdict == "refuted"  # truths in the tails
     assert ens_pit("d", {"ens": static(101, 100)}).verdict == "not settled"  # within its interval of 0.5
     assert ens_pit("d", {"ens": static(300, 100), "dmdn": static(400, 100)}).verdict == "not settled"
+    one_dim_off = {"pit_histogram": {"bins": 20, "counts": [[100] * 5 + [300] * 10 + [100] * 5] * 2
+                                     + [[100] * 20]}}  # piled on two dims, uniform on the third
+    assert ens_pit("d", {"ens": one_dim_off}).verdict == "not settled"
     assert ens_pit("d", {"dmdn": static(100, 100)}).why == "no ENS model evaluated"
+
+
+def test_three_family_claims_need_the_three_families():
+    from ombrl.experiments.findings import dynamic, one_step_order
+    from ombrl.experiments.intervals import Estimate
+
+    def static(lr: float, ks: float) -> dict:
+        return {"aggregate": {"LR": lr, "KS": ks}}
+
+    two = {"darmdn": static(3000, 0.02), "dmdn": static(800, 0.05)}
+    assert one_step_order("d", "medium", two).verdict == "not settled"  # in order, but no ENS
+    assert one_step_order("d", "medium", {**two, "ens": static(300, 0.2)}).verdict == "confirmed"
+    # a pair out of order refutes, whichever families are there (DARMDN < ENS on LR: not adjacent)
+    assert one_step_order("d", "medium", {"darmdn": static(300, 0.02), "ens": static(900, 0.2)}
+                          ).verdict == "refuted"
+    above, below = Estimate(0.9, 0.7, 1.0), Estimate(0.1, 0.0, 0.3)
+    best = {"darmdn": (80.0, 90.0), "dmdn": (30.0, 40.0)}
+    f = dynamic("d", "medium", best, {("darmdn", "dmdn"): above})
+    assert f.verdict == "not settled" and "no agents on ENS yet" in f.why
+    assert dynamic("d", "medium", best, {("darmdn", "dmdn"): below}).verdict == "refuted"
+    best3 = {**best, "ens": (10.0, 20.0)}
+    assert dynamic("d", "medium", best3, {("darmdn", "dmdn"): above, ("darmdn", "ens"): above}
+                   ).verdict == "confirmed"
+
+
+def test_a_seed_stopped_short_sets_table2_s_updates_and_is_named(runs, tmp_path):
+    results = runs / "a-dmdn-s1" / "results.json"
+    write_json(results, {**json.loads(results.read_text()), "updates": 2000})
+    res = build_report(runs, tmp_path / "report", figures=False)
+    t2 = {r["model"]: r for r in res["table2"]}
+    assert t2["dmdn"]["n_updates"] == 2000 and t2["dmdn"]["n_updates_per_seed"] == [3000, 2000, 3000]
+    assert "2,000 (seeds: 3000, 2000, 3000)" in (tmp_path / "report" / "report.md").read_text()

@@ -318,6 +318,24 @@ def test_study_preset_trains_table4_finals_without_hpo_and_stops_after_models(tm
     assert not list(archive.rglob("train_state.msgpack")) and not list(archive.rglob("events.out*"))
     assert json.loads((archive / "hopper-medium" / "models" / "models.json").read_text())["final"]["darmdn"][
         "folder"] == "final/darmdn"  # relative to the summary, so the report finds the archived folder
+    # a call that goes on to the agents, interrupted as their stage starts (a session's end): the models'
+    # summary is archived already (the agents' rate is not what this checks: not measured)
+    from ombrl.experiments import reproduce as reproduce_module
+
+    def at_agents(stage: str) -> None:
+        if "agent sweeps" in stage:
+            raise Interrupted(stage)
+
+    def no_estimate(*args, **kwargs) -> str:
+        return "compute estimate: not measured in this test"
+
+    (archive / "hopper-medium" / "models" / "models.json").unlink()
+    monkeypatch.setattr(reproduce_module, "estimate", no_estimate)
+    with pytest.raises(Interrupted):
+        reproduce("study", out, models=("darmdn", "ens"), preset=preset, engine_args={"engine": "sequential"},
+                  archive=archive, on_stage=at_agents)
+    summary = json.loads((archive / "hopper-medium" / "models" / "models.json").read_text())
+    assert sorted(summary["final"]) == ["darmdn", "ens"]
     # a fresh machine: the run folders are gone; the archive restores them and nothing trains again
     import shutil
 

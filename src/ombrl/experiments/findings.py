@@ -8,6 +8,7 @@ so no spread over model seeds), the finding says so instead of printing one.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -54,16 +55,21 @@ class Finding:
     """The interval or the reason behind the verdict."""
 
 
-def pit_centre_mass(static: dict) -> tuple[float, int] | None:
-    """The fraction of held-out truths whose PIT lies in PIT_CENTRE, over all dims, and the number of PIT
-    values it counts; None when static_metrics.json has no PIT histogram (evaluated before they were kept)."""
+def pit_centre_mass(static: dict) -> tuple[float, np.ndarray, np.ndarray] | None:
+    """The fraction of held-out truths whose PIT lies in PIT_CENTRE, over all dims, [dims] the same per dim,
+    and [dims] the PIT values each counts; None when static_metrics.json has no PIT histogram (evaluated
+    before they were kept), or one without bin edges at PIT_CENTRE's (its window would not be the middle
+    half)."""
     hist = static.get("pit_histogram")
     if not hist:
         return None
     counts = np.asarray(hist["counts"], np.float64)  # [dims, bins] over [0, 1]
     edges = np.linspace(0.0, 1.0, counts.shape[1] + 1)
+    if not all(np.isclose(edges, e).any() for e in PIT_CENTRE):
+        return None
     inside = (edges[:-1] >= PIT_CENTRE[0] - 1e-9) & (edges[1:] <= PIT_CENTRE[1] + 1e-9)
-    return float(counts[:, inside].sum() / counts.sum()), int(counts.sum())
+    per_dim = counts.sum(1)
+    return float(counts[:, inside].sum() / counts.sum()), counts[:, inside].sum(1) / per_dim, per_dim
 
 
 def _order_text(values: dict[str, float], higher_better: bool, fmt: str) -> str:
@@ -77,9 +83,10 @@ def _paper_order(level: str | None, col: int, higher_better: bool) -> str:
 
 
 def _in_order(values: dict[str, float], higher_better: bool) -> bool:
+    """Whether every pair of the families present is in ORDER's order."""
     fams = [k for k in ORDER if k in values]
     seq = [values[k] if higher_better else -values[k] for k in fams]
-    return all(a > b for a, b in zip(seq, seq[1:]))
+    return all(a > b for i, a in enumerate(seq) for b in seq[i + 1:])
 
 
 def one_step_order(ds: str, level: str | None, static: dict[str, dict]) -> Finding:
@@ -92,9 +99,13 @@ def one_step_order(ds: str, level: str | None, static: dict[str, dict]) -> Findi
     if len(static) < 2:
         return Finding(ds, claim, paper, ours, OPEN, "fewer than two families evaluated")
     ok = {"LR": _in_order(lr, True), "KS": _in_order(ks, False)}
-    verdict = CONFIRMED if all(ok.values()) else REFUTED
     held = ", ".join(f"the {m} order {'holds' if v else 'does not hold'}" for m, v in ok.items())
-    return Finding(ds, claim, paper, ours, verdict, f"{held}; {NO_SEEDS}")
+    if not all(ok.values()):  # a pair out of order refutes it, whichever families are there
+        return Finding(ds, claim, paper, ours, REFUTED, f"{held}; {NO_SEEDS}")
+    if set(ORDER) - set(static):  # a three-family order needs the three
+        return Finding(ds, claim, paper, ours, OPEN, f"{held} for the families evaluated; "
+                       f"{', '.join(k.upper() for k in ORDER if k not in static)} not evaluated")
+    return Finding(ds, claim, paper, ours, CONFIRMED, f"{held}; {NO_SEEDS}")
 
 
 def ens_pit(ds: str, static: dict[str, dict]) -> Finding:
@@ -108,16 +119,25 @@ def ens_pit(ds: str, static: dict[str, dict]) -> Finding:
         why = ("no ENS model evaluated" if "ens" not in static else
                "its static_metrics.json has no PIT histogram: rerun `ombrl evaluate` on it")
         return Finding(ds, claim, paper, "-", OPEN, why)
-    ours = "; ".join(f"{k.upper()} {100 * m:.1f}%" for k, (m, _) in masses.items())
+    ours = "; ".join(f"{k.upper()} {100 * m:.1f}%" for k, (m, _, _) in masses.items())
     ours = f"PIT in [{lo}, {hi}]: {ours} (calibrated: 50%)"
-    m, n = masses["ens"]
-    half = 1.96 * np.sqrt(m * (1 - m) / n)
-    ci = f"ENS 95% binomial interval [{100 * (m - half):.1f}%, {100 * (m + half):.1f}%] over {n} PIT values"
-    others = [v for k, (v, _) in masses.items() if k != "ens"]
-    verdict = CONFIRMED if m - half > 0.5 and all(m - half > v for v in others) else (
-        REFUTED if m + half < 0.5 else OPEN)
-    return Finding(ds, claim, paper, ours, verdict, f"{ci} (dims and neighbouring points are not "
-                   "independent, so it is narrower than the truth)")
+    # dim by dim, not one binomial interval over every PIT value (the dims of one point are not independent):
+    # a model piled at 0.5 is so on every dim, each beyond its own 95% binomial interval of 50%
+    _, ens, n = masses["ens"]
+    half = 1.96 * np.sqrt(0.25 / n)
+    others = {k: d for k, (_, d, _) in masses.items() if k != "ens"}
+    ranges = "; ".join(f"{k.upper()} {100 * d.min():.1f}-{100 * d.max():.1f}%"
+                       for k, d in [("ens", ens), *others.items()])
+    why = (f"per-dim ranges: {ranges} ({len(ens)} dims; a dim's 95% binomial interval of 50% is +-"
+           f"{100 * half.max():.1f} points or less)")
+    if (ens - half > 0.5).all() and all(ens.min() > d.max() for d in others.values()):
+        return Finding(ds, claim, paper, ours, CONFIRMED, f"{why}: every ENS dim is above 50% beyond its "
+                       "interval, and above every dim of the others")
+    if (ens + half < 0.5).all():
+        return Finding(ds, claim, paper, ours, REFUTED, f"{why}: every ENS dim is below 50% beyond its "
+                       "interval")
+    return Finding(ds, claim, paper, ours, OPEN, f"{why}: some dim is within its interval, or overlaps the "
+                   "others'")
 
 
 def long_horizon(ds: str, level: str | None, static: dict[str, dict]) -> Finding:
@@ -152,14 +172,17 @@ def dynamic(ds: str, level: str | None, best: dict[str, tuple[float, ...]],
     why = "; ".join(f"P(DARMDN > {k.upper()}) {e.text(2)}" for k, e in improvement.items())
     if min(len(v) for v in best.values()) < 2:
         return Finding(ds, claim, paper, ours, OPEN, f"{why}; one seed of a family: no interval")
-    if all(e.low > 0.5 for e in improvement.values()):
-        verdict = CONFIRMED
-    elif any(e.high < 0.5 for e in improvement.values()):
+    rule = ("95% stratified-bootstrap intervals, rliable; confirmed when both intervals lie above 0.5, "
+            "refuted when one lies below")
+    missing = [k.upper() for k in ORDER[1:] if k not in improvement]
+    if any(e.high < 0.5 for e in improvement.values()):
         verdict = REFUTED
+    elif all(e.low > 0.5 for e in improvement.values()) and not missing:
+        verdict = CONFIRMED
     else:
         verdict = OPEN
-    return Finding(ds, claim, paper, ours, verdict, f"{why} (95% stratified-bootstrap intervals, rliable; "
-                   "confirmed when every interval lies above 0.5, refuted when one lies below)")
+    more = f"; no agents on {', '.join(missing)} yet" if missing and verdict == OPEN else ""
+    return Finding(ds, claim, paper, ours, verdict, f"{why} ({rule}){more}")
 
 
 def predictive(ds: str, corr: dict | None) -> Finding:
@@ -177,14 +200,17 @@ def predictive(ds: str, corr: dict | None) -> Finding:
     if any(v["rho"] is None for v in c.values()):
         return Finding(ds, claim, paper, ours, OPEN, "fewer than 3 models with finished agents (or a tie)")
     n = min(v["n"] for v in c.values())
-    if all(v["rho"] == 1.0 for v in c.values()):
-        verdict = CONFIRMED
-    elif any(v["rho"] <= 0 for v in c.values()):
+    # rho = 1 arises by chance with probability 1 / n! (every ranking of the agents equally likely): it
+    # confirms only where that is under 5%, from n = 4 on; a rho <= 0 refutes "rank as the agents" outright
+    p = 1.0 / math.factorial(n)
+    if any(v["rho"] <= 0 for v in c.values()):
         verdict = REFUTED
+    elif all(v["rho"] == 1.0 for v in c.values()):
+        verdict = CONFIRMED if p < 0.05 else OPEN
     else:
         verdict = OPEN
-    return Finding(ds, claim, paper, ours, verdict, f"over {n} models: a rank correlation of n = 3 is 1 by "
-                   "chance one time in 6" if n == 3 else f"over {n} models")
+    return Finding(ds, claim, paper, ours, verdict, f"over {n} models: rho = 1 by chance with p = 1 / {n}! = "
+                   f"{p:.3g} (confirmed where p < 0.05, from 4 models on)")
 
 
 def paper_findings(ds: str, level: str | None, static: dict[str, dict], best: dict[str, tuple[float, ...]],

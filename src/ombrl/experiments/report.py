@@ -307,13 +307,15 @@ class Scores:
     """Mean last-agent score."""
     last_t90: float
     """Half-width of its 90% Student-t interval (nan for one seed)."""
+    last_ci90: float = float("nan")
+    """Half-width of its 90% Gaussian interval, the paper's form, beside the t one (nan for one seed)."""
 
     @classmethod
     def of(cls, group: AgentGroup) -> Scores:
         """The statistics of `group`'s seeds."""
         b, la = group.best, group.last
         return cls(tuple(b.tolist()), tuple(la.tolist()), float(b.mean()), gaussian_ci90(b), float(la.mean()),
-                   t_ci90(la))
+                   t_ci90(la), gaussian_ci90(la))
 
     def best_text(self) -> str:
         """Mean best-agent score +- its Gaussian interval, as the tables print it."""
@@ -347,8 +349,14 @@ class Reported:
 
     @property
     def n_updates(self) -> int:
-        """SAC updates of its agents (the most any seed trained)."""
-        return max(int(r.results["updates"]) for r in self.group.runs)
+        """SAC updates of its agents: the fewest any seed trained, the budget every seed reached (a seed
+        stopped short must not hide behind the others; `updates_per_seed` has each)."""
+        return min(self.updates_per_seed)
+
+    @property
+    def updates_per_seed(self) -> list[int]:
+        """SAC updates of each seed's agent, in seed order."""
+        return [int(r.results["updates"]) for r in self.group.runs]
 
     @classmethod
     def of(cls, dataset: str, family: str, group: AgentGroup) -> Reported:
@@ -497,11 +505,18 @@ def _table1(models: list[ModelRun], role: dict[str, str], link: dict[str, Link])
 
 
 def _table2(reported: tuple[Reported, ...], out: Path) -> Table:
-    return Table.of(["Dataset", "Model", "best agent", "best agent IQM [95% CI]", "last agent",
-                     "last agent IQM [95% CI]", "seeds", "SAC updates", "runs"],
-                    ([r.dataset, r.family, r.scores.best_text(), r.best_iqm.text(), r.scores.last_text(),
-                      r.last_iqm.text(), str(len(r.scores.best)), f"{r.n_updates:,}",
-                      _seed_links(r.group, out)] for r in reported))
+    def updates(r: Reported) -> str:
+        each = r.updates_per_seed
+        if len(set(each)) == 1:
+            return f"{r.n_updates:,}"
+        return f"{r.n_updates:,} (seeds: {', '.join(map(str, each))})"  # one stopped short
+
+    return Table.of(["Dataset", "Model", "best agent", "best agent mean [95% CI]", "best agent IQM [95% CI]",
+                     "last agent", "last agent mean [95% CI]", "last agent IQM [95% CI]", "seeds",
+                     "SAC updates", "runs"],
+                    ([r.dataset, r.family, r.scores.best_text(), r.best_mean.text(), r.best_iqm.text(),
+                      r.scores.last_text(), r.last_mean.text(), r.last_iqm.text(), str(len(r.scores.best)),
+                      updates(r), _seed_links(r.group, out)] for r in reported))
 
 
 def improvements(reported: tuple[Reported, ...]) -> tuple[Improvement, ...]:
@@ -719,7 +734,9 @@ def render_markdown(data: ReportData) -> str:
            "Best agent: mean ± 90% Gaussian CI over seeds (1.645 s/sqrt(n), the paper's form); last agent: "
            "mean ± 90% Student-t interval. Per dataset and family, the model run and agent configuration "
            "run with the most seeds (a sweep's selected one), then with the highest mean best-agent score. "
-           "IQM: interquartile mean over seeds with its 95% stratified-bootstrap interval (rliable).",
+           "Mean and IQM (interquartile mean) over seeds with their 95% stratified-bootstrap intervals "
+           "(rliable). With 3 seeds the IQM trims nothing, so it is the mean, and the bootstrap interval is "
+           "the seeds' [min, max] (1 resample in 27 draws the lowest seed three times): nominal, not 95%.",
            "", table(data.table2, "No finished agent runs joined to these models."), ""]
     if data.improvements:
         md += ["### Probability of improvement", "",
@@ -782,20 +799,24 @@ def render_latex(data: ReportData) -> str:
 
 def render_json(data: ReportData) -> dict:
     """report.json (and `build_report`'s return value)."""
-    return {"models": [{"path": str(m.path), "dataset": m.dataset, "kind": m.kind, "config": m.config,
+    def rel(path: Path) -> str:  # relative to the report, as its links are: the same however it was typed
+        return _rel(path, data.out)
+
+    return {"models": [{"path": rel(m.path), "dataset": m.dataset, "kind": m.kind, "config": m.config,
                         "static": m.static["aggregate"] if m.static else None} for m in data.models],
-            "table2": [{"dataset": r.dataset, "model": r.family, "model_run": str(r.group.model.path),
+            "table2": [{"dataset": r.dataset, "model": r.family, "model_run": rel(r.group.model.path),
                         "best": list(r.scores.best), "last": list(r.scores.last),
                         "best_mean": r.scores.best_mean, "best_ci90": r.scores.best_ci90,
                         "last_mean": r.scores.last_mean, "last_t90": r.scores.last_t90,
-                        "n_updates": r.n_updates, "rliable": {
+                        "last_ci90": r.scores.last_ci90, "n_updates": r.n_updates,
+                        "n_updates_per_seed": r.updates_per_seed, "rliable": {
                             "best_mean": r.best_mean.to_json(), "best_iqm": r.best_iqm.to_json(),
                             "last_mean": r.last_mean.to_json(), "last_iqm": r.last_iqm.to_json()},
-                        "mopo": r.group.mopo, "runs": [str(a.path) for a in r.group.runs]}
+                        "mopo": r.group.mopo, "runs": [rel(a.path) for a in r.group.runs]}
                        for r in data.reported],
             "improvements": [{"dataset": i.dataset, "x": i.x, "y": i.y, "best": i.best.to_json(),
                               "last": i.last.to_json()} for i in data.improvements],
-            "correlations": data.correlations, "not_reported": [str(a.path) for a in data.not_reported],
+            "correlations": data.correlations, "not_reported": [rel(a.path) for a in data.not_reported],
             "compute": list(data.compute), "diagnostics": list(data.diagnostics),
             "findings": [asdict(f) for f in data.findings]}
 

@@ -349,6 +349,9 @@ def reproduce(preset_name: str, out: Path, datasets: tuple[str, ...] = (), model
                               final_epochs=preset.final_epochs, seed=seed, evaluate=preset.evaluate,
                               **engine_args)
         failures += ms["failures"]
+        if archive is not None:  # now, not only at the end: the agents' stage mostly ends with a session,
+            # and the report built from the archive would not know the finals as finals
+            archive_sweeps(out, Path(archive), ("models.json",))
         unselected += [f"{name} {fam} models: {why}" for fam, why in ms.get("unselected", {}).items()]
         finals = [Path(f["folder"]) for fam, f in ms["final"].items() if fam in wanted and f["result"]]
         if stop_after == "models":
@@ -359,6 +362,8 @@ def reproduce(preset_name: str, out: Path, datasets: tuple[str, ...] = (), model
                           cross_eval=preset.cross_eval, keep_actors=preset.cross_eval,
                           **engine_args)
         failures += ag["failures"]
+        if archive is not None:
+            archive_sweeps(out, Path(archive), ("agents.json",))
         unselected += [f"{name} agents on {tag}: {m['unselected']}" for tag, m in ag["models"].items()
                        if m.get("unselected")]
     if archive is not None:
