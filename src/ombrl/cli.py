@@ -606,8 +606,9 @@ class Select:
     """Checkpoints, configurations and models shown per dataset."""
     validate: bool = False
     """Set every estimator's picks (and the baselines last checkpoint and random) against the real returns:
-    Spearman and DOPE's regret@1 per dataset, over checkpoints and over configurations, of the finished
-    runs (--estimator, --metric and --top do not apply: every estimator is scored)."""
+    Spearman and DOPE's regret@1 per dataset, over checkpoints and over configurations of the finished
+    runs, and every static metric over the models (--estimator, --metric and --top do not apply: every
+    estimator and metric is scored)."""
     out: Path | None = None
     """JSON file for the result (with --validate, default selection.json: regret_at_1 and spearman per
     estimator and dataset)."""

@@ -26,7 +26,8 @@ configurations (model run x MOPO settings, seeds pooled): its true value is the 
 best-agent score (the mean over seeds of each run's best evaluation, the paper's measure), its estimate the
 mean over seeds of the estimator's best evaluation; its baseline is a random configuration.
 
-Models are ranked by one static metric (`MODEL_METRIC` by default; see its comment for why).
+Models are ranked by one static metric (`MODEL_METRIC` by default; see its comment for why); `validate` sets
+every static metric's ranking of the models beside their agents' scores, to measure which one to use.
 """
 
 from __future__ import annotations
@@ -348,10 +349,10 @@ def cross_evaluate(root: Path, eval_models: Sequence[Path], progress: bool = Tru
 
 
 FQE_GROUP = 20
+"""Kept actors fitted together in one FQE program (a MOPO run's evaluations at 200K updates: 20)."""
 DIVERGED = 1.5
 """An FQE value beyond this many times the value scale max|r| / (1 - gamma) (which bounds every value
 function) counts as diverged (some slack: a fit near the bound may overshoot it a little)."""
-"""Kept actors fitted together in one FQE program (a MOPO run's evaluations at 200K updates: 20)."""
 
 
 def _policy_actions(sac, actor, obs: np.ndarray, chunk: int = 65_536) -> np.ndarray:
