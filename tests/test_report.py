@@ -200,7 +200,9 @@ def test_compute_section_sums_the_timing_the_trials_record(runs, tmp_path):
     timed("m-dmdn", 1, 1800.0)
     res = build_report(runs, tmp_path / "report", figures=False)
     rows = {r["stage"]: r for r in res["compute"]}
-    assert sorted(rows) == ["darmdn agents", "models"]  # no dmdn or ens agent records its timing
+    # no dmdn or ens agent records its timing: listed as untimed, not left out
+    assert sorted(rows) == ["darmdn agents", "dmdn agents", "ens agents", "models"]
+    assert rows["dmdn agents"]["timed"] == 0 and rows["dmdn agents"]["trial_h"] is None
     assert rows["models"] == {"dataset": "hopper-medium-n1000-s0", "stage": "models", "runs": 3, "timed": 2,
                               "starts": 3, "trial_h": pytest.approx(2.0),
                               "first_start": "2026-12-17T10:00:00", "last_finish": "2026-12-17T11:00:00"}

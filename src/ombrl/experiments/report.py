@@ -621,9 +621,11 @@ def _diagnostics_table(rows: list[dict], out: Path) -> Table:
 
 
 def compute_rows(models: list[ModelRun], agents: list[AgentRun]) -> list[dict]:
-    """Per dataset and stage (its models; each family's finished agents) with sweep trials that record their
-    timing: {dataset, stage, runs, timed, starts, trial_h, first_start, last_finish}; trial_h sums the wall
-    time of the attempts that finished them (trials run side by side each count)."""
+    """Per dataset and stage (its models; each family's finished agents): {dataset, stage, runs, timed,
+    starts, trial_h, first_start, last_finish} over the runs that record their timing; trial_h sums the wall
+    time of the attempts that finished them (trials run side by side each count). A stage none of whose
+    runs records it (trained before trials did) is listed too, with timed 0 and None for the rest, so the
+    section never reads as if it were all the compute; none at all where no run records its timing."""
     by_id = {m.identity: m for m in models}
     groups: dict[tuple[str, str], list[TrialTiming | None]] = {}
     for m in models:
@@ -635,19 +637,21 @@ def compute_rows(models: list[ModelRun], agents: list[AgentRun]) -> list[dict]:
     rows = []
     for (dataset, stage), ts in sorted(groups.items()):
         timed = [t for t in ts if t is not None]
-        if timed:
-            rows.append({"dataset": dataset, "stage": stage, "runs": len(ts), "timed": len(timed),
-                         "starts": sum(t.starts for t in timed),
-                         "trial_h": sum(t.last_attempt_s for t in timed) / 3600,
-                         "first_start": min(t.last_start for t in timed),
-                         "last_finish": max(t.finished for t in timed)})
-    return rows
+        rows.append({"dataset": dataset, "stage": stage, "runs": len(ts), "timed": len(timed),
+                     "starts": sum(t.starts for t in timed) if timed else None,
+                     "trial_h": sum(t.last_attempt_s for t in timed) / 3600 if timed else None,
+                     "first_start": min(t.last_start for t in timed) if timed else None,
+                     "last_finish": max(t.finished for t in timed) if timed else None})
+    return rows if any(r["timed"] for r in rows) else []  # no run records it: no section
 
 
 def _compute_table(rows: list[dict]) -> Table:
+    def cell(v: object) -> str:
+        return "-" if v is None else f"{v:.1f}" if isinstance(v, float) else str(v)
+
     return Table.of(["Dataset", "Stage", "runs", "timed", "starts", "trial h", "from", "to"],
-                    ([r["dataset"], r["stage"], str(r["runs"]), str(r["timed"]), str(r["starts"]),
-                      f"{r['trial_h']:.1f}", r["first_start"], r["last_finish"]] for r in rows))
+                    ([r["dataset"], r["stage"], str(r["runs"]), str(r["timed"]), cell(r["starts"]),
+                      cell(r["trial_h"]), cell(r["first_start"]), cell(r["last_finish"])] for r in rows))
 
 
 def _timing(run: Path) -> TrialTiming | None:
