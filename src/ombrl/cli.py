@@ -642,7 +642,8 @@ class Select:
             raise ConfigError(f"unknown static metric {self.metric!r}", f"use one of: {', '.join(metrics)}")
         if self.fqe:
             self.fqe_config.check()
-        sel.candidates(self.runs, self.dataset)  # no runs (of --dataset) is said before the slow part
+        if self.eval_model or self.fqe:  # no runs (of --dataset) is said before the slow part
+            sel.candidates(self.runs, self.dataset)
         if self.eval_model:  # after the checks: it is the slow part
             added = sel.cross_evaluate(self.runs, self.eval_model, self.progress, self.dataset)
             console.print(f"scored kept actors in {len(self.eval_model)} model(s): {added} new return(s)")

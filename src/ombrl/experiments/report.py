@@ -637,11 +637,14 @@ def compute_rows(models: list[ModelRun], agents: list[AgentRun]) -> list[dict]:
     rows = []
     for (dataset, stage), ts in sorted(groups.items()):
         timed = [t for t in ts if t is not None]
-        rows.append({"dataset": dataset, "stage": stage, "runs": len(ts), "timed": len(timed),
-                     "starts": sum(t.starts for t in timed) if timed else None,
-                     "trial_h": sum(t.last_attempt_s for t in timed) / 3600 if timed else None,
-                     "first_start": min(t.last_start for t in timed) if timed else None,
-                     "last_finish": max(t.finished for t in timed) if timed else None})
+        row = {"dataset": dataset, "stage": stage, "runs": len(ts), "timed": len(timed),
+               "starts": None, "trial_h": None, "first_start": None, "last_finish": None}
+        if timed:
+            row.update(starts=sum(t.starts for t in timed),
+                       trial_h=sum(t.last_attempt_s for t in timed) / 3600,
+                       first_start=min(t.last_start for t in timed),
+                       last_finish=max(t.finished for t in timed))
+        rows.append(row)
     return rows if any(r["timed"] for r in rows) else []  # no run records it: no section
 
 
