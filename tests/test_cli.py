@@ -58,8 +58,12 @@ def test_errors_are_clean(argv, message, capsys, tmp_path, monkeypatch):
 
 @pytest.mark.slow  # over 20 s on 2 cores; `pytest -m 'not slow'` skips it
 def test_demo(tmp_path):
-    main(["demo", "--out", str(tmp_path), "--steps", "1500", "--epochs", "2", "--mopo-updates", "500"])
+    # small SAC nets: the updates of SB3's 256-unit nets were a sixth of this test's CPU time
+    main(["demo", "--out", str(tmp_path), "--steps", "1500", "--epochs", "2", "--mopo-updates", "500",
+          "--hidden", "32", "--batch-size", "64"])
     report = (tmp_path / "report.md").read_text()
+    assert "500 SAC updates of 2 x 32-unit nets on batches of 64" in report
+    assert json.loads((tmp_path / "mopo" / "ens" / "config.json").read_text())["sac"]["hidden"] == 32
     assert "Round trip write/read identical: True" in report
     assert "| darmdn | std |" in report and "| ens | esd |" in report
     # a clip of the best agent, or the reason there is none (no offscreen OpenGL)

@@ -190,6 +190,8 @@ def test_reproduce_killed_at_random_points_ends_as_uninterrupted_and_reruns_noth
     report = json.loads((out / "report" / "report.json").read_text())
     assert sorted(r["model"] for r in report["table2"]) == ["darmdn", "dmdn", "ens"]
     assert all(len(r["best"]) == 2 for r in report["table2"])  # the smoke preset's 2 seeds
+    agents = sorted(out.glob("*/agents/*/*/config.json"))
+    assert agents and all(json.loads(p.read_text())["sac"]["hidden"] == 32 for p in agents)  # preset's SAC
     for f in ("report.md", "index.html", "tables.tex"):
         assert (out / "report" / f).stat().st_size > 0
     logs = starts()

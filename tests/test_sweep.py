@@ -364,7 +364,8 @@ def test_sweep_agents_cli_selects_a_point_and_reruns_it_with_seeds(tiny, tmp_pat
     def sweep(out: Path) -> list[str]:
         return ["sweep", "agents", "--model", str(model), "--grid", str(grid), "--round-transitions", "64",
                 "--seeds", "2", "--out", str(out), "--no-ray", "--n-updates", "100", "--rollout-every", "50",
-                "--eval-every", "50", "--eval-episodes", "1", "--model-eval-starts", "2"]
+                "--eval-every", "50", "--eval-episodes", "1", "--model-eval-starts", "2", "--hidden", "16",
+                "--batch-size", "32"]
 
     main(sweep(out))
     entry = json.loads((out / "agents.json").read_text())["models"]["model"]

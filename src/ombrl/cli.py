@@ -776,6 +776,7 @@ class Demo:
     """Training epochs of each dynamics model."""
     mopo_updates: int = 2000
     """SAC updates of each demo MOPO agent (evaluated every 1000, and at the end)."""
+    sac: Annotated[SACConfig, tyro.conf.OmitArgPrefixes] = field(default_factory=SACConfig)
     overwrite: bool = False
     """Replace the runs in --out made with other settings (without it, rerunning with other settings is
     refused; with the same settings the finished stages are reused)."""
@@ -783,7 +784,7 @@ class Demo:
     def run(self) -> None:
         from ombrl.experiments.demo import run_demo
 
-        run_demo(self.out, self.steps, self.seed, self.epochs, self.mopo_updates, self.overwrite)
+        run_demo(self.out, self.steps, self.seed, self.epochs, self.mopo_updates, self.overwrite, self.sac)
 
 
 COMMANDS: dict[str, type | dict[str, type]] = {

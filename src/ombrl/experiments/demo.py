@@ -60,8 +60,9 @@ def _best_agent_clip(out: Path, agents: dict[str, AgentResult], seed: int) -> st
 
 
 def run_demo(out: Path, steps: int, seed: int, epochs: int = 15, mopo_updates: int = 2000,
-             overwrite: bool = False) -> Path:
-    """Run every available stage into `out` and write `out/report.md`; returns the report path.
+             overwrite: bool = False, sac: SACConfig = SACConfig()) -> Path:
+    """Run every available stage into `out` and write `out/report.md`; returns the report path. `sac` is
+    every MOPO agent's SAC.
 
     Rerunning with the same settings reuses the finished stages; other settings into the same `out` are
     refused by the first stage that differs, unless `overwrite`."""
@@ -90,7 +91,7 @@ def run_demo(out: Path, steps: int, seed: int, epochs: int = 15, mopo_updates: i
     for name in models:
         console.rule(f"MOPO on {name} ({mopo_updates} SAC updates, real-env evaluation)")
         cfg = replace(DEMO_MOPO, heuristic=heuristics[name], seed=seed, n_updates=mopo_updates)
-        res = run_agent(model_run=out / "models" / name, mopo=cfg, sac=SACConfig(), out=out / "mopo" / name,
+        res = run_agent(model_run=out / "models" / name, mopo=cfg, sac=sac, out=out / "mopo" / name,
                         dataset=path, overwrite=overwrite, tensorboard=False, title=f"demo MOPO on {name}")
         agents[name] = res.result
     summary = summarize(loaded, spec)
@@ -109,7 +110,8 @@ def run_demo(out: Path, steps: int, seed: int, epochs: int = 15, mopo_updates: i
               markdown_table(results), "",
               "Units as in the paper: OR and R2 x 10^-4, KS x 10^-3. Per-model figures: "
               "`models/<model>/figures/`; long-horizon curves: `long_horizon.png`.", "",
-              f"## MOPO ({mopo_updates} SAC updates, h={DEMO_MOPO.horizon}, lambda={DEMO_MOPO.penalty}, "
+              f"## MOPO ({mopo_updates} SAC updates of {sac.n_layers} x {sac.hidden}-unit nets on batches "
+              f"of {sac.batch_size}, h={DEMO_MOPO.horizon}, lambda={DEMO_MOPO.penalty}, "
               f"{DEMO_MOPO.eval_episodes} real-env episodes per evaluation)", "",
               render.markdown(mopo_table)]
     lines += ["",

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field, replace
+from functools import partial
 from pathlib import Path
 from typing import Callable
 
@@ -61,6 +62,8 @@ class ReproducePreset:
     """Every agent's evaluations also record its return in the dataset's other families' final models (the
     offline estimators of `ombrl select`), and every evaluated actor is kept in its run's actors/ folder (so
     models trained later can score them too)."""
+    sac: dict = field(default_factory=dict)
+    """SACConfig fields every agent uses (the rest: SACConfig's defaults, SB3's)."""
 
 
 STUDY_EVALUATE = {**EVALUATE, "figures": True}
@@ -87,9 +90,12 @@ PRESETS: dict[str, ReproducePreset] = {
         1000, 0.2, 2, 2, {"horizon": [2], "penalty": [1.0], "heuristic": ["ma", "esd"]}, 2,
         {"n_updates": 200, "rollout_batch": 64, "rollout_every": 100, "eval_every": 100, "eval_episodes": 1,
          "model_eval_starts": 2},
-        "everything: toy budgets (3K transitions, 2 epochs, 200 SAC updates) that check an installation "
-        "runs every stage; its numbers mean nothing",
-        {"max_horizon": 3, "n_samples": 5, "n_starts": 10, "seed": 0}),
+        "everything: toy budgets (3K transitions, 2 epochs, 200 SAC updates of 32-unit nets on batches of "
+        "64) that check an installation runs every stage; its numbers mean nothing",
+        # SB3's 256-unit nets made the agents' updates two thirds of the smoke run's compute (27 against 4 ms
+        # an update at 32 units, on 2 cores at the tests' -O0), and the smoke checks code paths, not sizes
+        sac={"hidden": 32, "batch_size": 64},
+        evaluate={"max_horizon": 3, "n_samples": 5, "n_starts": 10, "seed": 0}),
     "study": ReproducePreset(
         ("hopper-medium",), None, {}, 0, 0.1, 40, 40,
         {"horizon": [5, 50], "penalty": [1.0, 5.0], "heuristic": ["ma", "esd"]}, 3,
@@ -107,16 +113,17 @@ PRESETS: dict[str, ReproducePreset] = {
 }
 
 
-def mopo_updates_per_second(model: dict, mopo: dict, scale: int = 10) -> float:
+def mopo_updates_per_second(model: dict, mopo: dict, scale: int = 10, sac: dict | None = None) -> float:
     """This machine's SAC updates per second inside MOPO rounds of `mopo` (MOPOConfig fields; its rollouts,
-    buffer insert and updates), on an untrained Hopper model of `model` (ModelConfig fields): one round with
+    buffer insert and updates) with the agent of `sac` (SACConfig fields; None = the defaults), on an
+    untrained Hopper model of `model` (ModelConfig fields): one round with
     1/`scale` of the rollouts and of the updates, timed after its compilation (each phase's cost is linear in
     its rows, so the rate carries over to the full round)."""
     import jax
     import jax.numpy as jnp
     import numpy as np
 
-    from ombrl.agents.sac import SAC, Batch
+    from ombrl.agents.sac import SAC, Batch, SACConfig
     from ombrl.data import Normalizer
     from ombrl.envs import get_env_spec
     from ombrl.models import FittedModel, ModelConfig
@@ -141,13 +148,13 @@ def mopo_updates_per_second(model: dict, mopo: dict, scale: int = 10) -> float:
     obs[:, 0] += 1.25  # near Hopper's standing height: rollouts are not all cut short by termination
     data = Batch(jnp.asarray(obs), jnp.asarray(rng.uniform(-1, 1, (n, da)), jnp.float32), jnp.zeros(n),
                  jnp.asarray(obs), jnp.zeros(n))
-    sac = SAC(ds, da)
-    state = sac.init(jax.random.PRNGKey(0))
+    agent = SAC(ds, da, SACConfig(**(sac or {})))
+    state = agent.init(jax.random.PRNGKey(0))
     buffer = ModelBuffer.empty(max(1, min(cfg.capacity // scale, cfg.capacity)), ds, da)
     times = []
     for i in range(2):  # the first call compiles
         t0 = time.perf_counter()
-        state, buffer, info = mopo_round(sac, shape, spec.termination_fn, fitted, state, buffer, data,
+        state, buffer, info = mopo_round(agent, shape, spec.termination_fn, fitted, state, buffer, data,
                                          jax.random.PRNGKey(i), cfg.penalty)
         jax.block_until_ready((state, buffer))
         times.append(time.perf_counter() - t0)
@@ -171,14 +178,17 @@ def _round_settings(preset: ReproducePreset, ensemble: bool) -> list[dict]:
 
 
 def estimate(preset: ReproducePreset, archs: dict[str, dict],
-             rate: Callable[[dict, dict], float] = mopo_updates_per_second) -> str:
+             rate: Callable[[dict, dict], float] | None = None) -> str:
     """A line on the agent compute: every agent run's updates at the MOPO rate measured here for its round
-    (`rate(model fields, MOPO fields)`: rollouts included; once per round shape, as the penalty and the
+    (`rate(model fields, MOPO fields)`, by default `mopo_updates_per_second` with the preset's agent:
+    rollouts included; once per round shape, as the penalty and the
     heuristic change little but the nets) on its family's architecture (`archs`: family -> ModelConfig
     fields); a family's seed reruns at the mean rate of its grid points."""
     from ombrl.models.registry import family
     from ombrl.mopo.train import MOPOConfig
 
+    if rate is None:
+        rate = partial(mopo_updates_per_second, sac=preset.sac)
     updates = MOPOConfig(**preset.mopo).n_updates
     seconds, runs, rates = 0.0, 0, []
     for kind, arch in archs.items():
@@ -358,7 +368,8 @@ def reproduce(preset_name: str, out: Path, datasets: tuple[str, ...] = (), model
             continue
         stage(f"{name}: agent sweeps on {', '.join(p.name for p in finals)}")
         ag = sweep_agents(finals, ds_out / "agents", preset.agent_grid, MOPOConfig(**preset.mopo),
-                          SACConfig(), seeds=preset.seeds, round_transitions=preset.round_transitions,
+                          SACConfig(**preset.sac), seeds=preset.seeds,
+                          round_transitions=preset.round_transitions,
                           cross_eval=preset.cross_eval, keep_actors=preset.cross_eval,
                           **engine_args)
         failures += ag["failures"]
