@@ -488,3 +488,32 @@ def test_the_compute_estimate_sums_every_agent_run_at_its_measured_round_rate():
     r = mopo_updates_per_second({"kind": "dmdn", "hidden": 8, "n_layers": 1},
                                 {"horizon": 2, "rollout_batch": 64, "rollout_every": 20}, scale=2)
     assert 0 < r < float("inf")
+
+
+def test_an_agent_sweep_starts_its_seeds_at_the_given_seed(tmp_path, monkeypatch):
+    from ombrl.agents.sac import SACConfig
+    from ombrl.experiments import protocol
+    from ombrl.experiments.sweep import TrialOutcome
+    from ombrl.models import ModelConfig
+    from ombrl.mopo.train import MOPOConfig
+
+    model = tmp_path / "model"
+    model.mkdir()
+    info = {"stage": "model", "model": ModelConfig(kind="dmdn").to_dict()}
+    (model / "run.json").write_text(json.dumps(info))
+    ran: list[list[int]] = []
+
+    def run_trials(trials, *args, **kwargs):  # the engine stands in: a point's best is its horizon
+        ran.append([t.params["mopo"]["seed"] for t in trials])
+        return [TrialOutcome(t, {"best": t.params["mopo"]["horizon"], "last": 0.0}) for t in trials]
+
+    monkeypatch.setattr(protocol, "run_trials", run_trials)
+    grid = {"horizon": [1, 2], "penalty": [1.0]}
+    for first, hpo, rest in ((0, [0, 0], [1, 2]), (5, [5, 5], [6, 7])):
+        summary = protocol.sweep_agents([model], tmp_path / f"s{first}", grid, MOPOConfig(seed=first),
+                                        SACConfig(), seeds=3, engine="sequential")
+        assert ran[-2:] == [hpo, rest]
+        sel = summary["models"]["model"]["selected_point"]
+        assert sel["point"]["horizon"] == 2 and [Path(f).name for f in sel["seeds"]] == [
+            f"horizon2-penalty1-s{s}" for s in [first] + rest]
+        assert summary.get("first_seed", 0) == first  # written only when not 0: seed-0 summaries unchanged

@@ -408,7 +408,8 @@ class SweepAgents(_SweepEngine):
     """paper (h {1, 5, 50, 100} x lambda {0.1, 1, 5, 25} x heuristic {ma, mpd, esd} for ensembles) or a
     JSON/YAML file mapping MOPO fields to lists, e.g. {"horizon": [5, 20], "penalty": [1, 5]}."""
     seeds: int = 3
-    """Seeds of the selected point (the paper: 3)."""
+    """Seeds of the selected point (the paper: 3): the grid runs on --seed (0 by default), the selected point
+    again on the next seeds - 1."""
     round_transitions: int = 0
     """Model transitions per rollout round: each point's rollout batch becomes this over its horizon, so
     every point sees the same amount of model data (the study: 250000); 0 = --rollout-batch for all."""

@@ -224,9 +224,10 @@ def sweep_agents(model_runs: list[Path], out: Path, grid: dict, base, sac, *, se
                  round_transitions: int = 0, cross_eval: bool = False, keep_actors: bool = False,
                  engine: str = "ray", address: str | None = None, cpus_per_trial: int = 1, retries: int = 1,
                  on_done: Callable[[TrialOutcome], None] | None = None) -> dict:
-    """MOPO HPO on each model run (seed 0), then the best point per model rerun with seeds 1..seeds-1.
-    `base` (MOPOConfig) and `sac` (SACConfig) set everything the grid does not; `round_transitions` (when
-    not 0) sets each point's rollout batch from its horizon (`round_points`). With `cross_eval`, every
+    """MOPO HPO on each model run (seed `base.seed`, 0 by default), then the best point per model rerun with
+    the next seeds - 1 seeds (seeds 1..seeds-1 by default). `base` (MOPOConfig) and `sac` (SACConfig) set
+    everything the grid does not; `round_transitions` (when not 0) sets each point's rollout batch from its
+    horizon (`round_points`). With `cross_eval`, every
     agent's evaluations also record its return in the other model runs (for `ombrl select`); with
     `keep_actors`, every evaluated actor is kept in its run's actors/ folder. Writes `out/agents.json`."""
     from ombrl.models.config import ModelConfig
@@ -237,6 +238,8 @@ def sweep_agents(model_runs: list[Path], out: Path, grid: dict, base, sac, *, se
         raise ConfigError(f"--seeds must be >= 1, got {seeds}")
     base = base.resolved()  # trial parameters hold values, never "unset"
     summary: dict = {"grid": grid, "seeds": seeds, "models": {}, "failures": []}
+    if base.seed:  # only then: the summaries of sweeps from seed 0 stay as they were
+        summary["first_seed"] = base.seed
     for run in model_runs:
         info = read_run_info(run)
         if info.get("stage") != "model":
@@ -259,8 +262,8 @@ def sweep_agents(model_runs: list[Path], out: Path, grid: dict, base, sac, *, se
             return Trial(f"{tag}-{point_name(point)}-s{s}", "agent",
                          str((out / tag / f"{point_name(point)}-s{s}").resolve()), params)
 
-        hpo = run_trials([trial(p, 0) for p in pts], out / "ray", f"agents-{tag}-hpo", engine, address,
-                         cpus_per_trial, retries, on_done)
+        hpo = run_trials([trial(p, base.seed) for p in pts], out / "ray", f"agents-{tag}-hpo", engine,
+                         address, cpus_per_trial, retries, on_done)
         summary["failures"] += _failures(hpo)
         grid_rows = [{"point": p, "folder": o.trial.folder, "result": o.result, "error": o.error}
                      for p, o in zip(pts, hpo)]
@@ -270,8 +273,9 @@ def sweep_agents(model_runs: list[Path], out: Path, grid: dict, base, sac, *, se
             entry["unselected"] = why
         elif hpo:
             best_point, best_o = max(zip(pts, hpo), key=lambda po: po[1].result["best"])
-            rest = run_trials([trial(best_point, s) for s in range(1, seeds)], out / "ray",
-                              f"agents-{tag}-seeds", engine, address, cpus_per_trial, retries, on_done)
+            rest = run_trials([trial(best_point, s) for s in range(base.seed + 1, base.seed + seeds)],
+                              out / "ray", f"agents-{tag}-seeds", engine, address, cpus_per_trial, retries,
+                              on_done)
             summary["failures"] += _failures(rest)
             runs = [best_o] + [o for o in rest if o.result is not None]
             entry["selected_point"] = SelectedPoint(
