@@ -92,8 +92,9 @@ PRESETS: dict[str, ReproducePreset] = {
          "model_eval_starts": 2},
         "everything: toy budgets (3K transitions, 2 epochs, 200 SAC updates of 32-unit nets on batches of "
         "64) that check an installation runs every stage; its numbers mean nothing",
-        # SB3's 256-unit nets made the agents' updates two thirds of the smoke run's compute (27 against 4 ms
-        # an update at 32 units, on 2 cores at the tests' -O0), and the smoke checks code paths, not sizes
+        # SB3's 256-unit nets made the agents' rounds over a quarter of the smoke run's time (cProfile of
+        # `ombrl reproduce --preset smoke --no-ray` under the tests' XLA flags, warm cache: 36 of 131 s), and
+        # the smoke checks code paths, not sizes
         sac={"hidden": 32, "batch_size": 64},
         evaluate={"max_horizon": 3, "n_samples": 5, "n_starts": 10, "seed": 0}),
     "study": ReproducePreset(
