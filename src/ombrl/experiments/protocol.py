@@ -227,9 +227,9 @@ def sweep_agents(model_runs: list[Path], out: Path, grid: dict, base, sac, *, se
     """MOPO HPO on each model run (seed `base.seed`, 0 by default), then the best point per model rerun with
     the next seeds - 1 seeds (seeds 1..seeds-1 by default). `base` (MOPOConfig) and `sac` (SACConfig) set
     everything the grid does not; `round_transitions` (when not 0) sets each point's rollout batch from its
-    horizon (`round_points`). With `cross_eval`, every
-    agent's evaluations also record its return in the other model runs (for `ombrl select`); with
-    `keep_actors`, every evaluated actor is kept in its run's actors/ folder. Writes `out/agents.json`."""
+    horizon (`round_points`). With `cross_eval`, every agent's evaluations also record its return in the
+    other model runs (for `ombrl select`); with `keep_actors`, every evaluated actor is kept in its run's
+    actors/ folder. Writes `out/agents.json`."""
     from ombrl.models.config import ModelConfig
     from ombrl.models.registry import family
     from ombrl.runfolder import read_run_info
