@@ -7,6 +7,9 @@ import base64
 import json
 import math
 import os
+import re
+import shlex
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -367,3 +370,45 @@ def test_a_seed_stopped_short_sets_table2_s_updates_and_is_named(runs, tmp_path)
     t2 = {r["model"]: r for r in res["table2"]}
     assert t2["dmdn"]["n_updates"] == 2000 and t2["dmdn"]["n_updates_per_seed"] == [3000, 2000, 3000]
     assert "2,000 (seeds: 3000, 2000, 3000)" in (tmp_path / "report" / "report.md").read_text()
+
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def _committed_reports() -> list[str]:
+    """The committed reports built from run summaries committed beside them (the study's): `results/` must be
+    a pure function of what is committed; reports of runs/ folders outside the repository are not checked."""
+    found = []
+    for md in sorted((REPO / "results").rglob("report.md")):
+        cmd = re.search(r"Built by `ombrl report ([^`]+)`", md.read_text())
+        if cmd and shlex.split(cmd.group(1))[0].startswith("results/"):
+            found.append(str(md.parent.relative_to(REPO)))
+    return found
+
+
+@pytest.mark.parametrize("out", _committed_reports())
+def test_a_committed_report_is_what_ombrl_report_builds_from_the_committed_runs(out, tmp_path, monkeypatch,
+                                                                                capsys):
+    monkeypatch.undo()  # the committed report bootstraps REPS times, not the tests' fewer (conftest)
+    text = (REPO / out / "report.md").read_text()
+    args = shlex.split(re.search(r"Built by `ombrl report ([^`]+)`", text).group(1))
+    runs = Path(args[0])
+    # the same relative paths as in the repository, so that the links and the command line match byte for
+    # byte; the runs are linked, not copied, and the rebuild writes only into tmp_path
+    (tmp_path / runs).parent.mkdir(parents=True, exist_ok=True)
+    (tmp_path / runs).symlink_to(REPO / runs, target_is_directory=True)
+    monkeypatch.chdir(tmp_path)
+    main(["report", *args, "--out", out])
+    built = {p.relative_to(tmp_path / out) for p in (tmp_path / out).rglob("*")
+             if p.is_file() and runs not in p.parents}
+    for rel in sorted(built):
+        assert (tmp_path / out / rel).read_bytes() == (REPO / out / rel).read_bytes(), \
+            f"{out}/{rel} is not what the runs build: `ombrl report {shlex.join(args)} --out {out}`"
+    committed_figures = {p.relative_to(REPO / out) for p in (REPO / out / "figures").glob("*")}
+    assert committed_figures <= built, f"{out}/figures holds figures the rebuild does not make"
+    if (REPO / out / "selection.json").is_file():
+        main(["select", str(runs), "--validate", "--out", f"{out}/selection.json"])
+        rebuilt = (tmp_path / out / "selection.json").read_text()
+        assert rebuilt == (REPO / out / "selection.json").read_text(), \
+            f"rebuild it: `ombrl select {runs} --validate --out {out}/selection.json`"
+    capsys.readouterr()
