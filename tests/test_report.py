@@ -386,6 +386,29 @@ def _committed_reports() -> list[str]:
     return found
 
 
+def _close(a, b, path: str = "") -> None:
+    """JSON values equal, floats to 1e-9 relative: numpy's last bits may differ between CPUs (its SIMD
+    kernels), which a committed report must not fail on."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        assert a.keys() == b.keys(), f"{path}: keys {sorted(a)} != {sorted(b)}"
+        for k in a:
+            _close(a[k], b[k], f"{path}/{k}")
+    elif isinstance(a, list) and isinstance(b, list):
+        assert len(a) == len(b), f"{path}: {len(a)} items != {len(b)}"
+        for i, (x, y) in enumerate(zip(a, b)):
+            _close(x, y, f"{path}[{i}]")
+    elif isinstance(a, float) or isinstance(b, float):
+        assert isinstance(a, (int, float)) and isinstance(b, (int, float)), f"{path}: {a!r} != {b!r}"
+        assert a == pytest.approx(b, rel=1e-9, abs=1e-12, nan_ok=True), f"{path}: {a!r} != {b!r}"
+    else:
+        assert a == b, f"{path}: {a!r} != {b!r}"
+
+
+def _without_images(html: str) -> str:
+    """The page with its embedded images cut out: PNG bytes are the renderer's, not the report's numbers."""
+    return re.sub(r"data:image/png;base64,[A-Za-z0-9+/=]*", "data:image/png;base64,", html)
+
+
 @pytest.mark.parametrize("out", _committed_reports())
 def test_a_committed_report_is_what_ombrl_report_builds_from_the_committed_runs(out, tmp_path, monkeypatch,
                                                                                 capsys):
@@ -393,22 +416,26 @@ def test_a_committed_report_is_what_ombrl_report_builds_from_the_committed_runs(
     text = (REPO / out / "report.md").read_text()
     args = shlex.split(re.search(r"Built by `ombrl report ([^`]+)`", text).group(1))
     runs = Path(args[0])
-    # the same relative paths as in the repository, so that the links and the command line match byte for
-    # byte; the runs are linked, not copied, and the rebuild writes only into tmp_path
+    # the same relative paths as in the repository, so that the links and the command line are the same;
+    # the runs are linked, not copied, and the rebuild writes only into tmp_path
     (tmp_path / runs).parent.mkdir(parents=True, exist_ok=True)
     (tmp_path / runs).symlink_to(REPO / runs, target_is_directory=True)
     monkeypatch.chdir(tmp_path)
     main(["report", *args, "--out", out])
-    built = {p.relative_to(tmp_path / out) for p in (tmp_path / out).rglob("*")
-             if p.is_file() and runs not in p.parents}
-    for rel in sorted(built):
-        assert (tmp_path / out / rel).read_bytes() == (REPO / out / rel).read_bytes(), \
-            f"{out}/{rel} is not what the runs build: `ombrl report {shlex.join(args)} --out {out}`"
-    committed_figures = {p.relative_to(REPO / out) for p in (REPO / out / "figures").glob("*")}
-    assert committed_figures <= built, f"{out}/figures holds figures the rebuild does not make"
-    if (REPO / out / "selection.json").is_file():
+    new, old = tmp_path / out, REPO / out
+    hint = f"{out} is not what its runs build: `ombrl report {shlex.join(args)} --out {out}`"
+    def read(folder: Path, name: str):
+        return json.loads((folder / name).read_text())
+
+    _close(read(new, "report.json"), read(old, "report.json"), f"{hint}; report.json")
+    for name in ("report.md", "tables.tex"):  # numbers as printed, rounded
+        assert (new / name).read_text() == (old / name).read_text(), f"{hint}; {name}"
+    page = _without_images((new / "index.html").read_text())
+    assert page == _without_images((old / "index.html").read_text()), f"{hint}; index.html"
+    figures = {p.name for p in (new / "figures").glob("*.png")}
+    assert figures == {p.name for p in (old / "figures").glob("*.png")}, f"{hint}; figures"
+    if (old / "selection.json").is_file():
         main(["select", str(runs), "--validate", "--out", f"{out}/selection.json"])
-        rebuilt = (tmp_path / out / "selection.json").read_text()
-        assert rebuilt == (REPO / out / "selection.json").read_text(), \
-            f"rebuild it: `ombrl select {runs} --validate --out {out}/selection.json`"
+        _close(read(new, "selection.json"), read(old, "selection.json"),
+               f"rebuild it: `ombrl select {runs} --validate --out {out}/selection.json`")
     capsys.readouterr()
