@@ -9,6 +9,7 @@ import math
 import os
 import re
 import shlex
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -300,6 +301,25 @@ def test_table2_takes_a_familys_most_seeded_model_run_before_a_lucky_one(runs, t
     md = (tmp_path / "report" / "report.md").read_text()
     assert "| hopper-medium-n1000-s0 | darmdn | 70.0 ± 9.5 | 70.0 [" in md
     assert "95.0 (1 seed)" in md.split("## Every agent configuration")[1]  # still listed in the appendix
+
+
+def test_table2_picks_among_equally_seeded_configurations_by_the_first_seed(runs, tmp_path):
+    """A sweep selects on its grid's one seed; choosing among 3-seed configurations by their mean would use
+    the seeds the row then reports. Penalty 2's mean (80) beats penalty 1's (70), its seed 0 (55) does not."""
+    ident = json.loads((runs / "m-darmdn" / "run.json").read_text())["identity_hash"]
+    for seed, best in enumerate([55.0, 90.0, 95.0]):
+        _agent(runs, f"a-darmdn-lam2-s{seed}", ident, seed, best, 1.0, penalty=2.0)
+    t2 = {r["model"]: r for r in build_report(runs, tmp_path / "report", figures=False)["table2"]}
+    assert t2["darmdn"]["mopo"]["penalty"] == 1.0 and t2["darmdn"]["best"] == [60, 70, 80]
+
+
+def test_copies_of_a_run_count_once(runs, tmp_path):
+    """An archive restored beside the original (the same identities) adds no seed and no model point."""
+    shutil.copytree(runs / "a-darmdn-s0", runs / "archive" / "a-darmdn-s0")
+    shutil.copytree(runs / "m-dmdn", runs / "archive" / "m-dmdn")
+    res = build_report(runs, tmp_path / "report", figures=False)
+    t2 = {r["model"]: r for r in res["table2"]}
+    assert t2["darmdn"]["best"] == [60, 70, 80] and len(res["models"]) == 3
 
 
 def test_one_table_type_renders_markdown_latex_and_html(tmp_path):

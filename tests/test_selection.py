@@ -415,3 +415,30 @@ def test_validate_scores_each_static_metric_as_the_ranking_of_the_models(tmp_pat
     assert ks["pick"] == "m3" and ks["regret_at_1"] == 1.0 and ks["spearman"] == pytest.approx(-0.5)
     assert v["models"]["R2(1)"]["pick"] == "not logged"  # no long-horizon metrics in these runs
     assert v["models"]["random"]["regret_at_1"] == pytest.approx(0.5)
+
+
+def test_an_unfinished_run_scored_in_an_extra_model_leaves_the_finished_runs_cross_model_returns(
+        exploited_runs):
+    # an unfinished run also scored in model "c": only it has "c", so the finished runs must keep their "b"
+    _agent(exploited_runs / "h5-s2", 2, 5, [_point(10, 60, 600, {"b": 590, "c": 580})], finished=False)
+    v = sel.validate(exploited_runs)["hopper-medium"]
+    assert v["unfinished_runs"] == 1 and v["n_runs"] == 4 and v["cross_model_incomplete"] == 0
+    assert v["checkpoints"]["cross-model"]["pick"] == "h5-s1 @ 20"
+    # ranking while it runs still compares like with like: "c" is in one run only, so no return in other
+    # models is comparable across all of them
+    cands = sel.candidates(exploited_runs)["hopper-medium"]
+    assert all("cross_model_returns" not in c.point for c in cands if c.run.name != "h5-s2")
+
+
+def test_a_nan_estimate_leaves_its_configuration_unscored_wherever_it_falls(tmp_path):
+    for where in (0, 1):  # first or second checkpoint: `max` with a nan depends on the place
+        root = tmp_path / f"runs{where}"
+        points = [_point(10, 40, 400), _point(20, 50, 500)]
+        points[where]["model_return"] = float("nan")
+        _agent(root / "h5-s0", 0, 5, points)
+        _agent(root / "h50-s0", 0, 50, [_point(10, 20, 600), _point(20, 5, 700)])
+        groups = sel._configurations(sel.candidates(root)["hopper-medium"])
+        estimates = sorted((k, sel.configuration_estimate(runs, sel.ESTIMATORS["own-model"]))
+                           for k, runs in groups.items())
+        assert [e is None for _, e in estimates] == [json.loads(k)["mopo"]["horizon"] == 5
+                                                      for k, _ in estimates]

@@ -8,9 +8,10 @@ a folder is read; agents join their model by the model's identity hash, so moved
   Gaussian CI over seeds (1.645 s / sqrt(n), s the sample std: the paper's form), and the last agent's,
   mean +- 90% Student-t interval (t_0.95,n-1 s / sqrt(n): the honest one for 3 seeds). For each model run
   the agent configuration (all MOPO/SAC settings but the seed) run with the most seeds (the one a sweep
-  selected and reran), then with the highest mean best-agent score, is its selected one; across the model
-  runs of a family the same order picks the one reported (so a family's rerun final beats a lucky one-seed
-  grid point); every configuration is listed in the appendix table.
+  selected and reran), then with the highest best agent on its first seed (what a sweep selects on; never
+  the other seeds, which the row then reports), is its selected one; across the model runs of a family the
+  same order picks the one reported (so a family's rerun final beats a lucky one-seed grid point); every
+  configuration is listed in the appendix table.
 - Table 3: ours beside the literature rows the paper quotes (its Table 3).
 - Table 4: the hyperparameters of the reported models and agents.
 - Correlations: Spearman rho and Pearson r of each static metric (negated where lower is better) against
@@ -187,26 +188,38 @@ def dataset_label(path: str | Path) -> str:
 
 
 def collect(root: Path) -> tuple[list[ModelRun], list[AgentRun]]:
-    """Every model and MOPO run folder under `root` (other stages are skipped)."""
+    """Every model and MOPO run folder under `root` (other stages are skipped). Folders of the same run (its
+    identity: a copy, e.g. an archive beside the original, or an earlier state of it) count once, as in
+    `ombrl select`: a model run by the copy with static metrics, an agent run by the finished copy, then the
+    one with the longest curve; otherwise the first in path order."""
     root = Path(root)
     if not root.is_dir():
         raise DatasetError(f"{root} is not a folder", "pass the folder holding your run folders (e.g. runs)")
-    models, agents = [], []
+    models: dict[str, ModelRun] = {}
+    agents: dict[str, AgentRun] = {}
     for info_path in sorted(root.rglob(RUN_FILE)):
         info, run = read_json(info_path), info_path.parent
         if not info or "identity" not in info:
             continue
+        key = info.get("identity_hash", str(run))
         if info.get("stage") == "model":
             cfg = info["identity"]["model"]
-            models.append(ModelRun(run, info["identity_hash"], dataset_label(info["dataset"]),
-                                   cfg["kind"], cfg, info.get("command"),
-                                   read_json(run / "static_metrics.json"),
-                                   info["identity"].get("env", "hopper")))
+            m = ModelRun(run, info["identity_hash"], dataset_label(info["dataset"]), cfg["kind"], cfg,
+                         info.get("command"), read_json(run / "static_metrics.json"),
+                         info["identity"].get("env", "hopper"))
+            if key not in models or (m.static is not None and models[key].static is None):
+                models[key] = m
         elif info.get("stage") == "mopo":
             ident = info["identity"]
-            agents.append(AgentRun(run, ident["inputs"].get("model_identity"), ident["mopo"], ident["sac"],
-                                   info.get("command"), read_json(run / "results.json"), read_curve(run)))
-    return models, agents
+            a = AgentRun(run, ident["inputs"].get("model_identity"), ident["mopo"], ident["sac"],
+                         info.get("command"), read_json(run / "results.json"), read_curve(run))
+            if key not in agents or _more_complete(a) > _more_complete(agents[key]):
+                agents[key] = a
+    return list(models.values()), list(agents.values())
+
+
+def _more_complete(a: AgentRun) -> tuple[bool, int]:
+    return a.results is not None, len(a.curve)
 
 
 def sweep_roles(root: Path) -> dict[str, str]:
@@ -438,30 +451,34 @@ class ReportData:
     """Figures drawn or linked (none until `draw_figures`)."""
 
 
-def _seeds_then_mean(g: AgentGroup) -> tuple[int, float]:
-    return len(g.runs), float(np.mean(g.best))
+def _seeds_then_first_seed(g: AgentGroup) -> tuple[int, float]:
+    """Most seeds first (a sweep's selected configuration, rerun with its seeds); among equals, the best agent
+    of the first seed, as a sweep selects on its grid's one seed: the pick never uses the other seeds, which
+    the table then reports (choosing by their mean would bias it upward)."""
+    return len(g.runs), float(g.best[0])  # runs are sorted by seed
 
 
 def best_groups(groups: list[AgentGroup]) -> dict[str, AgentGroup]:
     """Per model run (identity): the agent configuration run with the most seeds (a sweep's selected one),
-    and among those the highest mean best-agent score."""
+    and among those the one whose first seed scored the highest best agent."""
     out: dict[str, AgentGroup] = {}
     for g in groups:
         cur = out.get(g.model.identity)
-        if cur is None or _seeds_then_mean(g) > _seeds_then_mean(cur):
+        if cur is None or _seeds_then_first_seed(g) > _seeds_then_first_seed(cur):
             out[g.model.identity] = g
     return out
 
 
 def select_reported(models: list[ModelRun], best: dict[str, AgentGroup]) -> tuple[Reported, ...]:
     """Per dataset and family, the model run whose selected configuration (`best_groups`) ran the most seeds,
-    then scores the highest mean: a sweep reruns its final with every seed, so a lucky one-seed grid point
-    must not displace it."""
+    then whose first seed scored highest: a sweep reruns its final with every seed, so a lucky one-seed grid
+    point must not displace it."""
     out = []
     for ds, kind in sorted({(m.dataset, m.kind) for m in models}):
         cands = [best[m.identity] for m in models if (m.dataset, m.kind) == (ds, kind) and m.identity in best]
         if cands:
-            g = max(cands, key=_seeds_then_mean)  # max keeps the first of equals, so folder order breaks ties
+            # max keeps the first of equals, so folder order breaks ties
+            g = max(cands, key=_seeds_then_first_seed)
             out.append(Reported.of(ds, kind, g))
     return tuple(out)
 
@@ -740,7 +757,8 @@ def render_markdown(data: ReportData) -> str:
     md += ["## Table 2: dynamic scores (D4RL normalized)", "",
            "Best agent: mean ± 90% Gaussian CI over seeds (1.645 s/sqrt(n), the paper's form); last agent: "
            "mean ± 90% Student-t interval. Per dataset and family, the model run and agent configuration "
-           "run with the most seeds (a sweep's selected one), then with the highest mean best-agent score. "
+           "run with the most seeds (a sweep's selected one), then with the highest best agent on its first "
+           "seed (what a sweep selects on). "
            "Mean and IQM (interquartile mean) over seeds with their 95% stratified-bootstrap intervals "
            "(rliable). With 3 seeds the IQM trims nothing, so it is the mean, and the bootstrap interval is "
            "the seeds' [min, max] (1 resample in 27 draws the lowest seed three times): nominal, not 95%.",

@@ -153,6 +153,18 @@ def candidates(root: Path, dataset: str | None = None, fqe: FQEConfig | None = N
     longest curve. Within a dataset, estimates that would not be comparable are left out rather than
     mixed: returns in other models count only where a checkpoint has them in every model of the dataset but
     its own (`_common_models`); FQE values of other settings are not read."""
+    return {ds: _comparable(cands) for ds, cands in _read_candidates(root, dataset, fqe).items()}
+
+
+def _comparable(cands: list[Candidate]) -> list[Candidate]:
+    """One dataset's candidates with the estimates that would not be comparable among them left out (in
+    place) and the labels made distinct."""
+    _common_models(cands)
+    return _distinct_labels(cands)
+
+
+def _read_candidates(root: Path, dataset: str | None, fqe: FQEConfig | None) -> dict[str, list[Candidate]]:
+    """`candidates` as logged, before `_comparable`."""
     root = Path(root)
     if not root.is_dir():
         raise DatasetError(f"{root} is not a folder", "pass the folder holding your MOPO run folders")
@@ -200,9 +212,6 @@ def candidates(root: Path, dataset: str | None = None, fqe: FQEConfig | None = N
         where = f" of dataset {dataset!r}" if dataset else ""
         raise DatasetError(f"no MOPO runs{where} with evaluations under {root}",
                            "pass a folder holding `ombrl mopo` (or sweep/reproduce) run folders")
-    for ds, cands in out.items():
-        _common_models(cands)
-        out[ds] = _distinct_labels(cands)
     return out
 
 
@@ -548,11 +557,11 @@ def _configurations(cands: list[Candidate]) -> dict[str, dict[Path, list[Candida
 def configuration_estimate(runs: dict[Path, list[Candidate]], f: Callable[[dict], float | None]
                            ) -> float | None:
     """A configuration's estimate: the mean over its runs (seeds) of each run's best estimate (None when a
-    checkpoint lacks it)."""
+    checkpoint lacks it or has it nan or infinite)."""
     per_run = []
     for cands in runs.values():
         vals = [f(c.point) for c in cands]
-        if any(v is None for v in vals):
+        if not all(finite(v) for v in vals):  # a nan would win or lose `max` by its place in the list
             return None
         per_run.append(max(vals))
     return float(np.mean(per_run))
@@ -587,7 +596,7 @@ def score_configurations(cands: list[Candidate]) -> list[Scored]:
 def model_scores(root: Path) -> tuple[list, dict[str, float]]:
     """(the model runs under `root`, {model identity: its best-agent score}), as the report's Table 2 and
     correlation section have them: the mean over seeds of each run's best real evaluation, in the
-    configuration that ran the most seeds (a sweep's selected one; among those the highest)."""
+    configuration that ran the most seeds (a sweep's selected one; among those, by its first seed)."""
     from ombrl.experiments.report import agent_groups, best_groups
 
     models, agents = collect(root)
@@ -642,8 +651,10 @@ def validate(root: Path, dataset: str | None = None, fqe: FQEConfig | None = Non
     values fitted with `fqe`'s settings (None: the defaults)."""
     out = {}
     models, truth = model_scores(root)
-    for ds, every in sorted(candidates(root, dataset, fqe).items()):
-        cands = [c for c in every if c.finished]
+    for ds, every in sorted(_read_candidates(root, dataset, fqe).items()):
+        # the unfinished runs left out before the common set of other models is formed: a model only they
+        # were scored in must not take the finished checkpoints' returns in other models away
+        cands = _comparable([c for c in every if c.finished])
         unfinished = len({c.run for c in every if not c.finished})
         if not cands:
             raise DatasetError(f"{ds}: none of its {unfinished} MOPO run(s) under {root} has finished",
