@@ -381,6 +381,14 @@ def test_three_family_claims_need_the_three_families():
     best3 = {**best, "ens": (10.0, 20.0)}
     assert dynamic("d", "medium", best3, {("darmdn", "dmdn"): above, ("darmdn", "ens"): above}
                    ).verdict == "confirmed"
+    # one seed of ENS has no interval, which leaves DARMDN against DMDN's to refute, not to confirm
+    one_ens = {**best, "ens": (10.0,)}
+    assert dynamic("d", "medium", one_ens, {("darmdn", "dmdn"): below, ("darmdn", "ens"): above}
+                   ).verdict == "refuted"
+    f = dynamic("d", "medium", one_ens, {("darmdn", "dmdn"): above, ("darmdn", "ens"): above})
+    assert f.verdict == "not settled" and "one seed of ENS: no interval" in f.why
+    assert dynamic("d", "medium", {**best, "darmdn": (80.0,)}, {("darmdn", "dmdn"): below}
+                   ).verdict == "not settled"  # one seed of DARMDN: no interval against anyone
 
 
 def test_a_seed_stopped_short_sets_table2_s_updates_and_is_named(runs, tmp_path):

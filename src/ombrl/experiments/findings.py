@@ -170,17 +170,18 @@ def dynamic(ds: str, level: str | None, best: dict[str, tuple[float, ...]],
     if "darmdn" not in best or not improvement:
         return Finding(ds, claim, paper, ours, OPEN, "DARMDN and another family need finished agents")
     why = "; ".join(f"P(DARMDN > {k.upper()}) {e.text(2)}" for k, e in improvement.items())
-    if min(len(v) for v in best.values()) < 2:
-        return Finding(ds, claim, paper, ours, OPEN, f"{why}; one seed of a family: no interval")
     rule = ("95% stratified-bootstrap intervals, rliable; confirmed when both intervals lie above 0.5, "
             "refuted when one lies below")
+    # a family of one seed has no interval; one against a family that has lies below 0.5 or does not
+    thin = sorted(k for k, v in best.items() if len(v) < 2)
+    usable = {} if "darmdn" in thin else {y: e for y, e in improvement.items() if y not in thin}
+    if any(e.high < 0.5 for e in usable.values()):
+        return Finding(ds, claim, paper, ours, REFUTED, f"{why} ({rule})")
+    if thin:
+        return Finding(ds, claim, paper, ours, OPEN,
+                       f"{why}; one seed of {', '.join(k.upper() for k in thin)}: no interval")
     missing = [k.upper() for k in ORDER[1:] if k not in improvement]
-    if any(e.high < 0.5 for e in improvement.values()):
-        verdict = REFUTED
-    elif all(e.low > 0.5 for e in improvement.values()) and not missing:
-        verdict = CONFIRMED
-    else:
-        verdict = OPEN
+    verdict = CONFIRMED if all(e.low > 0.5 for e in improvement.values()) and not missing else OPEN
     more = f"; no agents on {', '.join(missing)} yet" if missing and verdict == OPEN else ""
     return Finding(ds, claim, paper, ours, verdict, f"{why} ({rule}){more}")
 
