@@ -9,7 +9,7 @@ import pytest
 from ombrl.agents.io import save_actor
 from ombrl.agents.sac import SAC
 from ombrl.behavior import named
-from ombrl.data import load_dataset, validate
+from ombrl.data import load_dataset, read_d4rl, validate
 from ombrl.envs import get_env_spec
 from ombrl.errors import ConfigError, DatasetError
 from ombrl.evaluation import evaluate_policy
@@ -34,6 +34,15 @@ def test_random_is_a_randomly_initialized_sac_actor():
     z = (np.arctanh(np.clip(t.actions, -1 + 1e-6, 1 - 1e-6)) - np.asarray(mean)) / np.exp(np.asarray(log_std))
     assert np.abs(t.actions).max() <= 1.0
     assert np.abs(z.mean()) < 0.1 and 0.85 < z.std() < 1.15
+
+
+def test_the_cache_keeps_datasets_of_other_env_counts_apart(tmp_path):
+    two = named.cached_dataset("hopper-random", 300, 0, tmp_path, 2, False)
+    three = named.cached_dataset("hopper-random", 300, 0, tmp_path, 3, False)
+    assert two.name == "hopper-random-n300-s0-e2.hdf5" and three.name == "hopper-random-n300-s0-e3.hdf5"
+    assert not np.array_equal(read_d4rl(two).obs, read_d4rl(three).obs)  # other envs, other episodes
+    assert named.cache_file_name("hopper-medium", 10, 1) == "hopper-medium-n10-s1.hdf5"  # the default: 8
+    assert named.cache_file_name("hopper-medium-replay", 10, 1, 3) == "hopper-medium-replay-n10-s1.hdf5"
 
 
 def test_corrupt_cache_is_detected_and_regenerated(tmp_path):
@@ -66,8 +75,9 @@ def test_policy_levels_roll_out_the_shipped_policy(tmp_path, monkeypatch):
     assert np.array_equal(me.obs[300:], named.make_named("hopper-expert", 300, 0, 3, False).obs)
     # the cache builds medium-expert from its cached medium and expert files, byte for byte the same file
     cached = named.cached_dataset("hopper-medium-expert", 600, 0, tmp_path / "cache", 3, False)
-    assert {p.name for p in (tmp_path / "cache").glob("*.hdf5")} == {
-        "hopper-medium-n300-s0.hdf5", "hopper-expert-n300-s0.hdf5", "hopper-medium-expert-n600-s0.hdf5"}
+    assert {p.name for p in (tmp_path / "cache").glob("*.hdf5")} == {  # 3 envs, not the default 8: -e3
+        "hopper-medium-n300-s0-e3.hdf5", "hopper-expert-n300-s0-e3.hdf5",
+        "hopper-medium-expert-n600-s0-e3.hdf5"}
     direct = named.write_with_checksum(tmp_path / "me.hdf5", me)
     assert cached.read_bytes() == direct.read_bytes()
 

@@ -15,6 +15,7 @@ from rich.table import Table
 
 from ombrl.agents.fqe import FQEConfig
 from ombrl.agents.sac import SACConfig
+from ombrl.behavior.named import DEFAULT_N_ENVS
 from ombrl.behavior.online import OnlineConfig
 from ombrl.data.cache import cache_dir
 from ombrl.errors import ConfigError, DatasetError, OmbrlError
@@ -74,11 +75,12 @@ class DataMake:
     medium-replay)."""
     out: Path | None = None
     """Write here instead of the cache $OMBRL_DATA/<name>-n<steps>-s<seed>.hdf5 (default
-    ~/.cache/ombrl/datasets)."""
+    ~/.cache/ombrl/datasets; -e<n-envs> before .hdf5 when --n-envs is not 8)."""
     seed: int = 0
     """Seed of env resets and the policy's action sampling; same seed, same file."""
-    n_envs: int = 8
-    """Number of environments stepped together (Gymnasium vector env)."""
+    n_envs: int = DEFAULT_N_ENVS
+    """Number of environments stepped together (Gymnasium vector env); another count gives other episodes,
+    so the cache keeps its file apart."""
     progress: bool = True
     """Show a progress bar."""
     format: Literal["d4rl", "minari"] = "d4rl"

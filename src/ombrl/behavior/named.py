@@ -61,6 +61,10 @@ def medium_replay(spec: EnvSpec, steps: int | None = None) -> Transitions:
     return dataclasses.replace(cut, timeouts=timeouts)
 
 
+DEFAULT_N_ENVS = 8
+"""Environments stepped together when generating, unless told (`ombrl data make --n-envs`)."""
+
+
 def parse_name(name: str) -> tuple[EnvSpec, str]:
     """'hopper-medium-replay' -> (hopper spec, 'medium-replay')."""
     env_name, _, level = name.partition("-")
@@ -84,7 +88,7 @@ def behavior_policy(spec: EnvSpec, level: str, seed: int):
     return batch_policy(sac, actor, deterministic=False, seed=seed)
 
 
-def make_named(name: str, steps: int | None = None, seed: int = 0, n_envs: int = 8,
+def make_named(name: str, steps: int | None = None, seed: int = 0, n_envs: int = DEFAULT_N_ENVS,
                progress: bool = True, part: Callable[[str, int], Transitions] | None = None) -> Transitions:
     """Generate the dataset `name` (D4RL protocol) with `steps` transitions.
 
@@ -108,12 +112,20 @@ def make_named(name: str, steps: int | None = None, seed: int = 0, n_envs: int =
     return t
 
 
-def cached_dataset(name: str, steps: int | None, seed: int, cache: Path, n_envs: int = 8,
+def cache_file_name(name: str, steps: int, seed: int, n_envs: int = DEFAULT_N_ENVS) -> str:
+    """The cache's file name of a generated dataset: `<name>-n<steps>-s<seed>.hdf5`, with `-e<n_envs>` before
+    the suffix when the envs stepped together are not the default's, since they give other episodes
+    (medium-replay is the shipped buffer, whatever the count)."""
+    envs = "" if n_envs == DEFAULT_N_ENVS or parse_name(name)[1] == "medium-replay" else f"-e{n_envs}"
+    return f"{name}-n{steps}-s{seed}{envs}.hdf5"
+
+
+def cached_dataset(name: str, steps: int | None, seed: int, cache: Path, n_envs: int = DEFAULT_N_ENVS,
                    progress: bool = True) -> Path:
-    """The cache file of (name, steps, seed), generated if absent or failing its checksum."""
+    """The cache file of (name, steps, seed, n_envs), generated if absent or failing its checksum."""
     spec, level = parse_name(name)
     steps = steps or default_steps(level) or len(medium_replay(spec))
-    path = cache / f"{name}-n{steps}-s{seed}.hdf5"
+    path = cache / cache_file_name(name, steps, seed, n_envs)
     ok = verify_checksum(path) if path.is_file() else None
     if ok:
         return path
