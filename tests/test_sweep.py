@@ -150,7 +150,7 @@ def test_a_finished_trial_is_reused_whatever_its_checkpoint_interval(tmp_path, m
     ran = []
 
     def runner(p: dict, folder: Path) -> dict:
-        ran.append(p["mopo"])
+        ran.append(p.get("mopo"))
         return {"best": 1.0}
 
     monkeypatch.setitem(sweep.RUNNERS, "agent", runner)
@@ -162,6 +162,15 @@ def test_a_finished_trial_is_reused_whatever_its_checkpoint_interval(tmp_path, m
     assert len(ran) == 1  # reused, not run again
     other = {**often, "mopo": {**often["mopo"], "penalty": 5.0}}
     assert sweep.finished_result(sweep.Trial("t", "agent", folder, other)) is None
+    # a model trial likewise, whatever its training's checkpoint interval (epochs between checkpoints)
+    model = {"dataset": "/d.hdf5", "train": {"max_epochs": 40, "checkpoint_every": 1, "seed": 0}}
+    monkeypatch.setitem(sweep.RUNNERS, "model", runner)
+    mfolder = str(tmp_path / "m")
+    sweep.execute_trial(sweep.Trial("m", "model", mfolder, model))
+    rarely = {**model, "train": {**model["train"], "checkpoint_every": 5}}
+    assert sweep.finished_result(sweep.Trial("m", "model", mfolder, rarely)) == {"best": 1.0}
+    longer = {**model, "train": {**model["train"], "max_epochs": 80}}
+    assert sweep.finished_result(sweep.Trial("m", "model", mfolder, longer)) is None
 
 
 def _descendants(pid: int) -> list[int]:
@@ -429,6 +438,32 @@ def test_archive_keeps_summaries_only_and_restore_never_touches_a_run(tmp_path):
     assert restore(arch, fresh) == [fresh / "b"]
     assert json.loads((fresh / "a" / "run.json").read_text()) == {"run": "another"}
     assert (fresh / "b" / "trial.json").is_file() and (fresh / "b" / "figures" / "curve.png").is_file()
+    # a restore cut short (the archived run.json there, no trial.json yet) is finished by the next one
+    (fresh / "b" / "trial.json").unlink()
+    (fresh / "b" / "figures" / "curve.png").unlink()
+    assert restore(arch, fresh) == [fresh / "b"] and (fresh / "b" / "figures" / "curve.png").is_file()
+    assert restore(arch, fresh) == []  # finished: left alone
+
+
+def test_archive_and_restore_write_trial_json_last(tmp_path, monkeypatch):
+    from ombrl.experiments import archive
+
+    runs, arch = tmp_path / "runs", tmp_path / "arch"
+    (runs / "a").mkdir(parents=True)
+    for name in archive.SUMMARY_FILES:
+        (runs / "a" / name).write_text("{}")
+    order: list[str] = []
+    real = archive.atomic_write_bytes
+
+    def recording(path, data):
+        order.append(Path(path).name)
+        return real(path, data)
+
+    monkeypatch.setattr(archive, "atomic_write_bytes", recording)
+    archive.archive_all(runs, arch)
+    archive.restore(arch, tmp_path / "fresh")
+    n = len(archive.SUMMARY_FILES)
+    assert order[n - 1] == order[-1] == archive.TRIAL_FILE and len(order) == 2 * n  # each copy ends with it
 
 
 def test_cross_eval_gives_every_agent_trial_the_other_model_runs(tmp_path, monkeypatch):

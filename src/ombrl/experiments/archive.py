@@ -14,7 +14,6 @@ summaries (models.json, agents.json) are archived with their folders relative to
 from __future__ import annotations
 
 import json
-import shutil
 from pathlib import Path
 
 from ombrl.atomic import atomic_write_bytes
@@ -59,7 +58,9 @@ def archive_trial(folder: Path, runs: Path, archive: Path) -> list[Path]:
     if not (folder / TRIAL_FILE).is_file():
         return []
     dst = Path(archive) / folder.relative_to(runs)
-    targets = [(f, dst / f.relative_to(folder)) for f in summary_files(folder)]
+    # trial.json last: an archive cut short (a kill as a trial lands) is not taken as a finished trial
+    files = sorted(summary_files(folder), key=lambda f: f.name == TRIAL_FILE)
+    targets = [(f, dst / f.relative_to(folder)) for f in files]
     return [t for f, t in targets if _write(t, f.read_bytes(), f.stat().st_mtime)]
 
 
@@ -108,8 +109,9 @@ def archive_all(runs: Path, archive: Path) -> list[Path]:
 
 def restore(archive: Path, runs: Path) -> list[Path]:
     """Copy each archived trial back into its run folder under `runs` where that folder has no trial.json
-    of its own (a fresh machine); returns the folders restored. A folder holding a run (finished or not)
-    is never touched."""
+    of its own (a fresh machine); returns the folders restored. A folder holding another run (finished or
+    not: its run.json differs from the archived one) is never touched; one holding the archived run.json
+    without a trial.json is a restore cut short, and is finished."""
     restored = []
     archive = Path(archive)
     if not archive.is_dir():
@@ -117,12 +119,16 @@ def restore(archive: Path, runs: Path) -> list[Path]:
     for trial in sorted(archive.rglob(TRIAL_FILE)):
         src = trial.parent
         dst = Path(runs) / src.relative_to(archive)
-        if (dst / TRIAL_FILE).is_file() or (dst / "run.json").is_file():
+        if (dst / TRIAL_FILE).is_file():
             continue
-        # trial.json last: a restore cut short leaves a folder that is not taken as finished
+        mine, archived = dst / "run.json", src / "run.json"
+        if mine.is_file() and (not archived.is_file() or mine.read_bytes() != archived.read_bytes()):
+            continue
+        # trial.json last, each file whole: a restore cut short leaves a folder that is not taken as
+        # finished, and that the next restore finishes
         for f in sorted(summary_files(src), key=lambda f: f.name == TRIAL_FILE):
             target = dst / f.relative_to(src)
             target.parent.mkdir(parents=True, exist_ok=True)
-            shutil.copyfile(f, target)
+            atomic_write_bytes(target, f.read_bytes())
         restored.append(dst)
     return restored

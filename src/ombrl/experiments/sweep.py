@@ -61,10 +61,10 @@ class TrialOutcome:
     """True when the trial had finished before and was not run again."""
 
 
-RESULT_NEUTRAL = {"mopo": ("checkpoint_every",)}
-"""Trial parameters that do not change a trial's result (how often a MOPO run checkpoints; resuming from any
-checkpoint ends as the uninterrupted run, tests/test_faults.py): a finished trial is reused whatever they
-were, as its run folder is (the run identity leaves them out too)."""
+RESULT_NEUTRAL = {"mopo": ("checkpoint_every",), "train": ("checkpoint_every",)}
+"""Trial parameters that do not change a trial's result (how often a MOPO run or a model's training
+checkpoints; resuming from any checkpoint ends as the uninterrupted run, tests/test_faults.py): a finished
+trial is reused whatever they were, as its run folder is (the run identities leave them out too)."""
 
 
 def result_params(params: dict) -> dict:
