@@ -45,6 +45,15 @@ def test_v0_without_timeouts_infers_time_limit(tmp_path):
     _check_pairs(t)
 
 
+def test_v0_with_a_timeouts_key_that_misses_cuts_infers_them(tmp_path):
+    eps = make_episodes([4, 4, 2], [False, False, True])
+    for e in eps:
+        e["truncations"] = np.zeros_like(e["truncations"])  # the key is there, all False
+    t = read_d4rl(write_d4rl_v0(tmp_path / "v0.hdf5", eps), horizon=4)
+    assert t.episode_lengths().tolist() == [3, 3, 1]
+    _check_pairs(t)  # no step is paired with the next episode's first observation
+
+
 def test_write_read_roundtrip_is_exact(tmp_path, episodes):
     t = read_d4rl(write_d4rl_v2(tmp_path / "a.hdf5", episodes))
     back = read_d4rl(write_d4rl(tmp_path / "b.hdf5", t, attrs={"env": "hopper"}))
@@ -140,9 +149,27 @@ def test_nonfinite_rows_reported_or_dropped(tmp_path, episodes):
     bad = Transitions(obs, t.actions, rewards, t.next_obs, t.terminals, t.timeouts, t.episode_ids, t.meta)
     with pytest.raises(DatasetError, match=r"3 of 24 rows contain NaN or inf \(rows 2, 10, 20\)"):
         validate(bad, get_env_spec("hopper"))
+    # episodes of 5, 7, 3 and 9 steps: rows 2, 10 and 20 lie in the first, second and fourth, which go whole
+    # (a row dropped alone would leave its episode's steps around it looking consecutive)
     kept = validate(bad, get_env_spec("hopper"), drop_nonfinite=True)
-    assert len(kept) == 21 and kept.meta["dropped_nonfinite"] == 3
+    assert len(kept) == 3 and kept.meta["dropped_nonfinite"] == 21
+    assert kept.meta["dropped_nonfinite_episodes"] == 3
+    assert np.array_equal(kept.obs, t.obs[12:15]) and np.array_equal(kept.episode_ids, t.episode_ids[12:15])
     assert np.isfinite(kept.obs).all()
+
+
+def test_flags_other_than_0_and_1_are_refused(tmp_path, episodes):
+    path = write_d4rl_v2(tmp_path / "a.hdf5", episodes)
+    with h5py.File(path, "r+") as f:
+        terminals = f["terminals"][()].astype(np.float32)
+        del f["terminals"]
+        f["terminals"] = terminals
+    assert read_d4rl(path).terminals.sum() == int(terminals.sum())  # 0.0 / 1.0 floats read as flags
+    terminals[3] = np.nan
+    with h5py.File(path, "r+") as f:
+        f["terminals"][...] = terminals
+    with pytest.raises(DatasetError, match=r"terminals holds 1 value\(s\) other than 0 and 1 \(row 3: nan"):
+        read_d4rl(path)
 
 
 def test_transitions_reject_mismatched_arrays():

@@ -42,7 +42,8 @@ class DataInfo:
     env: str | None = None
     """Environment (hopper, walker2d, halfcheetah); default: from the file's metadata, name or dims."""
     drop_nonfinite: bool = False
-    """Drop rows with NaN/inf instead of refusing the dataset."""
+    """Drop the episodes with a NaN/inf row instead of refusing the dataset (a dropped row would join the
+    steps around it into one episode)."""
     json: bool = False
     """Print the summary as JSON instead of a table."""
 
@@ -205,7 +206,7 @@ class TrainModel:
     train_subset: int = 0
     """Fit on a random subset of this many training transitions (the paper's HPO uses 50000); 0 = all."""
     drop_nonfinite: bool = False
-    """Drop dataset rows with NaN/inf instead of refusing the dataset."""
+    """Drop the dataset's episodes with a NaN/inf row instead of refusing the dataset."""
     preset: Literal["none", "paper"] = "none"
     """paper: the learning rate, units and layers of the paper's Table 4 for this dataset's level (random,
     medium, medium-replay, medium-expert) and model; --lr, --hidden and --n-layers given explicitly still

@@ -9,6 +9,7 @@ import numpy as np
 
 from ombrl.data.hdf5 import open_hdf5, read_array, scalar_attrs, write_hdf5
 from ombrl.data.transitions import Transitions, episode_ids_from_ends
+from ombrl.data.validate import flags
 from ombrl.errors import DatasetError
 
 REQUIRED_KEYS = ("observations", "actions", "rewards", "terminals")
@@ -33,8 +34,9 @@ def read_d4rl(path: str | os.PathLike, horizon: int = 1000) -> Transitions:
 
     v2 files carry `next_observations`. Without it (v0), s' is the next row of the same episode, and the
     last row of every episode (including terminal rows, whose s' is not stored) is dropped; the row before it
-    is then marked as a timeout, because the data stops there. Without `timeouts`, time-limit ends are
-    inferred from `horizon`. The last episode of a file that stops mid-episode is marked truncated.
+    is then marked as a timeout, because the data stops there. Without `timeouts` (and in v0, beside them),
+    time-limit ends are inferred from `horizon`. The last episode of a file that stops mid-episode is marked
+    truncated.
     """
     with open_hdf5(path) as f:
         missing = [k for k in REQUIRED_KEYS if k not in f]
@@ -54,9 +56,13 @@ def read_d4rl(path: str | os.PathLike, horizon: int = 1000) -> Transitions:
     n = lengths["observations"]
     if n == 0:
         raise DatasetError(f"{path}: the dataset is empty", "generate or download a dataset with transitions")
-    terminals = arrays["terminals"].astype(bool).reshape(-1)
-    timeouts = (arrays["timeouts"].astype(bool).reshape(-1) if "timeouts" in arrays
+    terminals = flags(arrays["terminals"], f"{path}: terminals")
+    timeouts = (flags(arrays["timeouts"], f"{path}: timeouts") if "timeouts" in arrays
                 else _infer_timeouts(terminals, horizon))
+    if "next_observations" not in arrays and "timeouts" in arrays:
+        # a v0 file whose timeouts miss time-limit cuts (some carry the key all False) would pair an episode's
+        # last step with the next one's first observation: the cuts `horizon` implies are added
+        timeouts |= _infer_timeouts(terminals | timeouts, horizon)
     timeouts[-1] |= not terminals[-1]  # the file ends: the last episode is cut there
     ends = terminals | timeouts
     ids = episode_ids_from_ends(ends)

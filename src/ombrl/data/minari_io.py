@@ -20,6 +20,7 @@ import numpy as np
 
 from ombrl.data.hdf5 import open_hdf5, read_array
 from ombrl.data.transitions import Transitions
+from ombrl.data.validate import flags
 from ombrl.errors import DatasetError
 
 EPISODE_KEYS = ("observations", "actions", "rewards", "terminations", "truncations")
@@ -111,8 +112,8 @@ def read_minari(path: str | os.PathLike) -> Transitions:
             parts["next_obs"].append(ep["observations"][1:])
             parts["actions"].append(ep["actions"])
             parts["rewards"].append(ep["rewards"])
-            terminals = ep["terminations"].astype(bool)
-            timeouts = ep["truncations"].astype(bool)
+            terminals = flags(ep["terminations"], f"{file}: {name}/terminations")
+            timeouts = flags(ep["truncations"], f"{file}: {name}/truncations")
             timeouts[-1] |= not terminals[-1]  # an episode that stops without a flag was cut
             parts["terminals"].append(terminals)
             parts["timeouts"].append(timeouts)

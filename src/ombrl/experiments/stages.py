@@ -46,7 +46,7 @@ class DataSplit:
     train_subset: int = 0
     """Fit on a random subset of this many training transitions; 0 = all."""
     drop_nonfinite: bool = False
-    """Drop dataset rows with NaN/inf instead of refusing the dataset."""
+    """Drop the dataset's episodes with a NaN/inf row instead of refusing the dataset."""
 
 
 @dataclass(frozen=True)
