@@ -552,3 +552,15 @@ def test_an_agent_sweep_starts_its_seeds_at_the_given_seed(tmp_path, monkeypatch
         assert sel["point"]["horizon"] == 2 and [Path(f).name for f in sel["seeds"]] == [
             f"horizon2-penalty1-s{s}" for s in [first] + rest]
         assert summary.get("first_seed", 0) == first  # written only when not 0: seed-0 summaries unchanged
+
+
+def test_a_grid_s_best_point_ranks_a_nan_best_agent_last():
+    from ombrl.experiments.protocol import _best_or_nan_last
+    from ombrl.experiments.sweep import Trial, TrialOutcome
+
+    def outcome(best: float) -> TrialOutcome:
+        return TrialOutcome(Trial("t", "agent", "/t", {}), {"best": best, "last": 0.0})
+
+    pts = [(0, outcome(float("nan"))), (1, outcome(5.0)), (2, outcome(7.0)), (3, outcome(7.0))]
+    assert max(pts, key=_best_or_nan_last)[0] == 2  # a diverged first point does not win; ties: the first
+    assert max(pts[:1], key=_best_or_nan_last)[0] == 0

@@ -11,6 +11,7 @@ then rerun with seeds 1..N-1.
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Callable
@@ -67,6 +68,12 @@ def mean_ranks(results: list[dict]) -> list[float]:
     """Each result's mean rank over RANKED (1 = best; ties share their average rank)."""
     ranks = [stats.rankdata([sign * r[m] for r in results]) for m, sign in RANKED]
     return np.mean(ranks, axis=0).tolist()
+
+
+def _best_or_nan_last(point_outcome: tuple) -> float:
+    """The key that picks a grid's best point: its best agent, nan ranked below every number."""
+    best = point_outcome[1].result["best"]
+    return best if math.isfinite(best) else -math.inf
 
 
 def _failures(outcomes: list[TrialOutcome]) -> list[dict]:
@@ -272,7 +279,8 @@ def sweep_agents(model_runs: list[Path], out: Path, grid: dict, base, sac, *, se
         if why:
             entry["unselected"] = why
         elif hpo:
-            best_point, best_o = max(zip(pts, hpo), key=lambda po: po[1].result["best"])
+            # the first of equals in grid order (max keeps it), a nan best (a diverged agent) last
+            best_point, best_o = max(zip(pts, hpo), key=_best_or_nan_last)
             rest = run_trials([trial(best_point, s) for s in range(base.seed + 1, base.seed + seeds)],
                               out / "ray", f"agents-{tag}-seeds", engine, address, cpus_per_trial, retries,
                               on_done)
