@@ -564,3 +564,19 @@ def test_a_grid_s_best_point_ranks_a_nan_best_agent_last():
     pts = [(0, outcome(float("nan"))), (1, outcome(5.0)), (2, outcome(7.0)), (3, outcome(7.0))]
     assert max(pts, key=_best_or_nan_last)[0] == 2  # a diverged first point does not win; ties: the first
     assert max(pts[:1], key=_best_or_nan_last)[0] == 0
+
+
+def test_a_fresh_machine_resuming_a_study_keeps_the_estimate_its_start_measured(tmp_path):
+    from ombrl.experiments.reproduce import recorded_estimate
+    from ombrl.runfolder import write_json
+
+    same = {"preset": "study", "datasets": ["hopper-medium"], "families": ["darmdn"], "seeds": 3}
+    out, archive = tmp_path / "runs", tmp_path / "archive"
+    assert recorded_estimate(out, archive, same) is None and recorded_estimate(out, None, same) is None
+    write_json(archive / "reproduce.json", {**same, "estimate": "compute estimate: 90 updates/s"})
+    assert recorded_estimate(out, archive, same) == "compute estimate: 90 updates/s"  # restored from there
+    assert recorded_estimate(out, archive, {**same, "seeds": 5}) is None  # another protocol: measure again
+    write_json(out / "reproduce.json", {**same, "estimate": "compute estimate: 40 updates/s"})
+    assert recorded_estimate(out, archive, same) == "compute estimate: 40 updates/s"  # this machine's own
+    write_json(out / "reproduce.json", {**same, "estimate": "compute estimate: not measured (...)"})
+    assert recorded_estimate(out, archive, same) is None

@@ -250,6 +250,20 @@ def estimate_archs(preset: ReproducePreset, families: list[str]) -> dict[str, di
     return out
 
 
+def recorded_estimate(out: Path, archive: Path | None, same: dict) -> str | None:
+    """The compute estimate a call of the same protocol (`same`: reproduce.json's preset, datasets, families
+    and seeds) measured when it started: from `out`'s reproduce.json, or, on a fresh machine resuming a
+    study, from the archived one; None when neither records it."""
+    from ombrl.runfolder import read_json
+
+    for folder in (out, archive):
+        before = read_json(Path(folder) / "reproduce.json") if folder is not None else None
+        if before:
+            ok = {k: before.get(k) for k in same} == same and "updates/s" in before.get("estimate", "")
+            return before["estimate"] if ok else None
+    return None
+
+
 def _archiving(engine_args: dict, out: Path, archive: Path) -> dict:
     """`engine_args` whose trials are restored from `archive` first and archived into it as each finishes."""
     restored = restore(archive, out)
@@ -287,7 +301,7 @@ def reproduce(preset_name: str, out: Path, datasets: tuple[str, ...] = (), model
     from ombrl.experiments.report import build_report
     from ombrl.models.registry import FAMILIES
     from ombrl.mopo.train import MOPOConfig
-    from ombrl.runfolder import read_json, write_json
+    from ombrl.runfolder import write_json
 
     if preset is None:
         if preset_name not in PRESETS:
@@ -312,14 +326,13 @@ def reproduce(preset_name: str, out: Path, datasets: tuple[str, ...] = (), model
     grid = {k: v for k, v in preset.model_grid.items()
             if k in wanted or any(FAMILIES[w].derived_from == k for w in wanted)}
     engine_args = engine_args or {"engine": "sequential"}
-    before = read_json(out / "reproduce.json")
     same = {"preset": preset_name, "datasets": list(preset.datasets), "families": sorted(wanted),
             "seeds": preset.seeds}
+    recorded = None if dry_run else recorded_estimate(out, archive, same)
     if stop_after == "models" and not dry_run:  # no agents on this call: no need to measure their rate
         line = "compute estimate: not measured (this call stops after the models)"
-    elif not dry_run and before and {k: before.get(k) for k in same} == same and \
-            "updates/s" in before.get("estimate", ""):
-        line = before["estimate"]  # a rerun of the same protocol: measured when it started
+    elif recorded is not None:
+        line = recorded  # a rerun of the same protocol: measured when it started
     else:
         line = estimate(preset, estimate_archs(preset, sorted(wanted)))
     console.print(line)
