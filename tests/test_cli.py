@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -111,7 +112,18 @@ def test_train_evaluate_compare(hopper_file, tmp_path, capsys):
     main(["evaluate", "--model", str(runs[-1]), "--max-horizon", "10", "--n-samples", "8",
           "--n-starts", "20"])
     assert json.loads((runs[-1] / "static_metrics.json").read_text()) == result
+    # one that scored other weights (the run extended since) is redone; so is one whose figures are missing
+    (runs[-1] / "static_metrics.json").write_text(json.dumps({**result, "model_sha256": "0" * 64}))
+    shutil.rmtree(runs[-1] / "figures")
+    main(["evaluate", "--model", str(runs[-1]), "--max-horizon", "10", "--n-samples", "8",
+          "--n-starts", "20"])
+    assert json.loads((runs[-1] / "static_metrics.json").read_text()) == result
+    assert (runs[-1] / "figures" / "pit_histograms.png").is_file()
     capsys.readouterr()
+    with pytest.raises(SystemExit) as e:  # no held-out episode is that long
+        main(["evaluate", "--model", str(runs[-1]), "--max-horizon", "100000", "--overwrite"])
+    err = capsys.readouterr().err.replace("\n", " ")
+    assert e.value.code == 2 and "pass a smaller --max-horizon" in err and "Traceback" not in err
     main(["compare", *map(str, runs), "--out", str(tmp_path / "cmp")])
     md = capsys.readouterr().out
     assert "| darmdn |" in md and "| ens |" in md and "KS(10)/1e-3" in md

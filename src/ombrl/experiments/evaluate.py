@@ -14,8 +14,10 @@ from ombrl.experiments.figures import plot_long_horizon, plot_per_dim, plot_pit_
 from ombrl.experiments.tables import print_static_table
 from ombrl.experiments.train_model import load_run_data
 from ombrl.metrics import long_horizon_metrics, static_metrics
+from ombrl.metrics.long_horizon import start_points
 from ombrl.models import FittedModel, Mixture
-from ombrl.runfolder import differing_fields, read_run_info, write_json
+from ombrl.models.fitted import PARAMS_FILE
+from ombrl.runfolder import differing_fields, file_checksum, read_run_info, write_json
 
 METRICS_FILE = "static_metrics.json"
 
@@ -32,6 +34,8 @@ TARGET_NAMES = {"next": "next state s' and reward r (the paper's)",
 
 
 PIT_BINS = 20
+FIGURES = ("per_dim_metrics.png", "pit_histograms.png", "long_horizon.png")
+"""The figures an evaluation draws into its run's figures/ folder."""
 
 
 def pit_histogram(pit: np.ndarray) -> dict:
@@ -55,9 +59,16 @@ def evaluate_run(run: Path, max_horizon: int = 20, n_samples: int = 100, n_start
     identity = {"model_identity": read_run_info(run).get("identity_hash"), "max_horizon": max_horizon,
                 "n_samples": n_samples, "n_starts": n_starts, "seed": seed, "target": target}
     path = run / METRICS_FILE
+    weights = run / PARAMS_FILE
+    checksum = file_checksum(weights) if weights.is_file() else None
     if path.is_file() and not overwrite:
         old = json.loads(path.read_text())
-        if old.get("identity") == identity and "pit_histogram" in old:
+        # reused only when it scored these very weights (a run extended since, e.g. to more epochs of a
+        # schedule its identity leaves out, has new ones; records from before the checksum are taken as
+        # they are) and holds what this call asks for (figures drawn)
+        same_model = old.get("model_sha256", checksum) == checksum
+        drawn = not figures or all((run / "figures" / f).is_file() for f in FIGURES)
+        if old.get("identity") == identity and "pit_histogram" in old and same_model and drawn:
             if show:
                 print_static_table(old)
             return old
@@ -72,17 +83,23 @@ def evaluate_run(run: Path, max_horizon: int = 20, n_samples: int = 100, n_start
     y = np.asarray(model.targets(val.obs, val.next_obs, val.rewards, target))
     one_step = static_metrics(y, predict_chunked(model, val, target=target))
     pit = one_step.pop("pit")
+    if len(start_points(val, max_horizon, 2, seed)) < 2:
+        raise ConfigError(f"{run}: fewer than 2 held-out episodes continue for {max_horizon} steps, so the "
+                          f"{max_horizon}-step metrics have no start points",
+                          "pass a smaller --max-horizon (or give the model more held-out data)")
     long = long_horizon_metrics(model, val, jax.random.PRNGKey(seed), max_horizon, n_samples, n_starts, seed)
     result = {"run": str(run), "model": model.config.kind, "env": env, "n_val": len(val), "dims": names,
               "target": target, "target_description": TARGET_NAMES[target], "identity": identity, **one_step,
-              "pit_histogram": pit_histogram(pit), "long_horizon": long}
+              "pit_histogram": pit_histogram(pit), "long_horizon": long,
+              **({"model_sha256": checksum} if checksum else {})}
     write_json(path, result)
     if figures:
         fig_dir = run / "figures"
         fig_dir.mkdir(exist_ok=True)
-        plot_per_dim(result, fig_dir / "per_dim_metrics.png")
-        plot_pit_histograms(pit, names, result["per_dim"]["KS"], fig_dir / "pit_histograms.png")
-        plot_long_horizon({run.name: long}, fig_dir / "long_horizon.png")
+        per_dim, pits, long_png = FIGURES
+        plot_per_dim(result, fig_dir / per_dim)
+        plot_pit_histograms(pit, names, result["per_dim"]["KS"], fig_dir / pits)
+        plot_long_horizon({run.name: long}, fig_dir / long_png)
     if show:
         print_static_table(result)
     return result
