@@ -127,12 +127,17 @@ def test_train_evaluate_compare(hopper_file, tmp_path, capsys):
     main(["compare", *map(str, runs), "--out", str(tmp_path / "cmp")])
     md = capsys.readouterr().out
     assert "| darmdn |" in md and "| ens |" in md and "KS(10)/1e-3" in md
+    shutil.copytree(runs[0], tmp_path / "again" / "darmdn")  # another run of the same folder name
+    main(["compare", str(runs[0]), str(tmp_path / "again" / "darmdn")])
+    md = capsys.readouterr().out
+    assert f"| {tmp_path.name}/darmdn |" in md and "| again/darmdn |" in md  # two rows, told apart
     assert "\\begin{tabular}" in (tmp_path / "cmp" / "compare.tex").read_text()
 
 
 def test_evaluate_and_train_errors(tmp_path, hopper_file, capsys):
     for argv, msg in ((["evaluate", "--model", str(tmp_path)], "not an ombrl run folder"),
                       (["compare", str(tmp_path)], "has no static_metrics.json"),
+                      (["compare"], "no run folders to compare"),
                       (["train-model", "--dataset", str(hopper_file), "--model", "gp"], "unknown model"),
                       (["train-model", "--dataset", str(tmp_path / "none.hdf5")], "dataset file not found")):
         with pytest.raises(SystemExit) as e:

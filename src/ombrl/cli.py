@@ -274,9 +274,16 @@ class Compare:
     def run(self) -> None:
         from ombrl.experiments.evaluate import load_metrics
         from ombrl.experiments.figures import plot_long_horizon
+        from ombrl.experiments.selection import run_names
         from ombrl.experiments.tables import latex_table, markdown_table
 
-        rows = {f"{r.name}": load_metrics(r) for r in self.runs}
+        if not self.runs:
+            raise ConfigError("no run folders to compare", "pass one or more evaluated run folders, e.g. "
+                              "`ombrl compare runs/models/a runs/models/b`")
+        # runs of the same folder name (a/final/dmdn, b/final/dmdn) get as much of their path as tells
+        # them apart: each is a row of its own
+        names = run_names([r.resolve() for r in self.runs])
+        rows = {names[r.resolve()]: load_metrics(r) for r in self.runs}
         md, tex = markdown_table(rows), latex_table(rows)
         print(md)
         if self.out:

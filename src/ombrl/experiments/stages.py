@@ -79,11 +79,12 @@ class AgentRunResult:
     """What training produced: the best and last evaluation points, the updates, the curve and rounds."""
 
 
-def resolve_model_preset(arch: ModelConfig, preset: Preset, dataset: Path, env: str | None) -> ModelConfig:
+def resolve_model_preset(arch: ModelConfig, preset: Preset, dataset: Path, env: str | None,
+                         drop_nonfinite: bool = False) -> ModelConfig:
     """`arch` with the preset's Table 4 values in the fields it leaves at 0 (lr, hidden, n_layers)."""
     if preset == "none":
         return arch
-    env_name = get_env_spec(env).name if env else load_dataset(dataset)[1].name
+    env_name = get_env_spec(env).name if env else load_dataset(dataset, drop_nonfinite=drop_nonfinite)[1].name
     p = paper_setting(Path(dataset).name, arch.kind, env_name)
     return replace(arch, lr=arch.lr or p.lr, hidden=arch.hidden or p.hidden,
                    n_layers=arch.n_layers or p.n_layers)
@@ -99,7 +100,7 @@ def run_model(*, dataset: Path, arch: ModelConfig, train: TrainConfig, out: Path
               overwrite: bool = False, progress: bool = True, tensorboard: bool = True) -> ModelRunResult:
     """Train (or resume) a dynamics model run of `arch` on `dataset` into `out`."""
     resolve_config(arch)  # an unknown family or a bad field fails before any data is read
-    arch = resolve_model_preset(arch, preset, dataset, env)
+    arch = resolve_model_preset(arch, preset, dataset, env, split.drop_nonfinite)
     if preset != "none":
         console.print(f"{preset} preset for {Path(dataset).name}: lr {arch.lr:g}, {arch.hidden} units, "
                       f"{arch.n_layers} layers")
