@@ -138,6 +138,13 @@ def test_evaluate_and_train_errors(tmp_path, hopper_file, capsys):
     for argv, msg in ((["evaluate", "--model", str(tmp_path)], "not an ombrl run folder"),
                       (["compare", str(tmp_path)], "has no static_metrics.json"),
                       (["compare"], "no run folders to compare"),
+                      (["train-model", "--dataset", str(hopper_file), "--max-epochs", "0"],
+                       "--max-epochs must be >= 1"),
+                      (["train-model", "--dataset", str(hopper_file), "--stop-fraction", "0"],
+                       "--stop-fraction must be in (0, 1)"),
+                      (["train-model", "--dataset", str(hopper_file), "--batch-size", "0"],
+                       "--batch-size must be >= 1"),
+                      (["demo", "--steps", "0", "--out", str(tmp_path / "demo")], "--steps must be >= 1"),
                       (["train-model", "--dataset", str(hopper_file), "--model", "gp"], "unknown model"),
                       (["train-model", "--dataset", str(tmp_path / "none.hdf5")], "dataset file not found")):
         with pytest.raises(SystemExit) as e:

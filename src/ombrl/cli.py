@@ -183,6 +183,24 @@ class ShipPolicies:
                           f"(normalized {spec.normalized_score(p['return_mean']):.1f})")
 
 
+def check_training(train: TrainConfig, val_fraction: float = 0.1, stop_fraction: float = 0.1,
+                   train_subset: int = 0) -> None:
+    """ConfigError, naming the option, on training settings that would crash mid-run or save an untrained
+    model (a zero batch, no epochs, an empty split)."""
+    for name in ("max_epochs", "batch_size", "val_batch", "checkpoint_every"):
+        if getattr(train, name) < 1:
+            raise ConfigError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(train, name)}")
+    if train.patience < 0:
+        raise ConfigError(f"--patience must be >= 0, got {train.patience}",
+                          "epochs without a better early-stopping NLL before training stops, e.g. 10")
+    for name, value in (("val-fraction", val_fraction), ("stop-fraction", stop_fraction)):
+        if not 0.0 < value < 1.0:
+            raise ConfigError(f"--{name} must be in (0, 1), got {value}",
+                              "a share of the episodes, e.g. 0.1")
+    if train_subset < 0:
+        raise ConfigError(f"--train-subset must be >= 0 (0 = all), got {train_subset}")
+
+
 @dataclass
 class TrainModel:
     """Train a dynamics model (DARMDN, DMDN or ENS) on a dataset and write a run folder."""
@@ -222,6 +240,7 @@ class TrainModel:
     def run(self) -> None:
         from ombrl.experiments.stages import DataSplit, run_model
 
+        check_training(self.train, self.val_fraction, self.stop_fraction, self.train_subset)
         split = DataSplit(self.val_fraction, self.split_seed, self.stop_fraction, self.train_subset,
                           self.drop_nonfinite)
         run_model(dataset=self.dataset, arch=self.arch, train=self.train, out=self.out, split=split,
@@ -795,6 +814,10 @@ class Demo:
     def run(self) -> None:
         from ombrl.experiments.demo import run_demo
 
+        sizes = (("steps", self.steps), ("epochs", self.epochs), ("mopo-updates", self.mopo_updates))
+        for name, value in sizes:
+            if value < 1:  # --steps 0 would generate D4RL's 1M transitions
+                raise ConfigError(f"--{name} must be >= 1, got {value}")
         run_demo(self.out, self.steps, self.seed, self.epochs, self.mopo_updates, self.overwrite, self.sac)
 
 
