@@ -76,3 +76,15 @@ def test_wrong_value_types_are_named():
     with pytest.raises(ConfigError, match="horizon = True"):
         agent_points({"horizon": [True]}, False)
     assert json.dumps(agent_points({"heuristic": ["esd"], "penalty": [1, 0.5]}, True))
+
+
+def test_fields_the_sweep_sets_and_values_that_name_one_point_twice_are_refused():
+    with pytest.raises(ConfigError, match="kind cannot be a grid field") as e:
+        model_points({"darmdn": {"kind": ["dmdn"]}})
+    assert "the grid's key" in e.value.hint
+    with pytest.raises(ConfigError, match="seed cannot be a grid field"):
+        agent_points({"seed": [1, 2]}, False)  # every point would run on the sweep's seeds anyway
+    for name, values in (("hidden", [100, 100]), ("lr", [1.0, 1]), ("lr", [1.2345671e-4, 1.2345674e-4])):
+        with pytest.raises(ConfigError, match="twice"):  # the last two: values a point's name spells alike
+            model_points({"darmdn": {name: values}})
+    assert len(model_points({"darmdn": {"lr": [1e-3, 3e-4]}})) == 2

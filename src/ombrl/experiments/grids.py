@@ -88,10 +88,14 @@ def _value_fits(value, hint) -> bool:
     return isinstance(value, hint) if isinstance(hint, type) else True
 
 
-def _check_fields(grid: dict, cls: type, where: str) -> None:
+def _check_fields(grid: dict, cls: type, where: str, reserved: dict[str, str] | None = None) -> None:
+    """ConfigError on a grid field `cls` lacks, one the sweep sets itself (`reserved`: field -> how it is
+    set), a value of the wrong type, or two values that would name the same point (its folder)."""
     names = {f.name for f in fields(cls)}
     hints = get_type_hints(cls, include_extras=True)
     for k, v in grid.items():
+        if k in (reserved or {}):
+            raise ConfigError(f"{where}: {k} cannot be a grid field", reserved[k])
         if k not in names:
             raise ConfigError(f"{where}: unknown field {k!r}", f"use fields of {cls.__name__}: "
                               + ", ".join(sorted(names)))
@@ -101,6 +105,11 @@ def _check_fields(grid: dict, cls: type, where: str) -> None:
         if bad:
             raise ConfigError(f"{where}: {k} = {bad[0]!r} is not a valid {k} ({_type_name(hints[k])})",
                               f"list values like {_example(cls, k)!r}")
+        shown = [_fmt(x) for x in v]
+        same = sorted({s for s in shown if shown.count(s) > 1})
+        if same:
+            raise ConfigError(f"{where}: {k} lists {same[0]} twice (its points would share a name and a "
+                              "folder)", "list each value once; floats must differ in 6 significant digits")
 
 
 def _type_name(hint) -> str:
@@ -129,7 +138,8 @@ def model_points(grid: dict) -> list[tuple[str, dict]]:
         family(fam)
         if not isinstance(sub, dict):
             raise ConfigError(f"model grid: {fam} must map fields to lists, got {sub!r}")
-        _check_fields(sub, ModelConfig, f"model grid {fam}")
+        _check_fields(sub, ModelConfig, f"model grid {fam}",
+                      {"kind": "the family is the grid's key: {\"darmdn\": {\"hidden\": [200]}}"})
         for p in expand(sub):
             try:  # a value out of range fails here, with its point named
                 resolve_config(ModelConfig(kind=fam, **p))
@@ -143,7 +153,8 @@ def agent_points(grid: dict, ensemble: bool) -> list[dict]:
     """MOPOConfig overrides for every point of an agent grid (heuristics only for ensembles)."""
     from ombrl.mopo.train import MOPOConfig
 
-    _check_fields(grid, MOPOConfig, "agent grid")
+    seeds = "the sweep sets the seeds: the grid runs on --seed, its best point on more (--seeds)"
+    _check_fields(grid, MOPOConfig, "agent grid", {"seed": seeds})
     sub = {k: v for k, v in grid.items() if ensemble or k not in ENSEMBLE_ONLY}
     points = expand(sub)
     for p in points:
@@ -154,8 +165,11 @@ def agent_points(grid: dict, ensemble: bool) -> list[dict]:
     return points
 
 
+def _fmt(v) -> str:
+    """A grid value as a point's name spells it."""
+    return f"{v:g}" if isinstance(v, float) else str(v)
+
+
 def point_name(params: dict) -> str:
     """A folder-safe name of a grid point: lr0.001-hidden200-n_layers1."""
-    def fmt(v) -> str:
-        return f"{v:g}" if isinstance(v, float) else str(v)
-    return "-".join(f"{k}{fmt(v)}" for k, v in params.items()) or "default"
+    return "-".join(f"{k}{_fmt(v)}" for k, v in params.items()) or "default"
