@@ -44,6 +44,8 @@ def test_data_make_uses_data_dir(tmp_path, monkeypatch):
     (["data", "make", "walker2d-medium-replay"], "walker2d-medium-replay is the replay buffer"),
     (["data", "make", "hopper-best"], "unknown dataset"),
     (["data", "make", "ant-random"], "unknown environment"),
+    (["data", "make", "hopper-random", "--format", "minari", "--out", "/tmp/x"], "--out is for --format"),
+    (["data", "make", "hopper-random", "--minari-id", "me/hopper-v0"], "are for --format minari"),
     (["frobnicate"], "unknown command"),
 ])
 def test_errors_are_clean(argv, message, capsys, tmp_path, monkeypatch):

@@ -100,6 +100,13 @@ class DataMake:
 
         if (self.steps is not None and self.steps <= 0) or self.n_envs <= 0:
             raise ConfigError(f"--steps and --n-envs must be positive (got {self.steps}, {self.n_envs})")
+        if self.format == "minari" and self.out is not None:
+            raise ConfigError("--out is for --format d4rl; a Minari dataset goes under $MINARI_DATASETS_PATH",
+                              "name it with --minari-id instead")
+        if self.format == "d4rl" and (self.minari_id is not None or self.overwrite):
+            raise ConfigError("--minari-id and --overwrite are for --format minari",
+                              "add --format minari, or leave them out (a D4RL file is regenerated only "
+                              "when its checksum fails)")
         if self.format == "minari":
             spec, level = parse_name(self.name)
             t = read_d4rl(cached_dataset(self.name, self.steps, self.seed, cache_dir(), self.n_envs,
