@@ -147,6 +147,10 @@ def test_evaluate_and_train_errors(tmp_path, hopper_file, capsys):
                       (["train-model", "--dataset", str(hopper_file), "--batch-size", "0"],
                        "--batch-size must be >= 1"),
                       (["demo", "--steps", "0", "--out", str(tmp_path / "demo")], "--steps must be >= 1"),
+                      (["sweep", "models", "--dataset", str(hopper_file), "--n-starts", "1", "--out",
+                        str(tmp_path / "sw")], "--n-starts >= 2"),
+                      (["sweep", "models", "--dataset", str(hopper_file), "--ens-members", "0", "--out",
+                        str(tmp_path / "sw")], "--ens-members must be >= 1"),
                       (["train-model", "--dataset", str(hopper_file), "--model", "gp"], "unknown model"),
                       (["train-model", "--dataset", str(tmp_path / "none.hdf5")], "dataset file not found")):
         with pytest.raises(SystemExit) as e:
