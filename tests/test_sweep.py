@@ -278,6 +278,8 @@ def test_round_points_give_every_point_the_same_model_transitions():
         round_points([{"horizon": 7}], 250_000)
     with pytest.raises(ConfigError, match="do not split"):
         round_points([{"penalty": 1.0}], 250_000)  # no horizon: no rollout batch to derive
+    with pytest.raises(ConfigError, match="rollout_batch is set from the transitions per round"):
+        round_points([{"horizon": 5, "rollout_batch": 100}, {"horizon": 5, "rollout_batch": 200}], 250_000)
     assert round_points(pts, 0) == pts
 
 

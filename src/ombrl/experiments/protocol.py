@@ -218,6 +218,9 @@ def round_points(points: list[dict], round_transitions: int) -> list[dict]:
         return points
     out = []
     for p in points:
+        if "rollout_batch" in p:  # it would be replaced: two points of the grid, one run each
+            raise ConfigError(f"agent grid point {p}: rollout_batch is set from the transitions per round",
+                              "leave rollout_batch out of the grid, or pass --round-transitions 0")
         h = p.get("horizon")
         if h is None or round_transitions % h:
             raise ConfigError(f"agent grid point {p}: {round_transitions} transitions per round do not split "
