@@ -459,7 +459,9 @@ class SweepAgents(_SweepEngine):
     """Model run folders (from `ombrl train-model` or `ombrl sweep models`)."""
     grid: str = "paper"
     """paper (h {1, 5, 50, 100} x lambda {0.1, 1, 5, 25} x heuristic {ma, mpd, esd} for ensembles) or a
-    JSON/YAML file mapping MOPO fields to lists, e.g. {"horizon": [5, 20], "penalty": [1, 5]}."""
+    JSON/YAML file mapping MOPO fields to lists, e.g. {"horizon": [5, 20], "penalty": [1, 5]}. The grid's
+    fields replace the same MOPO options given here (--horizon, --penalty, ...); the others set every
+    point."""
     seeds: int = 3
     """Seeds of the selected point (the paper: 3): the grid runs on --seed (0 by default), the selected point
     again on the next seeds - 1."""
