@@ -47,6 +47,8 @@ def test_data_make_uses_data_dir(tmp_path, monkeypatch):
     (["data", "make", "hopper-random", "--format", "minari", "--out", "/tmp/x"], "--out is for --format"),
     (["data", "make", "hopper-random", "--minari-id", "me/hopper-v0"], "are for --format minari"),
     (["frobnicate"], "unknown command"),
+    (["reproduce", "--preset", "study", "--snapshot"], "no --archive is given"),
+    (["reproduce", "--snapshot", "--out", "/nonexistent/runs", "--archive", "/tmp/a"], "does not exist"),
 ])
 def test_errors_are_clean(argv, message, capsys, tmp_path, monkeypatch):
     from ombrl.behavior import named
@@ -57,6 +59,21 @@ def test_errors_are_clean(argv, message, capsys, tmp_path, monkeypatch):
     assert e.value.code == 2
     err = capsys.readouterr().err
     assert message in err.replace("\n", " ") and "Traceback" not in err
+
+
+def test_reproduce_snapshot_copies_the_unfinished_trials(tmp_path, capsys):
+    run = tmp_path / "runs" / "hopper-medium" / "agents" / "ens" / "h50"
+    run.mkdir(parents=True)
+    (run / "run.json").write_text("{}")
+    (run / "portable.msgpack").write_bytes(b"state")
+    argv = ["reproduce", "--preset", "study", "--out", str(tmp_path / "runs"), "--archive",
+            str(tmp_path / "study" / "runs"), "--snapshot"]
+    main(argv)
+    assert "2 file(s) of unfinished trials written" in capsys.readouterr().out
+    copied = tmp_path / "study" / "runs-inflight" / "hopper-medium" / "agents" / "ens" / "h50"
+    assert (copied / "portable.msgpack").read_bytes() == b"state" and (copied / "run.json").is_file()
+    main(argv)
+    assert "nothing changed" in capsys.readouterr().out
 
 
 @pytest.mark.slow  # over 20 s on 2 cores; `pytest -m 'not slow'` skips it

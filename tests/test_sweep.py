@@ -447,6 +447,41 @@ def test_archive_keeps_summaries_only_and_restore_never_touches_a_run(tmp_path):
     assert restore(arch, fresh) == []  # finished: left alone
 
 
+def test_an_unfinished_trial_travels_in_its_portable_checkpoint_and_leaves_when_finished(tmp_path):
+    from ombrl.experiments.archive import archive_all, archive_inflight, archive_trial, restore_inflight
+
+    runs, arch = tmp_path / "runs", tmp_path / "study" / "runs"
+    flying = tmp_path / "study" / "runs-inflight"
+    for name in ("a", "b", "done"):
+        (runs / "agents" / name).mkdir(parents=True)
+        (runs / "agents" / name / "run.json").write_text(json.dumps({"run": name}))
+        (runs / "agents" / name / "portable.msgpack").write_bytes(b"p" + name.encode())
+        (runs / "agents" / name / "checkpoint.msgpack").write_bytes(b"x" * 1000)  # with the buffer: stays
+        (runs / "agents" / f"{name}.attempts.log").write_text("2026-12-19T23:07:43Z pid 1\n")
+    (runs / "agents" / "done" / "trial.json").write_text("{}")  # finished: archived as a summary instead
+    (runs / "agents" / "b" / "replays.jsonl").write_text('{"updates": 40}\n')
+    written = archive_inflight(runs, arch)
+    assert sorted(str(p.relative_to(flying)) for p in written) == [
+        "agents/a.attempts.log", "agents/a/portable.msgpack", "agents/a/run.json", "agents/b.attempts.log",
+        "agents/b/portable.msgpack", "agents/b/replays.jsonl", "agents/b/run.json"]
+    assert archive_inflight(runs, arch) == []  # nothing changed: nothing written
+    assert not (arch / "agents" / "a").exists()  # the report's tree holds finished trials only
+    fresh = tmp_path / "fresh"
+    (fresh / "agents" / "b").mkdir(parents=True)
+    (fresh / "agents" / "b" / "run.json").write_text(json.dumps({"run": "another"}))  # left alone
+    assert restore_inflight(arch, fresh) == [fresh / "agents" / "a"]
+    assert (fresh / "agents" / "a" / "portable.msgpack").read_bytes() == b"pa"
+    assert (fresh / "agents" / "a.attempts.log").read_text().count("\n") == 1  # its starts go on counting
+    assert not (fresh / "agents" / "a" / "checkpoint.msgpack").exists()
+    assert restore_inflight(arch, fresh) == []  # it has a checkpoint now: never overwritten
+    # finished: its summary is archived, and its in-flight copy goes
+    (runs / "agents" / "a" / "trial.json").write_text("{}")
+    archive_trial(runs / "agents" / "a", runs, arch)
+    assert not (flying / "agents" / "a").exists() and not (flying / "agents" / "a.attempts.log").exists()
+    assert (flying / "agents" / "b" / "portable.msgpack").is_file()
+    assert all("a" not in p.parts for p in archive_all(runs, arch) if flying in p.parents)
+
+
 def test_archive_and_restore_write_trial_json_last(tmp_path, monkeypatch):
     from ombrl.experiments import archive
 

@@ -529,10 +529,20 @@ class Reproduce(_SweepEngine):
     """A folder to commit (e.g. results/study/runs): each finished trial's summary (run.json, trial.json,
     results, curves, static metrics, figures, a model's parameters; no checkpoints or buffers) is copied
     there as it lands, and on a fresh machine the trials found there are restored into --out and not run
-    again. `ombrl report ARCHIVE` rebuilds the report from it alone."""
+    again. `ombrl report ARCHIVE` rebuilds the report from it alone. Unfinished MOPO trials' portable
+    checkpoints (a few MB each, no buffer) go to ARCHIVE-inflight with --snapshot; a fresh machine resumes
+    them from there."""
+    snapshot: bool = False
+    """Only copy the unfinished MOPO trials under --out (their portable checkpoints, saved with every
+    checkpoint) to ARCHIVE-inflight, and exit: commit that folder to carry them to another machine. Safe
+    beside a running reproduce."""
 
     def run(self) -> None:
         from ombrl.experiments.reproduce import reproduce
+
+        if self.snapshot:
+            self._snapshot()
+            return
 
         res = reproduce(self.preset, self.out, self.datasets, self.models, self.seeds, self.seed,
                         self.engine_args(), self.dry_run, stop_after=self.stop_after,
@@ -546,6 +556,19 @@ class Reproduce(_SweepEngine):
         console.print(f"report: {self.out / 'report' / 'report.md'}")
         _report_unselected(res["unselected"])
         _report_failures(res)
+
+    def _snapshot(self) -> None:
+        from ombrl.experiments.archive import archive_inflight, inflight_root
+
+        if self.archive is None:
+            raise ConfigError("--snapshot copies unfinished trials into the archive's in-flight folder, "
+                              "and no --archive is given",
+                              "pass the run's --archive too (e.g. results/study/runs)")
+        if not Path(self.out).is_dir():
+            raise ConfigError(f"--out {self.out} does not exist", "pass the --out of the running reproduce")
+        written = archive_inflight(self.out, self.archive)
+        console.print(f"{len(written)} file(s) of unfinished trials written to {inflight_root(self.archive)}"
+                      + (" (nothing changed since the last snapshot)" if not written else ""))
 
 
 @dataclass

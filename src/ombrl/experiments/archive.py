@@ -9,23 +9,34 @@ its fitted parameters, a few MB) to the same relative place under the archive; `
 archived summary back into the run folders that lack it, and `run_trials` then finds each one finished (its
 trial.json) and reuses it. `ombrl report ARCHIVE` rebuilds the report from the archive alone: the sweep
 summaries (models.json, agents.json) are archived with their folders relative to themselves.
+
+A MOPO trial still running has a portable checkpoint (`ombrl.mopo.portable`: its state without the model
+buffer, a few MB): `archive_inflight` copies it with the run's identity and attempts log into a sibling
+folder, ARCHIVE-inflight (outside the tree the report reads); `restore_inflight` puts it back into a fresh
+machine's run folder, where the trial resumes from it instead of from zero. A trial's in-flight copy is
+removed from the archive when the trial is archived finished.
 """
 
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 from ombrl.atomic import atomic_write_bytes
-from ombrl.experiments.sweep import TRIAL_FILE
+from ombrl.experiments.sweep import TRIAL_FILE, attempts_log
+from ombrl.mopo.portable import PORTABLE, REPLAY_FILE
 from ombrl.mopo.results import CROSS_FILE, FQE_FILE
+from ombrl.mopo.train import CHECKPOINT
 
 SUMMARY_FILES = ("run.json", TRIAL_FILE, "results.json", "curve.jsonl", "rounds.jsonl", "static_metrics.json",
                  "metrics.jsonl", "train_config.json", "model.json", "model.msgpack", CROSS_FILE,
-                 FQE_FILE)
+                 FQE_FILE, REPLAY_FILE)
 """A finished run's small files (model.msgpack: a model run's fitted parameters, which its agents need;
 cross_eval.jsonl and fqe.jsonl: its kept actors' returns in models scored later and their FQE values,
-archived again when re-archived)."""
+archived again when re-archived; replays.jsonl: its resumes from a portable checkpoint)."""
+INFLIGHT_FILES = ("run.json", REPLAY_FILE, PORTABLE)
+"""What an unfinished MOPO trial's in-flight copy holds (with the attempts log beside its folder)."""
 SWEEP_FILES = ("models.json", "agents.json", "reproduce.json")
 """Sweep summaries, archived beside the trial folders they name."""
 MAX_BYTES = 16 * 2**20
@@ -57,11 +68,66 @@ def archive_trial(folder: Path, runs: Path, archive: Path) -> list[Path]:
     folder, runs = Path(folder).resolve(), Path(runs).resolve()
     if not (folder / TRIAL_FILE).is_file():
         return []
-    dst = Path(archive) / folder.relative_to(runs)
+    rel = folder.relative_to(runs)
+    dst = Path(archive) / rel
     # trial.json last: an archive cut short (a kill as a trial lands) is not taken as a finished trial
     files = sorted(summary_files(folder), key=lambda f: f.name == TRIAL_FILE)
     targets = [(f, dst / f.relative_to(folder)) for f in files]
-    return [t for f, t in targets if _write(t, f.read_bytes(), f.stat().st_mtime)]
+    written = [t for f, t in targets if _write(t, f.read_bytes(), f.stat().st_mtime)]
+    flying = inflight_root(archive) / rel
+    if flying.is_dir():  # finished: its in-flight copy is stale
+        shutil.rmtree(flying)
+        attempts_log(flying).unlink(missing_ok=True)
+    return written
+
+
+def inflight_root(archive: Path) -> Path:
+    """Where the in-flight copies of an archive's unfinished trials go: ARCHIVE-inflight beside it."""
+    archive = Path(archive)
+    return archive.with_name(archive.name + "-inflight")
+
+
+def archive_inflight(runs: Path, archive: Path) -> list[Path]:
+    """Copy every unfinished MOPO trial's portable checkpoint under `runs` (with its run.json, replays and
+    attempts log) to the same place under `inflight_root(archive)`; returns the files written. Commit them,
+    and a fresh machine resumes those trials where they were (`restore_inflight`)."""
+    runs, root = Path(runs).resolve(), inflight_root(archive)
+    out = []
+    for ckpt in sorted(runs.rglob(PORTABLE)):
+        folder = ckpt.parent
+        if (folder / TRIAL_FILE).is_file():
+            continue
+        dst = root / folder.relative_to(runs)
+        pairs = [(folder / f, dst / f) for f in INFLIGHT_FILES] + [(attempts_log(folder), attempts_log(dst))]
+        out += [t for f, t in pairs if f.is_file() and _write(t, f.read_bytes())]
+    return out
+
+
+def restore_inflight(archive: Path, runs: Path) -> list[Path]:
+    """Copy each in-flight copy under `inflight_root(archive)` into its run folder under `runs` where that
+    folder has no checkpoint of its own and is not finished (a fresh machine); returns the folders restored.
+    A folder holding another run (its run.json differs) is never touched. The portable checkpoint is copied
+    last, so a restore cut short is finished by the next one."""
+    restored = []
+    root = inflight_root(archive)
+    if not root.is_dir():
+        return restored
+    for ckpt in sorted(root.rglob(PORTABLE)):
+        src = ckpt.parent
+        dst = Path(runs) / src.relative_to(root)
+        if any((dst / f).is_file() for f in (TRIAL_FILE, CHECKPOINT, PORTABLE)):
+            continue
+        mine, archived = dst / "run.json", src / "run.json"
+        if mine.is_file() and (not archived.is_file() or mine.read_bytes() != archived.read_bytes()):
+            continue
+        dst.mkdir(parents=True, exist_ok=True)
+        if attempts_log(src).is_file() and not attempts_log(dst).is_file():
+            atomic_write_bytes(attempts_log(dst), attempts_log(src).read_bytes())
+        for f in INFLIGHT_FILES:  # the checkpoint last
+            if (src / f).is_file():
+                atomic_write_bytes(dst / f, (src / f).read_bytes())
+        restored.append(dst)
+    return restored
 
 
 def _relative_folders(obj, base: Path):
@@ -99,12 +165,13 @@ def archive_sweeps(runs: Path, archive: Path, names: tuple[str, ...] = SWEEP_FIL
 
 
 def archive_all(runs: Path, archive: Path) -> list[Path]:
-    """Archive every finished trial under `runs`, and the sweep summaries; returns the files written."""
+    """Archive every finished trial under `runs`, the unfinished MOPO trials' portable checkpoints and the
+    sweep summaries; returns the files written."""
     runs = Path(runs).resolve()
     out = []
     for trial in sorted(runs.rglob(TRIAL_FILE)):
         out += archive_trial(trial.parent, runs, archive)
-    return out + archive_sweeps(runs, archive)
+    return out + archive_inflight(runs, archive) + archive_sweeps(runs, archive)
 
 
 def restore(archive: Path, runs: Path) -> list[Path]:

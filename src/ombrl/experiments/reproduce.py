@@ -13,7 +13,7 @@ from typing import Callable
 from rich.console import Console
 
 from ombrl.errors import ConfigError
-from ombrl.experiments.archive import archive_all, archive_sweeps, archive_trial, restore
+from ombrl.experiments.archive import archive_all, archive_sweeps, archive_trial, restore, restore_inflight
 from ombrl.experiments.grids import PAPER_AGENT_GRID, PAPER_MODEL_GRID
 from ombrl.experiments.protocol import EVALUATE
 
@@ -269,6 +269,10 @@ def _archiving(engine_args: dict, out: Path, archive: Path) -> dict:
     restored = restore(archive, out)
     if restored:
         console.print(f"restored {len(restored)} finished trial(s) from {archive}")
+    flying = restore_inflight(archive, out)
+    if flying:
+        console.print(f"restored {len(flying)} unfinished trial(s) from {archive}-inflight: they resume from "
+                      "their portable checkpoints")
     report = engine_args.get("on_done")
 
     def on_done(o) -> None:

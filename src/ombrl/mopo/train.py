@@ -7,6 +7,7 @@ Python only loops over rounds, evaluates in the real env every `eval_every` upda
 
 from __future__ import annotations
 
+import json
 import logging
 from dataclasses import asdict, dataclass, replace
 from functools import partial
@@ -26,6 +27,7 @@ from ombrl.errors import ConfigError
 from ombrl.evaluation import evaluate_policy
 from ombrl.models.fitted import FittedModel
 from ombrl.models.uncertainty import DISAGREEMENT, HEURISTICS
+from ombrl.mopo import portable
 from ombrl.mopo.results import CURVE_FILE, RESULTS_FILE, ROUNDS_FILE, AgentResult, EvalPoint
 from ombrl.mopo.rollout import ModelBuffer, policy_return_in_model, rollout
 from ombrl.progress import progress_bar
@@ -223,6 +225,16 @@ def _round(sac: SAC, cfg: RoundShape, termination_fn, model: FittedModel, sac_st
     return sac_state, buffer, info
 
 
+@partial(jax.jit, static_argnums=(0, 1, 2), donate_argnums=(5,))
+def _replay(sac: SAC, cfg: RoundShape, termination_fn, model: FittedModel, actor, buffer: ModelBuffer,
+            data: Batch, key, penalty) -> ModelBuffer:
+    """A round's rollouts into `buffer` alone, drawn as `_round` draws them from the same round key: what
+    rebuilds the model buffer from a portable checkpoint."""
+    k_start, k_roll, _ = jax.random.split(key, 3)
+    buffer, _ = round_rollouts(sac, cfg, termination_fn, model, actor, buffer, data, k_start, k_roll, penalty)
+    return buffer
+
+
 def mopo_round(sac: SAC, shape: RoundShape, termination_fn: Callable, model: FittedModel,
                sac_state: SACState, buffer: ModelBuffer, data: Batch, key: jax.Array,
                penalty: float | jax.Array) -> tuple[SACState, ModelBuffer, dict[str, jax.Array]]:
@@ -351,26 +363,34 @@ def train_mopo(model: FittedModel, data: Transitions, env: EnvSpec, run: Path, c
     starts = episode_starts(data)
     ckpt = Checkpointer.file(run / CHECKPOINT, meta_key="log")
     done = _Progress((), (), None, 0)
+    shape, penalty = RoundShape.of(cfg), jnp.float32(cfg.penalty)
+    window = portable.Window(cfg.capacity)
     restored = ckpt.load({"state": state, "buffer": buffer, "key": key}, parse=_Progress.from_json)
     if restored is not None:
         done = restored.meta
         state, buffer, key = (restored.tree["state"], restored.tree["buffer"],
                               jnp.asarray(restored.tree["key"]))
+    else:  # a run moved to another machine: its committed portable checkpoint, the buffer replayed
+        back = _load_portable(sac, shape, env, model, data_b, run, state, key, buffer, penalty)
+        if back is not None:
+            state, buffer, key, done, window = back.state, back.buffer, back.key, back.progress, back.window
+            _record_replay(run, done.updates, back.replay)
     curve, rounds, best, done_updates = list(done.curve), list(done.rounds), done.best, done.updates
     write_json(run / "config.json", {"env": env.name, "model": model.config.to_dict(), "mopo": asdict(cfg),
                                      "sac": asdict(sac_cfg)})
     rounds_per_eval = max(1, -(-cfg.eval_every // cfg.rollout_every))
     rounds_per_ckpt = max(1, -(-cfg.checkpoint_every // cfg.rollout_every))
     n_rounds = -(-cfg.n_updates // cfg.rollout_every)
-    shape, penalty = RoundShape.of(cfg), jnp.float32(cfg.penalty)
     with (RunLog(run, MOPO_STREAMS, tensorboard) as log,
           progress_bar(n_rounds * cfg.rollout_every, "MOPO", progress) as advance):
         log.restore(curve=[c.to_json() for c in curve], rounds=rounds)
         advance(done_updates)
         for r in range(done_updates // cfg.rollout_every, n_rounds):
             key, k = jax.random.split(key)
+            before = window.before(state.actor, k, buffer)  # copies: the round consumes state and buffer
             state, buffer, info = _round(sac, shape, env.termination_fn, model, state, buffer, data_b, k,
                                          penalty)
+            window.add(before, buffer)
             done_updates += cfg.rollout_every
             rounds.append({"updates": done_updates, **{k: float(v) for k, v in info.items()}})
             log.append("rounds", rounds[-1])
@@ -390,8 +410,10 @@ def train_mopo(model: FittedModel, data: Transitions, env: EnvSpec, run: Path, c
                     on_eval(curve[-1].to_json())
                 advance(0, eval_return=point.return_mean)
             if (r + 1) % rounds_per_ckpt == 0 or r + 1 == n_rounds:
-                ckpt.save({"state": state, "buffer": buffer, "key": key},
-                          _Progress(tuple(curve), tuple(rounds), best, done_updates).to_json())
+                progress_log = _Progress(tuple(curve), tuple(rounds), best, done_updates).to_json()
+                ckpt.save({"state": state, "buffer": buffer, "key": key}, progress_log)
+                if window.complete:  # (a run resumed from a full checkpoint refills its window first)
+                    portable.save(run / portable.PORTABLE, state, key, window, buffer, progress_log)
                 log.write()  # the logs on disk end where the checkpoint does, so a resume appends to them
             advance(cfg.rollout_every, critic=float(info["critic_loss"]), u=float(info["rollout_u"]))
         result = AgentResult(best, curve[-1], done_updates, tuple(curve), tuple(rounds))
@@ -399,6 +421,42 @@ def train_mopo(model: FittedModel, data: Transitions, env: EnvSpec, run: Path, c
         write_json(run / RESULTS_FILE, result.to_json())
         log.write()
     return result
+
+
+def _load_portable(sac: SAC, shape: RoundShape, env: EnvSpec, model: FittedModel, data_b: Batch, run: Path,
+                   state: SACState, key: jax.Array, buffer: ModelBuffer, penalty) -> portable.Resumed | None:
+    def replay(actor, buf: ModelBuffer, k) -> ModelBuffer:
+        return _replay(sac, shape, env.termination_fn, model, actor, buf, data_b, k, penalty)
+
+    return portable.load(run / portable.PORTABLE, state, key, buffer, replay, _Progress.from_json)
+
+
+def replay_portable(model: FittedModel, data: Transitions, env: EnvSpec, run: Path, cfg: MOPOConfig,
+                    sac_cfg: SACConfig) -> portable.Resumed | None:
+    """The MOPO run in `run` read back from its portable checkpoint with its model buffer replayed (None when
+    it has none), as a resume without the full checkpoint starts; `.replay` says whether the buffer came back
+    bit for bit. Nothing in `run` is written."""
+    cfg = cfg.resolved()
+    sac = SAC(env.obs_dim, env.action_dim, sac_cfg)
+    key, k_init = jax.random.split(jax.random.PRNGKey(cfg.seed))
+    return _load_portable(sac, RoundShape.of(cfg), env, model, _data_batch(data), run, sac.init(k_init), key,
+                          ModelBuffer.empty(cfg.capacity, env.obs_dim, env.action_dim),
+                          jnp.float32(cfg.penalty))
+
+
+def _record_replay(run: Path, updates: int, replay: dict) -> None:
+    """Append the replay's record to the run's REPLAY_FILE and say how it went."""
+    with open(run / portable.REPLAY_FILE, "a") as f:
+        f.write(json.dumps({"updates": updates, **replay}) + "\n")
+    where = f"{run} at {updates:,} updates from {portable.PORTABLE} ({replay['rounds']} rounds replayed"
+    if replay["exact"]:
+        logger.info(f"resumed {where}: the model buffer is back bit for bit)")
+    else:
+        logger.warning(f"resumed {where}): the model buffer is not back bit for bit (this machine rounds the "
+                       f"rollouts differently; write position and size "
+                       f"{'equal' if replay['same_write_position'] else 'DIFFER'}, largest difference over "
+                       f"{portable.SAMPLE_ROWS} sampled rows {replay['sample_max_abs_diff']:.3g}); recorded "
+                       f"in {portable.REPLAY_FILE}")
 
 
 def _evaluate(sac: SAC, state, env: EnvSpec, cfg: MOPOConfig, updates: int, model: FittedModel,
