@@ -5,6 +5,8 @@
 # checkpoint in runs/study. Rerun the same command to resume.
 #
 # Usage: nice bash bench/study.sh [extra `ombrl reproduce` options, e.g. --models dmdn --stop-after models]
+#        bash bench/study.sh --snapshot   (beside it: the unfinished trials' portable checkpoints into
+#        results/study/runs-inflight, to commit; a fresh machine resumes them from there)
 #   STUDY_CORE=1 pins the driver to one core (with one XLA thread) and runs its trials in-process, one at a
 #   time, so two such drivers (e.g. two families' finals) share the 2 cores without oversubscribing them;
 #   without it the trials run on Ray Tune, one per core.

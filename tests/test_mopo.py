@@ -171,6 +171,18 @@ def test_mopo_config_errors(tmp_path):
         MOPOConfig(heuristic="max")
 
 
+@pytest.mark.parametrize("field, value, message", [
+    ("horizon", 0, "horizon 0: must be >= 1"), ("eval_episodes", 0, "eval_episodes 0: must be >= 1"),
+    ("checkpoint_every", -5, "checkpoint_every -5"), ("eval_every", 0, "eval_every 0"),
+    ("penalty", float("nan"), "finite number >= 0"), ("penalty", -1.0, "finite number >= 0"),
+    ("model_eval_starts", -1, "model_eval_starts must be >= 0"),
+])
+def test_mopo_configs_that_cannot_mean_anything_are_refused(field, value, message):
+    with pytest.raises(ConfigError, match=message):
+        MOPOConfig(**{field: value})
+    MOPOConfig(penalty=0.0, model_eval_starts=0)  # no penalty, no model evaluation: both meaningful
+
+
 def test_critic_converges_to_the_closed_form_value_of_a_constant_reward_model(tmp_path):
     """A model MDP with reward c, std sigma on every dim and no terminations: with the entropy bonus off,
     every Q(s, a) is (c - lambda ||sigma||) / (1 - gamma). The loop's critic must reach it and stay there."""

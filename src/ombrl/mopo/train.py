@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 from dataclasses import asdict, dataclass, replace
 from functools import partial
 from pathlib import Path
@@ -90,12 +91,21 @@ class MOPOConfig:
             raise ConfigError(f"unknown uncertainty heuristic {self.heuristic!r}", f"use one of {HEURISTICS}")
         if not 0.0 <= self.real_ratio <= 1.0:
             raise ConfigError(f"real_ratio must be in [0, 1], got {self.real_ratio}")
-        if min(self.horizon or 1, self.rollout_batch, self.rollout_every, self.n_updates,
-               self.retain_rounds) < 1:
-            raise ConfigError("horizon, rollout_batch, rollout_every, retain_rounds and n_updates must be "
-                              ">= 1")
-        if self.max_buffer < 0:
-            raise ConfigError(f"max_buffer must be >= 0 (0 = no cap), got {self.max_buffer}")
+        counts = {"horizon": 1 if self.horizon is None else self.horizon, "rollout_batch": self.rollout_batch,
+                  "rollout_every": self.rollout_every, "retain_rounds": self.retain_rounds,
+                  "n_updates": self.n_updates, "eval_every": self.eval_every,
+                  "eval_episodes": self.eval_episodes, "checkpoint_every": self.checkpoint_every}
+        low = {k: v for k, v in counts.items() if v < 1}
+        if low:
+            raise ConfigError(f"{', '.join(f'{k} {v}' for k, v in low.items())}: must be >= 1",
+                              "an evaluation needs at least one episode; rounds, rollouts and schedules at "
+                              "least one step")
+        if self.penalty is not None and not (math.isfinite(self.penalty) and self.penalty >= 0):
+            raise ConfigError(f"penalty (lambda) must be a finite number >= 0, got {self.penalty}",
+                              "MOPO subtracts lambda u(s, a) from the reward: 0 turns the penalty off")
+        if self.max_buffer < 0 or self.model_eval_starts < 0:
+            raise ConfigError("max_buffer and model_eval_starts must be >= 0 (0 = off), got "
+                              f"{self.max_buffer} and {self.model_eval_starts}")
 
     def resolved(self, **preset) -> "MOPOConfig":
         """This config with its unset (None) fields taken from `preset` (e.g. the paper's Table 4 row:
