@@ -447,6 +447,22 @@ def test_archive_keeps_summaries_only_and_restore_never_touches_a_run(tmp_path):
     assert restore(arch, fresh) == []  # finished: left alone
 
 
+def test_sweep_agents_refuses_model_runs_of_one_folder_name(tmp_path):
+    from ombrl.agents.sac import SACConfig
+    from ombrl.experiments.protocol import sweep_agents
+    from ombrl.mopo.train import MOPOConfig
+
+    runs = []
+    for parent in ("a", "b"):
+        run = tmp_path / parent / "ens"
+        run.mkdir(parents=True)
+        (run / "run.json").write_text(json.dumps({"stage": "model", "model": {"kind": "ens"}}))
+        runs.append(run)
+    with pytest.raises(ConfigError, match="share the folder name 'ens'") as e:
+        sweep_agents(runs, tmp_path / "out", {"horizon": [5]}, MOPOConfig(), SACConfig())
+    assert "distinct folder names" in e.value.hint and not (tmp_path / "out").exists()
+
+
 def test_an_unfinished_trial_travels_in_its_portable_checkpoint_and_leaves_when_finished(tmp_path):
     from ombrl.experiments.archive import archive_all, archive_inflight, archive_trial, restore_inflight
 

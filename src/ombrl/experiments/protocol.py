@@ -246,6 +246,14 @@ def sweep_agents(model_runs: list[Path], out: Path, grid: dict, base, sac, *, se
 
     if seeds < 1:
         raise ConfigError(f"--seeds must be >= 1, got {seeds}")
+    names = [Path(r).name for r in model_runs]
+    same = sorted({n for n in names if names.count(n) > 1})
+    if same:  # their agents' folders (<out>/<name>/...) and agents.json entries would collide
+        both = ", ".join(str(r) for r in model_runs if Path(r).name == same[0])
+        raise ConfigError(f"--model runs share the folder name {same[0]!r} ({both}): each model's agents are "
+                          "named by its folder's name",
+                          "pass each model run once, under distinct folder names (a symlink under another "
+                          "name will do)")
     base = base.resolved()  # trial parameters hold values, never "unset"
     summary: dict = {"grid": grid, "seeds": seeds, "models": {}, "failures": []}
     if base.seed:  # only then: the summaries of sweeps from seed 0 stay as they were
