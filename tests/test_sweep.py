@@ -408,7 +408,8 @@ def test_sweep_agents_cli_selects_a_point_and_reruns_it_with_seeds(tiny, tmp_pat
     assert "no point selected" in capsys.readouterr().out
 
 
-def test_archive_keeps_summaries_only_and_restore_never_touches_a_run(tmp_path):
+def test_archive_keeps_summaries_only_and_restore_never_touches_a_run(tmp_path, caplog):
+    from ombrl.experiments import archive
     from ombrl.experiments.archive import archive_all, restore
 
     runs, arch = tmp_path / "runs", tmp_path / "arch"
@@ -420,8 +421,11 @@ def test_archive_keeps_summaries_only_and_restore_never_touches_a_run(tmp_path):
         (runs / name / "train_state.msgpack").write_bytes(b"x" * 1000)  # a checkpoint: never archived
     (runs / "c").mkdir()
     (runs / "c" / "run.json").write_text("{}")  # unfinished (no trial.json): not archived
+    (runs / "b" / "model.msgpack").write_bytes(b"")
+    os.truncate(runs / "b" / "model.msgpack", archive.MAX_BYTES + 1)  # too large to commit: named, not copied
     (runs / "models.json").write_text(json.dumps({"final": {"a": {"folder": str((runs / "a").resolve())}}}))
     archive_all(runs, arch)
+    assert "not archived: " in caplog.text and "model.msgpack is 16.0 MiB" in caplog.text
     assert sorted(str(p.relative_to(arch)) for p in arch.rglob("*") if p.is_file()) == [
         "a/figures/curve.png", "a/run.json", "a/trial.json", "b/figures/curve.png", "b/run.json",
         "b/trial.json", "models.json"]

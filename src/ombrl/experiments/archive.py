@@ -20,6 +20,7 @@ removed from the archive when the trial is archived finished.
 from __future__ import annotations
 
 import json
+import logging
 import shutil
 from pathlib import Path
 
@@ -28,6 +29,8 @@ from ombrl.experiments.sweep import TRIAL_FILE, attempts_log
 from ombrl.mopo.portable import PORTABLE, REPLAY_FILE
 from ombrl.mopo.results import CROSS_FILE, FQE_FILE
 from ombrl.mopo.train import CHECKPOINT
+
+logger = logging.getLogger(__name__)
 
 SUMMARY_FILES = ("run.json", TRIAL_FILE, "results.json", "curve.jsonl", "rounds.jsonl", "static_metrics.json",
                  "metrics.jsonl", "train_config.json", "model.json", "model.msgpack", CROSS_FILE,
@@ -57,9 +60,15 @@ def _write(dst: Path, data: bytes, src_mtime: float | None = None) -> bool:
 
 def summary_files(folder: Path) -> list[Path]:
     """The files of a run folder that an archive keeps: SUMMARY_FILES and figures/*.png, each under
-    MAX_BYTES (checkpoints, buffers and event files are never among them)."""
-    files = [folder / f for f in SUMMARY_FILES] + sorted((folder / "figures").glob("*.png"))
-    return [f for f in files if f.is_file() and f.stat().st_size <= MAX_BYTES]
+    MAX_BYTES (checkpoints, buffers and event files are never among them); a larger one is named in a
+    warning, since a fresh machine will lack it (a model's parameters: its agents could not run there)."""
+    files = [f for f in [folder / f for f in SUMMARY_FILES] + sorted((folder / "figures").glob("*.png"))
+             if f.is_file()]
+    for f in files:
+        if f.stat().st_size > MAX_BYTES:
+            logger.warning(f"not archived: {f} is {f.stat().st_size / 2**20:.1f} MiB, over the archive's "
+                           f"{MAX_BYTES / 2**20:.0f} MiB per file (the repository's files stay under 20 MiB)")
+    return [f for f in files if f.stat().st_size <= MAX_BYTES]
 
 
 def archive_trial(folder: Path, runs: Path, archive: Path) -> list[Path]:
