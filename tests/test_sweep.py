@@ -480,9 +480,13 @@ def test_an_unfinished_trial_travels_in_its_portable_checkpoint_and_leaves_when_
         (runs / "agents" / f"{name}.attempts.log").write_text("2026-12-19T23:07:43Z pid 1\n")
     (runs / "agents" / "done" / "trial.json").write_text("{}")  # finished: archived as a summary instead
     (runs / "agents" / "b" / "replays.jsonl").write_text('{"updates": 40}\n')
+    (runs / "agents" / "a" / "actors").mkdir()  # kept actors: only this machine has them until FQE
+    (runs / "agents" / "a" / "actors" / "10000.msgpack").write_bytes(b"actor")
+    (runs / "agents" / "a" / "best_actor.msgpack").write_bytes(b"best")
     written = archive_inflight(runs, arch)
     assert sorted(str(p.relative_to(flying)) for p in written) == [
-        "agents/a.attempts.log", "agents/a/portable.msgpack", "agents/a/run.json", "agents/b.attempts.log",
+        "agents/a.attempts.log", "agents/a/actors/10000.msgpack", "agents/a/best_actor.msgpack",
+        "agents/a/portable.msgpack", "agents/a/run.json", "agents/b.attempts.log",
         "agents/b/portable.msgpack", "agents/b/replays.jsonl", "agents/b/run.json"]
     assert archive_inflight(runs, arch) == []  # nothing changed: nothing written
     assert not (arch / "agents" / "a").exists()  # the report's tree holds finished trials only
@@ -491,6 +495,8 @@ def test_an_unfinished_trial_travels_in_its_portable_checkpoint_and_leaves_when_
     (fresh / "agents" / "b" / "run.json").write_text(json.dumps({"run": "another"}))  # left alone
     assert restore_inflight(arch, fresh) == [fresh / "agents" / "a"]
     assert (fresh / "agents" / "a" / "portable.msgpack").read_bytes() == b"pa"
+    assert (fresh / "agents" / "a" / "actors" / "10000.msgpack").read_bytes() == b"actor"
+    assert (fresh / "agents" / "a" / "best_actor.msgpack").read_bytes() == b"best"
     assert (fresh / "agents" / "a.attempts.log").read_text().count("\n") == 1  # its starts go on counting
     assert not (fresh / "agents" / "a" / "checkpoint.msgpack").exists()
     assert restore_inflight(arch, fresh) == []  # it has a checkpoint now: never overwritten

@@ -28,7 +28,7 @@ from ombrl.atomic import atomic_write_bytes
 from ombrl.experiments.sweep import TRIAL_FILE, attempts_log
 from ombrl.mopo.portable import PORTABLE, REPLAY_FILE
 from ombrl.mopo.results import CROSS_FILE, FQE_FILE
-from ombrl.mopo.train import CHECKPOINT
+from ombrl.mopo.train import ACTORS, CHECKPOINT
 
 logger = logging.getLogger(__name__)
 
@@ -38,8 +38,17 @@ SUMMARY_FILES = ("run.json", TRIAL_FILE, "results.json", "curve.jsonl", "rounds.
 """A finished run's small files (model.msgpack: a model run's fitted parameters, which its agents need;
 cross_eval.jsonl and fqe.jsonl: its kept actors' returns in models scored later and their FQE values,
 archived again when re-archived; replays.jsonl: its resumes from a portable checkpoint)."""
-INFLIGHT_FILES = ("run.json", REPLAY_FILE, PORTABLE)
-"""What an unfinished MOPO trial's in-flight copy holds (with the attempts log beside its folder)."""
+INFLIGHT_FILES = ("run.json", REPLAY_FILE, "best_actor.msgpack", "best_actor.json")
+"""What an unfinished MOPO trial's in-flight copy holds besides its kept actors (actors/*, which only its
+machine has until FQE scores them) and, last, its portable checkpoint; its attempts log goes beside it."""
+
+
+def inflight_files(folder: Path) -> list[Path]:
+    """The files of an unfinished MOPO run in `folder` that its in-flight copy holds, relative to it, the
+    portable checkpoint last (a copy cut short is not taken as whole)."""
+    names = [Path(f) for f in INFLIGHT_FILES if (folder / f).is_file()]
+    names += sorted(p.relative_to(folder) for p in (folder / ACTORS).glob("*") if p.is_file())
+    return names + [Path(PORTABLE)] if (folder / PORTABLE).is_file() else names
 SWEEP_FILES = ("models.json", "agents.json", "reproduce.json")
 """Sweep summaries, archived beside the trial folders they name."""
 MAX_BYTES = 16 * 2**20
@@ -107,7 +116,8 @@ def archive_inflight(runs: Path, archive: Path) -> list[Path]:
         if (folder / TRIAL_FILE).is_file():
             continue
         dst = root / folder.relative_to(runs)
-        pairs = [(folder / f, dst / f) for f in INFLIGHT_FILES] + [(attempts_log(folder), attempts_log(dst))]
+        pairs = [(folder / f, dst / f) for f in inflight_files(folder)]
+        pairs.append((attempts_log(folder), attempts_log(dst)))
         out += [t for f, t in pairs if f.is_file() and _write(t, f.read_bytes())]
     return out
 
@@ -132,9 +142,9 @@ def restore_inflight(archive: Path, runs: Path) -> list[Path]:
         dst.mkdir(parents=True, exist_ok=True)
         if attempts_log(src).is_file() and not attempts_log(dst).is_file():
             atomic_write_bytes(attempts_log(dst), attempts_log(src).read_bytes())
-        for f in INFLIGHT_FILES:  # the checkpoint last
-            if (src / f).is_file():
-                atomic_write_bytes(dst / f, (src / f).read_bytes())
+        for f in inflight_files(src):  # the checkpoint last
+            (dst / f).parent.mkdir(parents=True, exist_ok=True)
+            atomic_write_bytes(dst / f, (src / f).read_bytes())
         restored.append(dst)
     return restored
 
