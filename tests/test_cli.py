@@ -68,8 +68,16 @@ def test_reproduce_snapshot_copies_the_unfinished_trials(tmp_path, capsys):
     (run / "portable.msgpack").write_bytes(b"state")
     argv = ["reproduce", "--preset", "study", "--out", str(tmp_path / "runs"), "--archive",
             str(tmp_path / "study" / "runs"), "--snapshot"]
+    done = tmp_path / "runs" / "hopper-medium" / "agents" / "dmdn" / "h5"
+    done.mkdir(parents=True)
+    (done / "run.json").write_text("{}")
+    (done / "trial.json").write_text("{}")
     main(argv)
     assert "2 file(s) of unfinished trials written" in capsys.readouterr().out
+    (done / "fqe.jsonl").write_text("{}\n")  # `ombrl select --fqe` scored a finished trial's actors
+    main(argv)
+    assert "0 file(s) of unfinished trials written" in capsys.readouterr().out.replace("\n", "")
+    assert (tmp_path / "study" / "runs" / "hopper-medium" / "agents" / "dmdn" / "h5" / "fqe.jsonl").is_file()
     copied = tmp_path / "study" / "runs-inflight" / "hopper-medium" / "agents" / "ens" / "h50"
     assert (copied / "portable.msgpack").read_bytes() == b"state" and (copied / "run.json").is_file()
     main(argv)

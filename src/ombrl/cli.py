@@ -533,9 +533,10 @@ class Reproduce(_SweepEngine):
     checkpoints (a few MB each, no buffer) go to ARCHIVE-inflight with --snapshot; a fresh machine resumes
     them from there."""
     snapshot: bool = False
-    """Only copy the unfinished MOPO trials under --out (their portable checkpoints, saved with every
-    checkpoint) to ARCHIVE-inflight, and exit: commit that folder to carry them to another machine. Safe
-    beside a running reproduce."""
+    """Only archive what --out holds now, and exit: the unfinished MOPO trials (their portable checkpoints,
+    saved with every checkpoint, and kept actors) into ARCHIVE-inflight, to carry them to another machine,
+    and the finished trials' summaries again (e.g. the fqe.jsonl that `ombrl select --fqe` added). Commit
+    both folders. Safe beside a running reproduce."""
 
     def run(self) -> None:
         from ombrl.experiments.reproduce import reproduce
@@ -558,7 +559,7 @@ class Reproduce(_SweepEngine):
         _report_failures(res)
 
     def _snapshot(self) -> None:
-        from ombrl.experiments.archive import archive_inflight, inflight_root
+        from ombrl.experiments.archive import archive_finished, archive_inflight, inflight_root
 
         if self.archive is None:
             raise ConfigError("--snapshot copies unfinished trials into the archive's in-flight folder, "
@@ -566,9 +567,11 @@ class Reproduce(_SweepEngine):
                               "pass the run's --archive too (e.g. results/study/runs)")
         if not Path(self.out).is_dir():
             raise ConfigError(f"--out {self.out} does not exist", "pass the --out of the running reproduce")
+        finished = archive_finished(self.out, self.archive)
         written = archive_inflight(self.out, self.archive)
-        console.print(f"{len(written)} file(s) of unfinished trials written to {inflight_root(self.archive)}"
-                      + (" (nothing changed since the last snapshot)" if not written else ""))
+        console.print(f"{len(written)} file(s) of unfinished trials written to "
+                      f"{inflight_root(self.archive)}, {len(finished)} of finished ones to {self.archive}"
+                      + (" (nothing changed since the last snapshot)" if not written + finished else ""))
 
 
 @dataclass

@@ -183,14 +183,20 @@ def archive_sweeps(runs: Path, archive: Path, names: tuple[str, ...] = SWEEP_FIL
     return out
 
 
-def archive_all(runs: Path, archive: Path) -> list[Path]:
-    """Archive every finished trial under `runs`, the unfinished MOPO trials' portable checkpoints and the
-    sweep summaries; returns the files written."""
+def archive_finished(runs: Path, archive: Path) -> list[Path]:
+    """Archive every finished trial under `runs` (again: what changed since, such as an fqe.jsonl added);
+    returns the files written."""
     runs = Path(runs).resolve()
     out = []
     for trial in sorted(runs.rglob(TRIAL_FILE)):
         out += archive_trial(trial.parent, runs, archive)
-    return out + archive_inflight(runs, archive) + archive_sweeps(runs, archive)
+    return out
+
+
+def archive_all(runs: Path, archive: Path) -> list[Path]:
+    """Archive every finished trial under `runs`, the unfinished MOPO trials' portable checkpoints and the
+    sweep summaries; returns the files written."""
+    return archive_finished(runs, archive) + archive_inflight(runs, archive) + archive_sweeps(runs, archive)
 
 
 def restore(archive: Path, runs: Path) -> list[Path]:
