@@ -14,6 +14,7 @@ from conftest import random_walk_model, tiny_data
 from ombrl.agents.sac import Batch, SACConfig
 from ombrl.envs import get_env_spec
 from ombrl.errors import ConfigError
+from ombrl.experiments.archive import archive_inflight, restore_inflight
 from ombrl.mopo import portable
 from ombrl.mopo.rollout import ModelBuffer
 from ombrl.mopo.train import CHECKPOINT, MOPOConfig, train_mopo
@@ -39,12 +40,17 @@ def test_a_run_resumed_from_its_portable_checkpoint_is_the_uninterrupted_run(tmp
     model, _ = random_walk_model(0.05, obs_dim=11, action_dim=3)
     data = tiny_data()
     train_mopo(model, data, spec, tmp_path / "a", _cfg(160, max_buffer, retain), SMALL, progress=False)
-    train_mopo(model, data, spec, tmp_path / "b", _cfg(80, max_buffer, retain), SMALL, progress=False)
-    _fresh_machine(tmp_path / "b")
-    res = train_mopo(model, data, spec, tmp_path / "b", _cfg(160, max_buffer, retain), SMALL, progress=False)
+    # "b" stops at 80 on one machine; its in-flight copy is committed and restored on a fresh one
+    train_mopo(model, data, spec, tmp_path / "runs" / "b", _cfg(80, max_buffer, retain), SMALL,
+               progress=False)
+    archive_inflight(tmp_path / "runs", tmp_path / "arch")
+    assert restore_inflight(tmp_path / "arch", tmp_path / "fresh") == [tmp_path / "fresh" / "b"]
+    assert not (tmp_path / "fresh" / "b" / CHECKPOINT).exists()
+    res = train_mopo(model, data, spec, tmp_path / "fresh" / "b", _cfg(160, max_buffer, retain), SMALL,
+                     progress=False)
     assert res.updates == 160
-    for f in ("last_actor.msgpack", "best_actor.msgpack", "curve.jsonl", "portable.msgpack"):
-        assert (tmp_path / "a" / f).read_bytes() == (tmp_path / "b" / f).read_bytes(), f
+    for f in ("last_actor.msgpack", "best_actor.msgpack", "curve.jsonl", "rounds.jsonl", "portable.msgpack"):
+        assert (tmp_path / "a" / f).read_bytes() == (tmp_path / "fresh" / "b" / f).read_bytes(), f
     rows = flax.serialization.msgpack_restore((tmp_path / "a" / "portable.msgpack").read_bytes())
     n_window = rows["keys"].shape[0]
     assert (1 < n_window < 8) if max_buffer else n_window == 8  # a suffix of the rounds; all of them
