@@ -62,10 +62,12 @@ def test_errors_are_clean(argv, message, capsys, tmp_path, monkeypatch):
 
 
 def test_reproduce_snapshot_copies_the_unfinished_trials(tmp_path, capsys):
+    from test_sweep import portable_bytes
+
     run = tmp_path / "runs" / "hopper-medium" / "agents" / "ens" / "h50"
     run.mkdir(parents=True)
     (run / "run.json").write_text("{}")
-    (run / "portable.msgpack").write_bytes(b"state")
+    (run / "portable.msgpack").write_bytes(portable_bytes(10000, None))
     argv = ["reproduce", "--preset", "study", "--out", str(tmp_path / "runs"), "--archive",
             str(tmp_path / "study" / "runs"), "--snapshot"]
     done = tmp_path / "runs" / "hopper-medium" / "agents" / "dmdn" / "h5"
@@ -79,7 +81,8 @@ def test_reproduce_snapshot_copies_the_unfinished_trials(tmp_path, capsys):
     assert "0 file(s) of unfinished trials written" in capsys.readouterr().out.replace("\n", "")
     assert (tmp_path / "study" / "runs" / "hopper-medium" / "agents" / "dmdn" / "h5" / "fqe.jsonl").is_file()
     copied = tmp_path / "study" / "runs-inflight" / "hopper-medium" / "agents" / "ens" / "h50"
-    assert (copied / "portable.msgpack").read_bytes() == b"state" and (copied / "run.json").is_file()
+    assert (copied / "portable.msgpack").read_bytes() == portable_bytes(10000, None)
+    assert (copied / "run.json").is_file()
     main(argv)
     assert "nothing changed" in capsys.readouterr().out
 

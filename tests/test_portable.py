@@ -1,5 +1,6 @@
 """The buffer-free MOPO checkpoint: a run resumed from it on a "fresh machine" (no full checkpoint) trains
-exactly as the uninterrupted run does; a checkpoint it cannot replay exactly is refused."""
+exactly as the uninterrupted run does; a replay that does not rebuild the buffer exactly goes on and is
+recorded; a checkpoint of another buffer size is refused."""
 
 from __future__ import annotations
 
@@ -33,8 +34,9 @@ def _fresh_machine(run) -> None:
     (run / CHECKPOINT).unlink()  # what a commit keeps of a run in flight: the portable checkpoint
 
 
-# a buffer wrapped many times over (the window is the last rounds); one never full (all rounds)
-@pytest.mark.parametrize("max_buffer,retain", [(300, 5), (0, 10)])
+# a buffer wrapped many times over (the window is the last rounds); one smaller than a round's rollouts (a
+# round overwrites it whole: the window is one round); one never full (all rounds)
+@pytest.mark.parametrize("max_buffer,retain", [(300, 5), (100, 5), (0, 10)])
 def test_a_run_resumed_from_its_portable_checkpoint_is_the_uninterrupted_run(tmp_path, max_buffer, retain):
     spec = get_env_spec("hopper")
     model, _ = random_walk_model(0.05, obs_dim=11, action_dim=3)
@@ -53,7 +55,19 @@ def test_a_run_resumed_from_its_portable_checkpoint_is_the_uninterrupted_run(tmp
         assert (tmp_path / "a" / f).read_bytes() == (tmp_path / "fresh" / "b" / f).read_bytes(), f
     rows = flax.serialization.msgpack_restore((tmp_path / "a" / "portable.msgpack").read_bytes())
     n_window = rows["keys"].shape[0]
-    assert (1 < n_window < 8) if max_buffer else n_window == 8  # a suffix of the rounds; all of them
+    assert n_window == {300: n_window if 1 < n_window < 8 else -1, 100: 1, 0: 8}[max_buffer]
+
+
+def test_a_run_resumed_from_its_full_checkpoint_writes_portable_ones_at_once(tmp_path):
+    # a buffer never full: without the window saved at 40, the rounds after a resume could never cover it
+    spec = get_env_spec("hopper")
+    model, _ = random_walk_model(0.05, obs_dim=11, action_dim=3)
+    data = tiny_data()
+    train_mopo(model, data, spec, tmp_path / "a", _cfg(80, 0, 10), SMALL, progress=False)
+    train_mopo(model, data, spec, tmp_path / "b", _cfg(40, 0, 10), SMALL, progress=False)
+    train_mopo(model, data, spec, tmp_path / "b", _cfg(80, 0, 10), SMALL, progress=False)  # the full one
+    assert (tmp_path / "a" / "portable.msgpack").read_bytes() == (tmp_path / "b" / "portable.msgpack"
+                                                                   ).read_bytes()
 
 
 def test_the_window_keeps_the_rounds_that_cover_the_buffer():

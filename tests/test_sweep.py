@@ -467,6 +467,16 @@ def test_sweep_agents_refuses_model_runs_of_one_folder_name(tmp_path):
     assert "distinct folder names" in e.value.hint and not (tmp_path / "out").exists()
 
 
+def portable_bytes(updates: int, best: int | None, pad: int = 0) -> bytes:
+    """A portable checkpoint as the archive reads it: msgpack with its progress log under "log"."""
+    import flax.serialization
+    import numpy as np
+
+    log = {"updates": updates, "best": None if best is None else {"updates": best}}
+    return flax.serialization.msgpack_serialize({"state": {"w": np.zeros(pad, np.uint8)},
+                                                 "log": json.dumps(log)})
+
+
 def test_an_unfinished_trial_travels_in_its_portable_checkpoint_and_leaves_when_finished(tmp_path):
     from ombrl.experiments.archive import archive_all, archive_inflight, archive_trial, restore_inflight
 
@@ -475,37 +485,66 @@ def test_an_unfinished_trial_travels_in_its_portable_checkpoint_and_leaves_when_
     for name in ("a", "b", "done"):
         (runs / "agents" / name).mkdir(parents=True)
         (runs / "agents" / name / "run.json").write_text(json.dumps({"run": name}))
-        (runs / "agents" / name / "portable.msgpack").write_bytes(b"p" + name.encode())
+        (runs / "agents" / name / "portable.msgpack").write_bytes(portable_bytes(20000, None))
         (runs / "agents" / name / "checkpoint.msgpack").write_bytes(b"x" * 1000)  # with the buffer: stays
         (runs / "agents" / f"{name}.attempts.log").write_text("2026-12-19T23:07:43Z pid 1\n")
     (runs / "agents" / "done" / "trial.json").write_text("{}")  # finished: archived as a summary instead
     (runs / "agents" / "b" / "replays.jsonl").write_text('{"updates": 40}\n')
-    (runs / "agents" / "a" / "actors").mkdir()  # kept actors: only this machine has them until FQE
-    (runs / "agents" / "a" / "actors" / "10000.msgpack").write_bytes(b"actor")
-    (runs / "agents" / "a" / "best_actor.msgpack").write_bytes(b"best")
+    a = runs / "agents" / "a"
+    (a / "portable.msgpack").write_bytes(portable_bytes(20000, 10000))
+    (a / "actors").mkdir()  # kept actors: only this machine has them until FQE
+    for u in (10000, 20000, 30000):  # 30000: saved after the portable checkpoint was read, left out
+        (a / "actors" / f"{u}.msgpack").write_bytes(b"actor%d" % u)
+        (a / "actors" / f"{u}.json").write_text(json.dumps({"updates": u}))
+    (a / "actors" / ".40000.msgpack.tmp7").write_bytes(b"half")  # a save in progress: never copied
+    # the best actor on disk is newer (30000) than the log's (10000): its copy is the kept actor of 10000
+    (a / "best_actor.msgpack").write_bytes(b"newer")
+    (a / "best_actor.json").write_text(json.dumps({"updates": 30000}))
     written = archive_inflight(runs, arch)
     assert sorted(str(p.relative_to(flying)) for p in written) == [
-        "agents/a.attempts.log", "agents/a/actors/10000.msgpack", "agents/a/best_actor.msgpack",
-        "agents/a/portable.msgpack", "agents/a/run.json", "agents/b.attempts.log",
-        "agents/b/portable.msgpack", "agents/b/replays.jsonl", "agents/b/run.json"]
+        "agents/a.attempts.log", "agents/a/actors/10000.json", "agents/a/actors/10000.msgpack",
+        "agents/a/actors/20000.json", "agents/a/actors/20000.msgpack", "agents/a/best_actor.json",
+        "agents/a/best_actor.msgpack", "agents/a/portable.msgpack", "agents/a/run.json",
+        "agents/b.attempts.log", "agents/b/portable.msgpack", "agents/b/replays.jsonl", "agents/b/run.json"]
+    assert (flying / "agents" / "a" / "best_actor.msgpack").read_bytes() == b"actor10000"
     assert archive_inflight(runs, arch) == []  # nothing changed: nothing written
     assert not (arch / "agents" / "a").exists()  # the report's tree holds finished trials only
     fresh = tmp_path / "fresh"
     (fresh / "agents" / "b").mkdir(parents=True)
     (fresh / "agents" / "b" / "run.json").write_text(json.dumps({"run": "another"}))  # left alone
     assert restore_inflight(arch, fresh) == [fresh / "agents" / "a"]
-    assert (fresh / "agents" / "a" / "portable.msgpack").read_bytes() == b"pa"
-    assert (fresh / "agents" / "a" / "actors" / "10000.msgpack").read_bytes() == b"actor"
-    assert (fresh / "agents" / "a" / "best_actor.msgpack").read_bytes() == b"best"
+    restored = fresh / "agents" / "a"
+    assert (restored / "portable.msgpack").read_bytes() == (a / "portable.msgpack").read_bytes()
+    assert sorted(p.name for p in (restored / "actors").iterdir()) == [
+        "10000.json", "10000.msgpack", "20000.json", "20000.msgpack"]
+    assert (restored / "best_actor.msgpack").read_bytes() == b"actor10000"
     assert (fresh / "agents" / "a.attempts.log").read_text().count("\n") == 1  # its starts go on counting
-    assert not (fresh / "agents" / "a" / "checkpoint.msgpack").exists()
-    assert restore_inflight(arch, fresh) == []  # it has a checkpoint now: never overwritten
+    assert not (restored / "checkpoint.msgpack").exists()
+    assert restore_inflight(arch, fresh) == []  # restored already: its portable checkpoint is there
+    (restored / "portable.msgpack").unlink()
+    (restored / "checkpoint.msgpack").write_bytes(b"its own")  # it ran on here: never overwritten
+    assert restore_inflight(arch, fresh) == [] and not (restored / "portable.msgpack").exists()
     # finished: its summary is archived, and its in-flight copy goes
-    (runs / "agents" / "a" / "trial.json").write_text("{}")
-    archive_trial(runs / "agents" / "a", runs, arch)
+    (a / "trial.json").write_text("{}")
+    archive_trial(a, runs, arch)
     assert not (flying / "agents" / "a").exists() and not (flying / "agents" / "a.attempts.log").exists()
     assert (flying / "agents" / "b" / "portable.msgpack").is_file()
-    assert all("a" not in p.parts for p in archive_all(runs, arch) if flying in p.parents)
+    archive_all(runs, arch)
+    assert not (flying / "agents" / "a").exists()  # not copied again
+
+
+def test_a_portable_checkpoint_that_cannot_be_committed_is_named_and_the_others_go_on(tmp_path, caplog):
+    from ombrl.experiments import archive
+
+    runs, arch = tmp_path / "runs", tmp_path / "arch"
+    for name, data in (("big", portable_bytes(10000, None, pad=archive.MAX_BYTES)), ("torn", b"\x93torn"),
+                       ("ok", portable_bytes(10000, None))):
+        (runs / name).mkdir(parents=True)
+        (runs / name / "portable.msgpack").write_bytes(data)
+    written = archive.archive_inflight(runs, arch)
+    assert [p.parent.name for p in written] == ["ok"]
+    assert "big/portable.msgpack is 16.0 MiB" in caplog.text and "torn/portable.msgpack cannot be read" in \
+        caplog.text
 
 
 def test_archive_and_restore_write_trial_json_last(tmp_path, monkeypatch):

@@ -24,11 +24,14 @@ import logging
 import shutil
 from pathlib import Path
 
+import flax.serialization
+
 from ombrl.atomic import atomic_write_bytes
 from ombrl.experiments.sweep import TRIAL_FILE, attempts_log
 from ombrl.mopo.portable import PORTABLE, REPLAY_FILE
 from ombrl.mopo.results import CROSS_FILE, FQE_FILE
 from ombrl.mopo.train import ACTORS, CHECKPOINT
+from ombrl.runfolder import read_json
 
 logger = logging.getLogger(__name__)
 
@@ -38,21 +41,62 @@ SUMMARY_FILES = ("run.json", TRIAL_FILE, "results.json", "curve.jsonl", "rounds.
 """A finished run's small files (model.msgpack: a model run's fitted parameters, which its agents need;
 cross_eval.jsonl and fqe.jsonl: its kept actors' returns in models scored later and their FQE values,
 archived again when re-archived; replays.jsonl: its resumes from a portable checkpoint)."""
+SWEEP_FILES = ("models.json", "agents.json", "reproduce.json")
+"""Sweep summaries, archived beside the trial folders they name."""
+MAX_BYTES = 16 * 2**20
+"""A file larger than this is not archived (the repository's files stay under 20 MiB)."""
 INFLIGHT_FILES = ("run.json", REPLAY_FILE, "best_actor.msgpack", "best_actor.json")
 """What an unfinished MOPO trial's in-flight copy holds besides its kept actors (actors/*, which only its
 machine has until FQE scores them) and, last, its portable checkpoint; its attempts log goes beside it."""
 
 
 def inflight_files(folder: Path) -> list[Path]:
-    """The files of an unfinished MOPO run in `folder` that its in-flight copy holds, relative to it, the
-    portable checkpoint last (a copy cut short is not taken as whole)."""
+    """The files of an in-flight copy in `folder`, relative to it, the portable checkpoint last (a restore
+    cut short is not taken as whole)."""
     names = [Path(f) for f in INFLIGHT_FILES if (folder / f).is_file()]
-    names += sorted(p.relative_to(folder) for p in (folder / ACTORS).glob("*") if p.is_file())
+    names += sorted(p.relative_to(folder) for p in (folder / ACTORS).glob("*")
+                    if p.is_file() and not p.name.startswith("."))
     return names + [Path(PORTABLE)] if (folder / PORTABLE).is_file() else names
-SWEEP_FILES = ("models.json", "agents.json", "reproduce.json")
-"""Sweep summaries, archived beside the trial folders they name."""
-MAX_BYTES = 16 * 2**20
-"""A file larger than this is not archived (the repository's files stay under 20 MiB)."""
+
+
+def _inflight_copy(folder: Path) -> dict[Path, bytes] | None:
+    """The in-flight copy of the unfinished MOPO run in `folder` ({path relative to it: bytes}, the portable
+    checkpoint last), consistent with that checkpoint, which is read first (one saved meanwhile does not mix
+    in): the kept actors up to its updates and the best actor its log names. None, with a warning, when the
+    checkpoint is unreadable or too large to commit."""
+    path = folder / PORTABLE
+    try:
+        ckpt = path.read_bytes()
+        log = json.loads(flax.serialization.msgpack_restore(ckpt)["log"])
+        updates, best = int(log["updates"]), (log.get("best") or {}).get("updates")
+    except Exception as e:  # noqa: BLE001 - one unreadable run must not stop the others' snapshot
+        logger.warning(f"not archived: {path} cannot be read ({type(e).__name__}: {e})")
+        return None
+    if len(ckpt) > MAX_BYTES:
+        logger.warning(f"not archived: {path} is {len(ckpt) / 2**20:.1f} MiB, over the archive's "
+                       f"{MAX_BYTES / 2**20:.0f} MiB per file")
+        return None
+    files: dict[Path, bytes] = {}
+
+    def take(src: Path, name: Path) -> None:
+        try:
+            files[name] = src.read_bytes()
+        except FileNotFoundError:  # replaced in the meantime
+            pass
+
+    for name in ("run.json", REPLAY_FILE):
+        if (folder / name).is_file():
+            take(folder / name, Path(name))
+    for p in sorted((folder / ACTORS).glob("*")):
+        if p.is_file() and not p.name.startswith(".") and p.stem.isdigit() and int(p.stem) <= updates:
+            take(p, p.relative_to(folder))
+    best_json = read_json(folder / "best_actor.json") or {}
+    src = folder / "best_actor" if best_json.get("updates") == best else folder / ACTORS / str(best)
+    if best is not None and src.with_suffix(".msgpack").is_file() and src.with_suffix(".json").is_file():
+        take(src.with_suffix(".msgpack"), Path("best_actor.msgpack"))
+        take(src.with_suffix(".json"), Path("best_actor.json"))
+    files[Path(PORTABLE)] = ckpt
+    return files
 
 
 def _write(dst: Path, data: bytes, src_mtime: float | None = None) -> bool:
@@ -116,9 +160,13 @@ def archive_inflight(runs: Path, archive: Path) -> list[Path]:
         if (folder / TRIAL_FILE).is_file():
             continue
         dst = root / folder.relative_to(runs)
-        pairs = [(folder / f, dst / f) for f in inflight_files(folder)]
-        pairs.append((attempts_log(folder), attempts_log(dst)))
-        out += [t for f, t in pairs if f.is_file() and _write(t, f.read_bytes())]
+        files = _inflight_copy(folder)
+        if files is None:
+            continue
+        log = attempts_log(folder)
+        if log.is_file() and _write(attempts_log(dst), log.read_bytes()):
+            out.append(attempts_log(dst))
+        out += [dst / f for f, data in files.items() if _write(dst / f, data)]
     return out
 
 

@@ -26,6 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ombrl.checkpoint import Checkpointer, refusal
+from ombrl.errors import ConfigError
 from ombrl.mopo.rollout import ModelBuffer
 
 PORTABLE = "portable.msgpack"
@@ -137,14 +138,9 @@ class Resumed:
     """What the replay matched (a line of REPLAY_FILE, without the updates)."""
 
 
-def load(path: Path, state: Any, key: jax.Array, empty: ModelBuffer,
-         replay: Callable[[Any, ModelBuffer, jax.Array], ModelBuffer],
-         parse: Callable[[dict], Any]) -> Resumed | None:
-    """Resume from the portable checkpoint at `path`, or None when there is none: the buffer is rebuilt by
-    `replay(actor, buffer, round key)` over the window's rounds.
-
-    `state`, `key` and `empty` (this run's empty buffer) are templates. A checkpoint of another buffer size
-    is refused."""
+def _read(path: Path, state: Any, key: jax.Array, capacity: int) -> tuple[dict, dict, dict, dict] | None:
+    """(tree, log, window record, buffer record) of the portable checkpoint at `path`, None when there is
+    none; one of another layout or buffer size is refused."""
     ckpt = Checkpointer.file(path, meta_key="log")
     template = {"state": state, "key": key, "actors": state.actor, "keys": key, "sample": np.zeros(0)}
     restored = ckpt.load(template, parse=lambda m: m)
@@ -153,13 +149,50 @@ def load(path: Path, state: Any, key: jax.Array, empty: ModelBuffer,
     meta, tree = restored.meta, restored.tree
     try:
         win, buf = meta.pop("window"), meta.pop("buffer")
-        n = len(win["ptr"])
-        capacity = int(buf["capacity"])
+        saved = int(buf["capacity"])
+        if not len(win["ptr"]) == len(win["size"]) == len(win["rows"]) == len(tree["keys"]):
+            raise KeyError("window lengths differ")
     except (KeyError, TypeError) as e:
         raise refusal(path, f"its metadata has no window record: {e}") from None
-    if capacity != empty.rewards.shape[0]:
-        raise refusal(path, f"its buffer holds {capacity:,} transitions, this run's "
-                            f"{empty.rewards.shape[0]:,}")
+    if saved != capacity:
+        raise refusal(path, f"its buffer holds {saved:,} transitions, this run's {capacity:,}")
+    return tree, meta, win, buf
+
+
+def read_window(path: Path, state: Any, key: jax.Array, updates: int, buffer: ModelBuffer) -> Window | None:
+    """The window saved beside a full checkpoint (the portable checkpoint at `path` written with it: the
+    same updates and the same buffer), so a run resumed from the full checkpoint goes on writing portable
+    ones at once; None when there is no such portable checkpoint (e.g. an older one)."""
+    try:
+        read = _read(path, state, key, buffer.rewards.shape[0])
+    except ConfigError:
+        return None
+    if read is None:
+        return None
+    tree, meta, win, buf = read
+    if meta.get("updates") != updates or buf.get("sha256") != buffer_digest(buffer):
+        return None
+    window = Window(int(buf["capacity"]))
+    for i in range(len(win["ptr"])):
+        actor = jax.tree_util.tree_map(lambda a, i=i: np.array(a[i]), tree["actors"])
+        window.rounds.append(Round(actor, np.array(tree["keys"][i]), int(win["ptr"][i]), int(win["size"][i]),
+                                   int(win["rows"][i])))
+    return window
+
+
+def load(path: Path, state: Any, key: jax.Array, empty: ModelBuffer,
+         replay: Callable[[Any, ModelBuffer, jax.Array], ModelBuffer],
+         parse: Callable[[dict], Any]) -> Resumed | None:
+    """Resume from the portable checkpoint at `path`, or None when there is none: the buffer is rebuilt by
+    `replay(actor, buffer, round key)` over the window's rounds.
+
+    `state`, `key` and `empty` (this run's empty buffer) are templates. A checkpoint of another buffer size
+    is refused."""
+    read = _read(path, state, key, empty.rewards.shape[0])
+    if read is None:
+        return None
+    tree, meta, win, buf = read
+    n, capacity = len(win["ptr"]), int(buf["capacity"])
     window = Window(capacity)
     buffer = empty._replace(ptr=jnp.asarray(win["ptr"][0], jnp.int32),
                             size=jnp.asarray(win["size"][0], jnp.int32))

@@ -380,6 +380,8 @@ def train_mopo(model: FittedModel, data: Transitions, env: EnvSpec, run: Path, c
         done = restored.meta
         state, buffer, key = (restored.tree["state"], restored.tree["buffer"],
                               jnp.asarray(restored.tree["key"]))
+        # the window saved with it, if any: the portable checkpoints go on from the next one
+        window = portable.read_window(run / portable.PORTABLE, state, key, done.updates, buffer) or window
     else:  # a run moved to another machine: its committed portable checkpoint, the buffer replayed
         back = _load_portable(sac, shape, env, model, data_b, run, state, key, buffer, penalty)
         if back is not None:
@@ -422,7 +424,7 @@ def train_mopo(model: FittedModel, data: Transitions, env: EnvSpec, run: Path, c
             if (r + 1) % rounds_per_ckpt == 0 or r + 1 == n_rounds:
                 progress_log = _Progress(tuple(curve), tuple(rounds), best, done_updates).to_json()
                 ckpt.save({"state": state, "buffer": buffer, "key": key}, progress_log)
-                if window.complete:  # (a run resumed from a full checkpoint refills its window first)
+                if window.complete:  # (a run resumed from an older full checkpoint refills its window first)
                     portable.save(run / portable.PORTABLE, state, key, window, buffer, progress_log)
                 log.write()  # the logs on disk end where the checkpoint does, so a resume appends to them
             advance(cfg.rollout_every, critic=float(info["critic_loss"]), u=float(info["rollout_u"]))
