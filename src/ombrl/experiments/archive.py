@@ -170,22 +170,28 @@ def archive_inflight(runs: Path, archive: Path) -> list[Path]:
     return out
 
 
+def _archived(root: Path, marker: str, runs: Path):
+    """(archived folder, its run folder under `runs`) for every folder under `root` holding `marker`, but
+    those whose run folder holds another run (its run.json differs from the archived one)."""
+    if not root.is_dir():
+        return
+    for found in sorted(root.rglob(marker)):
+        src = found.parent
+        dst = Path(runs) / src.relative_to(root)
+        mine, archived = dst / "run.json", src / "run.json"
+        if mine.is_file() and (not archived.is_file() or mine.read_bytes() != archived.read_bytes()):
+            continue
+        yield src, dst
+
+
 def restore_inflight(archive: Path, runs: Path) -> list[Path]:
     """Copy each in-flight copy under `inflight_root(archive)` into its run folder under `runs` where that
     folder has no checkpoint of its own and is not finished (a fresh machine); returns the folders restored.
     A folder holding another run (its run.json differs) is never touched. The portable checkpoint is copied
     last, so a restore cut short is finished by the next one."""
     restored = []
-    root = inflight_root(archive)
-    if not root.is_dir():
-        return restored
-    for ckpt in sorted(root.rglob(PORTABLE)):
-        src = ckpt.parent
-        dst = Path(runs) / src.relative_to(root)
+    for src, dst in _archived(inflight_root(archive), PORTABLE, runs):
         if any((dst / f).is_file() for f in (TRIAL_FILE, CHECKPOINT, PORTABLE)):
-            continue
-        mine, archived = dst / "run.json", src / "run.json"
-        if mine.is_file() and (not archived.is_file() or mine.read_bytes() != archived.read_bytes()):
             continue
         dst.mkdir(parents=True, exist_ok=True)
         if attempts_log(src).is_file() and not attempts_log(dst).is_file():
@@ -253,16 +259,8 @@ def restore(archive: Path, runs: Path) -> list[Path]:
     not: its run.json differs from the archived one) is never touched; one holding the archived run.json
     without a trial.json is a restore cut short, and is finished."""
     restored = []
-    archive = Path(archive)
-    if not archive.is_dir():
-        return restored
-    for trial in sorted(archive.rglob(TRIAL_FILE)):
-        src = trial.parent
-        dst = Path(runs) / src.relative_to(archive)
+    for src, dst in _archived(Path(archive), TRIAL_FILE, runs):
         if (dst / TRIAL_FILE).is_file():
-            continue
-        mine, archived = dst / "run.json", src / "run.json"
-        if mine.is_file() and (not archived.is_file() or mine.read_bytes() != archived.read_bytes()):
             continue
         # trial.json last, each file whole: a restore cut short leaves a folder that is not taken as
         # finished, and that the next restore finishes
