@@ -183,5 +183,14 @@ def test_bad_recipe_options_are_refused():
         TrainConfig(lr_schedule="step")
     with pytest.raises(ConfigError, match="ema"):
         TrainConfig(ema=1.0)
-    with pytest.raises(ConfigError, match="plateau_patience"):
-        TrainConfig(lr_schedule="plateau", plateau_patience=0)
+    with pytest.raises(ConfigError, match="plateau_patience >= 1; got 0.01, 0.5 and 0"):
+        TrainConfig(lr_schedule="plateau", plateau_patience=0, plateau_factor=0.5)
+
+
+def test_bad_model_configs_name_the_values_given():
+    from ombrl.models import ModelConfig
+
+    with pytest.raises(ConfigError, match="got n_components 0, n_members 0, hidden 200"):
+        ModelConfig(n_components=0, hidden=200)
+    with pytest.raises(ConfigError, match="below max_logstd, got 3.0 and 2.0"):
+        ModelConfig(min_logstd=3.0, max_logstd=2.0)

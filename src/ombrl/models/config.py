@@ -52,11 +52,14 @@ class ModelConfig:
     def __post_init__(self) -> None:
         object.__setattr__(self, "order", tuple(int(i) for i in self.order))
         if self.n_components < 1 or min(self.n_members, self.hidden, self.n_layers, self.lr) < 0:
-            raise ConfigError("n_components must be >= 1; n_members, hidden, n_layers and lr >= 0")
+            raise ConfigError("n_components must be >= 1; n_members, hidden, n_layers and lr >= 0; got "
+                              f"n_components {self.n_components}, n_members {self.n_members}, hidden "
+                              f"{self.hidden}, n_layers {self.n_layers}, lr {self.lr}")
         if not 0.0 <= self.dropout < 1.0:
             raise ConfigError(f"dropout must be in [0, 1), got {self.dropout}")
         if self.min_logstd >= self.max_logstd:
-            raise ConfigError("min_logstd must be below max_logstd")
+            raise ConfigError(f"min_logstd must be below max_logstd, got {self.min_logstd} and "
+                              f"{self.max_logstd}")
 
     def to_dict(self) -> dict:
         return asdict(self)

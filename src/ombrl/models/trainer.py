@@ -74,7 +74,8 @@ class TrainConfig:
             raise ConfigError(f"ema must be in [0, 1), got {self.ema}", "use e.g. --ema 0.999, or 0 for off")
         ok = 0.0 <= self.lr_floor <= 1.0 and 0.0 < self.plateau_factor < 1.0 and self.plateau_patience >= 1
         if not ok:
-            raise ConfigError("lr_floor must be in [0, 1], plateau_factor in (0, 1), plateau_patience >= 1")
+            raise ConfigError("lr_floor must be in [0, 1], plateau_factor in (0, 1), plateau_patience >= 1; "
+                              f"got {self.lr_floor}, {self.plateau_factor} and {self.plateau_patience}")
 
     def identity(self) -> dict:
         """The fields that change the trained model. A larger max_epochs extends the same run unless the
