@@ -493,6 +493,7 @@ def test_an_unfinished_trial_travels_in_its_portable_checkpoint_and_leaves_when_
     (runs / "agents" / "b" / "replays.jsonl").write_text('{"updates": 40}\n')
     a = runs / "agents" / "a"
     (a / "portable.msgpack").write_bytes(portable_bytes(20000, 10000))
+    (a / "config.json").write_text("{}")  # what `bench/portable_replay.py` reads of a restored folder
     (a / "actors").mkdir()  # kept actors: only this machine has them until FQE
     for u in (10000, 20000, 30000):  # 30000: saved after the portable checkpoint was read, left out
         (a / "actors" / f"{u}.msgpack").write_bytes(b"actor%d" % u)
@@ -505,8 +506,9 @@ def test_an_unfinished_trial_travels_in_its_portable_checkpoint_and_leaves_when_
     assert sorted(str(p.relative_to(flying)) for p in written) == [
         "agents/a.attempts.log", "agents/a/actors/10000.json", "agents/a/actors/10000.msgpack",
         "agents/a/actors/20000.json", "agents/a/actors/20000.msgpack", "agents/a/best_actor.json",
-        "agents/a/best_actor.msgpack", "agents/a/portable.msgpack", "agents/a/run.json",
-        "agents/b.attempts.log", "agents/b/portable.msgpack", "agents/b/replays.jsonl", "agents/b/run.json"]
+        "agents/a/best_actor.msgpack", "agents/a/config.json", "agents/a/portable.msgpack",
+        "agents/a/run.json", "agents/b.attempts.log", "agents/b/portable.msgpack", "agents/b/replays.jsonl",
+        "agents/b/run.json"]
     assert (flying / "agents" / "a" / "best_actor.msgpack").read_bytes() == b"actor10000"
     assert archive_inflight(runs, arch) == []  # nothing changed: nothing written
     assert not (arch / "agents" / "a").exists()  # the report's tree holds finished trials only

@@ -45,7 +45,7 @@ SWEEP_FILES = ("models.json", "agents.json", "reproduce.json")
 """Sweep summaries, archived beside the trial folders they name."""
 MAX_BYTES = 16 * 2**20
 """A file larger than this is not archived (the repository's files stay under 20 MiB)."""
-INFLIGHT_FILES = ("run.json", REPLAY_FILE, "best_actor.msgpack", "best_actor.json")
+INFLIGHT_FILES = ("run.json", "config.json", REPLAY_FILE, "best_actor.msgpack", "best_actor.json")
 """What an unfinished MOPO trial's in-flight copy holds besides its kept actors (actors/*, which only its
 machine has until FQE scores them) and, last, its portable checkpoint; its attempts log goes beside it."""
 
@@ -84,7 +84,7 @@ def _inflight_copy(folder: Path) -> dict[Path, bytes] | None:
         except FileNotFoundError:  # replaced in the meantime
             pass
 
-    for name in ("run.json", REPLAY_FILE):
+    for name in ("run.json", "config.json", REPLAY_FILE):
         if (folder / name).is_file():
             take(folder / name, Path(name))
     for p in sorted((folder / ACTORS).glob("*")):
