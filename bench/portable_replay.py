@@ -82,6 +82,9 @@ def main() -> None:
             raise SystemExit(f"error: the smoke run's buffer did not come back bit for bit: {record}")
     elif args.run is None or not (args.run / portable.PORTABLE).is_file():
         raise SystemExit(f"error: {args.run} holds no {portable.PORTABLE}; pass a MOPO run folder")
+    elif not all((args.run / f).is_file() for f in ("config.json", "run.json")):
+        raise SystemExit(f"error: {args.run} lacks config.json or run.json (a MOPO run writes both when it "
+                         "starts; in-flight copies carry them)")
     else:
         record = replay(args.run)
     print(json.dumps(record, indent=2))
