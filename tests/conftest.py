@@ -45,13 +45,6 @@ def _cpu_s() -> float:
     return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
 
 
-def pytest_collection_modifyitems(items) -> None:
-    # the cluster test spends about 5 of its minutes waiting for Ray to notice a lost node; at its place in
-    # file order it started late and ran alone at the end of `make test` (xdist's worksteal gives each worker
-    # a contiguous share of this order, so first means the first worker starts it at once)
-    items.sort(key=lambda item: item.get_closest_marker("first") is None)
-
-
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_setup(item):
     before = _cpu_s()

@@ -191,7 +191,6 @@ def _descendants(pid: int) -> list[int]:
 
 
 @pytest.mark.slow  # a two-node Ray cluster on this machine
-@pytest.mark.first
 def test_a_cluster_sweep_checks_its_nodes_survives_losing_one_and_equals_the_sequential_sweep(tiny, tmp_path,
                                                                                              monkeypatch):
     ray = pytest.importorskip("ray")
