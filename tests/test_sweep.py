@@ -7,6 +7,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -347,16 +348,23 @@ def test_study_preset_trains_table4_finals_without_hpo_and_stops_after_models(tm
                   archive=archive, on_stage=at_agents)
     summary = json.loads((archive / "hopper-medium" / "models" / "models.json").read_text())
     assert sorted(summary["final"]) == ["darmdn", "ens"]
-    # a fresh machine: the run folders are gone; the archive restores them and nothing trains again
-    import shutil
-
+    # a fresh machine, its clone and dataset cache elsewhere: the archive restores the run folders (their
+    # paths moved to this machine's) and nothing trains again
     from ombrl.experiments.report import build_report
 
     shutil.rmtree(out)
+    out = tmp_path / "elsewhere" / "rep"
+    monkeypatch.setenv("OMBRL_DATA", str(tmp_path / "another-cache"))
+    measured = {**json.loads((archive / "reproduce.json").read_text()), "estimate": "estimate: 9 updates/s"}
+    (archive / "reproduce.json").write_text(json.dumps(measured))  # as the call that ran the agents left it
     reproduce("study", out, models=("darmdn", "ens"), preset=preset, stop_after="models",
               engine_args={"engine": "sequential"}, archive=archive)
+    # a call that stops after the models keeps the rate the study measured, in the archive too
+    assert json.loads((archive / "reproduce.json").read_text())["estimate"] == "estimate: 9 updates/s"
     assert not list(out.rglob("*.attempts.log"))  # no trial started
     assert (out / "hopper-medium" / "models" / "final" / "ens" / "model.msgpack").is_file()
+    restored = json.loads((out / "hopper-medium" / "models" / "final" / "ens" / "trial.json").read_text())
+    assert restored["params"]["dataset"].startswith(str(tmp_path / "another-cache"))
     # the report from the archive alone knows the finals as finals
     build_report(archive, tmp_path / "report", figures=False)
     assert (tmp_path / "report" / "report.md").read_text().count(" | final | ") == 2
@@ -428,7 +436,7 @@ def test_archive_keeps_summaries_only_and_restore_never_touches_a_run(tmp_path, 
     assert "not archived: " in caplog.text and "model.msgpack is 16.0 MiB" in caplog.text
     assert sorted(str(p.relative_to(arch)) for p in arch.rglob("*") if p.is_file()) == [
         "a/figures/curve.png", "a/run.json", "a/trial.json", "b/figures/curve.png", "b/run.json",
-        "b/trial.json", "models.json"]
+        "b/trial.json", "models.json", "roots.json"]  # roots.json: where they were archived from
     assert json.loads((arch / "models.json").read_text())["final"]["a"]["folder"] == "a"
     assert archive_all(runs, arch) == []  # nothing changed: nothing written
     # a summary redone in the archive after the run's copy is kept; one redone in the run folder later wins
@@ -535,6 +543,101 @@ def test_an_unfinished_trial_travels_in_its_portable_checkpoint_and_leaves_when_
     assert not (flying / "agents" / "a").exists()  # not copied again
 
 
+def _machine(tmp_path: Path, name: str, monkeypatch) -> tuple[Path, Path]:
+    """A machine's study folder and dataset cache ($OMBRL_DATA), each in a place of its own."""
+    runs, data = tmp_path / name / "clone" / "runs", tmp_path / name / "home" / "datasets"
+    monkeypatch.setenv("OMBRL_DATA", str(data))
+    return runs, data
+
+
+def _agent_identity(runs: Path, data: Path, model_hash: str, seed: int) -> dict:
+    """A MOPO run's identity as `ombrl mopo` records it: its model run and dataset by absolute path."""
+    inputs = {"model_run": str(runs / "models" / "ens"), "model_identity": model_hash,
+              "dataset": str(data / "d.hdf5"), "dataset_sha256": "ab" * 32}
+    return {"env": "hopper", "inputs": inputs, "mopo": {"horizon": 50, "seed": seed}}
+
+
+def _agent_params(runs: Path, seed: int) -> dict:
+    """An agent trial's parameters as the study's protocol builds them."""
+    return {"model_run": str(runs / "models" / "ens"), "eval_models": [str(runs / "models" / "dmdn")],
+            "mopo": {"horizon": 50, "seed": seed}}
+
+
+def _finish(run: Path, params: dict, best: float) -> None:
+    from ombrl.experiments.sweep import TRIAL_FILE
+    from ombrl.runfolder import identity_hash, write_json
+
+    write_json(run / TRIAL_FILE, {"name": run.name, "kind": "agent", "params": params,
+                                  "params_hash": identity_hash(params), "result": {"best": best}})
+
+
+def test_a_study_archived_on_one_machine_goes_on_where_its_folders_are_elsewhere(tmp_path, monkeypatch):
+    from ombrl.experiments.archive import ROOTS_FILE, archive_all, archive_trial, restore, restore_inflight
+    from ombrl.experiments.sweep import TRIAL_FILE, Trial, finished_result
+    from ombrl.runfolder import claim_run, identity_hash, write_json
+
+    runs1, data1 = _machine(tmp_path, "first", monkeypatch)
+    model_id = {"dataset_sha256": "ab" * 32, "model": {"kind": "ens"}}  # a model run's: no path in it
+    model_hash = identity_hash(model_id)
+    claim_run(runs1 / "models" / "ens", "model", model_id, info={"dataset": str(data1 / "d.hdf5")})
+    m_params = {"dataset": str(data1 / "d.hdf5"), "model": {"kind": "ens"}}
+    write_json(runs1 / "models" / "ens" / TRIAL_FILE, {"name": "ens", "kind": "model", "params": m_params,
+                                                       "params_hash": identity_hash(m_params), "result": {}})
+    for seed in (0, 1):  # seed 0 finished, seed 1 in flight
+        run = runs1 / "agents" / f"s{seed}"
+        claim_run(run, "mopo", _agent_identity(runs1, data1, model_hash, seed))
+        (run / "portable.msgpack").write_bytes(portable_bytes(10000, None))
+    _finish(runs1 / "agents" / "s0", _agent_params(runs1, 0), 9.0)
+
+    def sweep_summary(runs: Path, data: Path) -> None:
+        final = {"ens": {"folder": str(runs / "models" / "ens")}}
+        write_json(runs / "models" / "models.json", {"dataset": str(data / "d.hdf5"), "final": final})
+
+    sweep_summary(runs1, data1)
+    arch = tmp_path / "committed" / "runs"
+    archive_all(runs1, arch)
+    assert json.loads((arch / ROOTS_FILE).read_text()) == {"runs": [str(runs1)], "data": [str(data1)]}
+    committed = {p: p.read_bytes() for p in arch.rglob("*.json") if p.name != ROOTS_FILE}
+
+    # a clone elsewhere, another home: the paths its own trials would record are other ones
+    runs2, data2 = _machine(tmp_path, "second", monkeypatch)
+    assert sorted(restore(arch, runs2)) == [runs2 / "agents" / "s0", runs2 / "models" / "ens"]
+    assert restore_inflight(arch, runs2) == [runs2 / "agents" / "s1"]
+    # the finished agent is reused: the parameters this machine's protocol builds are the restored ones
+    rec = json.loads((runs2 / "agents" / "s0" / TRIAL_FILE).read_text())
+    assert rec["params"] == _agent_params(runs2, 0) and rec["params_hash"] == identity_hash(rec["params"])
+    assert finished_result(Trial("s0", "agent", str(runs2 / "agents" / "s0"), _agent_params(runs2, 0))) == {
+        "best": 9.0}
+    model_trial = json.loads((runs2 / "models" / "ens" / TRIAL_FILE).read_text())
+    assert model_trial["params"]["dataset"] == str(data2 / "d.hdf5")
+    # the model's identity names no path: unchanged, and still the one its agents name
+    model_info = json.loads((runs2 / "models" / "ens" / "run.json").read_text())
+    assert model_info["identity_hash"] == model_hash and model_info["dataset"] == str(data2 / "d.hdf5")
+    # the agent in flight resumes: its folder holds the run this machine's `ombrl mopo` claims
+    assert claim_run(runs2 / "agents" / "s1", "mopo", _agent_identity(runs2, data2, model_hash, 1))
+    assert restore(arch, runs2) == [] and restore_inflight(arch, runs2) == []  # restored already
+    # archiving here again leaves the archive as committed: the paths of the machine that ran each trial
+    sweep_summary(runs2, data2)  # what the protocol writes here again
+    archive_all(runs2, arch)
+    assert {p: p.read_bytes() for p in arch.rglob("*.json") if p.name != ROOTS_FILE} == committed
+    assert json.loads((arch / ROOTS_FILE).read_text()) == {"runs": [str(runs1), str(runs2)],
+                                                           "data": [str(data1), str(data2)]}
+    # the agent finishes here, archived with this machine's paths; the first machine, fresh, reuses both
+    _finish(runs2 / "agents" / "s1", _agent_params(runs2, 1), 7.0)
+    archive_trial(runs2 / "agents" / "s1", runs2, arch)
+    assert json.loads((arch / "agents" / "s1" / TRIAL_FILE).read_text())["params"] == _agent_params(runs2, 1)
+    shutil.rmtree(runs1)
+    runs1, data1 = _machine(tmp_path, "first", monkeypatch)
+    assert len(restore(arch, runs1)) == 3
+    for seed, best in ((0, 9.0), (1, 7.0)):
+        run = runs1 / "agents" / f"s{seed}"
+        trial = Trial(run.name, "agent", str(run), _agent_params(runs1, seed))
+        assert finished_result(trial) == {"best": best}
+        info = json.loads((run / "run.json").read_text())
+        assert info["identity"] == _agent_identity(runs1, data1, model_hash, seed)
+        assert info["identity_hash"] == identity_hash(info["identity"])
+
+
 def test_a_portable_checkpoint_that_cannot_be_committed_is_named_and_the_others_go_on(tmp_path, caplog):
     from ombrl.experiments import archive
 
@@ -560,7 +663,8 @@ def test_archive_and_restore_write_trial_json_last(tmp_path, monkeypatch):
     real = archive.atomic_write_bytes
 
     def recording(path, data):
-        order.append(Path(path).name)
+        if Path(path).name != archive.ROOTS_FILE:  # the archive's own record, not a trial's file
+            order.append(Path(path).name)
         return real(path, data)
 
     monkeypatch.setattr(archive, "atomic_write_bytes", recording)

@@ -15,6 +15,11 @@ buffer, a few MB): `archive_inflight` copies it with the run's identity and atte
 folder, ARCHIVE-inflight (outside the tree the report reads); `restore_inflight` puts it back into a fresh
 machine's run folder, where the trial resumes from it instead of from zero. A trial's in-flight copy is
 removed from the archive when the trial is archived finished.
+
+Trial parameters and run identities record absolute paths (a MOPO run's model run, a dataset in the cache), so
+the archive also records the folders it was written from (ROOTS_FILE); a restore on a machine whose run folder
+or dataset cache is elsewhere (a clone in another place, another user's home) rewrites those paths to its own
+(`relocated`), and the trials are reused and resumed there as on the machine that ran them.
 """
 
 from __future__ import annotations
@@ -27,11 +32,12 @@ from pathlib import Path
 import flax.serialization
 
 from ombrl.atomic import atomic_write_bytes
+from ombrl.data.cache import cache_dir
 from ombrl.experiments.sweep import TRIAL_FILE, attempts_log
 from ombrl.mopo.portable import PORTABLE, REPLAY_FILE
 from ombrl.mopo.results import CROSS_FILE, FQE_FILE
 from ombrl.mopo.train import ACTORS, CHECKPOINT
-from ombrl.runfolder import read_json
+from ombrl.runfolder import RUN_FILE, identity_hash, read_json
 
 logger = logging.getLogger(__name__)
 
@@ -48,6 +54,75 @@ MAX_BYTES = 16 * 2**20
 INFLIGHT_FILES = ("run.json", "config.json", REPLAY_FILE, "best_actor.msgpack", "best_actor.json")
 """What an unfinished MOPO trial's in-flight copy holds besides its kept actors (actors/*, which only its
 machine has until FQE scores them) and, last, its portable checkpoint; its attempts log goes beside it."""
+
+
+ROOTS_FILE = "roots.json"
+"""In an archive: the absolute run folders ("runs") and dataset caches ("data") its trials were archived from,
+every one seen (a restore elsewhere maps each of them to its own)."""
+RELOCATED = (RUN_FILE, TRIAL_FILE)
+"""The archived files whose paths a restore elsewhere rewrites (run identities, trial parameters)."""
+
+
+def _roots(archive: Path) -> dict[str, list[str]]:
+    rec = read_json(Path(archive) / ROOTS_FILE) or {}
+    return {k: [str(x) for x in rec.get(k, [])] for k in ("runs", "data")}
+
+
+def _here(runs: Path) -> dict[str, str]:
+    return {"runs": str(Path(runs).resolve()), "data": str(cache_dir().resolve())}
+
+
+def record_roots(runs: Path, archive: Path) -> bool:
+    """Add this machine's run folder `runs` and dataset cache to the archive's ROOTS_FILE; True when it
+    changed."""
+    rec, here = _roots(archive), _here(runs)
+    if all(here[k] in rec[k] for k in here):
+        return False
+    for k in here:
+        rec[k] += [here[k]] if here[k] not in rec[k] else []
+    return _write(Path(archive) / ROOTS_FILE, json.dumps(rec, indent=2).encode())
+
+
+def relocation(archive: Path, runs: Path) -> list[tuple[str, str]]:
+    """(folder the archive's files name, this machine's) for every recorded root that is not this machine's
+    (`runs` and its dataset cache), the longest first (a root inside another one is matched first)."""
+    rec, here = _roots(archive), _here(runs)
+    pairs = [(old, here[k]) for k in ("runs", "data") for old in rec[k] if old != here[k]]
+    return sorted(pairs, key=lambda p: -len(p[0]))
+
+
+def _moved(obj, pairs: list[tuple[str, str]]):
+    if isinstance(obj, str):
+        for old, new in pairs:
+            if obj == old or obj.startswith(old + "/"):
+                return new + obj[len(old):]
+        return obj
+    if isinstance(obj, dict):
+        return {k: _moved(v, pairs) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_moved(v, pairs) for v in obj]
+    return obj
+
+
+def relocated(name: str, data: bytes, pairs: list[tuple[str, str]]) -> bytes:
+    """The archived file `name` (its bytes `data`) as this machine's run folder holds it: in a run.json or
+    trial.json, every path under a root of `pairs` (`relocation`) moved to this machine's, and the identity's
+    and parameters' hashes (the run's and trial's own, nothing refers to them) computed again; a model run's
+    identity holds no path (its dataset by checksum), so the model identities its agents name stay valid.
+    Other files, and files naming no such path, come back unchanged."""
+    if not pairs or name not in RELOCATED:
+        return data
+    try:
+        rec = json.loads(data)
+    except ValueError:
+        return data
+    new = _moved(rec, pairs)
+    if new == rec or not isinstance(rec, dict):
+        return data
+    for body, digest in (("identity", "identity_hash"), ("params", "params_hash")):
+        if body in rec and rec.get(digest) == identity_hash(rec[body]):
+            new[digest] = identity_hash(new[body])
+    return json.dumps(new, indent=2, default=str).encode()
 
 
 def inflight_files(folder: Path) -> list[Path]:
@@ -135,7 +210,12 @@ def archive_trial(folder: Path, runs: Path, archive: Path) -> list[Path]:
     # trial.json last: an archive cut short (a kill as a trial lands) is not taken as a finished trial
     files = sorted(summary_files(folder), key=lambda f: f.name == TRIAL_FILE)
     targets = [(f, dst / f.relative_to(folder)) for f in files]
-    written = [t for f, t in targets if _write(t, f.read_bytes(), f.stat().st_mtime)]
+    pairs = relocation(archive, runs)
+    record_roots(runs, archive)  # first: no file naming this machine's folders is archived before them
+    # a restored trial's run.json and trial.json differ from the archived ones by the relocation only: the
+    # archive keeps the paths of the machine that ran it
+    written = [t for f, t in targets if not (t.is_file() and relocated(t.name, t.read_bytes(), pairs) ==
+                                             f.read_bytes()) and _write(t, f.read_bytes(), f.stat().st_mtime)]
     flying = inflight_root(archive) / rel
     if flying.is_dir():  # finished: its in-flight copy is stale
         shutil.rmtree(flying)
@@ -166,20 +246,26 @@ def archive_inflight(runs: Path, archive: Path) -> list[Path]:
         log = attempts_log(folder)
         if log.is_file() and _write(attempts_log(dst), log.read_bytes()):
             out.append(attempts_log(dst))
-        out += [dst / f for f, data in files.items() if _write(dst / f, data)]
+        pairs = relocation(archive, runs)
+        record_roots(runs, archive)
+        out += [dst / f for f, data in files.items() if not (
+            (dst / f).is_file() and relocated(f.name, (dst / f).read_bytes(), pairs) == data)
+            and _write(dst / f, data)]
     return out
 
 
-def _archived(root: Path, marker: str, runs: Path):
+def _archived(root: Path, marker: str, runs: Path, pairs: list[tuple[str, str]]):
     """(archived folder, its run folder under `runs`) for every folder under `root` holding `marker`, but
-    those whose run folder holds another run (its run.json differs from the archived one)."""
+    those whose run folder holds another run (its run.json differs from the archived one, relocated by
+    `pairs`)."""
     if not root.is_dir():
         return
     for found in sorted(root.rglob(marker)):
         src = found.parent
         dst = Path(runs) / src.relative_to(root)
-        mine, archived = dst / "run.json", src / "run.json"
-        if mine.is_file() and (not archived.is_file() or mine.read_bytes() != archived.read_bytes()):
+        mine, archived = dst / RUN_FILE, src / RUN_FILE
+        if mine.is_file() and (not archived.is_file() or
+                               mine.read_bytes() != relocated(RUN_FILE, archived.read_bytes(), pairs)):
             continue
         yield src, dst
 
@@ -189,8 +275,8 @@ def restore_inflight(archive: Path, runs: Path) -> list[Path]:
     folder has no checkpoint of its own and is not finished (a fresh machine); returns the folders restored.
     A folder holding another run (its run.json differs) is never touched. The portable checkpoint is copied
     last, so a restore cut short is finished by the next one."""
-    restored = []
-    for src, dst in _archived(inflight_root(archive), PORTABLE, runs):
+    restored, pairs = [], relocation(archive, runs)
+    for src, dst in _archived(inflight_root(archive), PORTABLE, runs, pairs):
         if any((dst / f).is_file() for f in (TRIAL_FILE, CHECKPOINT, PORTABLE)):
             continue
         dst.mkdir(parents=True, exist_ok=True)
@@ -198,7 +284,7 @@ def restore_inflight(archive: Path, runs: Path) -> list[Path]:
             atomic_write_bytes(attempts_log(dst), attempts_log(src).read_bytes())
         for f in inflight_files(src):  # the checkpoint last
             (dst / f).parent.mkdir(parents=True, exist_ok=True)
-            atomic_write_bytes(dst / f, (src / f).read_bytes())
+            atomic_write_bytes(dst / f, relocated(f.name, (src / f).read_bytes(), pairs))
         restored.append(dst)
     return restored
 
@@ -227,11 +313,14 @@ def archive_sweeps(runs: Path, archive: Path, names: tuple[str, ...] = SWEEP_FIL
     relative to the file's own folder (so the report finds the archived folders they name); returns the files
     written."""
     runs = Path(runs).resolve()
-    out = []
+    out, pairs = [], relocation(archive, runs)
     for name in names:
         for src in sorted(runs.rglob(name)):
             data = _relative_folders(json.loads(src.read_text()), src.parent)
             dst = Path(archive) / src.relative_to(runs)
+            if dst.is_file() and _moved(read_json(dst), pairs) == data:
+                continue  # the same but for the paths of the machine that archived it (its dataset's)
+            record_roots(runs, archive)
             if _write(dst, json.dumps(data, indent=2).encode()):
                 out.append(dst)
     return out
@@ -258,8 +347,8 @@ def restore(archive: Path, runs: Path) -> list[Path]:
     of its own (a fresh machine); returns the folders restored. A folder holding another run (finished or
     not: its run.json differs from the archived one) is never touched; one holding the archived run.json
     without a trial.json is a restore cut short, and is finished."""
-    restored = []
-    for src, dst in _archived(Path(archive), TRIAL_FILE, runs):
+    restored, pairs = [], relocation(archive, runs)
+    for src, dst in _archived(Path(archive), TRIAL_FILE, runs, pairs):
         if (dst / TRIAL_FILE).is_file():
             continue
         # trial.json last, each file whole: a restore cut short leaves a folder that is not taken as
@@ -267,6 +356,6 @@ def restore(archive: Path, runs: Path) -> list[Path]:
         for f in sorted(summary_files(src), key=lambda f: f.name == TRIAL_FILE):
             target = dst / f.relative_to(src)
             target.parent.mkdir(parents=True, exist_ok=True)
-            atomic_write_bytes(target, f.read_bytes())
+            atomic_write_bytes(target, relocated(f.name, f.read_bytes(), pairs))
         restored.append(dst)
     return restored

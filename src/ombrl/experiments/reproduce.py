@@ -333,10 +333,12 @@ def reproduce(preset_name: str, out: Path, datasets: tuple[str, ...] = (), model
     same = {"preset": preset_name, "datasets": list(preset.datasets), "families": sorted(wanted),
             "seeds": preset.seeds}
     recorded = None if dry_run else recorded_estimate(out, archive, same)
-    if stop_after == "models" and not dry_run:  # no agents on this call: no need to measure their rate
+    if recorded is not None:
+        # a rerun of the same protocol: measured when it started (kept by a call that stops after the models,
+        # which would otherwise archive "not measured" over it)
+        line = recorded
+    elif stop_after == "models" and not dry_run:  # no agents on this call: no need to measure their rate
         line = "compute estimate: not measured (this call stops after the models)"
-    elif recorded is not None:
-        line = recorded  # a rerun of the same protocol: measured when it started
     else:
         line = estimate(preset, estimate_archs(preset, sorted(wanted)))
     console.print(line)
