@@ -182,7 +182,7 @@ def test_eval_models_must_be_other_model_runs_of_the_same_env(tmp_path):
         load_eval_models((tmp_path / "nothing",), "hopper", own)
 
 
-def test_kept_actors_scored_later_match_the_returns_logged_in_training(tmp_path, capsys):
+def test_kept_actors_scored_later_match_the_returns_logged_in_training(tmp_path, capsys, monkeypatch):
     from ombrl.data import write_d4rl
     from ombrl.mopo.train import ACTORS
 
@@ -251,6 +251,29 @@ def test_kept_actors_scored_later_match_the_returns_logged_in_training(tmp_path,
     assert [c.point["fqe"] for c in cands] == [
         c.point["fqe"] for c in sel.candidates(tmp_path / "agents", fqe=small)[dataset.stem]]
     assert [c.point["fqe"] for c in other[dataset.stem]] != [c.point["fqe"] for c in cands]
+    # a fit that diverges is named and not written; the runs after it are fitted still, and kept
+    import dataclasses
+    import shutil
+
+    from ombrl.agents import fqe as fqe_module
+
+    shutil.copytree(agent, tmp_path / "agents" / "b")
+    for run in ("a", "b"):
+        (tmp_path / "agents" / run / "fqe.jsonl").unlink()
+    real, fits = fqe_module.fit_fqe, []
+
+    def first_diverges(*args, **kwargs):
+        res = real(*args, **kwargs)
+        fits.append(res)
+        return dataclasses.replace(res, values=res.values * 1e6) if len(fits) == 1 else res
+
+    monkeypatch.setattr(fqe_module, "fit_fqe", first_diverges)
+    with pytest.raises(ConfigError, match=r"FQE diverged on 1 of 2 fit\(s\), which were not written \(2 "
+                                          r"value\(s\) of the others were\)") as e:
+        sel.fqe_evaluate(tmp_path / "agents", small, progress=False)
+    assert f"{agent} (actors 20-40: values " in e.value.message and "--fqe-config.lr" in e.value.hint
+    assert not (agent / "fqe.jsonl").exists()
+    assert len((tmp_path / "agents" / "b" / "fqe.jsonl").read_text().splitlines()) == 2
 
 
 def test_an_estimator_logged_for_some_runs_is_validated_over_them_beside_the_others(exploited_runs):

@@ -391,7 +391,7 @@ def fqe_evaluate(root: Path, cfg: FQEConfig | None = None, progress: bool = True
         have = _fqe_lines(run, settings)
         todo = [a for a in actors if int(a.stem) not in have]
         jobs += [(run, info, todo[i:i + FQE_GROUP]) for i in range(0, len(todo), FQE_GROUP)]
-    added, cache = 0, {}
+    added, cache, diverged = 0, {}, []
     with progress_bar(len(jobs) * cfg.n_steps, "FQE", progress) as advance:
         for run, info, group in jobs:
             data, starts = _run_data(info, cache)
@@ -400,17 +400,23 @@ def fqe_evaluate(root: Path, cfg: FQEConfig | None = None, progress: bool = True
                           np.stack([_policy_actions(s, a, starts) for s, a in loaded]), cfg,
                           policy_seeds=[int(a.stem) for a in group], advance=advance)
             # nothing written: a rerun fits them again; no value function exceeds the scale
-            # max|r| / (1 - gamma), so a value well beyond it has diverged as surely as a nan
+            # max|r| / (1 - gamma), so a value well beyond it has diverged as surely as a nan; the other
+            # runs are fitted still (hours of CPU on a study), and their values kept
             if not (np.isfinite(res.values).all() and (np.abs(res.values) <= DIVERGED * res.scale).all()):
-                raise ConfigError(f"FQE diverged on {run} (values {res.values.tolist()}; no value can exceed "
-                                  f"max|r| / (1 - gamma) = {res.scale:.4g})",
-                                  "lower --fqe-config.lr, or refresh the target less often "
-                                  "(--fqe-config.target-every): the values of other settings are kept "
-                                  "apart, so runs already fitted with these ones are not mixed with them")
+                values = ", ".join(f"{v:.4g}" for v in res.values)
+                diverged.append(f"{run} (actors {group[0].stem}-{group[-1].stem}: values {values}; none can "
+                                f"exceed max|r| / (1 - gamma) = {res.scale:.4g})")
+                continue
             append_lines(run / FQE_FILE, "".join(
                 json.dumps({"updates": int(a.stem), "fqe": float(v), "td_loss": res.td_loss,
                             "fqe_config": settings}) + "\n" for a, v in zip(group, res.values)))
             added += len(group)
+    if diverged:
+        raise ConfigError(f"FQE diverged on {len(diverged)} of {len(jobs)} fit(s), which were not written "
+                          f"({added} value(s) of the others were): " + "; ".join(diverged),
+                          "lower --fqe-config.lr, or refresh the target less often "
+                          "(--fqe-config.target-every); values of other settings are kept apart, so runs "
+                          "already fitted with these ones are not mixed with them")
     return added
 
 
