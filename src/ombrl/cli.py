@@ -529,9 +529,10 @@ class Reproduce(_SweepEngine):
     """A folder to commit (e.g. results/study/runs): each finished trial's summary (run.json, trial.json,
     results, curves, static metrics, figures, a model's parameters; no checkpoints or buffers) is copied
     there as it lands, and on a fresh machine the trials found there are restored into --out and not run
-    again. `ombrl report ARCHIVE` rebuilds the report from it alone. Unfinished MOPO trials' portable
-    checkpoints (a few MB each, no buffer) go to ARCHIVE-inflight with --snapshot; a fresh machine resumes
-    them from there."""
+    again, even where --out or the dataset cache ($OMBRL_DATA) is elsewhere than on the machine that ran
+    them (ARCHIVE/roots.json records those folders; restored identities name this machine's). `ombrl report
+    ARCHIVE` rebuilds the report from it alone. Unfinished MOPO trials' portable checkpoints (a few MB each,
+    no buffer) go to ARCHIVE-inflight with --snapshot; a fresh machine resumes them from there."""
     snapshot: bool = False
     """Only archive what --out holds now, and exit: the unfinished MOPO trials (their portable checkpoints,
     saved with every checkpoint, and kept actors) into ARCHIVE-inflight, to carry them to another machine,
