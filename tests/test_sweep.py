@@ -550,11 +550,12 @@ def _machine(tmp_path: Path, name: str, monkeypatch) -> tuple[Path, Path]:
     return runs, data
 
 
-def _agent_identity(runs: Path, data: Path, model_hash: str, seed: int) -> dict:
+def _agent_identity(runs: Path, data: Path, seed: int) -> dict:
     """A MOPO run's identity as `ombrl mopo` records it: its model run and dataset by absolute path."""
-    inputs = {"model_run": str(runs / "models" / "ens"), "model_identity": model_hash,
-              "dataset": str(data / "d.hdf5"), "dataset_sha256": "ab" * 32}
-    return {"env": "hopper", "inputs": inputs, "mopo": {"horizon": 50, "seed": seed}}
+    from ombrl.runfolder import agent_inputs
+
+    return {"env": "hopper", "inputs": agent_inputs(runs / "models" / "ens", data / "d.hdf5"),
+            "mopo": {"horizon": 50, "seed": seed}}
 
 
 def _agent_params(runs: Path, seed: int) -> dict:
@@ -577,6 +578,8 @@ def test_a_study_archived_on_one_machine_goes_on_where_its_folders_are_elsewhere
     from ombrl.runfolder import claim_run, identity_hash, write_json
 
     runs1, data1 = _machine(tmp_path, "first", monkeypatch)
+    data1.mkdir(parents=True)
+    (data1 / "d.hdf5").write_bytes(b"a dataset")
     model_id = {"dataset_sha256": "ab" * 32, "model": {"kind": "ens"}}  # a model run's: no path in it
     model_hash = identity_hash(model_id)
     claim_run(runs1 / "models" / "ens", "model", model_id, info={"dataset": str(data1 / "d.hdf5")})
@@ -585,7 +588,7 @@ def test_a_study_archived_on_one_machine_goes_on_where_its_folders_are_elsewhere
                                                        "params_hash": identity_hash(m_params), "result": {}})
     for seed in (0, 1):  # seed 0 finished, seed 1 in flight
         run = runs1 / "agents" / f"s{seed}"
-        claim_run(run, "mopo", _agent_identity(runs1, data1, model_hash, seed))
+        claim_run(run, "mopo", _agent_identity(runs1, data1, seed))
         (run / "portable.msgpack").write_bytes(portable_bytes(10000, None))
     _finish(runs1 / "agents" / "s0", _agent_params(runs1, 0), 9.0)
 
@@ -595,12 +598,17 @@ def test_a_study_archived_on_one_machine_goes_on_where_its_folders_are_elsewhere
 
     sweep_summary(runs1, data1)
     arch = tmp_path / "committed" / "runs"
+    # archived by a process whose $OMBRL_DATA is another folder (a snapshot beside the study): the roots
+    # recorded are the ones the archived files name
+    monkeypatch.setenv("OMBRL_DATA", str(tmp_path / "first" / "elsewhere"))
     archive_all(runs1, arch)
     assert json.loads((arch / ROOTS_FILE).read_text()) == {"runs": [str(runs1)], "data": [str(data1)]}
     committed = {p: p.read_bytes() for p in arch.rglob("*.json") if p.name != ROOTS_FILE}
 
     # a clone elsewhere, another home: the paths its own trials would record are other ones
     runs2, data2 = _machine(tmp_path, "second", monkeypatch)
+    data2.mkdir(parents=True)
+    (data2 / "d.hdf5").write_bytes(b"a dataset")  # the same dataset, made again here
     assert sorted(restore(arch, runs2)) == [runs2 / "agents" / "s0", runs2 / "models" / "ens"]
     assert restore_inflight(arch, runs2) == [runs2 / "agents" / "s1"]
     # the finished agent is reused: the parameters this machine's protocol builds are the restored ones
@@ -614,7 +622,8 @@ def test_a_study_archived_on_one_machine_goes_on_where_its_folders_are_elsewhere
     model_info = json.loads((runs2 / "models" / "ens" / "run.json").read_text())
     assert model_info["identity_hash"] == model_hash and model_info["dataset"] == str(data2 / "d.hdf5")
     # the agent in flight resumes: its folder holds the run this machine's `ombrl mopo` claims
-    assert claim_run(runs2 / "agents" / "s1", "mopo", _agent_identity(runs2, data2, model_hash, 1))
+    assert claim_run(runs2 / "agents" / "s1", "mopo", _agent_identity(runs2, data2, 1))
+    assert _agent_identity(runs2, data2, 1)["inputs"]["model_identity"] == model_hash
     assert restore(arch, runs2) == [] and restore_inflight(arch, runs2) == []  # restored already
     # archiving here again leaves the archive as committed: the paths of the machine that ran each trial
     sweep_summary(runs2, data2)  # what the protocol writes here again
@@ -634,8 +643,40 @@ def test_a_study_archived_on_one_machine_goes_on_where_its_folders_are_elsewhere
         trial = Trial(run.name, "agent", str(run), _agent_params(runs1, seed))
         assert finished_result(trial) == {"best": best}
         info = json.loads((run / "run.json").read_text())
-        assert info["identity"] == _agent_identity(runs1, data1, model_hash, seed)
+        assert info["identity"] == _agent_identity(runs1, data1, seed)
         assert info["identity_hash"] == identity_hash(info["identity"])
+
+
+def test_a_path_is_moved_by_the_longest_root_it_lies_under_and_unreadable_roots_are_never_rewritten(
+        tmp_path, monkeypatch):
+    from ombrl.experiments.archive import ROOTS_FILE, record_roots, relocated, relocation
+
+    shared, arch = tmp_path / "shared", tmp_path / "arch"
+    mine = shared / "u2" / "cache"  # this machine's cache, inside an old machine's
+    arch.mkdir()
+    (arch / ROOTS_FILE).write_text(json.dumps({"runs": [str(tmp_path / "old" / "runs")],
+                                               "data": [str(shared), str(mine)]}))
+    monkeypatch.setenv("OMBRL_DATA", str(mine))
+    pairs = relocation(arch, tmp_path / "new" / "runs")
+    rec = {"dataset": str(mine / "d.hdf5"), "model_run": str(tmp_path / "old" / "runs" / "m"),
+           "eval": [str(shared / "d.hdf5"), str(tmp_path / "shared2" / "d.hdf5")]}
+    assert json.loads(relocated("run.json", json.dumps(rec).encode(), pairs)) == {
+        "dataset": str(mine / "d.hdf5"), "model_run": str(tmp_path / "new" / "runs" / "m"),
+        "eval": [str(mine / "d.hdf5"), str(tmp_path / "shared2" / "d.hdf5")]}  # shared2: not under shared
+    # a file naming nothing to move comes back as it was, a nan in it too
+    same = json.dumps({"dataset": str(mine / "d.hdf5"), "best": float("nan")}).encode()
+    assert relocated("run.json", same, pairs) is same
+    only_mine = {"runs": [str(tmp_path / "new" / "runs")], "data": [str(mine)]}
+    (arch / ROOTS_FILE).write_text(json.dumps(only_mine))
+    assert relocation(arch, tmp_path / "new" / "runs") == []  # every root is this machine's: nothing moves
+    # a roots file left unreadable (a merge conflict) is refused, and never rewritten unread
+    torn = "<<<<<<< HEAD\n" + json.dumps({"runs": [], "data": []})
+    (arch / ROOTS_FILE).write_text(torn)
+    for call in (lambda: relocation(arch, tmp_path), lambda: record_roots(tmp_path, arch)):
+        with pytest.raises(ConfigError, match="cannot be read as the archive's roots") as e:
+            call()
+        assert "both sides' folders" in e.value.hint
+    assert (arch / ROOTS_FILE).read_text() == torn
 
 
 def test_a_portable_checkpoint_that_cannot_be_committed_is_named_and_the_others_go_on(tmp_path, caplog):
@@ -663,12 +704,12 @@ def test_archive_and_restore_write_trial_json_last(tmp_path, monkeypatch):
     real = archive.atomic_write_bytes
 
     def recording(path, data):
-        if Path(path).name != archive.ROOTS_FILE:  # the archive's own record, not a trial's file
-            order.append(Path(path).name)
+        order.append(Path(path).name)
         return real(path, data)
 
     monkeypatch.setattr(archive, "atomic_write_bytes", recording)
     archive.archive_all(runs, arch)
+    assert order.pop(0) == archive.ROOTS_FILE  # before any file naming the folders it records
     archive.restore(arch, tmp_path / "fresh")
     n = len(archive.SUMMARY_FILES)
     assert order[n - 1] == order[-1] == archive.TRIAL_FILE and len(order) == 2 * n  # each copy ends with it
@@ -787,4 +828,7 @@ def test_a_fresh_machine_resuming_a_study_keeps_the_estimate_its_start_measured(
     write_json(out / "reproduce.json", {**same, "estimate": "compute estimate: 40 updates/s"})
     assert recorded_estimate(out, archive, same) == "compute estimate: 40 updates/s"  # this machine's own
     write_json(out / "reproduce.json", {**same, "estimate": "compute estimate: not measured (...)"})
-    assert recorded_estimate(out, archive, same) is None
+    assert recorded_estimate(out, archive, same) == "compute estimate: 90 updates/s"  # the archive's, then
+    assert recorded_estimate(out, None, same) is None
+    write_json(out / "reproduce.json", {**same, "seeds": 5, "estimate": "compute estimate: 40 updates/s"})
+    assert recorded_estimate(out, archive, same) is None  # another protocol's folder: measure again

@@ -560,7 +560,7 @@ class Reproduce(_SweepEngine):
         _report_failures(res)
 
     def _snapshot(self) -> None:
-        from ombrl.experiments.archive import archive_finished, archive_inflight, inflight_root
+        from ombrl.experiments.archive import ROOTS_FILE, archive_finished, archive_inflight, inflight_root
 
         if self.archive is None:
             raise ConfigError("--snapshot copies unfinished trials into the archive's in-flight folder, "
@@ -568,11 +568,16 @@ class Reproduce(_SweepEngine):
                               "pass the run's --archive too (e.g. results/study/runs)")
         if not Path(self.out).is_dir():
             raise ConfigError(f"--out {self.out} does not exist", "pass the --out of the running reproduce")
+        roots = Path(self.archive) / ROOTS_FILE
+        before = roots.read_bytes() if roots.is_file() else None
         finished = archive_finished(self.out, self.archive)
         written = archive_inflight(self.out, self.archive)
+        moved = (roots.read_bytes() if roots.is_file() else None) != before
         console.print(f"{len(written)} file(s) of unfinished trials written to "
                       f"{inflight_root(self.archive)}, {len(finished)} of finished ones to {self.archive}"
-                      + (" (nothing changed since the last snapshot)" if not written + finished else ""))
+                      + (f"; {roots} updated (the folders its trials came from)" if moved else "")
+                      + (" (nothing changed since the last snapshot)" if not written + finished and not moved
+                         else ""))
 
 
 @dataclass

@@ -33,6 +33,7 @@ import flax.serialization
 
 from ombrl.atomic import atomic_write_bytes
 from ombrl.data.cache import cache_dir
+from ombrl.errors import ConfigError
 from ombrl.experiments.sweep import TRIAL_FILE, attempts_log
 from ombrl.mopo.portable import PORTABLE, REPLAY_FILE
 from ombrl.mopo.results import CROSS_FILE, FQE_FILE
@@ -64,31 +65,61 @@ RELOCATED = (RUN_FILE, TRIAL_FILE)
 
 
 def _roots(archive: Path) -> dict[str, list[str]]:
-    rec = read_json(Path(archive) / ROOTS_FILE) or {}
-    return {k: [str(x) for x in rec.get(k, [])] for k in ("runs", "data")}
+    """The archive's ROOTS_FILE ({"runs": [...], "data": [...]}; empty lists without the file). One that
+    cannot be read is refused, never overwritten: the folders it lists are what lets a restore elsewhere
+    reuse the archived trials."""
+    path = Path(archive) / ROOTS_FILE
+    if not path.exists():
+        return {"runs": [], "data": []}
+    rec = read_json(path)
+
+    def folders(v) -> bool:
+        return isinstance(v, list) and all(isinstance(x, str) for x in v)
+
+    if rec is None or not all(folders(rec.get(k, [])) for k in ("runs", "data")):
+        raise ConfigError(f"{path} cannot be read as the archive's roots (a JSON object "
+                          '{"runs": [folder, ...], "data": [folder, ...]})',
+                          "repair it by hand (after a merge conflict: both sides' folders in each list); it "
+                          "is never rewritten unread, since a restore elsewhere needs every folder it lists")
+    return {k: list(rec.get(k, [])) for k in ("runs", "data")}
 
 
-def _here(runs: Path) -> dict[str, str]:
-    return {"runs": str(Path(runs).resolve()), "data": str(cache_dir().resolve())}
+def _dataset_folders(obj, key: str | None = None) -> set[str]:
+    """The folders of the absolute dataset paths (the "dataset" fields) in a parsed run.json, trial.json or
+    sweep summary."""
+    if isinstance(obj, dict):
+        return set().union(*(_dataset_folders(v, k) for k, v in obj.items()))
+    if isinstance(obj, list):
+        return set().union(*(_dataset_folders(v, key) for v in obj))
+    absolute = key == "dataset" and isinstance(obj, str) and obj.startswith("/")
+    return {str(Path(obj).parent)} if absolute else set()
 
 
-def record_roots(runs: Path, archive: Path) -> bool:
-    """Add this machine's run folder `runs` and dataset cache to the archive's ROOTS_FILE; True when it
-    changed."""
-    rec, here = _roots(archive), _here(runs)
-    if all(here[k] in rec[k] for k in here):
-        return False
-    for k in here:
-        rec[k] += [here[k]] if here[k] not in rec[k] else []
-    return _write(Path(archive) / ROOTS_FILE, json.dumps(rec, indent=2).encode())
+def record_roots(runs: Path, archive: Path, files=()) -> bool:
+    """Add the run folder `runs` and the folders of the datasets the JSON `files` name (the ones being
+    archived: what they record, whatever this process's $OMBRL_DATA) to the archive's ROOTS_FILE; True when
+    it changed."""
+    rec = _roots(archive)
+    add = {"runs": {str(Path(runs).resolve())}, "data": set()}
+    for f in files:
+        if Path(f).suffix == ".json":
+            add["data"] |= _dataset_folders(read_json(f))
+    new = {k: rec[k] + sorted(x for x in add[k] if x not in rec[k]) for k in rec}
+    return new != rec and _write(Path(archive) / ROOTS_FILE, json.dumps(new, indent=2).encode())
 
 
 def relocation(archive: Path, runs: Path) -> list[tuple[str, str]]:
-    """(folder the archive's files name, this machine's) for every recorded root that is not this machine's
-    (`runs` and its dataset cache), the longest first (a root inside another one is matched first)."""
-    rec, here = _roots(archive), _here(runs)
-    pairs = [(old, here[k]) for k in ("runs", "data") for old in rec[k] if old != here[k]]
-    return sorted(pairs, key=lambda p: -len(p[0]))
+    """(a folder the archive's files name, where it is on this machine) for every recorded root (none when
+    they are all this machine's: `runs` and its dataset cache), with this machine's own folders mapped to
+    themselves, the longest first: a path is moved by the longest root it lies under, so one under this
+    machine's cache inside an old root stays where it is."""
+    rec = _roots(archive)
+    here = {"runs": str(Path(runs).resolve()), "data": str(cache_dir().resolve())}
+    pairs = {old: here[k] for k in ("runs", "data") for old in rec[k]}
+    if all(old == new for old, new in pairs.items()):
+        return []
+    pairs.update({mine: mine for mine in here.values()})
+    return sorted(pairs.items(), key=lambda p: -len(p[0]))
 
 
 def _moved(obj, pairs: list[tuple[str, str]]):
@@ -117,7 +148,7 @@ def relocated(name: str, data: bytes, pairs: list[tuple[str, str]]) -> bytes:
     except ValueError:
         return data
     new = _moved(rec, pairs)
-    if new == rec or not isinstance(rec, dict):
+    if not isinstance(rec, dict) or json.dumps(new) == json.dumps(rec):  # as text: a nan equals itself
         return data
     for body, digest in (("identity", "identity_hash"), ("params", "params_hash")):
         if body in rec and rec.get(digest) == identity_hash(rec[body]):
@@ -211,7 +242,7 @@ def archive_trial(folder: Path, runs: Path, archive: Path) -> list[Path]:
     files = sorted(summary_files(folder), key=lambda f: f.name == TRIAL_FILE)
     targets = [(f, dst / f.relative_to(folder)) for f in files]
     pairs = relocation(archive, runs)
-    record_roots(runs, archive)  # first: no file naming this machine's folders is archived before them
+    record_roots(runs, archive, files)  # first: no file naming a folder is archived before it is recorded
     # a restored trial's run.json and trial.json differ from the archived ones by the relocation only: the
     # archive keeps the paths of the machine that ran it
     written = [t for f, t in targets if not (t.is_file() and relocated(t.name, t.read_bytes(), pairs) ==
@@ -247,7 +278,7 @@ def archive_inflight(runs: Path, archive: Path) -> list[Path]:
         if log.is_file() and _write(attempts_log(dst), log.read_bytes()):
             out.append(attempts_log(dst))
         pairs = relocation(archive, runs)
-        record_roots(runs, archive)
+        record_roots(runs, archive, [folder / RUN_FILE])
         out += [dst / f for f, data in files.items() if not (
             (dst / f).is_file() and relocated(f.name, (dst / f).read_bytes(), pairs) == data)
             and _write(dst / f, data)]
@@ -318,10 +349,11 @@ def archive_sweeps(runs: Path, archive: Path, names: tuple[str, ...] = SWEEP_FIL
         for src in sorted(runs.rglob(name)):
             data = _relative_folders(json.loads(src.read_text()), src.parent)
             dst = Path(archive) / src.relative_to(runs)
-            if dst.is_file() and _moved(read_json(dst), pairs) == data:
+            text = json.dumps(data, indent=2).encode()
+            if dst.is_file() and json.dumps(_moved(read_json(dst), pairs), indent=2).encode() == text:
                 continue  # the same but for the paths of the machine that archived it (its dataset's)
-            record_roots(runs, archive)
-            if _write(dst, json.dumps(data, indent=2).encode()):
+            record_roots(runs, archive, [src])
+            if _write(dst, text):
                 out.append(dst)
     return out
 

@@ -253,14 +253,18 @@ def estimate_archs(preset: ReproducePreset, families: list[str]) -> dict[str, di
 def recorded_estimate(out: Path, archive: Path | None, same: dict) -> str | None:
     """The compute estimate a call of the same protocol (`same`: reproduce.json's preset, datasets, families
     and seeds) measured when it started: from `out`'s reproduce.json, or, on a fresh machine resuming a
-    study, from the archived one; None when neither records it."""
+    study, from the archived one; None when neither records a measured one. A record of another protocol
+    in `out` ends the search (its run folders are another study's); one that was not measured (a call that
+    stopped after the models) does not."""
     from ombrl.runfolder import read_json
 
     for folder in (out, archive):
         before = read_json(Path(folder) / "reproduce.json") if folder is not None else None
         if before:
-            ok = {k: before.get(k) for k in same} == same and "updates/s" in before.get("estimate", "")
-            return before["estimate"] if ok else None
+            if {k: before.get(k) for k in same} != same:
+                return None
+            if "updates/s" in before.get("estimate", ""):
+                return before["estimate"]
     return None
 
 
