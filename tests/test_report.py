@@ -315,6 +315,18 @@ def test_table2_picks_among_equally_seeded_configurations_by_the_first_seed(runs
 
 def test_copies_of_a_run_count_once(runs, tmp_path):
     """An archive restored beside the original (the same identities) adds no seed and no model point."""
+    # one run restored on a machine whose folders differ: its identity names its model run and dataset by
+    # that machine's paths (its hash differs), and by the same model identity and dataset checksum
+    from ombrl.runfolder import identity_hash
+
+    moved = runs / "moved" / "a-darmdn-s0"
+    shutil.copytree(runs / "a-darmdn-s0", moved)
+    for folder, root in ((runs / "a-darmdn-s0", "/first"), (moved, "/second")):
+        info = json.loads((folder / "run.json").read_text())
+        info["identity"]["inputs"].update(model_run=f"{root}/m-darmdn", dataset=f"{root}/d.hdf5",
+                                          dataset_sha256="ab" * 32)
+        info["identity_hash"] = identity_hash(info["identity"])
+        (folder / "run.json").write_text(json.dumps(info))
     shutil.copytree(runs / "a-darmdn-s0", runs / "archive" / "a-darmdn-s0")
     shutil.copytree(runs / "m-dmdn", runs / "archive" / "m-dmdn")
     res = build_report(runs, tmp_path / "report", figures=False)

@@ -148,6 +148,25 @@ def update_run_info(folder: Path, **fields) -> dict:
     return info
 
 
+PATH_INPUTS = {"model_run": "model_identity", "dataset": "dataset_sha256"}
+"""Inputs a run identity records by absolute path, and the field that identifies each by content."""
+
+
+def run_key(info: dict) -> str:
+    """What counts copies of one run (a run.json record) once, wherever their folders are: the hash of its
+    identity with the input paths whose content it also records (PATH_INPUTS: a MOPO run's model run by the
+    model's identity, its dataset by checksum) cut to their last component, and its dataset's file name; so
+    an archive restored on a machine whose folders differ still names the same run. A model run's identity
+    names no path: its hash."""
+    ident = info.get("identity")
+    inputs = ident.get("inputs") if isinstance(ident, dict) else None
+    if not isinstance(inputs, dict) or not any(p in inputs and c in inputs for p, c in PATH_INPUTS.items()):
+        return info.get("identity_hash") or identity_hash(ident)
+    kept = {k: (Path(v).name if k in PATH_INPUTS and PATH_INPUTS[k] in inputs and isinstance(v, str) else v)
+            for k, v in inputs.items()}
+    return identity_hash({**ident, "inputs": kept, "dataset": Path(str(info.get("dataset", ""))).name})
+
+
 def agent_inputs(model_run: Path, dataset: Path) -> dict:
     """What an agent run is trained from, recorded in its run.json so results join to their model later."""
     model_run, dataset = Path(model_run).resolve(), Path(dataset).resolve()

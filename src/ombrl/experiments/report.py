@@ -52,7 +52,7 @@ from ombrl.experiments.tables import COLUMNS, table1_row
 from ombrl.models.registry import KINDS
 from ombrl.mopo.results import CURVE_FILE
 from ombrl.mopo.train import EXPLOIT_RATIO, OVERESTIMATE_RATIO, exploits_model, overestimates
-from ombrl.runfolder import RUN_FILE, read_json, write_json
+from ombrl.runfolder import RUN_FILE, read_json, run_key, write_json
 
 Z90 = 1.6448536269514722  # two-sided 90%: the normal's 95% quantile
 # (name, how to read it from static_metrics.json, sign making higher better)
@@ -201,7 +201,7 @@ def collect(root: Path) -> tuple[list[ModelRun], list[AgentRun]]:
         info, run = read_json(info_path), info_path.parent
         if not info or "identity" not in info:
             continue
-        key = info.get("identity_hash", str(run))
+        key = run_key(info) if "identity_hash" in info else str(run)
         if info.get("stage") == "model":
             cfg = info["identity"]["model"]
             m = ModelRun(run, info["identity_hash"], dataset_label(info["dataset"]), cfg["kind"], cfg,

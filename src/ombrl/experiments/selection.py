@@ -45,7 +45,7 @@ from scipy import stats
 from ombrl.errors import ConfigError, DatasetError
 from ombrl.experiments.report import CORR_METRICS, collect, dataset_label, read_curve, static_metric
 from ombrl.mopo.results import CROSS_FILE, FQE_FILE, RESULTS_FILE
-from ombrl.runfolder import RUN_FILE, read_json
+from ombrl.runfolder import RUN_FILE, read_json, run_key
 
 if TYPE_CHECKING:
     from ombrl.agents.fqe import FQEConfig
@@ -187,7 +187,7 @@ def _read_candidates(root: Path, dataset: str | None, fqe: FQEConfig | None) -> 
                 p["cross_model_returns"] = {**(p.get("cross_model_returns") or {}), **extra}
             if int(p["updates"]) in values:
                 p["fqe"] = values[int(p["updates"])]
-        key = info["identity_hash"]
+        key = run_key(info)
         if curve and (key not in runs or len(curve) > len(runs[key][3])):
             runs[key] = (run, info, config, curve)
     out: dict[str, list[Candidate]] = {}
