@@ -27,6 +27,7 @@ from __future__ import annotations
 import json
 import logging
 import shutil
+from collections.abc import Iterable
 from pathlib import Path
 
 import flax.serialization
@@ -95,7 +96,7 @@ def _dataset_folders(obj, key: str | None = None) -> set[str]:
     return {str(Path(obj).parent)} if absolute else set()
 
 
-def record_roots(runs: Path, archive: Path, files=()) -> bool:
+def record_roots(runs: Path, archive: Path, files: Iterable[Path] = ()) -> bool:
     """Add the run folder `runs` and the folders of the datasets the JSON `files` name (the ones being
     archived: what they record, whatever this process's $OMBRL_DATA) to the archive's ROOTS_FILE; True when
     it changed."""
@@ -123,6 +124,7 @@ def relocation(archive: Path, runs: Path) -> list[tuple[str, str]]:
 
 
 def _moved(obj, pairs: list[tuple[str, str]]):
+    """`obj` (parsed JSON) with each string path under a root of `pairs` moved by the first (longest) one."""
     if isinstance(obj, str):
         for old, new in pairs:
             if obj == old or obj.startswith(old + "/"):
