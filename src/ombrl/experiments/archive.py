@@ -219,6 +219,16 @@ def _write(dst: Path, data: bytes, src_mtime: float | None = None) -> bool:
     return True
 
 
+def _archive_copy(dst: Path, data: bytes, pairs: list[tuple[str, str]],
+                  src_mtime: float | None = None) -> bool:
+    """`_write` of a run folder's file into the archive, unless the archived one differs from it by the
+    relocation `pairs` only (a restored trial's run.json or trial.json: the archive keeps the paths of the
+    machine that ran it). True when written."""
+    if dst.is_file() and relocated(dst.name, dst.read_bytes(), pairs) == data:
+        return False
+    return _write(dst, data, src_mtime)
+
+
 def summary_files(folder: Path) -> list[Path]:
     """The files of a run folder that an archive keeps: SUMMARY_FILES and figures/*.png, each under
     MAX_BYTES (checkpoints, buffers and event files are never among them); a larger one is named in a
@@ -245,10 +255,7 @@ def archive_trial(folder: Path, runs: Path, archive: Path) -> list[Path]:
     targets = [(f, dst / f.relative_to(folder)) for f in files]
     pairs = relocation(archive, runs)
     record_roots(runs, archive, files)  # first: no file naming a folder is archived before it is recorded
-    # a restored trial's run.json and trial.json differ from the archived ones by the relocation only: the
-    # archive keeps the paths of the machine that ran it
-    written = [t for f, t in targets if not (t.is_file() and relocated(t.name, t.read_bytes(), pairs) ==
-                                             f.read_bytes()) and _write(t, f.read_bytes(), f.stat().st_mtime)]
+    written = [t for f, t in targets if _archive_copy(t, f.read_bytes(), pairs, f.stat().st_mtime)]
     flying = inflight_root(archive) / rel
     if flying.is_dir():  # finished: its in-flight copy is stale
         shutil.rmtree(flying)
@@ -281,9 +288,7 @@ def archive_inflight(runs: Path, archive: Path) -> list[Path]:
             out.append(attempts_log(dst))
         pairs = relocation(archive, runs)
         record_roots(runs, archive, [folder / RUN_FILE])
-        out += [dst / f for f, data in files.items() if not (
-            (dst / f).is_file() and relocated(f.name, (dst / f).read_bytes(), pairs) == data)
-            and _write(dst / f, data)]
+        out += [dst / f for f, data in files.items() if _archive_copy(dst / f, data, pairs)]
     return out
 
 
