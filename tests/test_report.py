@@ -334,6 +334,22 @@ def test_copies_of_a_run_count_once(runs, tmp_path):
     assert t2["darmdn"]["best"] == [60, 70, 80] and len(res["models"]) == 3
 
 
+def test_a_run_key_cuts_only_the_paths_whose_content_is_recorded():
+    """Two legacy agents on two model runs with no identity hash, in folders of the same name, are two runs;
+    the same agents on models with one, moved elsewhere, are one."""
+    from ombrl.runfolder import identity_hash, run_key
+
+    def info(root: str, model_identity: str | None) -> dict:
+        inputs = {"model_run": f"{root}/models/ens", "model_identity": model_identity,
+                  "dataset": f"{root}/d.hdf5", "dataset_sha256": "ab" * 32}
+        ident = {"kind": "mopo", "inputs": inputs}
+        return {"identity": ident, "identity_hash": identity_hash(ident), "dataset": f"{root}/d.hdf5"}
+
+    assert run_key(info("/a", "m1")) == run_key(info("/b", "m1")) != run_key(info("/b", "m2"))
+    assert run_key(info("/a", None)) != run_key(info("/b", None))
+    assert run_key(info("/a", None)) == run_key(info("/a", None))
+
+
 def test_one_table_type_renders_markdown_latex_and_html(tmp_path):
     """Links show as Markdown links, as their text in LaTeX and as anchors in HTML; images are embedded."""
     t = Table.of(["run", "score"], [[Link("m_1", "runs/m_1"), "70.0 ± 9.5"],

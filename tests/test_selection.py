@@ -272,6 +272,7 @@ def test_kept_actors_scored_later_match_the_returns_logged_in_training(tmp_path,
                                           r"value\(s\) of the others were\)") as e:
         sel.fqe_evaluate(tmp_path / "agents", small, progress=False)
     assert f"{agent} (actors 20-40: values " in e.value.message and "--fqe-config.lr" in e.value.hint
+    assert "rerun without --fqe" in e.value.hint
     assert not (agent / "fqe.jsonl").exists()
     assert len((tmp_path / "agents" / "b" / "fqe.jsonl").read_text().splitlines()) == 2
 

@@ -625,6 +625,16 @@ def test_a_study_archived_on_one_machine_goes_on_where_its_folders_are_elsewhere
     assert claim_run(runs2 / "agents" / "s1", "mopo", _agent_identity(runs2, data2, 1))
     assert _agent_identity(runs2, data2, 1)["inputs"]["model_identity"] == model_hash
     assert restore(arch, runs2) == [] and restore_inflight(arch, runs2) == []  # restored already
+    # a restore cut short before trial.json is finished by the next one (the folder's run.json is the
+    # archived one, relocated), and a folder holding another run is left alone
+    mine = runs2 / "agents" / "s0" / "run.json"
+    (runs2 / "agents" / "s0" / TRIAL_FILE).unlink()
+    restored_bytes = mine.read_bytes()
+    mine.write_text(json.dumps({**json.loads(restored_bytes), "identity_hash": "another run"}))
+    assert restore(arch, runs2) == [] and not (runs2 / "agents" / "s0" / TRIAL_FILE).exists()
+    mine.write_bytes(restored_bytes)
+    assert restore(arch, runs2) == [runs2 / "agents" / "s0"]
+    assert json.loads((runs2 / "agents" / "s0" / TRIAL_FILE).read_text())["params"] == _agent_params(runs2, 0)
     # archiving here again leaves the archive as committed: the paths of the machine that ran each trial
     sweep_summary(runs2, data2)  # what the protocol writes here again
     archive_all(runs2, arch)
@@ -669,6 +679,16 @@ def test_a_path_is_moved_by_the_longest_root_it_lies_under_and_unreadable_roots_
     only_mine = {"runs": [str(tmp_path / "new" / "runs")], "data": [str(mine)]}
     (arch / ROOTS_FILE).write_text(json.dumps(only_mine))
     assert relocation(arch, tmp_path / "new" / "runs") == []  # every root is this machine's: nothing moves
+    # a folder that was both a run folder and the dataset cache (--out and $OMBRL_DATA the same): its
+    # "dataset" fields move to this machine's cache, every other path to this machine's run folder
+    both = tmp_path / "both"
+    (arch / ROOTS_FILE).write_text(json.dumps({"runs": [str(both)], "data": [str(both)]}))
+    pairs = relocation(arch, tmp_path / "new" / "runs")
+    rec = {"dataset": str(both / "d.hdf5"), "model_run": str(both / "hopper" / "m"),
+           "params": {"dataset": str(both / "d.hdf5"), "out": [str(both / "hopper" / "a")]}}
+    assert json.loads(relocated("run.json", json.dumps(rec).encode(), pairs)) == {
+        "dataset": str(mine / "d.hdf5"), "model_run": str(tmp_path / "new" / "runs" / "hopper" / "m"),
+        "params": {"dataset": str(mine / "d.hdf5"), "out": [str(tmp_path / "new" / "runs" / "hopper" / "a")]}}
     # a roots file left unreadable (a merge conflict) is refused, and never rewritten unread
     torn = "<<<<<<< HEAD\n" + json.dumps({"runs": [], "data": []})
     (arch / ROOTS_FILE).write_text(torn)

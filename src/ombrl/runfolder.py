@@ -160,10 +160,13 @@ def run_key(info: dict) -> str:
     names no path: its hash."""
     ident = info.get("identity")
     inputs = ident.get("inputs") if isinstance(ident, dict) else None
-    if not isinstance(inputs, dict) or not any(p in inputs and c in inputs for p, c in PATH_INPUTS.items()):
+    # a path is cut only where its content is recorded: two legacy model runs without an identity hash
+    # (model_identity None) in folders of the same name are two runs
+    cut = {p for p, c in PATH_INPUTS.items()
+           if isinstance(inputs, dict) and isinstance(inputs.get(p), str) and inputs.get(c)}
+    if not cut:
         return info.get("identity_hash") or identity_hash(ident)
-    kept = {k: (Path(v).name if k in PATH_INPUTS and PATH_INPUTS[k] in inputs and isinstance(v, str) else v)
-            for k, v in inputs.items()}
+    kept = {k: (Path(v).name if k in cut else v) for k, v in inputs.items()}
     return identity_hash({**ident, "inputs": kept, "dataset": Path(str(info.get("dataset", ""))).name})
 
 

@@ -109,35 +109,46 @@ def record_roots(runs: Path, archive: Path, files: Iterable[Path] = ()) -> bool:
     return new != rec and _write(Path(archive) / ROOTS_FILE, json.dumps(new, indent=2).encode())
 
 
-def relocation(archive: Path, runs: Path) -> list[tuple[str, str]]:
-    """(a folder the archive's files name, where it is on this machine) for every recorded root (none when
-    they are all this machine's: `runs` and its dataset cache), with this machine's own folders mapped to
-    themselves, the longest first: a path is moved by the longest root it lies under, so one under this
-    machine's cache inside an old root stays where it is."""
+Relocation = list[tuple[str, str, str]]
+"""(a folder the archive's files name, where it is on this machine, where a "dataset" path under it is) for
+every recorded root, the longest first (`relocation`)."""
+
+
+def relocation(archive: Path, runs: Path) -> Relocation:
+    """(a folder the archive's files name, where it is on this machine, where a "dataset" field's path under
+    it is) for every recorded root (none when they are all this machine's: `runs` and its dataset cache),
+    with this machine's own folders mapped to themselves, the longest first: a path is moved by the longest
+    root it lies under, so one under this machine's cache inside an old root stays where it is. A folder that
+    was both a run folder and a dataset cache (`--out` and $OMBRL_DATA the same) moves its "dataset" fields
+    to this machine's cache and every other path to its run folder."""
     rec = _roots(archive)
     here = {"runs": str(Path(runs).resolve()), "data": str(cache_dir().resolve())}
-    pairs = {old: here[k] for k in ("runs", "data") for old in rec[k]}
-    if all(old == new for old, new in pairs.items()):
+    table = {old: (here["data"], here["data"]) for old in rec["data"]}
+    for old in rec["runs"]:
+        table[old] = (here["runs"], table[old][1] if old in table else here["runs"])
+    if all(old == new == new_data for old, (new, new_data) in table.items()):
         return []
-    pairs.update({mine: mine for mine in here.values()})
-    return sorted(pairs.items(), key=lambda p: -len(p[0]))
+    for mine in here.values():
+        table.setdefault(mine, (mine, mine))
+    return sorted(((old, *new) for old, new in table.items()), key=lambda p: -len(p[0]))
 
 
-def _moved(obj, pairs: list[tuple[str, str]]):
-    """`obj` (parsed JSON) with each string path under a root of `pairs` moved by the first (longest) one."""
+def _moved(obj, pairs: Relocation, key: str | None = None):
+    """`obj` (parsed JSON; `key`: the field it is the value of) with each string path under a root of `pairs`
+    moved by the first (longest) one."""
     if isinstance(obj, str):
-        for old, new in pairs:
+        for old, new, new_data in pairs:
             if obj == old or obj.startswith(old + "/"):
-                return new + obj[len(old):]
+                return (new_data if key == "dataset" else new) + obj[len(old):]
         return obj
     if isinstance(obj, dict):
-        return {k: _moved(v, pairs) for k, v in obj.items()}
+        return {k: _moved(v, pairs, k) for k, v in obj.items()}
     if isinstance(obj, list):
-        return [_moved(v, pairs) for v in obj]
+        return [_moved(v, pairs, key) for v in obj]
     return obj
 
 
-def relocated(name: str, data: bytes, pairs: list[tuple[str, str]]) -> bytes:
+def relocated(name: str, data: bytes, pairs: Relocation) -> bytes:
     """The archived file `name` (its bytes `data`) as this machine's run folder holds it: in a run.json or
     trial.json, every path under a root of `pairs` (`relocation`) moved to this machine's, and the identity's
     and parameters' hashes (the run's and trial's own, nothing refers to them) computed again; a model run's
@@ -219,7 +230,7 @@ def _write(dst: Path, data: bytes, src_mtime: float | None = None) -> bool:
     return True
 
 
-def _archive_copy(dst: Path, data: bytes, pairs: list[tuple[str, str]],
+def _archive_copy(dst: Path, data: bytes, pairs: Relocation,
                   src_mtime: float | None = None) -> bool:
     """`_write` of a run folder's file into the archive, unless the archived one differs from it by the
     relocation `pairs` only (a restored trial's run.json or trial.json: the archive keeps the paths of the
@@ -292,7 +303,7 @@ def archive_inflight(runs: Path, archive: Path) -> list[Path]:
     return out
 
 
-def _archived(root: Path, marker: str, runs: Path, pairs: list[tuple[str, str]]):
+def _archived(root: Path, marker: str, runs: Path, pairs: Relocation):
     """(archived folder, its run folder under `runs`) for every folder under `root` holding `marker`, but
     those whose run folder holds another run (its run.json differs from the archived one, relocated by
     `pairs`)."""

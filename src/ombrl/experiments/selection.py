@@ -416,7 +416,9 @@ def fqe_evaluate(root: Path, cfg: FQEConfig | None = None, progress: bool = True
                           f"({added} value(s) of the others were): " + "; ".join(diverged),
                           "lower --fqe-config.lr, or refresh the target less often "
                           "(--fqe-config.target-every); values of other settings are kept apart, so runs "
-                          "already fitted with these ones are not mixed with them")
+                          "already fitted with these ones are not mixed with them; or rerun without --fqe "
+                          "(a rerun with it fits the diverged runs again) to rank or validate on the values "
+                          "written so far")
     return added
 
 
