@@ -38,7 +38,8 @@ class DataInfo:
     """Summarize a dataset: transitions, episodes, episode returns and D4RL normalized scores."""
 
     path: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="PATH")]
-    """D4RL HDF5 file, or Minari dataset directory / main_data.hdf5."""
+    """D4RL HDF5 file, a Minari dataset directory / main_data.hdf5, or a Minari dataset id
+    (e.g. mujoco/hopper/medium-v0, looked up in $MINARI_DATASETS_PATH, else ~/.minari/datasets)."""
     env: str | None = None
     """Environment (hopper, walker2d, halfcheetah); default: from the file's metadata, name or dims."""
     drop_nonfinite: bool = False
@@ -160,7 +161,7 @@ class TrainBehavior:
 @dataclass
 class ShipPolicies:
     """Select medium and expert policies (and the medium-replay buffer) from a train-behavior run into
-    ombrl/policies/<env>/."""
+    the package's policies/<env>/ (src/ombrl/policies/<env>/ in a checkout)."""
 
     source: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="RUN")]
     """Folder written by `ombrl data train-behavior`."""
@@ -220,7 +221,7 @@ class TrainModel:
     """Train a dynamics model (DARMDN, DMDN or ENS) on a dataset and write a run folder."""
 
     dataset: Path
-    """D4RL HDF5 file or Minari dataset directory."""
+    """D4RL HDF5 file, Minari dataset directory or Minari dataset id (as for `ombrl data info`)."""
     arch: Annotated[ModelConfig, tyro.conf.OmitArgPrefixes] = field(default_factory=ModelConfig)
     train: Annotated[TrainConfig, tyro.conf.OmitArgPrefixes] = field(default_factory=TrainConfig)
     out: Path | None = None
@@ -515,7 +516,7 @@ class Reproduce(_SweepEngine):
     models: tuple[str, ...] = ()
     """Model families to run (darmdn dmdn ens); default all (ens needs the dmdn sweep)."""
     seeds: int = 0
-    """Seeds of each selected agent configuration; 0 = the preset's (3)."""
+    """Seeds of each selected agent configuration; 0 = the preset's (3; smoke: 2)."""
     out: Path = Path("runs/reproduce")
     """Folder of every run, and of report/ (report.md, index.html, tables.tex, figures)."""
     seed: int = 0
@@ -587,7 +588,7 @@ class Play:
 
     agent: Path
     """A MOPO run folder (its --which actor), or an actor .msgpack (e.g. a shipped behavior policy,
-    ombrl/policies/hopper/medium.msgpack)."""
+    src/ombrl/policies/hopper/medium.msgpack in a checkout)."""
     episodes: int = 10
     """Episodes to run (deterministic policy)."""
     seed: int = 0
@@ -627,7 +628,8 @@ class Report:
     """Folder searched (recursively) for model runs (`ombrl train-model`, scored by `ombrl evaluate`) and
     MOPO runs (`ombrl mopo`); agents join their model by its recorded identity."""
     out: Path = Path("report")
-    """Folder for report.md, index.html (self-contained), tables.tex, report.json and figures/."""
+    """Folder for report.md, index.html (self-contained), tables.tex, report.json and figures/ (relative to
+    the current folder, not RUNS_DIR)."""
     figures: bool = True
     """Draw the correlation and learning-curve figures (and link the models' own figures)."""
 

@@ -45,11 +45,12 @@ class TrainConfig:
     """Passes over the training data at most; under the cosine schedule also the schedule's length, so set it
     to the budget (e.g. 40 on 800K transitions)."""
     patience: int = 10
-    """Stop after this many epochs without a better validation NLL."""
+    """Stop after this many epochs without a better early-stopping NLL (on the inner --stop-fraction of the
+    training episodes, never the held-out split)."""
     seed: int = 0
     """Seed of initialization, shuffling and dropout."""
     val_batch: int = 8192
-    """Rows per chunk when scoring the validation set (memory bound, not a hyperparameter)."""
+    """Rows per chunk when scoring the early-stopping split (memory bound, not a hyperparameter)."""
     checkpoint_every: int = 1
     """Save a resumable training state every this many epochs (0 = never)."""
     lr_schedule: Literal["constant", "cosine", "plateau"] = "cosine"

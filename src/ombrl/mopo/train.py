@@ -52,12 +52,14 @@ class MOPOConfig:
     """MOPO hyperparameters and schedule (defaults: MOPO's public configs, the paper's 1M-update budget)."""
 
     horizon: int | None = None
-    """h, model rollout length; default 5, or the preset's."""
+    """h, model rollout length; default 5, or Table 4's under `mopo --preset paper` (a sweep's grid sets it
+    per point)."""
     penalty: float | None = None
-    """lambda, weight of the uncertainty penalty: r - lambda u(s, a); default 1, or the preset's."""
+    """lambda, weight of the uncertainty penalty: r - lambda u(s, a); default 1, or Table 4's under `mopo
+    --preset paper` (a sweep's grid sets it per point)."""
     heuristic: str | None = None
-    """u(s, a): std (learned std; single models), ma, mpd or esd (ensembles); default std, or the
-    preset's."""
+    """u(s, a): std (learned std; single models), ma, mpd or esd (ensembles); default std, or Table 4's
+    under `mopo --preset paper` (a sweep's grid sets it per point)."""
     disagreement_on_reward: bool = False
     """mpd/esd: measure the members' disagreement on the reward too (MOPO: on the next state only)."""
     rollout_batch: int = 50_000
