@@ -8,16 +8,27 @@
 # study's DARMDN trial of that setting, not rerun). One or two seeds
 # at a time, side by side, one core each. Each finished run's summary (no checkpoints) is copied to
 # results/calibration/full/ (commit it); a rerun resumes interrupted runs from their checkpoints in
-# runs/calibration (the same machine only) and skips what is archived. About 65 min per model and 45 min per
-# agent on one core of a machine with a 230 GFLOP/s matmul (bench/machine.py), twice that at 100.
+# runs/calibration and skips what is archived. `snapshot` copies the unfinished agents' portable checkpoints
+# (a few MB, no buffer) to results/calibration/full-inflight/ (commit them): on a fresh machine, `agents`
+# restores them (and the committed models into runs/calibration) and the agents go on where they were.
+# About 65 min per model and 45 min per agent on one core of a machine with a 230 GFLOP/s matmul
+# (bench/machine.py), twice that at 100.
 #
 # Usage: nice bash bench/calibration_full.sh models|agents SEED [SEED]
+#        bash bench/calibration_full.sh snapshot
+# CORE=1 pins the first seed to core 1 (the second takes the next one), beside a one-core job on core 0.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 STAGE=${1:-}
+RUNS=runs/calibration
+ARCHIVE=results/calibration/full
 case "$STAGE" in
     models | agents) shift ;;
-    *) echo "usage: bash bench/calibration_full.sh models|agents SEED [SEED]" >&2; exit 2 ;;
+    snapshot)
+        .venv/bin/python -c "import sys; from ombrl.experiments.archive import archive_inflight as a
+for f in a(sys.argv[1], sys.argv[2]): print('snapshot:', f)" $RUNS $ARCHIVE
+        exit 0 ;;
+    *) echo "usage: bash bench/calibration_full.sh models|agents SEED [SEED] | snapshot" >&2; exit 2 ;;
 esac
 if [ $# -lt 1 ] || [ $# -gt 2 ]; then
     echo "give one or two seeds (one core each, on 2 cores)" >&2
@@ -26,8 +37,6 @@ fi
 OMBRL=.venv/bin/ombrl
 DATA=${OMBRL_DATA:-$HOME/.cache/ombrl/datasets}/hopper-medium-n1000000-s0.hdf5
 [ -f "$DATA" ] || $OMBRL data make hopper-medium --no-progress
-RUNS=runs/calibration
-ARCHIVE=results/calibration/full
 FINALS=results/study/runs/hopper-medium/models/final  # the study's finals (DARMDN's is seed 0)
 STUDY_S0=results/study/runs/hopper-medium/agents/darmdn/horizon50-penalty1-rollout_batch5000-s0
 ONE_CORE="--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
@@ -70,19 +79,24 @@ one() {  # one seed's run of STAGE, pinned to core $2
             echo "seed 0's agent is the study's trial $STUDY_S0 (its first 150K updates): not rerun"
             return
         fi
-        local m=$RUNS/$model
-        if [ ! -f $m/model.msgpack ]; then
-            m=$ARCHIVE/$model  # a fresh machine: the committed model
+        if [ ! -f $RUNS/$model/model.msgpack ]; then
+            # a fresh machine: the committed model, at the path its agent's identity names
+            mkdir -p $RUNS/$model && cp -r $ARCHIVE/$model/. $RUNS/$model/
         fi
-        XLA_FLAGS="$ONE_CORE" taskset -c "$core" $OMBRL mopo --model $m --horizon 50 --rollout-batch 5000 \
-            --penalty 1 --n-updates 150000 --seed "$seed" --eval-model $FINALS/dmdn $FINALS/ens \
-            --out $RUNS/$agent --no-progress
+        XLA_FLAGS="$ONE_CORE" taskset -c "$core" $OMBRL mopo --model $RUNS/$model --horizon 50 \
+            --rollout-batch 5000 --penalty 1 --n-updates 150000 --seed "$seed" \
+            --eval-model $FINALS/dmdn $FINALS/ens --out $RUNS/$agent --no-progress
         archive $RUNS/$agent $ARCHIVE/$agent results.json
+        rm -rf "$ARCHIVE-inflight/$agent"  # finished: its in-flight copy is stale
     fi
 }
 
+if [ "$STAGE" = agents ]; then  # a fresh machine: the committed unfinished agents go on where they were
+    .venv/bin/python -c "import sys; from ombrl.experiments.archive import restore_inflight as r
+for f in r(sys.argv[1], sys.argv[2]): print('restored', f)" $ARCHIVE $RUNS
+fi
 pids=()
-core=0
+core=${CORE:-0}
 for seed in "$@"; do
     one "$seed" $core >> $RUNS/$STAGE-s$seed.log 2>&1 &
     pids+=($!)
