@@ -104,7 +104,8 @@ def agent_row(seed: int) -> dict | None:
     return {"seed": seed, "done": done and curve[-1]["updates"] == N_UPDATES, "updates": curve[-1]["updates"],
             "best": best["normalized"], "best_at": best["updates"], "last": curve[-1]["normalized"],
             "n_evals": len(curve), "exploited_at": exploited,
-            "max_model_over_real": max(c["model_return"] / max(c["return_mean"], 1.0) for c in curve),
+            "max_model_over_real": max((c["model_return"] / max(c["return_mean"], 1.0) for c in curve
+                                        if c.get("model_return") is not None), default=None),
             "curve": [{k: c.get(k) for k in ("updates", "normalized", "return_mean", "model_return",
                                               "length", "model_length")} for c in curve]}
 
@@ -149,8 +150,9 @@ def table(models: list[dict], agents: list[dict], reference: dict | None) -> str
             "|---|---|---|---|---|---|"]
     for a in agents:
         upd = f"{a['updates'] // 1000}K" + ("" if a["done"] else " (running)")
+        ratio = "-" if a["max_model_over_real"] is None else f"{a['max_model_over_real']:.2f}"
         out.append(f"| {a['seed']} | {upd} | {a['best']:.1f} ({a['best_at'] // 1000}K) | {a['last']:.1f} | "
-                   f"{len(a['exploited_at'])} of {a['n_evals']} | {a['max_model_over_real']:.2f} |")
+                   f"{len(a['exploited_at'])} of {a['n_evals']} | {ratio} |")
     return "\n".join(out) + "\n"
 
 

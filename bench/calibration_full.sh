@@ -27,6 +27,10 @@ case "$STAGE" in
     snapshot)
         .venv/bin/python -c "import sys; from ombrl.experiments.archive import archive_inflight as a
 for f in a(sys.argv[1], sys.argv[2]): print('snapshot:', f)" $RUNS $ARCHIVE
+        # a finished agent keeps its portable checkpoint (ombrl mopo writes no trial.json): not in flight
+        for f in "$ARCHIVE"-inflight/*/; do
+            [ -d "$f" ] && [ -f "$ARCHIVE/$(basename "$f")/results.json" ] && rm -rf "$f"
+        done
         exit 0 ;;
     *) echo "usage: bash bench/calibration_full.sh models|agents SEED [SEED] | snapshot" >&2; exit 2 ;;
 esac
@@ -71,7 +75,11 @@ one() {  # one seed's run of STAGE, pinned to core $2
             --n-samples 50 --n-starts 100
         archive $RUNS/$model $ARCHIVE/$model static_metrics.json
     else
-        if [ -f $ARCHIVE/$agent/results.json ]; then echo "$agent: archived"; return; fi
+        if [ -f $ARCHIVE/$agent/results.json ]; then
+            echo "$agent: archived"
+            rm -rf "$ARCHIVE-inflight/$agent"  # (an archive killed before its in-flight copy was removed)
+            return
+        fi
         if [ "$seed" = 0 ]; then
             # the same run.json identity (model, dataset, eval models, every MOPO and SAC setting but the
             # length, which is not part of it): a round's key does not depend on the run's length, so a 150K
@@ -95,8 +103,16 @@ if [ "$STAGE" = agents ]; then  # a fresh machine: the committed unfinished agen
     .venv/bin/python -c "import sys; from ombrl.experiments.archive import restore_inflight as r
 for f in r(sys.argv[1], sys.argv[2]): print('restored', f)" $ARCHIVE $RUNS
 fi
-pids=()
 core=${CORE:-0}
+if ! [[ "$core" =~ ^[0-9]+$ ]]; then
+    echo "CORE must be a core's number (0, 1, ...), not '$core'" >&2
+    exit 2
+fi
+if [ $((core + $#)) -gt "$(nproc)" ]; then
+    echo "CORE=$core with $# seed(s) needs cores $core-$((core + $# - 1)); this machine has $(nproc)" >&2
+    exit 2
+fi
+pids=()
 for seed in "$@"; do
     one "$seed" $core >> $RUNS/$STAGE-s$seed.log 2>&1 &
     pids+=($!)
