@@ -50,14 +50,13 @@ def pit_shape(counts: list[int]) -> str:
     c = np.asarray(counts, float) / max(sum(counts), 1)
     n = len(c)
     lo, hi, mid = c[: n // 10].sum(), c[n - n // 10:].sum(), c[n // 4: n - n // 4].sum()
-    if mid > 0.5 + 0.05:
-        where = "over-dispersed"  # the truths piled in the middle
-    elif lo + hi > 0.2 + 0.05 and abs(lo - hi) < 0.05:
-        where = "under-dispersed"  # at both ends
-    elif abs(lo - hi) >= 0.03:
-        where = f"biased to {'0' if lo > hi else '1'}"  # piled at one end
-    else:
-        where = "flat"
+    tol = 0.03  # a share this far from calibrated is named (the KS of these models is 0.02-0.03)
+    shape = []
+    if abs(mid - 0.5) >= tol:  # the truths piled in the middle, or pushed to both ends
+        shape.append("over-dispersed" if mid > 0.5 else "under-dispersed")
+    if abs(lo - hi) >= tol:  # more at one end than at the other
+        shape.append(f"biased to {'0' if lo > hi else '1'}")
+    where = " and ".join(shape) or "flat"
     return f"{where}, {100 * lo:.0f} / {100 * mid:.0f} / {100 * hi:.0f}%"
 
 
