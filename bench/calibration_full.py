@@ -4,15 +4,17 @@ results/calibration/full/), the held-out LR, KS, KS(10) and the worst dims with 
 the predicted distribution; and per seed its MOPO agent (h = 50, lambda 1, 150K updates): best and last
 score, and its return in the model against the real one at every evaluation (model exploitation where the
 first is over EXPLOIT_RATIO times the second). The first constant-lr all-data run is the reference row.
-Writes results/calibration/full/summary.md and agents.png.
+Writes results/calibration/full/summary.md, summary.json and agents.png.
 
     python bench/calibration_full.py
+    python bench/calibration_full.py --smoke   # the same, into a temporary folder
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import tempfile
 from pathlib import Path
 
 import matplotlib
@@ -156,18 +158,26 @@ def table(models: list[dict], agents: list[dict], reference: dict | None) -> str
 
 
 def main() -> None:
-    fmt = argparse.RawDescriptionHelpFormatter
-    argparse.ArgumentParser(description=__doc__, formatter_class=fmt).parse_args()
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", type=Path, default=FULL, help="where summary.md, summary.json, agents.png go")
+    ap.add_argument("--smoke", action="store_true", help="the same summary, written into a temporary folder")
+    a = ap.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        write(Path(tmp) if a.smoke else a.out)
+
+
+def write(out: Path) -> None:
+    """summary.md, summary.json and agents.png of the committed all-data runs, into `out`."""
     models = [r for s, run in MODELS.items() if (r := model_row(s, run)) is not None]
     agents = [r for s in AGENTS if (r := agent_row(s)) is not None]
     reference = model_row(0, REFERENCE)
-    FULL.mkdir(parents=True, exist_ok=True)
-    (FULL / "summary.md").write_text(table(models, agents, reference))
-    (FULL / "summary.json").write_text(json.dumps({"models": models, "agents": agents,
-                                                    "reference": reference}, indent=2) + "\n")
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "summary.md").write_text(table(models, agents, reference))
+    (out / "summary.json").write_text(json.dumps({"models": models, "agents": agents,
+                                                   "reference": reference}, indent=2) + "\n")
     if agents:
-        plot(agents, FULL / "agents.png")
-    print((FULL / "summary.md").read_text())
+        plot(agents, out / "agents.png")
+    print((out / "summary.md").read_text())
 
 
 if __name__ == "__main__":
