@@ -23,7 +23,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from ombrl.experiments.report import read_curve  # noqa: E402
 from ombrl.mopo.train import EXPLOIT_RATIO, exploits_model  # noqa: E402
+from ombrl.runfolder import read_json  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 FULL = ROOT / "results/calibration/full"
@@ -40,10 +42,6 @@ REFERENCE = ROOT / "results/learning-check/darmdn-full"
 """The first all-data DARMDN (constant lr, seed 0, 40 epochs): the issue's KS 131."""
 N_UPDATES = 150_000
 GOAL_KS = 0.080
-
-
-def _read_json(path: Path) -> dict | None:
-    return json.loads(path.read_text()) if path.is_file() else None
 
 
 def pit_shape(counts: list[int]) -> str:
@@ -64,7 +62,7 @@ def pit_shape(counts: list[int]) -> str:
 
 def model_row(seed: int, run: Path) -> dict | None:
     """The held-out metrics of the model run in `run`, None when it is not archived yet."""
-    st = _read_json(run / "static_metrics.json")
+    st = read_json(run / "static_metrics.json")
     if st is None:
         return None
     ks = st["per_dim"]["KS"]
@@ -94,7 +92,7 @@ def agent_row(seed: int) -> dict | None:
     """An agent's scores up to N_UPDATES, None when it has no evaluation yet."""
     run = AGENTS[seed]
     if (run / "curve.jsonl").is_file():
-        curve, done = [json.loads(line) for line in (run / "curve.jsonl").read_text().splitlines()], True
+        curve, done = read_curve(run), True
     else:
         curve, done = _inflight_curve(INFLIGHT.get(seed, run)), False
     curve = [c for c in curve if c["updates"] <= N_UPDATES]
