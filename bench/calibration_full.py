@@ -1,10 +1,10 @@
-"""The all-data check of issue "Model calibration", summarized from the committed files alone: per DARMDN
-seed (seed 0 is the study's final; seeds 1 and 2 are `bench/calibration_full.sh`'s, archived in
-results/calibration/full/), the held-out LR, KS, KS(10) and the worst dims with where their truths fall in
-the predicted distribution; and per seed its MOPO agent (h = 50, lambda 1, 150K updates): best and last
-score, and its return in the model against the real one at every evaluation (model exploitation where the
-first is over EXPLOIT_RATIO times the second). The first constant-lr all-data run is the reference row.
-Writes results/calibration/full/summary.md, summary.json and agents.png.
+"""The all-data check of model calibration (docs/experiments/calibration.md), summarized from the committed
+files alone: per DARMDN seed (seed 0 is the study's final; seeds 1 and 2 are `bench/calibration_full.sh`'s,
+archived in results/calibration/full/), the held-out LR, KS, KS(10) and the worst dims with where their truths
+fall in the predicted distribution; and per seed its MOPO agent (h = 50, lambda 1, 150K updates): best and
+last score, and its return in the model against the real one at every evaluation (model exploitation where the
+first is over EXPLOIT_RATIO times the second). The first constant-lr all-data run is the reference row. Writes
+results/calibration/full/summary.md, summary.json and agents.png.
 
     python bench/calibration_full.py
     python bench/calibration_full.py --smoke   # the same, into a temporary folder
@@ -39,7 +39,7 @@ INFLIGHT = {1: ROOT / "results/calibration/full-inflight/mopo-h50-lam1-s1",
             2: ROOT / "results/calibration/full-inflight/mopo-h50-lam1-s2"}
 """Where an unfinished agent's committed snapshot is (its curve is read from the portable checkpoint)."""
 REFERENCE = ROOT / "results/learning-check/darmdn-full"
-"""The first all-data DARMDN (constant lr, seed 0, 40 epochs): the issue's KS 131."""
+"""The first all-data DARMDN (constant lr, seed 0, 40 epochs): KS 131, the reference row."""
 N_UPDATES = 150_000
 GOAL_KS = 0.080
 

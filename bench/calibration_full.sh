@@ -1,18 +1,18 @@
 #!/usr/bin/env bash
-# Issue "Model calibration", the all-data check: DARMDN with the paper's hopper-medium architecture (1 x 200,
-# lr 1e-3) trained on all of generated hopper-medium (1M, seed 0) under the default recipe (cosine + EMA),
-# 40 epochs, one model per seed (seed 0 is the study's DARMDN final, not retrained here), each scored as the
-# final was (`ombrl evaluate --max-horizon 10 --n-samples 50 --n-starts 100`); then one MOPO agent per model
-# seed at the README's working setting (h = 50, 5K starts a round, lambda 1), 150K updates, on the seed of
-# its model, with its returns in the study's DMDN and ENS finals logged for `ombrl select` (seed 0's is the
-# study's DARMDN trial of that setting, not rerun). One or two seeds
-# at a time, side by side, one core each. Each finished run's summary (no checkpoints) is copied to
+# Model calibration, the all-data check (docs/experiments/calibration.md): DARMDN with the paper's
+# hopper-medium architecture (1 x 200, lr 1e-3) trained on all of generated hopper-medium (1M, seed 0) under
+# the default recipe (cosine + EMA), 40 epochs, one model per seed (seed 0 is the study's DARMDN final, not
+# retrained here), each scored as the final was (`ombrl evaluate --max-horizon 10 --n-samples 50 --n-starts
+# 100`); then one MOPO agent per model seed at the learning check's working setting (h = 50, 5K starts a
+# round, lambda 1), 150K updates, on the seed of its model, with its returns in the study's DMDN and ENS
+# finals logged for `ombrl select` (seed 0's is the study's DARMDN trial of that setting, not rerun). One or
+# two seeds at a time, side by side, one core each. Each finished run's summary (no checkpoints) is copied to
 # results/calibration/full/ (commit it); a rerun resumes interrupted runs from their checkpoints in
 # runs/calibration and skips what is archived. `snapshot` copies the unfinished agents' portable checkpoints
 # (a few MB, no buffer) to results/calibration/full-inflight/ (commit them): on a fresh machine, `agents`
-# restores them (and the committed models into runs/calibration) and the agents go on where they were.
-# About 65 min per model and 45 min per agent on one core of a machine with a 230 GFLOP/s matmul
-# (bench/machine.py), twice that at 100.
+# restores them (and the committed models into runs/calibration) and the agents go on where they were. About
+# 65 min per model and 45 min per agent on one core of a machine with a 230 GFLOP/s matmul (bench/machine.py),
+# twice that at 100.
 #
 # Usage: nice bash bench/calibration_full.sh models|agents SEED [SEED]
 #        bash bench/calibration_full.sh snapshot

@@ -1,4 +1,4 @@
-"""The README's dataset cards: make each named D4RL-protocol dataset (cached) and summarize it as
+"""The dataset cards (docs/datasets.md): make each named D4RL-protocol dataset (cached) and summarize it as
 `ombrl data info` does, printed as one Markdown table.
 
     python bench/dataset_cards.py --env hopper            # D4RL sizes (1M steps; 2M medium-expert)

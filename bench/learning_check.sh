@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The MOPO learning check of the README (issue "MOPO learns"): DARMDN on generated hopper-medium with the
+# The MOPO learning check (docs/experiments/learning-check.md): DARMDN on generated hopper-medium with the
 # paper's Table 4 model setting (lr 1e-3, 200 units, 1 layer; a 300K-transition training subset, 40 epochs),
 # scored on the held-out split, then MOPO at h = 20 (12500 starts a round: the 250K model transitions a round
 # of MOPO's h = 5 x 50000) for 300k SAC updates with lambda = 1, and for 100k with lambda = 5.

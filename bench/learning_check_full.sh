@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # The learning check on a DARMDN trained on all the training data (the paper's final-model protocol) instead
 # of a 300K subset: the paper's Table 4 agent setting (h 5, lambda 0.1, 50K starts a round), and h = 50 with
-# the same 250K model transitions a round (5000 starts), lambda 1. The README's runs stopped the first at
-# 100k updates and ran the second for 100k. About 40 min for the model and 15-45 min per agent on 2 cores.
+# the same 250K model transitions a round (5000 starts), lambda 1; UPDATES (100k) for each. The committed
+# runs are at 100k, the h = 50 one extended to 300k (docs/experiments/learning-check.md).
+# About 40 min for the model and 15-45 min per agent on 2 cores.
 # Usage: bash bench/learning_check_full.sh [UPDATES]
 set -euo pipefail
 cd "$(dirname "$0")/.."

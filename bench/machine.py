@@ -1,6 +1,6 @@
 """The machine's dense float32 matmul rate, printed beside every benchmark table: speeds differ between
-machines (81 and 254 GFLOP/s were measured on two sessions' 2-core machines), ratios measured in one run
-do not."""
+machines (81 and 254 GFLOP/s were measured on two 2-core machines of the same kind), ratios measured in one
+run do not."""
 
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
-"""Model-training recipes compared (issue "Model calibration"): constant lr, cosine decay, reduce-on-plateau,
-a moving average of the weights, and their combinations, each trained on the same training subset of a
-dataset with several seeds and scored on the held-out split by LR, KS and per-dim KS.
+"""Model-training recipes compared (docs/experiments/calibration.md): constant lr, cosine decay,
+reduce-on-plateau, a moving average of the weights, and their combinations, each trained on the same training
+subset of a dataset with several seeds and scored on the held-out split by LR, KS and per-dim KS.
 
 Every run is an ordinary `ombrl train-model` + `ombrl evaluate` run folder under --runs (resumable: a rerun
 continues unfinished runs and skips finished ones); each finished run's small summary (run.json,
@@ -46,7 +46,7 @@ REGULARIZERS = ["cosine+ema", "cosine+ema+bn", "cosine+ema+do0.1", "cosine+ema+b
 """The study's batch norm x dropout {0, 0.1} comparison, each under the default recipe (cosine+ema has
 neither)."""
 DEFAULT_RECIPES = ["constant", "cosine", "ema", "cosine+ema", "plateau"]
-"""The comparison's recipes: the issue's constant, a decaying lr (cosine, and plateau: it needs no epoch
+"""The comparison's recipes: the paper's constant lr, a decaying lr (cosine, and plateau: it needs no epoch
 budget), EMA and the two combined; plateau+ema is there for a second pass."""
 SUMMARY_FILES = ("run.json", "metrics.jsonl", "static_metrics.json", "train_config.json")
 SUMMARY_FIGURES = ("pit_histograms.png", "per_dim_metrics.png")

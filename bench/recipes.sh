@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# The recipe comparison of issue "Model calibration" as a resumable background job: two one-core workers
-# side by side (measured: 1.3x the updates/s of one two-core run for these nets). Rerun to resume.
+# The training-recipe comparison (docs/experiments/calibration.md) as a resumable background job: two one-core
+# workers side by side (measured: 1.3x the updates/s of one two-core run for these nets). Rerun to resume.
 # Usage: nice bash bench/recipes.sh [extra bench/recipes.py options, e.g. --kinds dmdn --seeds 0 1]
 set -euo pipefail
 cd "$(dirname "$0")/.."

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Same-seed fingerprints of every stage that trains something: a refactor that must not change results is
-# checked by running this before and after and diffing the printed sha256 lines (issue "Structure").
+# checked by running this before and after and diffing the printed sha256 lines.
 # Usage: bash bench/same_seed.sh OUT_DIR   (a few minutes on 2 cores; OMBRL=path/to/ombrl to pick a build)
 set -euo pipefail
 OUT=${1:?usage: same_seed.sh OUT_DIR}

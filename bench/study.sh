@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
-# The study (issue "The study": the paper's Table 2 on hopper-medium) as a resumable background job. Every
-# finished trial's summary is copied to results/study/runs as it lands (commit it); on a fresh machine the
-# committed trials are restored from there and not run again; an interrupted trial resumes from its
+# The study (the paper's Table 2 on hopper-medium; docs/experiments/study.md) as a resumable background job.
+# Every finished trial's summary is copied to results/study/runs as it lands (commit it); on a fresh machine
+# the committed trials are restored from there and not run again; an interrupted trial resumes from its
 # checkpoint in runs/study. Rerun the same command to resume.
 #
 # Usage: nice bash bench/study.sh [extra `ombrl reproduce` options, e.g. --models dmdn --stop-after models]

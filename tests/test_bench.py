@@ -14,7 +14,7 @@ SCRIPTS = ["agents.py", "models.py", "sac_vs_sb3.py", "sb3_online.py", "sweep.py
            "recipes.py", "intervals.py", "portable_replay.py", "calibration_full.py", "diagnose_peaks.py"]
 """The Python benchmarks (bench/machine.py and bench/extras.py are their helpers)."""
 SLOW = {"agents.py", "models.py", "recipes.py", "sweep.py"}
-"""Scripts whose smoke run takes over 20 s on 2 cores (47-127 s in the suite of 2026-12-17; sweep.py's
+"""Scripts whose smoke run takes over 20 s on 2 cores (47-127 s in the suite; sweep.py's
 --smoke leaves Ray out, the sweep tests run it)."""
 
 

@@ -17,9 +17,9 @@ TWO_COMMANDS = """```bash
 make demo   # creates .venv, installs ombrl, runs the quick end-to-end pipeline, writes runs/demo/report.md
 make test   # creates .venv, installs ombrl with test extras, runs lint (ruff) and the test suite
 ```"""
-PAGES = ["index.md", "getting-started.md", "concepts.md", "experiments/study.md", "experiments/calibration.md",
-         "experiments/learning-check.md", "benchmarks.md", "datasets.md", "reliability.md", "reference/cli.md",
-         "reference/api.md", "development.md"]
+PAGES = ["index.md", "getting-started.md", "concepts.md", "experiments/study.md",
+         "experiments/calibration.md", "experiments/learning-check.md", "benchmarks.md", "datasets.md",
+         "reliability.md", "reference/cli.md", "reference/api.md", "development.md"]
 """The pages a user looks for; mkdocs.yml's nav names them all."""
 LINK = re.compile(r"!?\[[^\]]*\]\(([^)\s]+)(?:\s+\"[^\"]*\")?\)|<img[^>]*\bsrc=\"([^\"]+)\"")
 
@@ -67,7 +67,8 @@ def test_every_page_exists_and_is_in_the_nav():
     nav = (ROOT / "mkdocs.yml").read_text()
     for page in PAGES:
         assert (ROOT / "docs" / page).is_file(), page
-        assert re.search(rf"(^|\s){re.escape(page)}\s*$", nav, flags=re.M), f"{page} is not in mkdocs.yml's nav"
+        in_nav = re.search(rf"(^|\s){re.escape(page)}\s*$", nav, flags=re.M)
+        assert in_nav, f"{page} is not in mkdocs.yml's nav"
 
 
 def test_the_command_reference_is_current():

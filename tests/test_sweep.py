@@ -83,8 +83,8 @@ def test_a_failing_trial_is_retried_then_reported(tiny, tmp_path, monkeypatch):
 
 
 def test_a_ray_result_without_config_is_matched_to_its_trial_by_folder():
-    # Ray gives a trial killed before it reported (a session's end took the study's pair so) a result whose
-    # metrics hold only its id: no config. The sweep once crashed there with a TypeError.
+    # Ray gives a trial killed before it reported (as an interrupted study's pair was) a result whose
+    # metrics hold only its id: no config; the sweep must not crash there.
     Result = pytest.importorskip("ray.air.result").Result
 
     from ombrl.experiments.sweep import _result_trial_name
@@ -144,7 +144,7 @@ def test_an_attempt_outlived_by_a_later_one_leaves_the_record_to_it(tmp_path, mo
 
 def test_a_finished_trial_is_reused_whatever_its_checkpoint_interval(tmp_path, monkeypatch):
     # how often a MOPO run checkpoints does not change its result: a study that checkpoints more often
-    # from some session on reuses the trials it finished before, and reruns a trial whose result would differ
+    # from some point on reuses the trials it finished before, and reruns a trial whose result would differ
     from ombrl.experiments import sweep
 
     params = {"model_run": "/m", "mopo": {"penalty": 1.0, "checkpoint_every": 50_000, "seed": 0}}
@@ -302,7 +302,7 @@ def test_study_preset_trains_table4_finals_without_hpo_and_stops_after_models(tm
     def interrupt(stage: str) -> None:
         raise Interrupted(stage)
 
-    # a call interrupted at its first stage (a session's end) has already archived what it is
+    # a call interrupted at its first stage has already archived what it is
     with pytest.raises(Interrupted):
         reproduce("study", out, models=("darmdn",), preset=preset, stop_after="models",
                   engine_args={"engine": "sequential"}, archive=archive, on_stage=interrupt)
@@ -330,7 +330,7 @@ def test_study_preset_trains_table4_finals_without_hpo_and_stops_after_models(tm
     assert not list(archive.rglob("train_state.msgpack")) and not list(archive.rglob("events.out*"))
     assert json.loads((archive / "hopper-medium" / "models" / "models.json").read_text())["final"]["darmdn"][
         "folder"] == "final/darmdn"  # relative to the summary, so the report finds the archived folder
-    # a call that goes on to the agents, interrupted as their stage starts (a session's end): the models'
+    # a call that goes on to the agents, interrupted as their stage starts: the models'
     # summary is archived already (the agents' rate is not what this checks: not measured)
     from ombrl.experiments import reproduce as reproduce_module
 
@@ -401,7 +401,7 @@ def test_sweep_agents_cli_selects_a_point_and_reruns_it_with_seeds(tiny, tmp_pat
     assert sel["best_agent_scores"] == [t["best"] for t in trials]
     assert sel["last_agent_scores"] == [t["last"] for t in trials]
     assert sel["best_agent_mean"] == pytest.approx(sum(sel["best_agent_scores"]) / 2)
-    # a grid point that fails (as a session's end kills points mid-run): no point is selected from the rest,
+    # a grid point that fails (as an interruption kills points mid-run): no point is selected from the rest,
     # which could be another than the whole grid's, and no seed of it runs
     failing = "model-" + Path(entry["grid"][1]["folder"]).name
     monkeypatch.setenv("OMBRL_TEST_FAIL_TRIAL", failing)

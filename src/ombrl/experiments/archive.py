@@ -2,8 +2,8 @@
 a folder that is committed (e.g. results/study/runs), and copied back on a fresh machine so the trial is not
 run again.
 
-A study takes more compute than one session: its run folders (with checkpoints and model buffers, far too
-large to commit) live on one machine, and the next session may get a fresh one. `archive_trial` copies a
+A study takes longer than a machine may be kept: its run folders (with checkpoints and model buffers, far
+too large to commit) live on one machine, and the study may go on on another. `archive_trial` copies a
 finished trial's summary (run.json, trial.json, results, curves, static metrics, figures, and for a model run
 its fitted parameters, a few MB) to the same relative place under the archive; `restore` copies every
 archived summary back into the run folders that lack it, and `run_trials` then finds each one finished (its

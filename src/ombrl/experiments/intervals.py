@@ -48,7 +48,7 @@ def _seeded(seed: int) -> Iterator[np.random.RandomState]:
     """A RandomState for rliable, with numpy's global generator seeded the same way for the call and restored
     after: rliable 1.2.0's bootstrap draws its resampling indices from the global `np.random.choice`,
     ignoring the `random_state` it is given, so without this an interval depends on whatever drew from the
-    global generator before it (seen: a test's IQM interval that failed in one CI run in thirty). The global
+    global generator before it (seen: a test's IQM interval that failed about one run in thirty). The global
     generator is the process's: not thread-safe, and nothing in ombrl bootstraps from threads."""
     saved = np.random.get_state()
     np.random.seed(seed)

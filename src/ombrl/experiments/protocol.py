@@ -84,7 +84,7 @@ def _failures(outcomes: list[TrialOutcome]) -> list[dict]:
 def _unselected(outs: list[TrialOutcome]) -> str | None:
     """Why a group of grid trials (a family's model points, a model's agent points) with a failed trial has
     no selected point; None when every point finished. The selection is over the whole grid: picking among
-    the points that happened to finish (a session's end kills some mid-run) would pick another point than
+    the points that happened to finish (an interruption kills some mid-run) would pick another point than
     the protocol does, and train finals or run seeds of it."""
     failed = [o.trial.name for o in outs if o.result is None]
     if not failed:

@@ -107,8 +107,8 @@ PRESETS: dict[str, ReproducePreset] = {
         "states at h = 5, 5K at h = 50); 200K SAC updates per agent instead of 1M; 3 seeds as in the paper",
         # no batch norm, no dropout: on 50K-transition subsets each lost to neither, on both LR and KS, for
         # DARMDN and DMDN (results/study/regularizers/recipes.md); ENS's members are those DMDN nets
-        # checkpoint_every 10K (from 2026-12-17; 50K before): its trials mostly stop with a session, and each
-        # stop loses the updates since the last checkpoint; the interval changes no result (RESULT_NEUTRAL)
+        # checkpoint_every 10K: a long trial is often interrupted, and each interruption loses the updates
+        # since the last checkpoint; the interval changes no result (RESULT_NEUTRAL)
         STUDY_EVALUATE, model_archs="table4", model_overrides={}, round_transitions=250_000,
         cross_eval=True),
 }
@@ -356,7 +356,7 @@ def reproduce(preset_name: str, out: Path, datasets: tuple[str, ...] = (), model
                                         "families": sorted(wanted), "seeds": preset.seeds, "cut": cut,
                                         "estimate": line})
     if archive is not None:
-        # now, not only at the end: a study's calls mostly end with a session, and the report built from the
+        # now, not only at the end: a study's calls are mostly interrupted, and the report built from the
         # archive would say what an earlier call measured (seen: another call's families and rate)
         archive_sweeps(out, Path(archive), ("reproduce.json",))
     failures: list[dict] = []
@@ -383,7 +383,7 @@ def reproduce(preset_name: str, out: Path, datasets: tuple[str, ...] = (), model
                               final_epochs=preset.final_epochs, seed=seed, evaluate=preset.evaluate,
                               **engine_args)
         failures += ms["failures"]
-        if archive is not None:  # now, not only at the end: the agents' stage mostly ends with a session,
+        if archive is not None:  # now, not only at the end: the agents' stage is mostly interrupted,
             # and the report built from the archive would not know the finals as finals
             archive_sweeps(out, Path(archive), ("models.json",))
         unselected += [f"{name} {fam} models: {why}" for fam, why in ms.get("unselected", {}).items()]

@@ -55,7 +55,7 @@ class TrainConfig:
     """Save a resumable training state every this many epochs (0 = never)."""
     lr_schedule: Literal["constant", "cosine", "plateau"] = "cosine"
     """Learning-rate schedule: cosine (decay to lr_floor x lr over max_epochs; the default: it calibrates,
-    see the README), constant (the paper's and ombrl's before) or plateau (x plateau_factor after
+    see the docs' model calibration page), constant (the paper's) or plateau (x plateau_factor after
     plateau_patience epochs without a better early-stopping NLL)."""
     lr_floor: float = 0.01
     """cosine: the final learning rate as a fraction of the initial one."""
