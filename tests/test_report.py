@@ -74,6 +74,8 @@ def test_interval_formulas():
     y = np.array([50.0, 55.0, 66.0])
     assert t_ci90(y) == pytest.approx(2.9199856 * math.sqrt(67) / math.sqrt(3), rel=1e-6)
     assert math.isnan(gaussian_ci90(np.array([1.0]))) and math.isnan(t_ci90(np.array([1.0])))
+    # at 3 seeds the paper's Gaussian form is t_0.95,2 / z_0.95 = 2.9199856 / 1.6448536 times too narrow
+    assert t_ci90(x) / gaussian_ci90(x) == pytest.approx(1.7752, abs=1e-4)
 
 
 def test_interval_metrics_equal_rliables():
@@ -150,8 +152,15 @@ def test_report_tables_and_correlations(runs, tmp_path):
     assert t2["darmdn"]["best_mean"] == pytest.approx(70.0)
     assert t2["darmdn"]["last_mean"] == pytest.approx(57.0)
     md = (out / "report.md").read_text()
-    # the paper's Gaussian form beside rliable's IQM with its bootstrap interval; the updates trained
-    assert "| darmdn | 70.0 ± 9.5 | 70.0 [" in md and "| 57.0 ± 13.8 | 57.0 [" in md and "| 3 | 3,000 |" in md
+    # the paper's Gaussian form (1.645 * 10 / sqrt 3 = 9.5), beside it the t interval (2.92 * 10 / sqrt 3 =
+    # 16.9) and the mean without seed 0, which chose the configuration ((70 + 80) / 2); then rliable's IQM
+    # with its bootstrap interval; the updates trained
+    assert "| darmdn | 70.0 ± 9.5 | 70.0 ± 16.9 | 75.0 (seeds 1, 2) | 70.0 [" in md
+    assert "| 57.0 ± 13.8 | 57.0 [" in md and "| 3 | 3,000 |" in md
+    assert t2["darmdn"]["best_t90"] == pytest.approx(2.9199856 * 10 / math.sqrt(3), rel=1e-6)
+    assert t2["darmdn"]["best_others_mean"] == 75.0 and t2["darmdn"]["seeds"] == [0, 1, 2]
+    assert t2["ens"]["best_others_mean"] == 16.0  # (14 + 18) / 2
+    assert "1.78 times as wide" in md
     assert t2["darmdn"]["n_updates"] == 3000 and t2["darmdn"]["n_updates_per_seed"] == [3000] * 3
     last_ci90 = 1.6448536269514722 * np.std(t2["darmdn"]["last"], ddof=1) / 3 ** 0.5
     assert t2["darmdn"]["last_ci90"] == pytest.approx(last_ci90)
@@ -162,7 +171,9 @@ def test_report_tables_and_correlations(runs, tmp_path):
     assert sorted(imp) == [("darmdn", "dmdn"), ("darmdn", "ens"), ("dmdn", "ens")]
     assert imp[("darmdn", "dmdn")]["best"] == {"value": 1.0, "ci95": [1.0, 1.0]}
     assert "### Probability of improvement" in md and "| darmdn > ens |" in md
-    assert "66.9 ± 5.1" in md  # the paper's row beside ours (Table 3)
+    # the paper's row beside ours (Table 3), at its Table 2's precision: the same figure as the findings'
+    t3 = md.split("## Table 3")[1].split("## Table 4")[0]
+    assert "| 29.0 | 66.96 ± 5.14 | 28.0 ± 4.0 |" in t3 and "66.9 ± 5.1 " not in md
     # paths relative to the report, as its links are
     assert sorted(res["not_reported"]) == sorted(os.path.relpath(runs / n, out)
                                                  for n in ("a-orphan", "a-unfinished"))
@@ -178,10 +189,66 @@ def test_report_tables_and_correlations(runs, tmp_path):
     assert "no PIT histogram" in res["findings"][1]["why"]
     assert "p = 1 / 3! = 0.167" in res["findings"][4]["why"]
     assert "## The paper's findings beside ours" in md and "DARMDN 66.96 ± 5.14" in md
+    # KS(1) is named for what it is, the rollouts' first step, with the one-step KS beside it
+    assert "| KS | one step | 3 |" in md and "| KS(1) | rollout step 1 | 3 |" in md
+    assert "| KS(10) | rollout step 10 | 3 |" in md
+    assert "KS(1) at rollout step 1 rho 1.00" in res["findings"][4]["ours"]
+    assert "one-step KS rho 1.00" in res["findings"][4]["ours"]
     html = (out / "index.html").read_text()
     assert "data:image/png;base64," in html and "<table>" in html and 'src="figures' not in html
     assert "\\begin{tabular}" in (out / "tables.tex").read_text()
     assert (out / "figures" / "correlations.png").stat().st_size > 0
+
+
+def test_the_other_seeds_mean_leaves_out_the_seed_that_chose(tmp_path):
+    """The first seed's best agent chose the configuration; the mean beside Table 2's is over the rest,
+    whichever seeds they are."""
+    root = tmp_path / "runs"
+    mid = _model(root, "m", "darmdn", 1000.0, 0.05)
+    for seed, best in ((3, 90.0), (4, 40.0), (5, 61.0)):
+        _agent(root, f"a-s{seed}", mid, seed, best, 1.0)
+    dmdn = _model(root, "m-dmdn", "dmdn", 800.0, 0.1)
+    for seed, best in ((0, 50.0), (1, 20.0)):
+        _agent(root, f"b-s{seed}", dmdn, seed, best, 1.0)
+    res = build_report(root, tmp_path / "report", figures=False)
+    t2 = {r["model"]: r for r in res["table2"]}
+    assert t2["darmdn"]["best_others_mean"] == 50.5 and t2["darmdn"]["best_mean"] == pytest.approx(191 / 3)
+    assert t2["dmdn"]["best_others_mean"] == 20.0
+    md = (tmp_path / "report" / "report.md").read_text()
+    assert "| 50.5 (seeds 4, 5) |" in md and "| 20.0 (seed 1) |" in md
+
+
+def test_ks1_is_the_rollouts_first_step_not_the_one_step_ks():
+    """The one-step KS and KS(1) read different numbers of static_metrics.json (DARMDN's are 0.025 and 0.10
+    in the study): here they rank three models oppositely, and each correlation follows its own."""
+    from ombrl.experiments.report import correlations
+
+    def static(one_step: float, rollout: float) -> dict:
+        return {"aggregate": {"KS": one_step}, "long_horizon": {"L": [1], "R2": [0.9], "KS": [rollout]}}
+
+    points = [("d", static(0.01, 0.30), 90.0), ("d", static(0.02, 0.20), 60.0),
+              ("d", static(0.03, 0.10), 30.0)]
+    corr = correlations(points)["d"]
+    assert corr["KS"]["rho"] == pytest.approx(1.0) and corr["KS(1)"]["rho"] == pytest.approx(-1.0)
+
+
+def test_the_papers_figures_are_typed_once():
+    """Table 3's paper column is its Table 2's figure, which the findings quote too; no other source file
+    types a paper figure, at that precision or shortened."""
+    from ombrl.experiments import findings, literature
+
+    assert findings.PAPER_DYNAMIC is literature.PAPER_DYNAMIC
+    for level, row in literature.PAPER_DYNAMIC.items():
+        assert literature.table3_literature(level)[literature.PAPER_COLUMN] == row["darmdn"]
+    src = REPO / "src" / "ombrl"
+    for path in sorted(src.rglob("*.py")):
+        if path.name == "literature.py":
+            continue
+        text = path.read_text()
+        for row in literature.PAPER_DYNAMIC.values():
+            for figure in row.values():
+                mean = figure.split(" ± ")[0]
+                assert not re.search(re.escape(mean[:-1]) + r"\d* ±", text), f"{path}: {figure}"
 
 
 def test_compute_section_sums_the_timing_the_trials_record(runs, tmp_path):
@@ -299,7 +366,7 @@ def test_table2_takes_a_familys_most_seeded_model_run_before_a_lucky_one(runs, t
     assert t2["darmdn"]["model_run"] == os.path.relpath(runs / "m-darmdn", tmp_path / "report")
     assert t2["darmdn"]["best"] == [60, 70, 80]
     md = (tmp_path / "report" / "report.md").read_text()
-    assert "| hopper-medium-n1000-s0 | darmdn | 70.0 ± 9.5 | 70.0 [" in md
+    assert "| hopper-medium-n1000-s0 | darmdn | 70.0 ± 9.5 | 70.0 ± 16.9 | 75.0 (seeds 1, 2) | 70.0 [" in md
     assert "95.0 (1 seed)" in md.split("## Every agent configuration")[1]  # still listed in the appendix
 
 

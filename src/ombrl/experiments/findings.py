@@ -14,25 +14,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from ombrl.experiments.intervals import Estimate
+from ombrl.experiments.literature import PAPER_DYNAMIC, PAPER_STATIC
 
 CONFIRMED, REFUTED, OPEN = "confirmed", "refuted", "not settled"
 ORDER = ("darmdn", "dmdn", "ens")
 """The paper's families, in the order it finds them, best first (its claims name them, so this module
 does, as the presets name Table 4's)."""
-# The paper's Table 1 (Hopper-v2 D4RL): LR, KS/1e-3, R2(10)/1e-4, KS(10)/1e-3 per level and family
-PAPER_STATIC = {
-    "random": {"dmdn": (976, 146, 8017, 190), "darmdn": (1141, 134, 5011, 377), "ens": (304, 217, 9442, 190)},
-    "medium": {"dmdn": (1322, 117, 9938, 84), "darmdn": (1473, 56, 9586, 112), "ens": (341, 233, 9296, 143)},
-    "medium-replay": {"dmdn": (361, 120, 9817, 141), "darmdn": (575, 65, 9580, 141),
-                      "ens": (219, 190, 6982, 115)},
-    "medium-expert": {"darmdn": (1675, 59, 8814, 160), "ens": (452, 227, 9727, 108)},
-}
-# Its Table 2: best-agent score, mean +- 90% Gaussian CI over 3 seeds
-PAPER_DYNAMIC = {"random": {"darmdn": "31.34 ± 0.41", "dmdn": "17.54 ± 7.96", "ens": "31.97 ± 0.21"},
-                 "medium": {"darmdn": "66.96 ± 5.14", "dmdn": "33.12 ± 4.84", "ens": "14.12 ± 10.76"},
-                 "medium-replay": {"darmdn": "70.57 ± 19.86", "dmdn": "33.16 ± 1.54",
-                                   "ens": "28.96 ± 12.89"},
-                 "medium-expert": {"darmdn": "64.18 ± 20.39", "ens": "32.10 ± 0.54"}}
 PIT_CENTRE = (0.25, 0.75)
 """The middle half of the PIT's range: a calibrated model puts half of the truths there."""
 NO_SEEDS = "one model per family: no interval over model seeds (the paper gives none either)"
@@ -197,7 +184,12 @@ def predictive(ds: str, corr: dict | None) -> Finding:
     def num(x: float | None) -> str:
         return "-" if x is None else f"{x:.2f}"
 
-    ours = "; ".join(f"{m} rho {num(v['rho'])} (r {num(v['r'])}, n {v['n']})" for m, v in c.items())
+    # the verdict stays on the metric named KS(1), the rollouts' first step. Table 1's one-step KS is
+    # another number (it scores the predicted distribution itself, the rollouts a sample of it, DARMDN's
+    # on sampled previous dims), so it is shown beside it rather than left to be mistaken for it
+    shown = {"LR": c["LR"], "KS(1) at rollout step 1": c["KS(1)"],
+             **({"one-step KS": corr["KS"]} if "KS" in corr else {})}
+    ours = "; ".join(f"{m} rho {num(v['rho'])} (r {num(v['r'])}, n {v['n']})" for m, v in shown.items())
     if any(v["rho"] is None for v in c.values()):
         return Finding(ds, claim, paper, ours, OPEN, "fewer than 3 models with finished agents (or a tie)")
     n = min(v["n"] for v in c.values())

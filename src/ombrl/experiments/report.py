@@ -5,17 +5,20 @@ a folder is read; agents join their model by the model's identity hash, so moved
 
 - Table 1: static metrics per dataset and model run (the paper's units).
 - Table 2: dynamic scores per dataset and model family: the best-agent normalized score, mean +- 90%
-  Gaussian CI over seeds (1.645 s / sqrt(n), s the sample std: the paper's form), and the last agent's,
-  mean +- 90% Student-t interval (t_0.95,n-1 s / sqrt(n): the honest one for 3 seeds). For each model run
-  the agent configuration (all MOPO/SAC settings but the seed) run with the most seeds (the one a sweep
-  selected and reran), then with the highest best agent on its first seed (what a sweep selects on; never
-  the other seeds, which the row then reports), is its selected one; across the model runs of a family the
-  same order picks the one reported (so a family's rerun final beats a lucky one-seed grid point); every
-  configuration is listed in the appendix table.
-- Table 3: ours beside the literature rows the paper quotes (its Table 3).
+  Gaussian CI over seeds (1.645 s / sqrt(n), s the sample std: the paper's form) with its 90% Student-t
+  interval beside it (t_0.95,n-1 s / sqrt(n): the honest one for 3 seeds, 1.78 times as wide) and its mean
+  over the seeds but the first (the first seed's best agent chose the configuration, so it is no fresh
+  draw of it and lifts the mean over all seeds), and the last agent's, mean +- 90% Student-t interval.
+  For each model run the agent configuration (all MOPO/SAC settings but the seed) run with the most seeds
+  (the one a sweep selected and reran), then with the highest best agent on its first seed (what a sweep
+  selects on; never the other seeds, which the row then reports), is its selected one; across the model
+  runs of a family the same order picks the one reported (so a family's rerun final beats a lucky one-seed
+  grid point); every configuration is listed in the appendix table.
+- Table 3: ours beside the literature rows the paper quotes (its Table 3; `literature` holds them).
 - Table 4: the hyperparameters of the reported models and agents.
 - Correlations: Spearman rho and Pearson r of each static metric (negated where lower is better) against
   the model's dynamic score, per dataset and pooled over datasets (n >= 3 models; else not computed).
+  R2(L) and KS(L) are the rollouts' metrics at step L: R2(1) and KS(1) are not Table 1's one-step R2 and KS.
 - Diagnostics: per finished agent run, what says why it learned or not (its return in the model beside the
   real one, the critic's Q beside the policy's value in the model, and how many of its evaluations
   `ombrl.mopo.train` flags for model exploitation and for critic overestimation: `exploits_model`,
@@ -45,6 +48,7 @@ from ombrl.errors import ConfigError, DatasetError
 from ombrl.experiments import render
 from ombrl.experiments.findings import Finding, paper_findings
 from ombrl.experiments.intervals import Estimate, mean_and_iqm, probability_of_improvement
+from ombrl.experiments.literature import table3_literature
 from ombrl.experiments.presets import PAPER_ENV, dataset_level
 from ombrl.experiments.render import Cell, Link, Table
 from ombrl.experiments.sweep import TRIAL_FILE, TrialTiming
@@ -60,19 +64,6 @@ CORR_METRICS = (("LR", ("aggregate", "LR"), 1.0), ("OR", ("aggregate", "OR"), -1
                 ("R2", ("aggregate", "R2"), 1.0), ("KS", ("aggregate", "KS"), -1.0),
                 ("R2(1)", ("long_horizon", "R2", 0), 1.0), ("KS(1)", ("long_horizon", "KS", 0), -1.0),
                 ("R2(10)", ("long_horizon", "R2", 9), 1.0), ("KS(10)", ("long_horizon", "KS", 9), -1.0))
-# The paper's Table 3: D4RL Hopper normalized scores it quotes (MBRL rows from their papers, the rest from
-# the D4RL paper); "ours" is the paper's DARMDN agent.
-LITERATURE = {
-    "random": {"BC": "1.6", "paper (DARMDN)": "31.3 ± 0.4", "MOPO": "11.7 ± 0.1", "COMBO": "17.9",
-               "MOReL": "53.6", "SAC": "11.3", "BEAR": "9.5", "BRAC-v": "12.0", "CQL": "10.8"},
-    "medium": {"BC": "29.0", "paper (DARMDN)": "66.9 ± 5.1", "MOPO": "28.0 ± 4.0", "COMBO": "94.9",
-               "MOReL": "95.4", "SAC": "0.8", "BEAR": "47.6", "BRAC-v": "32.3", "CQL": "86.6"},
-    "medium-replay": {"BC": "11.8", "paper (DARMDN)": "70.5 ± 19.8", "MOPO": "67.5 ± 8.0", "COMBO": "73.1",
-                      "MOReL": "93.6", "SAC": "1.9", "BEAR": "10.8", "BRAC-v": "0.9", "CQL": "48.6"},
-    "medium-expert": {"BC": "111.9", "paper (DARMDN)": "64.1 ± 20.3", "MOPO": "23.7 ± 1.95",
-                      "COMBO": "111.1", "MOReL": "108.7", "SAC": "1.6", "BEAR": "4.0", "BRAC-v": "0.8",
-                      "CQL": "111.0"},
-}
 
 
 @dataclass
@@ -322,17 +313,39 @@ class Scores:
     """Half-width of its 90% Student-t interval (nan for one seed)."""
     last_ci90: float = float("nan")
     """Half-width of its 90% Gaussian interval, the paper's form, beside the t one (nan for one seed)."""
+    best_t90: float = float("nan")
+    """Half-width of the best agent's 90% Student-t interval, beside the paper's form (nan for one seed)."""
+    seeds: tuple[int, ...] = ()
+    """The agent seeds, in order: the first is the one whose best agent chose the configuration."""
 
     @classmethod
     def of(cls, group: AgentGroup) -> Scores:
         """The statistics of `group`'s seeds."""
         b, la = group.best, group.last
         return cls(tuple(b.tolist()), tuple(la.tolist()), float(b.mean()), gaussian_ci90(b), float(la.mean()),
-                   t_ci90(la), gaussian_ci90(la))
+                   t_ci90(la), gaussian_ci90(la), t_ci90(b), tuple(r.seed for r in group.runs))
+
+    @property
+    def best_others_mean(self) -> float:
+        """Mean best-agent score over the seeds after the first (nan for one seed). The configuration was
+        chosen on the first seed's best agent (`_seeds_then_first_seed`, as a sweep chooses on its grid's
+        one seed), so that seed's score is selected high and only the others are fresh draws of it."""
+        return float(np.mean(self.best[1:])) if len(self.best) > 1 else float("nan")
 
     def best_text(self) -> str:
         """Mean best-agent score +- its Gaussian interval, as the tables print it."""
         return _pm(self.best_mean, self.best_ci90, len(self.best))
+
+    def best_t_text(self) -> str:
+        """Mean best-agent score +- its Student-t interval."""
+        return _pm(self.best_mean, self.best_t90, len(self.best))
+
+    def best_others_text(self) -> str:
+        """The mean best agent without the choosing seed, naming the seeds it averages ("-" for one seed)."""
+        if len(self.best) < 2:
+            return "-"
+        rest = self.seeds[1:]
+        return f"{self.best_others_mean:.1f} (seed{'s' * (len(rest) > 1)} {', '.join(map(str, rest))})"
 
     def last_text(self) -> str:
         """Mean last-agent score +- its Student-t interval, as the tables print it."""
@@ -528,10 +541,11 @@ def _table2(reported: tuple[Reported, ...], out: Path) -> Table:
             return f"{r.n_updates:,}"
         return f"{r.n_updates:,} (seeds: {', '.join(map(str, each))})"  # one stopped short
 
-    return Table.of(["Dataset", "Model", "best agent", "best agent mean [95% CI]", "best agent IQM [95% CI]",
-                     "last agent", "last agent mean [95% CI]", "last agent IQM [95% CI]", "seeds",
-                     "SAC updates", "runs"],
-                    ([r.dataset, r.family, r.scores.best_text(), r.best_mean.text(), r.best_iqm.text(),
+    return Table.of(["Dataset", "Model", "best agent", "best agent, 90% t", "best agent, other seeds",
+                     "best agent mean [95% CI]", "best agent IQM [95% CI]", "last agent",
+                     "last agent mean [95% CI]", "last agent IQM [95% CI]", "seeds", "SAC updates", "runs"],
+                    ([r.dataset, r.family, r.scores.best_text(), r.scores.best_t_text(),
+                      r.scores.best_others_text(), r.best_mean.text(), r.best_iqm.text(),
                       r.scores.last_text(), r.last_mean.text(), r.last_iqm.text(), str(len(r.scores.best)),
                       updates(r), _seed_links(r.group, out)] for r in reported))
 
@@ -564,8 +578,8 @@ def _table3(models: list[ModelRun], reported: tuple[Reported, ...]) -> Table:
                 + (f" ± {r.scores.best_ci90:.1f}" if len(r.scores.best) > 1 else "")
                 for r in reported if r.dataset == ds}
         if level and ours:
-            rows.append([ds, *[ours.get(k, "-") for k in KINDS], *LITERATURE[level].values()])
-    return Table.of(["Dataset", *[f"ombrl {k.upper()}" for k in KINDS], *LITERATURE["medium"]], rows)
+            rows.append([ds, *[ours.get(k, "-") for k in KINDS], *table3_literature(level).values()])
+    return Table.of(["Dataset", *[f"ombrl {k.upper()}" for k in KINDS], *table3_literature("medium")], rows)
 
 
 def _table4(reported: tuple[Reported, ...]) -> Table:
@@ -592,8 +606,10 @@ def _correlation_table(corr: dict) -> Table:
     def num(x: float | None) -> str:
         return "-" if x is None else f"{x:.2f}"
 
-    return Table.of(["Scope", "Metric", "n", "rho", "r"],
-                    ([scope, name, str(v["n"]), num(v["rho"]), num(v["r"])]
+    measured = {name: "one step" if path[0] == "aggregate" else f"rollout step {path[2] + 1}"
+                for name, path, _ in CORR_METRICS}
+    return Table.of(["Scope", "Metric", "measured", "n", "rho", "r"],
+                    ([scope, name, measured[name], str(v["n"]), num(v["rho"]), num(v["r"])]
                      for scope, ms in corr.items() for name, v in ms.items()))
 
 
@@ -755,8 +771,13 @@ def render_markdown(data: ReportData) -> str:
            + (", ".join(data.targets) if data.targets else "-") + " (`next` = (s', r), the paper's).", "",
            render.markdown(data.table1), ""]
     md += ["## Table 2: dynamic scores (D4RL normalized)", "",
-           "Best agent: mean ± 90% Gaussian CI over seeds (1.645 s/sqrt(n), the paper's form); last agent: "
-           "mean ± 90% Student-t interval. Per dataset and family, the model run and agent configuration "
+           "Best agent: mean ± 90% Gaussian CI over seeds (1.645 s/sqrt(n), the paper's form). Beside it, "
+           "90% t: the same mean ± its 90% Student-t interval (t_0.95,n-1 s/sqrt(n)), the one that holds for "
+           f"so few seeds: at 3 seeds it is {stats.t.ppf(0.95, 2) / Z90:.2f} times as wide. Other seeds: the "
+           "mean best agent without the first seed, whose best agent chose the configuration (a sweep's grid "
+           "runs each point on that seed alone), so that its score is selected high and lifts the mean over "
+           "all seeds. Last agent: mean ± 90% Student-t interval. "
+           "Per dataset and family, the model run and agent configuration "
            "run with the most seeds (a sweep's selected one), then with the highest best agent on its first "
            "seed (what a sweep selects on). "
            "Mean and IQM (interquartile mean) over seeds with their 95% stratified-bootstrap intervals "
@@ -775,13 +796,20 @@ def render_markdown(data: ReportData) -> str:
            table(_findings_table(data.findings), "No dataset with evaluated models."), ""]
     md += ["## Table 3: beside the literature the paper quotes", "",
            "Literature rows as printed in the paper's Table 3 (D4RL v0/v2 Hopper; ours are on the datasets "
-           "above).", "", table(data.table3, "No Hopper dataset with a D4RL level name."), ""]
+           "above), but the paper's own DARMDN, which is its Table 2's at that table's precision (Table 3 "
+           "shortens it to one decimal). Ours: best agent, mean ± 90% Gaussian CI, the paper's form.", "",
+           table(data.table3, "No Hopper dataset with a D4RL level name."), ""]
     md += ["## Table 4: hyperparameters of the reported runs", "", table(data.table4, "-"), ""]
     md += ["## Correlations of static metrics with the dynamic score", "",
            "Spearman rho and Pearson r over model runs (metrics negated where lower is better; the dynamic "
-           "score is each model's best configuration's mean best-agent score); n < 3 is not computed.", "",
+           "score is each model's best configuration's mean best-agent score); n < 3 is not computed. "
+           "Measured: one step, Table 1's metrics of the predicted distribution itself; rollout step L, "
+           "R2(L) and KS(L) of model trajectories from held-out states driven by the true actions. So "
+           "R2(1) and KS(1) are the rollouts' first step, not the one-step R2 and KS.", "",
            table(data.correlation_table, "-"), ""]
-    md += ["## Every agent configuration", "", table(data.configurations, "-"), ""]
+    md += ["## Every agent configuration", "",
+           "Best agent: mean ± the paper's 90% Gaussian CI (Table 2 gives its Student-t interval beside it); "
+           "last agent: mean ± 90% Student-t interval.", "", table(data.configurations, "-"), ""]
     if data.not_reported:
         md += ["Not reported (unfinished, or their model run is not under the folder): "
                + ", ".join(f"[{a.path.name}]({_rel(a.path, out)})" for a in data.not_reported), ""]
@@ -832,6 +860,8 @@ def render_json(data: ReportData) -> dict:
             "table2": [{"dataset": r.dataset, "model": r.family, "model_run": rel(r.group.model.path),
                         "best": list(r.scores.best), "last": list(r.scores.last),
                         "best_mean": r.scores.best_mean, "best_ci90": r.scores.best_ci90,
+                        "best_t90": r.scores.best_t90, "best_others_mean": r.scores.best_others_mean,
+                        "seeds": list(r.scores.seeds),
                         "last_mean": r.scores.last_mean, "last_t90": r.scores.last_t90,
                         "last_ci90": r.scores.last_ci90, "n_updates": r.n_updates,
                         "n_updates_per_seed": r.updates_per_seed, "rliable": {
