@@ -1,14 +1,20 @@
 #!/usr/bin/env bash
 # Same-seed fingerprints of every stage that trains something: a refactor that must not change results is
 # checked by running this before and after and diffing the printed sha256 lines.
-# Usage: bash bench/same_seed.sh OUT_DIR   (a few minutes on 2 cores; OMBRL=path/to/ombrl to pick a build)
+# Usage: bash bench/same_seed.sh OUT_DIR   (a few minutes on 2 cores; OMBRL=path/to/ombrl to pick a build;
+# DATA=file.hdf5 trains on that file instead of generating one, so two builds whose dataset generation
+# differs are compared on the stages after it)
 set -euo pipefail
 OUT=${1:?usage: same_seed.sh OUT_DIR}
 OMBRL=${OMBRL:-$(dirname "$0")/../.venv/bin/ombrl}
 mkdir -p "$OUT"
 export OMBRL_DATA="$OUT/data"
 Q="--no-progress"
-$OMBRL data make hopper-random --steps 6000 $Q --out "$OUT/random.hdf5" > /dev/null
+if [ -n "${DATA:-}" ]; then
+    cp "$DATA" "$OUT/random.hdf5"
+else
+    $OMBRL data make hopper-random --steps 6000 $Q --out "$OUT/random.hdf5" > /dev/null
+fi
 for m in darmdn dmdn ens; do
     $OMBRL train-model --dataset "$OUT/random.hdf5" --model $m --hidden 32 --n-layers 1 --max-epochs 3 \
         --out "$OUT/model-$m" $Q > /dev/null

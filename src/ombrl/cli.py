@@ -49,15 +49,20 @@ class DataInfo:
     """Print the summary as JSON instead of a table."""
 
     def run(self) -> None:
-        from ombrl.data import load_dataset
+        from ombrl.data import load_dataset, resolve_dataset_path
         from ombrl.data.cache import verify_checksum
         from ombrl.data.summary import summarize
+        from ombrl.digest import MACHINE_PREFIX, dataset_checksum
 
         if self.path.is_file() and verify_checksum(self.path) is False:
             raise DatasetError(f"{self.path} does not match its checksum file (truncated or corrupt)",
                                "regenerate it with `ombrl data make NAME`")
         t, spec = load_dataset(self.path, self.env, self.drop_nonfinite)
-        summary = {"path": str(self.path), **summarize(t, spec)}
+        summary = {"path": str(self.path), **summarize(t, spec),
+                   "content_sha256": dataset_checksum(resolve_dataset_path(self.path))}
+        # the machine that generated it (ombrl's generated files; absent elsewhere)
+        summary.update({k: str(v) for k, v in sorted(t.meta.items())
+                        if k.startswith(MACHINE_PREFIX) or k == "generator"})
         if self.json:
             print(json.dumps(summary, indent=2))
         else:
@@ -124,7 +129,20 @@ class DataMake:
             out = write_with_checksum(self.out, make_named(self.name, self.steps, self.seed, self.n_envs,
                                                            self.progress))
         console.print(f"dataset {self.name}: {out}")
+        self.report_canonical(out)
         return out
+
+    def report_canonical(self, out: Path) -> None:
+        """Say whether `out` holds the canonical data of this name (the shipped checksum table)."""
+        from ombrl.behavior.canonical import verdict
+        from ombrl.behavior.named import parse_name, resolved_steps
+        from ombrl.digest import dataset_checksum
+
+        spec, level = parse_name(self.name)
+        v = verdict(self.name, resolved_steps(spec, level, self.steps), self.seed, self.n_envs,
+                    dataset_checksum(out))
+        style = "green" if v.matches else ("yellow" if v.canonical else "dim")
+        console.print(f"[{style}]{escape(v.message)}[/{style}]")
 
 
 @dataclass
@@ -834,6 +852,9 @@ class Mopo:
     keep_actors: bool = False
     """Keep every evaluated actor in the run folder's actors/ (<updates>.msgpack and .json, about 0.3 MB
     each), so that models trained later can score them (`ombrl select --eval-model`)."""
+    allow_other_dataset: bool = False
+    """Train even when --dataset is not the file the model was trained on (its checksum differs); the
+    mismatch is recorded in the run's identity. Without it such a pair is refused."""
 
     def run(self) -> None:
         from ombrl.experiments.stages import run_agent
@@ -843,7 +864,7 @@ class Mopo:
         res = run_agent(model_run=self.model, mopo=self.mopo, sac=self.sac, out=self.out,
                         dataset=self.dataset, preset=self.preset, overwrite=self.overwrite,
                         progress=self.progress, tensorboard=self.tensorboard, eval_models=self.eval_model,
-                        keep_actors=self.keep_actors)
+                        keep_actors=self.keep_actors, allow_other_dataset=self.allow_other_dataset)
         best, last = res.result.best, res.result.last
         console.print(f"best: return {best.return_mean:.1f} (normalized {best.normalized:.1f}) at "
                       f"{best.updates} updates; last: {last.return_mean:.1f} (normalized "

@@ -14,6 +14,7 @@ import shutil
 from pathlib import Path
 
 from ombrl.atomic import atomic_write_bytes, remove_stale_temps
+from ombrl.digest import dataset_checksum, file_checksum  # noqa: F401 (file_checksum: the runs' API)
 from ombrl.errors import ConfigError, DatasetError
 
 RUN_FILE = "run.json"
@@ -57,20 +58,6 @@ def read_run_info(folder: str | os.PathLike) -> dict:
         raise DatasetError(f"{path} does not hold a run record (a JSON object)",
                            "rerun the command that made it into a new folder (or with --overwrite)")
     return info
-
-
-def file_checksum(path: str | os.PathLike) -> str:
-    """SHA-256 of a file, or of every file under a directory (a Minari dataset), in path order."""
-    path = Path(path)
-    files = sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
-    h = hashlib.sha256()
-    for f in files:
-        if path.is_dir():
-            h.update(str(f.relative_to(path)).encode())
-        with open(f, "rb") as fh:
-            for block in iter(lambda: fh.read(1 << 20), b""):
-                h.update(block)
-    return h.hexdigest()
 
 
 def identity_hash(identity: dict) -> str:
@@ -174,4 +161,4 @@ def agent_inputs(model_run: Path, dataset: Path) -> dict:
     """What an agent run is trained from, recorded in its run.json so results join to their model later."""
     model_run, dataset = Path(model_run).resolve(), Path(dataset).resolve()
     return {"model_run": str(model_run), "model_identity": read_run_info(model_run).get("identity_hash"),
-            "dataset": str(dataset), "dataset_sha256": file_checksum(dataset)}
+            "dataset": str(dataset), "dataset_sha256": dataset_checksum(dataset)}

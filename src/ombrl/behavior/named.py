@@ -1,12 +1,15 @@
 """D4RL-protocol datasets by name (`hopper-random`, `hopper-medium`, ...), generated on demand and cached.
 
-random: a randomly initialized SAC actor (D4RL's definition, not uniform actions); medium / expert: the
+random: a randomly initialized SAC actor (D4RL's definition, not uniform actions; PyTorch's default
+initialization, as D4RL's policies had); medium / expert: the
 shipped behavior policies (`ombrl/policies/<env>/<level>.msgpack`); medium-expert: medium then expert,
 half the steps each with the same seed (D4RL concatenates its two files; the cache reuses them);
 medium-replay: the shipped replay buffer of the run that trained the medium policy, up to that policy
 (`ombrl/policies/<env>/medium-replay.h5`; fixed data, the seed does not enter). Actions are sampled from
-the stochastic policy with a seeded key, envs are seeded,
-so a name, step count and seed always give the same file. Cached files carry a SHA-256 sidecar, so a
+the stochastic policy in fixed-order arithmetic with seeded noise (behavior/exact.py) and envs are seeded,
+so a name, step count and seed give the same data on every x86-64 CPU with FMA (MuJoCo's maths follow the C
+library's FMA variants); the file records the machine that made it (`machine_*` attributes), which the
+dataset's content checksum leaves out. Cached files carry a SHA-256 sidecar, so a
 truncated or corrupted cache file is detected and regenerated.
 """
 
@@ -17,16 +20,17 @@ import logging
 from pathlib import Path
 from typing import Callable
 
-import jax
 import numpy as np
 
-from ombrl.agents.io import batch_policy, load_actor
-from ombrl.agents.sac import SAC
+from ombrl.agents.io import load_actor
+from ombrl.agents.sac import SACConfig
+from ombrl.behavior.exact import ExactActor, random_actor_params
 from ombrl.behavior.generate import generate
 from ombrl.data.cache import verify_checksum, write_with_checksum
 from ombrl.data.d4rl import read_d4rl
 from ombrl.data.packed import packed_exists, read_packed_parts
 from ombrl.data.transitions import Transitions
+from ombrl.digest import machine_attrs
 from ombrl.envs import EnvSpec, get_env_spec
 from ombrl.errors import ConfigError, DatasetError
 
@@ -61,6 +65,8 @@ def medium_replay(spec: EnvSpec, steps: int | None = None) -> Transitions:
     return dataclasses.replace(cut, timeouts=timeouts)
 
 
+GENERATOR = "ombrl fixed-order policy arithmetic (behavior/exact.py)"
+"""Recorded in every generated file: how its actions were computed (files made before carry none)."""
 DEFAULT_N_ENVS = 8
 """Environments stepped together when generating, unless told (`ombrl data make --n-envs`)."""
 
@@ -74,18 +80,20 @@ def parse_name(name: str) -> tuple[EnvSpec, str]:
     return spec, level
 
 
-def behavior_policy(spec: EnvSpec, level: str, seed: int):
-    """The stochastic batch policy of a level: a fresh SAC actor for random, else the shipped one."""
+def behavior_policy(spec: EnvSpec, level: str, seed: int) -> ExactActor:
+    """The stochastic batch policy of a level: a fresh SAC actor for random, else the shipped one, in
+    machine-independent arithmetic (the same dataset bytes on every x86 CPU)."""
     if level == "random":
-        sac = SAC(spec.obs_dim, spec.action_dim)
-        return batch_policy(sac, sac.init(jax.random.PRNGKey(seed)).actor, deterministic=False, seed=seed)
+        cfg = SACConfig()
+        return ExactActor(random_actor_params(spec.obs_dim, spec.action_dim, cfg.hidden, cfg.n_layers, seed),
+                          seed)
     path = POLICY_DIR / spec.name / f"{level}.msgpack"
     if not path.is_file():
         raise DatasetError(f"the {level} behavior policy for {spec.name} is not shipped yet ({path} is "
                            "missing)",
                            "train one with `ombrl data train-behavior`, or use a D4RL/Minari file you have")
-    sac, actor, _ = load_actor(path)
-    return batch_policy(sac, actor, deterministic=False, seed=seed)
+    _, actor, _ = load_actor(path)
+    return ExactActor(actor, seed)
 
 
 def make_named(name: str, steps: int | None = None, seed: int = 0, n_envs: int = DEFAULT_N_ENVS,
@@ -109,6 +117,8 @@ def make_named(name: str, steps: int | None = None, seed: int = 0, n_envs: int =
     else:
         t = generate(spec, behavior_policy(spec, level, seed), steps, n_envs, seed, progress)
     t.meta.update({"dataset": name, "policy": level, "seed": seed})
+    if level != "medium-replay":  # the shipped buffer was not generated here
+        t.meta.update({"generator": GENERATOR, **machine_attrs()})
     return t
 
 
@@ -120,11 +130,16 @@ def cache_file_name(name: str, steps: int, seed: int, n_envs: int = DEFAULT_N_EN
     return f"{name}-n{steps}-s{seed}{envs}.hdf5"
 
 
+def resolved_steps(spec: EnvSpec, level: str, steps: int | None) -> int:
+    """The transitions a dataset of `level` has when `steps` is given (None: the default size)."""
+    return steps or default_steps(level) or len(medium_replay(spec))
+
+
 def cached_dataset(name: str, steps: int | None, seed: int, cache: Path, n_envs: int = DEFAULT_N_ENVS,
                    progress: bool = True) -> Path:
     """The cache file of (name, steps, seed, n_envs), generated if absent or failing its checksum."""
     spec, level = parse_name(name)
-    steps = steps or default_steps(level) or len(medium_replay(spec))
+    steps = resolved_steps(spec, level, steps)
     path = cache / cache_file_name(name, steps, seed, n_envs)
     ok = verify_checksum(path) if path.is_file() else None
     if ok:

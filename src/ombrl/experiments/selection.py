@@ -313,7 +313,7 @@ def cross_evaluate(root: Path, eval_models: Sequence[Path], progress: bool = Tru
     returns it added."""
     from ombrl.agents.io import load_actor
     from ombrl.envs import get_env_spec
-    from ombrl.experiments.stages import eval_model_runs
+    from ombrl.experiments.stages import eval_model_runs, recorded_dataset
     from ombrl.models import FittedModel
     from ombrl.mopo.train import evaluation_seed, model_eval_starts, return_in_model
     from ombrl.progress import progress_bar
@@ -333,6 +333,13 @@ def cross_evaluate(root: Path, eval_models: Sequence[Path], progress: bool = Tru
             for name, (folder, minfo) in infos.items():
                 theirs = dataset_label(minfo.get("dataset", info["dataset"]))
                 same_data = theirs == dataset_label(info["dataset"])
+                ours_sha, theirs_sha = recorded_dataset(info), recorded_dataset(minfo)
+                if same_data and ours_sha and theirs_sha and ours_sha != theirs_sha:
+                    raise DatasetError(
+                        f"--eval-model {folder} was trained on dataset sha256 {theirs_sha}, the agents of "
+                        f"{run} on a file of the same name with sha256 {ours_sha}: another dataset, so its "
+                        "returns would score these agents on other data",
+                        "pass model runs trained on the agents' dataset (retrain it on that file)")
                 if minfo.get("identity_hash") != own and minfo.get("env") == env.name and same_data:
                     if name not in loaded:
                         loaded[name] = FittedModel.load(folder)

@@ -17,8 +17,9 @@ from rich.console import Console
 
 from ombrl.agents.sac import SACConfig
 from ombrl.data import load_dataset, resolve_dataset_path
+from ombrl.digest import dataset_checksum, dataset_matches
 from ombrl.envs import get_env_spec
-from ombrl.errors import ConfigError
+from ombrl.errors import ConfigError, DatasetError
 from ombrl.experiments.figures import write_agent_figures
 from ombrl.experiments.presets import paper_setting
 from ombrl.experiments.train_model import train_model
@@ -147,10 +148,42 @@ def eval_model_runs(folders: tuple[Path, ...]) -> dict[str, tuple[Path, dict]]:
     return out
 
 
-def load_eval_models(folders: tuple[Path, ...], env: str, model_run: Path
+def recorded_dataset(info: dict) -> str | None:
+    """The dataset checksum a run recorded: a model run's identity.dataset_sha256, an agent run's
+    identity.inputs.dataset_sha256 (None for runs that recorded none)."""
+    ident = info.get("identity") if isinstance(info.get("identity"), dict) else {}
+    inputs = ident.get("inputs") if isinstance(ident.get("inputs"), dict) else {}
+    return ident.get("dataset_sha256") or inputs.get("dataset_sha256")
+
+
+def check_model_dataset(run: Path, info: dict, data_path: Path, allow_other: bool = False,
+                        flag: str = "--dataset") -> dict | None:
+    """Refuse to pair the model run `run` (its run.json `info`) with a dataset file other than the one it was
+    trained on, which would mix two datasets silently (start states and real rows from one, a model of
+    another). With `allow_other` the pair is allowed and returned as {model's checksum, file's checksum},
+    for the caller to record in its run's identity; None when the two match."""
+    recorded = recorded_dataset(info)
+    if recorded is None or dataset_matches(recorded, data_path):
+        return None
+    loaded = dataset_checksum(data_path)
+    if allow_other:
+        console.print(f"[yellow]{run} was trained on dataset sha256 {recorded[:16]}..., {data_path} is "
+                      f"{loaded[:16]}...: going on, as --allow-other-dataset asks (recorded in the run)[/]")
+        return {"model_dataset_sha256": recorded, "dataset_sha256": loaded}
+    raise DatasetError(
+        f"the model run {run} was trained on dataset sha256 {recorded}, but {data_path} holds "
+        f"sha256 {loaded}: another dataset (regenerated on a machine whose CPU gives other data, or another "
+        "file of that name)",
+        f"pass {flag} with the file the model was trained on (its run.json names it), regenerate it "
+        "with `ombrl data make` on a machine that reproduces it (it says so), or retrain the model on this "
+        "file" + ("; --allow-other-dataset goes on anyway and records the mismatch" if flag else ""))
+
+
+def load_eval_models(folders: tuple[Path, ...], env: str, model_run: Path, data_path: Path | None = None
                      ) -> dict[str, tuple[str | None, FittedModel]]:
     """{folder name: (identity hash, model)} of the model runs in `folders` (`eval_model_runs`); each must
-    also model `env` and be another run than `model_run`."""
+    also model `env`, be another run than `model_run` and, given `data_path` (the agent's dataset), be
+    trained on that dataset."""
     out: dict[str, tuple[str | None, FittedModel]] = {}
     for name, (folder, info) in eval_model_runs(folders).items():
         if info.get("env") != env:
@@ -159,6 +192,8 @@ def load_eval_models(folders: tuple[Path, ...], env: str, model_run: Path
         if folder.resolve() == Path(model_run).resolve():
             raise ConfigError(f"--eval-model {folder} is the model the agent is trained on",
                               "pass other model runs (its own model's return is always recorded)")
+        if data_path is not None:
+            check_model_dataset(folder, info, data_path, flag="")
         out[name] = (info.get("identity_hash"), FittedModel.load(folder))
     return out
 
@@ -167,18 +202,20 @@ def run_agent(*, model_run: Path, mopo: MOPOConfig, sac: SACConfig, out: Path | 
               dataset: Path | None = None, preset: Preset = "none", overwrite: bool = False,
               progress: bool = True, tensorboard: bool = True, figures: bool = True,
               title: str | None = None, eval_models: tuple[Path, ...] = (),
-              keep_actors: bool = False) -> AgentRunResult:
+              keep_actors: bool = False, allow_other_dataset: bool = False) -> AgentRunResult:
     """Train (or resume) a MOPO agent on the model in `model_run` into `out`.
 
     `dataset` supplies start states and real data (default: the one the model was trained on). With
     `figures`, the run's curve and diagnostics figures are drawn (titled `title`). Each evaluation also
     records the policy's return in the models of `eval_models` (model run folders of the same env, named by
     their folder names), which the agent is not trained on; with `keep_actors` every evaluated actor is kept
-    in the run's actors/ folder."""
+    in the run's actors/ folder. A dataset other than the model's is refused unless `allow_other_dataset`,
+    which records the mismatch in the run's identity."""
     info = read_run_info(model_run)
     model = FittedModel.load(model_run)
-    others = load_eval_models(eval_models, info["env"], model_run)
     data_path = resolve_dataset_path(dataset) if dataset else Path(info["dataset"])
+    mismatch = check_model_dataset(model_run, info, data_path, allow_other_dataset)
+    others = load_eval_models(eval_models, info["env"], model_run, data_path)
     data, spec = load_dataset(data_path, info["env"], info["drop_nonfinite"])
     m = resolve_agent_preset(mopo, preset, Path(info["dataset"]), model.config.kind, info["env"])
     if preset != "none":
@@ -186,6 +223,8 @@ def run_agent(*, model_run: Path, mopo: MOPOConfig, sac: SACConfig, out: Path | 
     out = out or default_agent_folder(model_run, m)
     console.print(f"MOPO with {model.config.kind} on {len(data)} transitions -> {out}")
     inputs = agent_inputs(model_run, data_path)
+    if mismatch:  # only then: the identities of runs on their model's own dataset stay as they were
+        inputs["other_dataset"] = mismatch
     if others:  # only then: the identities of runs without them stay as they were
         inputs["eval_models"] = {name: ident for name, (ident, _) in others.items()}
     res = train_mopo(model, data, spec, out, m, sac, progress, inputs=inputs, overwrite=overwrite,

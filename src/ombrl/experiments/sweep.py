@@ -23,9 +23,13 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Callable
 
+from rich.console import Console
+
 from ombrl import runfolder
 from ombrl.errors import ConfigError
-from ombrl.runfolder import identity_hash, write_json
+from ombrl.runfolder import RUN_FILE, identity_hash, read_json, write_json
+
+console = Console(stderr=True)
 
 TRIAL_FILE = "trial.json"
 
@@ -73,9 +77,36 @@ def result_params(params: dict) -> dict:
                 if k in RESULT_NEUTRAL and isinstance(v, dict) else v) for k, v in params.items()}
 
 
+def trial_dataset(params: dict) -> Path | None:
+    """The dataset file a trial trains on: its own, or its model run's."""
+    if params.get("dataset"):
+        return Path(params["dataset"])
+    model = read_json(Path(params["model_run"]) / RUN_FILE) if params.get("model_run") else None
+    return Path(model["dataset"]) if isinstance(model, dict) and model.get("dataset") else None
+
+
+def dataset_change(trial: Trial) -> str | None:
+    """Why the run in a trial's folder is not of the dataset the trial would train on now (regenerated on a
+    machine that gives other data, say); None when it is, or when its run recorded no checksum."""
+    from ombrl.digest import dataset_checksum, dataset_matches
+    from ombrl.experiments.stages import recorded_dataset
+
+    info = read_json(Path(trial.folder) / RUN_FILE)
+    recorded = recorded_dataset(info) if isinstance(info, dict) else None
+    if recorded is None:
+        return None
+    path = trial_dataset(trial.params)
+    if path is None or not path.exists():
+        return f"its dataset {path} is not there to check against the recorded sha256 {recorded[:16]}..."
+    if dataset_matches(recorded, path):
+        return None
+    return (f"it was trained on dataset sha256 {recorded[:16]}..., and {path} now holds "
+            f"{dataset_checksum(path)[:16]}...")
+
+
 def finished_result(trial: Trial) -> dict | None:
-    """The recorded result of a finished trial with these parameters (up to RESULT_NEUTRAL ones), else
-    None."""
+    """The recorded result of a finished trial with these parameters (up to RESULT_NEUTRAL ones) and its
+    dataset's content, else None."""
     path = Path(trial.folder) / TRIAL_FILE
     if not path.is_file():
         return None
@@ -87,7 +118,23 @@ def finished_result(trial: Trial) -> dict | None:
         same = identity_hash(result_params(rec["params"])) == identity_hash(result_params(trial.params))
     else:  # a record without its parameters: only its hash of all of them
         same = rec.get("params_hash") == identity_hash(trial.params)
-    return rec["result"] if same else None
+    return rec["result"] if same and dataset_change(trial) is None else None
+
+
+def set_aside(trial: Trial) -> Path | None:
+    """Move a trial's run of another dataset (`dataset_change`) out of its folder, to
+    <folder>.other-dataset-<n>, so that the trial runs again on the file there now and nothing is lost;
+    returns where it went (None when the folder holds a run of this dataset)."""
+    why = dataset_change(trial)
+    folder = Path(trial.folder)
+    if why is None or not folder.exists():
+        return None
+    n = 0
+    while (aside := folder.with_name(f"{folder.name}.other-dataset-{n}")).exists():
+        n += 1
+    folder.rename(aside)
+    console.print(f"[yellow]{trial.name} runs again: {why}; the old run is kept in {aside}[/]")
+    return aside
 
 
 def _run_model_trial(p: dict, folder: Path) -> dict:
@@ -156,6 +203,7 @@ def execute_trial(trial: Trial) -> dict:
     done = finished_result(trial)
     if done is not None:
         return done
+    set_aside(trial)
     folder = Path(trial.folder)
     folder.parent.mkdir(parents=True, exist_ok=True)
     started = time.time()
@@ -379,6 +427,9 @@ def run_trials(trials: list[Trial], storage: Path, name: str, engine: str = "ray
         raise ConfigError(f"unknown sweep engine {engine!r}", "use ray or sequential")
     done = {t.name: finished_result(t) for t in trials}
     pending = [t for t in trials if done[t.name] is None]
+    for t in pending:  # said before anything runs: which finished runs are of another dataset, and why
+        if (Path(t.folder) / TRIAL_FILE).is_file() and (why := dataset_change(t)):
+            console.print(f"[yellow]{t.name} is not reused: {why}[/]")
     outcomes = {t.name: TrialOutcome(t, done[t.name], reused=True) for t in trials
                 if done[t.name] is not None}
     for o in outcomes.values():

@@ -10,9 +10,11 @@ from rich.console import Console
 
 from ombrl.data import load_dataset, resolve_dataset_path, split_episodes, subsample
 from ombrl.data.transitions import Transitions
+from ombrl.digest import dataset_checksum, dataset_matches
+from ombrl.errors import DatasetError
 from ombrl.models import FittedModel, ModelConfig, TrainConfig, fit
 from ombrl.models.registry import resolve_config
-from ombrl.runfolder import claim_run, file_checksum, read_run_info
+from ombrl.runfolder import claim_run, read_run_info
 
 console = Console()
 
@@ -63,7 +65,7 @@ def train_model(dataset: Path, out: Path, cfg: ModelConfig, tcfg: TrainConfig, e
     if train_subset:
         fit_part = subsample(fit_part, train_subset, tcfg.seed)
     tdict = asdict(tcfg)
-    identity = {"dataset_sha256": file_checksum(dataset), "env": env_name, "val_fraction": val_fraction,
+    identity = {"dataset_sha256": dataset_checksum(dataset), "env": env_name, "val_fraction": val_fraction,
                 "split_seed": split_seed, "stop_fraction": stop_fraction, "train_subset": train_subset,
                 "drop_nonfinite": drop_nonfinite, "model": resolved.to_dict(),
                 "train": tcfg.identity()}
@@ -85,6 +87,14 @@ def train_model(dataset: Path, out: Path, cfg: ModelConfig, tcfg: TrainConfig, e
 def load_run_data(run: Path) -> tuple[FittedModel, Transitions, Transitions, str]:
     """A model run's fitted model and its exact (train, validation) split."""
     info = read_run_info(run)
+    recorded = info.get("identity", {}).get("dataset_sha256")
+    path = Path(info["dataset"])
+    if recorded and path.exists() and not dataset_matches(recorded, path):
+        raise DatasetError(f"{path} is no longer the dataset the model run {run} was trained on (it recorded "
+                           f"sha256 {recorded}, the file is {dataset_checksum(path)}): its held-out split "
+                           "would come from other data",
+                           "put the model's file back at that path, or regenerate it with `ombrl data make` "
+                           "on a machine that reproduces it (it says so)")
     model = FittedModel.load(run)
     train, val, env = dataset_split(Path(info["dataset"]), info["env"], info["val_fraction"],
                                     info["split_seed"], info["drop_nonfinite"])
