@@ -98,6 +98,11 @@ def test_contract(name, data, tmp_path):
     again = model.sample(key, val.obs, val.actions)
     assert np.array_equal(next_obs, again[0]) and np.array_equal(reward, again[1])
     assert not np.array_equal(next_obs, model.sample(jax.random.PRNGKey(2), val.obs, val.actions)[0])
+    # n draws from each member's own distribution (the Bellman-inconsistency penalty's)
+    draws = model.sample_members(key, val.obs, val.actions, 4)
+    assert draws.shape == (4, model.net.n_members, n, 2) and np.isfinite(np.asarray(draws)).all()
+    assert np.array_equal(draws, model.sample_members(key, val.obs, val.actions, 4))
+    assert not np.array_equal(draws[0], draws[1])
     # save/load round trip is exact
     loaded = FittedModel.load(tmp_path)
     assert loaded.config == resolve_config(cfg)

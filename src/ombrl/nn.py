@@ -35,6 +35,22 @@ class StackedDense(nn.Module):
         return jnp.einsum("sbi,sio->sbo", x, kernel) + bias
 
 
+class StackedLayerNorm(nn.Module):
+    """LayerNorm over the features of each of S stacked nets: [S, B, H]; a scale and bias [S, 1, H]."""
+
+    n_stack: int
+    epsilon: float = 1e-5
+    """Added to the variance (PyTorch's nn.LayerNorm default)."""
+
+    @nn.compact
+    def __call__(self, x: jnp.ndarray) -> jnp.ndarray:
+        scale = self.param("scale", nn.initializers.ones, (self.n_stack, 1, x.shape[-1]))
+        bias = self.param("bias", nn.initializers.zeros, (self.n_stack, 1, x.shape[-1]))
+        mean = jnp.mean(x, axis=-1, keepdims=True)
+        var = jnp.mean(jnp.square(x - mean), axis=-1, keepdims=True)
+        return (x - mean) * jax.lax.rsqrt(var + self.epsilon) * scale + bias
+
+
 class StackedMLP(nn.Module):
     """S MLPs with `n_layers` common ReLU layers and one output head per entry of `head_sizes`.
 
@@ -51,11 +67,15 @@ class StackedMLP(nn.Module):
     batch_norm: bool = False
     weight_init: str = "lecun"
     """Weight initialization of every layer (see StackedDense)."""
+    layer_norm: bool = False
+    """LayerNorm after each hidden layer's dense, before its ReLU (per stacked net)."""
 
     @nn.compact
     def __call__(self, x: jnp.ndarray, train: bool = False) -> list[jnp.ndarray]:
         for _ in range(self.n_layers):
             x = StackedDense(self.n_stack, self.hidden, self.weight_init)(x)
+            if self.layer_norm:
+                x = StackedLayerNorm(self.n_stack)(x)
             if self.batch_norm:
                 # normalize over the batch axis only, separately for each stacked net
                 x = nn.BatchNorm(use_running_average=not train, axis=(0, 2), momentum=0.9)(x)

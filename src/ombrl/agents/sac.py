@@ -7,7 +7,8 @@ critic loss (twin Q, target from the current actor), actor loss on min Q, Polyak
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import asdict, dataclass
 from functools import partial
 from typing import Literal, NamedTuple
 
@@ -16,6 +17,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from ombrl.errors import ConfigError
 from ombrl.nn import StackedMLP, torch_uniform
 
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0  # SB3's clamp of the actor's log-std
@@ -47,6 +49,43 @@ class SACConfig:
     """Entropy target; None = -action_dim."""
     weight_init: Literal["torch", "lecun"] = "torch"
     """Weight initialization: "torch" (PyTorch's nn.Linear default, as in SB3) or "lecun" (flax's default)."""
+    actor_lr_schedule: Literal["constant", "cosine"] = "constant"
+    """The actor's learning rate over the run: constant, or a cosine from its value to 0 over
+    schedule_updates updates (OfflineRL-Kit's MOPO and MOBILE)."""
+    schedule_updates: int = 0
+    """Updates the cosine schedule spans; 0 = the whole run (MOPO sets its n_updates)."""
+    fixed_alpha: float | None = None
+    """Hold the entropy coefficient at this value instead of tuning it (MOBILE: 0.2); None = tuned."""
+    critic_layer_norm: bool = False
+    """LayerNorm after each hidden layer of the critics (unifloral's MoBRAC)."""
+
+    def __post_init__(self) -> None:
+        if self.fixed_alpha is not None and not (math.isfinite(self.fixed_alpha) and self.fixed_alpha > 0):
+            raise ConfigError(f"fixed_alpha must be a finite number > 0, got {self.fixed_alpha}",
+                              "leave --fixed-alpha out to tune the coefficient automatically")
+        if self.schedule_updates < 0:
+            raise ConfigError(f"schedule_updates must be >= 0 (0 = the whole run), got "
+                              f"{self.schedule_updates}")
+
+    def identity(self) -> dict:
+        """The fields that change training; the stabilizing options at their defaults are left out, so runs
+        made before they existed keep their identity."""
+        d = asdict(self)
+        for k, v in STABILIZERS.items():
+            if d[k] == v:
+                del d[k]
+        return d
+
+
+STABILIZERS = {"actor_lr_schedule": "constant", "schedule_updates": 0, "fixed_alpha": None,
+               "critic_layer_norm": False}
+"""SACConfig's stabilizing options and their off values (the paper's SAC)."""
+
+
+def cosine_factor(step, total: int):
+    """The cosine schedule's multiplier at `step` of `total`: 1 at 0, 0 at `total` and after."""
+    frac = jnp.minimum(jnp.asarray(step, jnp.float32) / total, 1.0)
+    return 0.5 * (1.0 + jnp.cos(jnp.pi * frac))
 
 
 class Batch(NamedTuple):
@@ -130,7 +169,7 @@ class SAC:
     def critic_net(self) -> StackedMLP:
         # the twin Q networks stacked on a leading axis of 2
         return StackedMLP(2, self.cfg.hidden, self.cfg.n_layers, (1,), (False,),
-                          weight_init=self.cfg.weight_init)
+                          weight_init=self.cfg.weight_init, layer_norm=self.cfg.critic_layer_norm)
 
     @property
     def target_entropy(self) -> float:
@@ -143,7 +182,18 @@ class SAC:
 
     @property
     def actor_opt(self):
-        return _adam(self.cfg.lr if self.cfg.actor_lr is None else self.cfg.actor_lr)
+        adam = _adam(self.cfg.lr if self.cfg.actor_lr is None else self.cfg.actor_lr)
+        if self.cfg.actor_lr_schedule == "cosine":
+            if self.cfg.schedule_updates < 1:
+                raise ConfigError("the cosine actor learning rate needs the run's length",
+                                  "set schedule_updates (MOPO sets it to its n_updates)")
+            total = self.cfg.schedule_updates
+
+            def factor(count):
+                return cosine_factor(count, total)
+
+            return optax.chain(adam, optax.scale_by_schedule(factor))
+        return adam
 
     @property
     def alpha_opt(self):
@@ -153,7 +203,8 @@ class SAC:
         k1, k2 = jax.random.split(key)
         actor = self.actor_net.init(k1, jnp.zeros((1, self.obs_dim)))
         critic = self.critic_net.init(k2, jnp.zeros((2, 1, self.obs_dim + self.action_dim)))
-        log_alpha = jnp.log(jnp.asarray(self.cfg.init_alpha, jnp.float32))
+        alpha0 = self.cfg.init_alpha if self.cfg.fixed_alpha is None else self.cfg.fixed_alpha
+        log_alpha = jnp.log(jnp.asarray(alpha0, jnp.float32))
         # the target starts equal to the critic, as its own arrays: a MOPO round donates the state's buffers,
         # and a buffer may be donated only once
         target = jax.tree_util.tree_map(jnp.copy, critic)
@@ -180,8 +231,10 @@ class SAC:
             return jnp.tanh(self.actor_net.apply(actor, obs)[0])
         return self.sample_action(actor, obs, key)[0]
 
-    def update(self, state: SACState, batch: Batch, key) -> tuple[SACState, dict]:
-        """One SAC gradient step on `batch`."""
+    def update(self, state: SACState, batch: Batch, key, penalty=None,
+               clip_target: bool = False) -> tuple[SACState, dict]:
+        """One SAC gradient step on `batch`. `penalty` [B], if given, is subtracted from the rewards in the
+        critics' target, which `clip_target` then clamps at >= 0 (MOBILE's Bellman-inconsistency penalty)."""
         # SB3 draws one policy sample per step for both the entropy and the actor loss: one key serves both
         k_pi, k_next = jax.random.split(key)
         opt = self.opt
@@ -189,15 +242,23 @@ class SAC:
         _, logp = self.sample_action(state.actor, batch.obs, k_pi)
         def alpha_loss_fn(la):
             return -jnp.mean(la * jax.lax.stop_gradient(logp + self.target_entropy))
-        alpha_loss, g = jax.value_and_grad(alpha_loss_fn)(state.log_alpha)
-        upd, alpha_opt = self.alpha_opt.update(g, state.alpha_opt, state.log_alpha)
-        log_alpha = optax.apply_updates(state.log_alpha, upd)
+        if self.cfg.fixed_alpha is None:
+            alpha_loss, g = jax.value_and_grad(alpha_loss_fn)(state.log_alpha)
+            upd, alpha_opt = self.alpha_opt.update(g, state.alpha_opt, state.log_alpha)
+            log_alpha = optax.apply_updates(state.log_alpha, upd)
+        else:  # held where init put it
+            alpha_loss, alpha_opt = alpha_loss_fn(state.log_alpha), state.alpha_opt
+            log_alpha = state.log_alpha
         alpha = jnp.exp(state.log_alpha)  # SB3 reads the coefficient before its optimizer step
         # critics
         next_a, next_logp = self.sample_action(state.actor, batch.next_obs, k_next)
         next_q = jnp.min(self.q_values(state.target_critic, batch.next_obs, next_a),
                          axis=0) - alpha * next_logp
-        target_q = jax.lax.stop_gradient(batch.rewards + (1.0 - batch.dones) * self.cfg.gamma * next_q)
+        rewards = batch.rewards if penalty is None else batch.rewards - penalty
+        target_q = rewards + (1.0 - batch.dones) * self.cfg.gamma * next_q
+        if clip_target:
+            target_q = jnp.maximum(target_q, 0.0)
+        target_q = jax.lax.stop_gradient(target_q)
 
         def critic_loss_fn(c):
             q = self.q_values(c, batch.obs, batch.actions)

@@ -150,7 +150,7 @@ def train_online(env_spec: EnvSpec, run: Path, cfg: OnlineConfig = OnlineConfig(
     A folder holding a run of another configuration is refused unless `overwrite`; a longer `total_steps`
     extends the same run. `on_eval` gets each evaluation point {step, return_mean, return_std, normalized}
     as it is logged; with `tensorboard` they are also written as event files into `run`/tensorboard."""
-    claim_run(run, "behavior", _identity(env_spec.name, asdict(cfg), asdict(sac_cfg)), overwrite,
+    claim_run(run, "behavior", _identity(env_spec.name, asdict(cfg), sac_cfg.identity()), overwrite,
               legacy=_legacy_identity(run))
     sac = SAC(env_spec.obs_dim, env_spec.action_dim, sac_cfg)
     key = jax.random.PRNGKey(cfg.seed)

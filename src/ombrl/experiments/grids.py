@@ -149,17 +149,38 @@ def model_points(grid: dict) -> list[tuple[str, dict]]:
     return out
 
 
+def split_point(point: dict) -> tuple[dict, dict]:
+    """An agent grid point's (MOPOConfig, SACConfig) fields: SAC's stabilizing options (--fixed-alpha,
+    --critic-layer-norm, ...) can be swept beside MOPO's."""
+    from ombrl.agents.sac import SACConfig
+
+    sac_names = {f.name for f in fields(SACConfig)}
+    return ({k: v for k, v in point.items() if k not in sac_names},
+            {k: v for k, v in point.items() if k in sac_names})
+
+
 def agent_points(grid: dict, ensemble: bool) -> list[dict]:
-    """MOPOConfig overrides for every point of an agent grid (heuristics only for ensembles)."""
+    """MOPOConfig and SACConfig overrides for every point of an agent grid (heuristics only for ensembles);
+    `split_point` tells them apart."""
+    from ombrl.agents.sac import SACConfig
     from ombrl.mopo.train import MOPOConfig
 
     seeds = "the sweep sets the seeds: the grid runs on --seed, its best point on more (--seeds)"
-    _check_fields(grid, MOPOConfig, "agent grid", {"seed": seeds})
+    mopo_part, sac_part = split_point(grid)
+    names = {f.name for f in fields(MOPOConfig)} | {f.name for f in fields(SACConfig)}
+    unknown = sorted(set(mopo_part) - {f.name for f in fields(MOPOConfig)})
+    if unknown:
+        raise ConfigError(f"agent grid: unknown field {unknown[0]!r}",
+                          "use fields of MOPOConfig or SACConfig: " + ", ".join(sorted(names - {"seed"})))
+    _check_fields(mopo_part, MOPOConfig, "agent grid", {"seed": seeds})
+    _check_fields(sac_part, SACConfig, "agent grid")
     sub = {k: v for k, v in grid.items() if ensemble or k not in ENSEMBLE_ONLY}
     points = expand(sub)
     for p in points:
         try:  # a value out of range fails here, with its point named
-            MOPOConfig(**p)
+            m, s = split_point(p)
+            MOPOConfig(**m)
+            SACConfig(**s)
         except ConfigError as e:
             raise ConfigError(f"agent grid, point {p}: {e.message}", e.hint) from None
     return points

@@ -20,7 +20,7 @@ import numpy as np
 from scipy import stats
 
 from ombrl.errors import ConfigError
-from ombrl.experiments.grids import agent_points, model_points, point_name
+from ombrl.experiments.grids import agent_points, model_points, point_name, split_point
 from ombrl.experiments.sweep import Trial, TrialOutcome, run_trials
 from ombrl.runfolder import write_json
 
@@ -271,8 +271,10 @@ def sweep_agents(model_runs: list[Path], out: Path, grid: dict, base, sac, *, se
         others = [str(Path(r).resolve()) for r in model_runs if Path(r).resolve() != Path(run).resolve()]
 
         def trial(point: dict, s: int) -> Trial:
-            mopo = {**asdict(base), **point, "seed": s}
-            params = {"model_run": str(Path(run).resolve()), "mopo": mopo, "sac": asdict(sac)}
+            mopo_point, sac_point = split_point(point)
+            mopo = {**base.params(), **mopo_point, "seed": s}
+            params = {"model_run": str(Path(run).resolve()), "mopo": mopo,
+                      "sac": replace(sac, **sac_point).identity()}
             if cross_eval and others:
                 params["eval_models"] = others
             if keep_actors:  # only when set: trials without it keep their identities

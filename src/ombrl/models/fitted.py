@@ -42,6 +42,12 @@ def _sample(net: DynamicsNet, variables, x_norm, y_norm, key, x, heuristic: str,
     return raw(y), uncertainty(heuristic, raw(means), stds * y_norm.std, state_dims)
 
 
+@partial(jax.jit, static_argnums=(0, 6))
+def _sample_members(net: DynamicsNet, variables, x_norm, y_norm, key, x, n: int):
+    y = net.sample_members(variables, key, (x - x_norm.mean) / x_norm.std, n)
+    return y * y_norm.std + y_norm.mean
+
+
 @dataclass(frozen=True)
 class FittedModel:
     """`net` with trained `variables` and the training data's normalizers. Users pass raw arrays."""
@@ -111,6 +117,14 @@ class FittedModel:
                        None if disagreement_on_reward else self.obs_dim)
         state = y[:, : self.obs_dim]
         return (jnp.asarray(obs) + state if self.config.delta else state), y[:, -1], u
+
+    def sample_members(self, key, obs, action, n: int):
+        """[n, M, N, ds] next states: `n` draws from each member's own distribution (a single model: `n`
+        draws from its own), for obs [N, ds] and actions [N, da]."""
+        x = self._check(obs, action)
+        y = _sample_members(self.net, self.variables, self.x_norm, self.y_norm, key, x, n)
+        state = y[..., : self.obs_dim]
+        return jnp.asarray(obs) + state if self.config.delta else state
 
     def save(self, folder: str | os.PathLike) -> Path:
         """Write model.json (config, dims, normalizers) and model.msgpack (variables), each atomically."""

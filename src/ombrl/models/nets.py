@@ -136,6 +136,16 @@ class MixtureNet(_Net):
         members = self._as_marginals(log_w, mu, sd)  # reuse the forward pass above
         return y, mixture_mean(members), mixture_std(members)
 
+    def sample_members(self, variables, key, x, n):
+        xs = jnp.broadcast_to(x, (self.cfg.n_members,) + x.shape)
+        (log_w, mu, sd), _ = self._components(variables, xs)  # [M,B,D], [M,B,D,d]: one forward pass
+        k_comp, k_noise = jax.random.split(key)
+        comp = jax.random.categorical(k_comp, log_w, axis=-1, shape=(n,) + log_w.shape[:2])  # [n,M,B]
+        idx = comp[..., None, None]
+        pick = jnp.take_along_axis(jnp.broadcast_to(mu, (n,) + mu.shape), idx, axis=3)[:, :, :, 0]
+        std = jnp.take_along_axis(jnp.broadcast_to(sd, (n,) + sd.shape), idx, axis=3)[:, :, :, 0]
+        return pick + std * jax.random.normal(k_noise, pick.shape)
+
 
 @dataclass(frozen=True)
 class AutoregressiveNet(_Net):
@@ -213,3 +223,7 @@ class AutoregressiveNet(_Net):
         y, (means, stds) = jax.lax.scan(step, jnp.zeros((B, d)), (jnp.arange(d), jax.random.split(key, d)))
         inv = np.argsort(self.order)
         return y[:, inv], means.T[None][:, :, inv], stds.T[None][:, :, inv]
+
+    def sample_members(self, variables, key, x, n):
+        # each draw conditions dim j on the draws of dims < j: a forward pass per draw
+        return jax.vmap(lambda k: self.sample(variables, k, x)[0][None])(jax.random.split(key, n))

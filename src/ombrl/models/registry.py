@@ -54,6 +54,9 @@ class DynamicsNet(Protocol):
     def sample(self, variables: dict, key, x) -> tuple[Any, Any, Any]:
         """x [B,in] -> (y [B,d] one draw, member means [M,B,d], member stds [M,B,d])."""
 
+    def sample_members(self, variables: dict, key, x, n: int) -> Any:
+        """x [B,in] -> y [n,M,B,d]: n draws from each member's own distribution (a single model's own)."""
+
 
 @dataclass(frozen=True)
 class Family:

@@ -29,6 +29,7 @@ from ombrl.evaluation import evaluate_policy
 from ombrl.models.fitted import FittedModel
 from ombrl.models.uncertainty import DISAGREEMENT, HEURISTICS
 from ombrl.mopo import portable
+from ombrl.mopo.bellman import bellman_penalty
 from ombrl.mopo.results import CURVE_FILE, RESULTS_FILE, ROUNDS_FILE, AgentResult, EvalPoint
 from ombrl.mopo.rollout import ModelBuffer, policy_return_in_model, rollout
 from ombrl.progress import progress_bar
@@ -43,6 +44,9 @@ CHECKPOINT = "checkpoint.msgpack"
 ACTORS = "actors"
 """With keep_actors, the folder of a MOPO run holding every evaluated actor, named by its updates."""
 MOPO_DEFAULTS = {"horizon": 5, "penalty": 1.0, "heuristic": "std"}
+BELLMAN = "bellman"
+"""The heuristic applied in the critics' target (mopo/bellman.py), not in the rollouts."""
+MOPO_HEURISTICS = (*HEURISTICS, BELLMAN)
 """Values of the fields a preset may set (left None in a config), when neither the config nor a preset
 does."""
 
@@ -58,8 +62,9 @@ class MOPOConfig:
     """lambda, weight of the uncertainty penalty: r - lambda u(s, a); default 1, or Table 4's under `mopo
     --preset paper` (a sweep's grid sets it per point)."""
     heuristic: str | None = None
-    """u(s, a): std (learned std; single models), ma, mpd or esd (ensembles); default std, or Table 4's
-    under `mopo --preset paper` (a sweep's grid sets it per point)."""
+    """u(s, a): std (learned std; single models), ma, mpd or esd (ensembles), or bellman (MOBILE's
+    Bellman inconsistency, applied in the critics' target to model rows, not in the rollouts); default std,
+    or Table 4's under `mopo --preset paper` (a sweep's grid sets it per point)."""
     disagreement_on_reward: bool = False
     """mpd/esd: measure the members' disagreement on the reward too (MOPO: on the next state only)."""
     rollout_batch: int = 50_000
@@ -87,10 +92,17 @@ class MOPOConfig:
     """Save a resumable checkpoint every this many updates (rounded up to whole rounds)."""
     seed: int = 0
     """Seed of SAC initialization, rollouts and minibatches."""
+    bellman_samples: int = 10
+    """heuristic bellman: next-state draws per member (MOBILE: 10); each update evaluates the actor and the
+    target critics on batch x members x this many rows."""
 
     def __post_init__(self) -> None:
-        if self.heuristic is not None and self.heuristic not in HEURISTICS:
-            raise ConfigError(f"unknown uncertainty heuristic {self.heuristic!r}", f"use one of {HEURISTICS}")
+        if self.heuristic is not None and self.heuristic not in MOPO_HEURISTICS:
+            raise ConfigError(f"unknown uncertainty heuristic {self.heuristic!r}",
+                              f"use one of {MOPO_HEURISTICS}")
+        if self.bellman_samples < 2:
+            raise ConfigError(f"bellman_samples must be >= 2 (a standard deviation needs two draws), got "
+                              f"{self.bellman_samples}")
         if not 0.0 <= self.real_ratio <= 1.0:
             raise ConfigError(f"real_ratio must be in [0, 1], got {self.real_ratio}")
         counts = {"horizon": 1 if self.horizon is None else self.horizon, "rollout_batch": self.rollout_batch,
@@ -108,6 +120,14 @@ class MOPOConfig:
         if self.max_buffer < 0 or self.model_eval_starts < 0:
             raise ConfigError("max_buffer and model_eval_starts must be >= 0 (0 = off), got "
                               f"{self.max_buffer} and {self.model_eval_starts}")
+
+    def params(self) -> dict:
+        """The config as a dict, without the options that are off (at their defaults): what trials and run
+        identities record, so those made before an option existed keep theirs."""
+        d = asdict(self)
+        if d["heuristic"] != "bellman" and d["bellman_samples"] == 10:
+            del d["bellman_samples"]
+        return d
 
     def resolved(self, **preset) -> "MOPOConfig":
         """This config with its unset (None) fields taken from `preset` (e.g. the paper's Table 4 row:
@@ -178,12 +198,21 @@ class RoundShape:
     """mpd/esd over the reward too (a different slice)."""
     real_ratio: float
     """Share of real rows in a SAC batch: it splits the batch into two gathers of fixed sizes."""
+    bellman_samples: int = 0
+    """heuristic bellman: next-state draws per member in each update's penalty (0 otherwise)."""
 
     @staticmethod
     def of(cfg: MOPOConfig) -> "RoundShape":
         """The shape of a resolved config's round (`cfg.resolved()`: horizon and heuristic set)."""
         return RoundShape(cfg.horizon, cfg.rollout_batch, cfg.rollout_every, cfg.heuristic,
-                          cfg.disagreement_on_reward, cfg.real_ratio)
+                          cfg.disagreement_on_reward, cfg.real_ratio,
+                          cfg.bellman_samples if cfg.heuristic == BELLMAN else 0)
+
+    @property
+    def rollout_heuristic(self) -> str:
+        """The u(s, a) the rollouts compute: the bellman penalty's rollouts record the models' aleatory
+        std (a diagnostic; they are not penalized)."""
+        return "ma" if self.heuristic == BELLMAN else self.heuristic
 
 
 def round_rollouts(sac: SAC, cfg: RoundShape, termination_fn, model: FittedModel, actor, buffer: ModelBuffer,
@@ -194,16 +223,20 @@ def round_rollouts(sac: SAC, cfg: RoundShape, termination_fn, model: FittedModel
     validity [h*B], uncertainties [h*B]). Traced inside `_round`; the benchmarks jit it alone to time the
     phase."""
     starts = jax.random.randint(k_start, (cfg.rollout_batch,), 0, data.rewards.shape[0])
+    if cfg.heuristic == BELLMAN:  # the penalty enters the critics' target instead
+        penalty = jnp.zeros_like(penalty)
     t, valid, u = rollout(sac, actor, model, termination_fn, k_roll, data.obs[starts], cfg.horizon, penalty,
-                          cfg.heuristic, cfg.disagreement_on_reward)
+                          cfg.rollout_heuristic, cfg.disagreement_on_reward)
     return buffer.insert(t, valid), (t, valid, u)
 
 
-def round_updates(sac: SAC, cfg: RoundShape, sac_state, buffer: ModelBuffer, data: Batch, key
-                  ) -> tuple[SACState, dict[str, jax.Array]]:
+def round_updates(sac: SAC, cfg: RoundShape, sac_state, buffer: ModelBuffer, data: Batch, key,
+                  model: FittedModel | None = None, penalty=None) -> tuple[SACState, dict[str, jax.Array]]:
     """A round's `cfg.rollout_every` SAC updates, each on a batch of model rows from `buffer` and a
     `cfg.real_ratio` share of real rows from `data`. Returns the new state and the per-update infos
-    [rollout_every]. Traced inside `_round`; the benchmarks jit it alone to time the phase."""
+    [rollout_every]. Under the bellman heuristic, `model` and `penalty` (lambda) make each update's
+    Bellman-inconsistency penalty of its model rows. Traced inside `_round`; the benchmarks jit it alone to
+    time the phase."""
     n_real = int(round(cfg.real_ratio * sac.cfg.batch_size))
     n_model = sac.cfg.batch_size - n_real
 
@@ -211,7 +244,14 @@ def round_updates(sac: SAC, cfg: RoundShape, sac_state, buffer: ModelBuffer, dat
         k_m, k_r, k_u = jax.random.split(k, 3)
         parts = [buffer.sample(k_m, n_model), _real_batch(data, k_r, n_real)]
         batch = jax.tree_util.tree_map(lambda *x: jnp.concatenate(x), *parts)
-        return sac.update(state, batch, k_u)
+        if cfg.heuristic != BELLMAN:
+            return sac.update(state, batch, k_u)
+        k_u, k_b = jax.random.split(k_u)
+        u = bellman_penalty(sac, state.actor, state.target_critic, model, k_b, batch.obs[:n_model],
+                            batch.actions[:n_model], cfg.bellman_samples)
+        u = jnp.concatenate([u, jnp.zeros(n_real, u.dtype)])  # real rows are not penalized
+        state, info = sac.update(state, batch, k_u, penalty * u, clip_target=True)
+        return state, {**info, "bellman_u": jnp.mean(u[:n_model])}
 
     return jax.lax.scan(step, sac_state, jax.random.split(key, cfg.rollout_every))
 
@@ -226,7 +266,7 @@ def _round(sac: SAC, cfg: RoundShape, termination_fn, model: FittedModel, sac_st
     k_start, k_roll, k_upd = jax.random.split(key, 3)
     buffer, (t, valid, u) = round_rollouts(sac, cfg, termination_fn, model, sac_state.actor, buffer, data,
                                            k_start, k_roll, penalty)
-    sac_state, infos = round_updates(sac, cfg, sac_state, buffer, data, k_upd)
+    sac_state, infos = round_updates(sac, cfg, sac_state, buffer, data, k_upd, model, penalty)
     info = jax.tree_util.tree_map(jnp.mean, infos)
     info["q_max"] = jnp.max(infos["q_max"])
     n_real = int(round(cfg.real_ratio * sac.cfg.batch_size))
@@ -363,8 +403,10 @@ def train_mopo(model: FittedModel, data: Transitions, env: EnvSpec, run: Path, c
     logger.info(check_buffer_fits(cfg, env.obs_dim, env.action_dim, available_memory()))
     inputs = inputs if inputs is not None else {"model": model.config.to_dict(), "n_data": len(data)}
     # the budget (n_updates) may grow on a rerun: that extends the same run
-    mopo_id = {k: v for k, v in asdict(cfg).items() if k not in ("checkpoint_every", "n_updates")}
-    identity = {"env": env.name, "inputs": inputs, "mopo": mopo_id, "sac": asdict(sac_cfg)}
+    if sac_cfg.actor_lr_schedule == "cosine" and sac_cfg.schedule_updates == 0:  # over this run
+        sac_cfg = replace(sac_cfg, schedule_updates=cfg.n_updates)
+    mopo_id = {k: v for k, v in cfg.params().items() if k not in ("checkpoint_every", "n_updates")}
+    identity = {"env": env.name, "inputs": inputs, "mopo": mopo_id, "sac": sac_cfg.identity()}
     claim_run(run, "mopo", identity, overwrite, info={"env": env.name, **inputs})
     sac = SAC(env.obs_dim, env.action_dim, sac_cfg)
     key = jax.random.PRNGKey(cfg.seed)
@@ -487,15 +529,18 @@ def _evaluate(sac: SAC, state, env: EnvSpec, cfg: MOPOConfig, updates: int, mode
     if cfg.model_eval_starts <= 0:
         return point
     rng, s0 = model_eval_starts(starts, seed, cfg.model_eval_starts)
+    # the bellman penalty lives in the critics' target: the model's returns are then unpenalized
+    heuristic = RoundShape.of(cfg).rollout_heuristic
+    lam = 0.0 if cfg.heuristic == BELLMAN else cfg.penalty
     m_ret, m_pen, m_len = _model_return(sac, state.actor, model, env.termination_fn, jax.random.PRNGKey(seed),
-                                        jnp.asarray(s0), env.horizon, cfg.penalty, cfg.heuristic, 1.0,
+                                        jnp.asarray(s0), env.horizon, lam, heuristic, 1.0,
                                         cfg.disagreement_on_reward)
     # critic vs the policy's discounted penalized return in the model from dataset states (its Q target)
     s = data_obs[rng.choice(len(data_obs), cfg.model_eval_starts, replace=False)]
     gamma = sac.cfg.gamma
     steps = int(np.ceil(np.log(0.01) / np.log(gamma)))  # gamma^steps = 1%: the rest is negligible
     _, v_pen, _ = _model_return(sac, state.actor, model, env.termination_fn, jax.random.PRNGKey(seed + 1),
-                                jnp.asarray(s), steps, cfg.penalty, cfg.heuristic, gamma,
+                                jnp.asarray(s), steps, lam, heuristic, gamma,
                                 cfg.disagreement_on_reward)
     cross = None
     if eval_models:
