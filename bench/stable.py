@@ -170,11 +170,20 @@ def main() -> None:
         steps = 2000 if args.smoke else None
         data = cached_dataset(args.dataset, steps, 0, Path(tmp) / "data" if args.smoke else cache_dir(),
                               progress=False)
-        models = run(model_trials(plan, data, runs, args.smoke), runs, archive, "models", args.ray)
-        if any(o.error for o in models):
+        finals = model_trials(plan, data, runs, args.smoke)
+        screened = plan["screening"]["model"]
+        # the screening needs its family's final first; the other finals (the block's) share the cores
+        # with its agents, one final after each agent in the queue
+        first = [t for t in finals if t.name == screened or args.stage != "screening"]
+        if any(o.error for o in run(first, runs, archive, "models", args.ray)):
             sys.exit("a final failed: its error is above")
         if args.stage == "screening" or args.smoke:
-            run(screening_trials(plan, runs, args.smoke), runs, archive, "screening", args.ray)
+            queue, rest = [], [t for t in finals if t not in first]
+            for t in screening_trials(plan, runs, args.smoke):
+                queue += [t] + ([rest.pop(0)] if rest else [])
+            outcomes = run(queue, runs, archive, "screening", args.ray)
+            if any(o.error for o in outcomes):
+                sys.exit("a run failed: its error is above (rerun to retry it)")
         if args.stage == "block" or args.smoke:
             grid = run(block_trials(plan, runs, None, args.smoke), runs, archive, "block-grid", args.ray)
             choose = {}
