@@ -29,6 +29,7 @@ from ombrl.behavior.named import cached_dataset
 from ombrl.data.cache import cache_dir
 from ombrl.experiments.archive import archive_inflight, archive_trial, restore, restore_inflight
 from ombrl.experiments.grids import point_name
+from ombrl.experiments.presets import dataset_level, paper_setting
 from ombrl.experiments.protocol import EVALUATE, _model_trial, round_points
 from ombrl.experiments.report import read_curve
 from ombrl.experiments.sweep import Trial, TrialOutcome, run_trials
@@ -48,13 +49,17 @@ def final_score(folder: Path, n: int = FINAL_EVALS) -> float | None:
 
 
 def model_trials(plan: dict, dataset: Path, runs: Path, smoke: bool) -> list[Trial]:
-    """Each family's final, with the recipe's exact model and training configs, on `dataset`."""
+    """Each family's final, with the recipe's exact model and training configs, on `dataset`; on another
+    dataset than the recipe's, with the architecture of the paper's Table 4 for that dataset's level."""
     out = []
     for fam in plan["families"]:
         rec = read_json(ROOT / plan["recipe"] / fam / "run.json")
         ev = (read_json(ROOT / plan["recipe"] / fam / "static_metrics.json") or {}).get("identity", {})
         evaluate = {k: ev.get(k, v) for k, v in EVALUATE.items()}
         model, train = dict(rec["model"]), dict(rec["train"])
+        if dataset_level(Path(rec["dataset"]).name) != dataset_level(dataset.name):
+            p = paper_setting(dataset.name, fam, rec["env"])
+            model.update(lr=p.lr, hidden=p.hidden, n_layers=p.n_layers)
         if smoke:
             model.update(hidden=8, n_members=min(model.get("n_members", 1), 2))
             train.update(max_epochs=1)
