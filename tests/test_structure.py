@@ -8,9 +8,10 @@ from pathlib import Path
 from ombrl.models.registry import KINDS
 
 SRC = Path(__file__).resolve().parents[1] / "src" / "ombrl"
-# Where a family's name is data, not a branch: the registry itself, the paper's Table 4 presets, and the
-# paper's findings (claims about its three named families).
-ALLOWED_FILES = {"models/registry.py", "experiments/presets.py", "experiments/findings.py"}
+# Where a family's name is data, not a branch: the registry itself, the paper's Table 4 presets, its
+# published results (literature.py) and its findings (claims about its three named families).
+ALLOWED_FILES = {"models/registry.py", "experiments/presets.py", "experiments/literature.py",
+                 "experiments/findings.py"}
 
 
 def _docstring_nodes(tree: ast.AST) -> set[int]:
