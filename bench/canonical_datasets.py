@@ -66,8 +66,7 @@ def main() -> None:
     names = args.names or [f"{e}-{lvl}" for e in ENVS for lvl in LEVELS]
     if args.smoke:
         names = ["hopper-random"]
-    table = load_table()
-    entries = dict(table.get("datasets", {}))
+    entries: dict = {}
     with tempfile.TemporaryDirectory() as tmp:
         cache = Path(tmp) if args.smoke else cache_dir()
         for name in names:
@@ -76,6 +75,7 @@ def main() -> None:
             t = time.perf_counter()
             path = cached_dataset(name, steps, 0, cache, progress=False)
             checksum = dataset_checksum(path)
+            entries = {**load_table().get("datasets", {}), **entries}  # runs over other names write too
             entries[name] = {"steps": steps, "seed": 0, "n_envs": 8, "sha256": checksum}
             print(f"{name}: {steps} steps, content sha256 {checksum} ({time.perf_counter() - t:.0f} s)",
                   flush=True)

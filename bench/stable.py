@@ -162,7 +162,8 @@ def main() -> None:
         plan["families"] = ["darmdn", "dmdn"]
         plan["screening"].update(seeds=[0], runs={k: plan["screening"]["runs"][k]
                                                   for k in ("baseline", "bellman")})
-        plan["block"].update(chosen=True, grid={f: plan["block"]["grid"][f][:1] for f in plan["families"]})
+        plan["block"].update(chosen=True, seeds=plan["block"]["seeds"][:1],
+                             grid={f: plan["block"]["grid"][f][:1] for f in plan["families"]})
     with tempfile.TemporaryDirectory() as tmp:
         runs = Path(tmp) / "runs" if args.smoke else ROOT / "runs" / "stable" / args.dataset
         archive = Path(tmp) / "archive" if args.smoke else ROOT / "results" / "stable" / args.dataset
