@@ -593,9 +593,9 @@ def reading(d: dict) -> list[str]:
         "the final agent; it does not by itself make the frozen policy one that stands.",
         "2. **Bellman-inconsistency penalty.** It aims at the two failures measured beside the swings: the "
         f"exploited runs ({len(exploited)} of {d['n_runs']}, family "
-        f"{', '.join(sorted({runs[n]['family'] for n in exploited}))}; the issue's preview found a lower "
-        "actor lr alone does not stop seed 2's) and the h = 5 critics' overestimation against the model "
-        "value.",
+        f"{', '.join(sorted({runs[n]['family'] for n in exploited}))}; a 100K preview with actor and alpha "
+        "lr 1e-4 found a lower actor lr alone does not stop seed 2's) and the h = 5 critics' "
+        "overestimation against the model value.",
         "3. **Longer budget**, with the schedule only: "
         + (f"{', '.join(rising)}'s mean curve still rises beyond its error at 200K, the others' do not; "
            if rising else "no family's mean curve rises beyond its error; ")
