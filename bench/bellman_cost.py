@@ -9,7 +9,6 @@ study's finals: DARMDN 1 x 200, DMDN 3 x 500 D = 1... read from their model.json
 from __future__ import annotations
 
 import argparse
-import json
 from dataclasses import replace
 from functools import partial
 from pathlib import Path
@@ -21,6 +20,7 @@ from machine import print_machine
 from ombrl.models import ModelConfig
 from ombrl.mopo.rollout import ModelBuffer, rollout
 from ombrl.mopo.train import MOPOConfig, RoundShape, round_updates
+from ombrl.runs import MODEL, read_record
 
 ROOT = Path(__file__).resolve().parent.parent
 FINALS = ROOT / "results" / "study" / "runs" / "hopper-medium" / "models" / "final"
@@ -58,8 +58,8 @@ def main() -> None:
     print("| family | paper's penalty | " + " | ".join(f"bellman, {d} draws" for d in draws) + " |")
     print("|---|---|" + "---|" * len(draws))
     for fam in ("darmdn", "dmdn", "ens"):
-        cfg = ModelConfig.from_dict(json.loads((FINALS / fam / "model.json").read_text())["config"]) \
-            if (FINALS / fam / "model.json").is_file() else ModelConfig(kind=fam)
+        rec = read_record(FINALS / fam, MODEL)
+        cfg = ModelConfig.from_dict(rec["config"]) if rec is not None else ModelConfig(kind=fam)
         if args.smoke:
             cfg = replace(cfg, hidden=8)
         base = updates_per_s(cfg, "std", 2, n_updates, n_buf, reps)

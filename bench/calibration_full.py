@@ -23,9 +23,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from ombrl.experiments.report import read_curve  # noqa: E402
 from ombrl.mopo.train import EXPLOIT_RATIO, exploits_model  # noqa: E402
-from ombrl.runfolder import read_json  # noqa: E402
+from ombrl.runs import CURVE, portable_progress, read_curve, read_static  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 FULL = ROOT / "results/calibration/full"
@@ -62,7 +61,7 @@ def pit_shape(counts: list[int]) -> str:
 
 def model_row(seed: int, run: Path) -> dict | None:
     """The held-out metrics of the model run in `run`, None when it is not archived yet."""
-    st = read_json(run / "static_metrics.json")
+    st = read_static(run)
     if st is None:
         return None
     ks = st["per_dim"]["KS"]
@@ -79,19 +78,14 @@ def model_row(seed: int, run: Path) -> dict | None:
 
 def _inflight_curve(folder: Path) -> list[dict]:
     """The evaluation points of an unfinished agent's committed portable checkpoint."""
-    import flax.serialization
-
-    path = folder / "portable.msgpack"
-    if not path.is_file():
-        return []
-    log = json.loads(flax.serialization.msgpack_restore(path.read_bytes())["log"])
-    return list(log["curve"])
+    log = portable_progress(folder)
+    return list(log["curve"]) if log is not None else []
 
 
 def agent_row(seed: int) -> dict | None:
     """An agent's scores up to N_UPDATES, None when it has no evaluation yet."""
     run = AGENTS[seed]
-    if (run / "curve.jsonl").is_file():
+    if CURVE.path(run).is_file():
         curve, done = read_curve(run), True
     else:
         curve, done = _inflight_curve(INFLIGHT.get(seed, run)), False

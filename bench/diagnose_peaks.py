@@ -32,9 +32,9 @@ import numpy as np  # noqa: E402
 from scipy.stats import spearmanr  # noqa: E402
 
 from ombrl.envs import get_env_spec  # noqa: E402
-from ombrl.mopo.results import AgentResult  # noqa: E402
 from ombrl.mopo.train import exploits_model, overestimates  # noqa: E402
-from ombrl.runfolder import read_json  # noqa: E402
+from ombrl.runs import CURVE, RUN, read_record  # noqa: E402
+from ombrl.runs.records import AgentResult  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 AGENTS = ROOT / "results/study/runs/hopper-medium/agents"
@@ -108,7 +108,7 @@ def window_mean(rounds: list[dict], updates: int, key: str) -> float:
 def load_run(folder: Path, family: str, point: str, seed: int, source: str) -> Run:
     """A run folder's evaluations and rounds, read through AgentResult."""
     res = AgentResult.read(folder)
-    info = read_json(folder / "run.json") or {}
+    info = read_record(folder, RUN) or {}
     sac = info.get("identity", {}).get("sac", {})
     spec = get_env_spec(info.get("env", "hopper"))
     target = sac.get("target_entropy")
@@ -137,7 +137,7 @@ def load_runs(horizon: str) -> list[Run]:
     """Every committed agent at `horizon` ('50' or '5'): the study's, then (h 50) the calibration check's."""
     runs = []
     for fam_dir in sorted(p for p in AGENTS.iterdir() if p.is_dir()):
-        for folder in sorted(p for p in fam_dir.iterdir() if (p / "curve.jsonl").is_file()):
+        for folder in sorted(p for p in fam_dir.iterdir() if CURVE.path(p).is_file()):
             point, seed = folder.name.rsplit("-s", 1)
             if point.startswith(f"horizon{horizon}-"):
                 runs.append(load_run(folder, fam_dir.name, point, int(seed), "study"))

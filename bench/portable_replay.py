@@ -25,8 +25,8 @@ from ombrl.data import Normalizer, Transitions, load_dataset
 from ombrl.envs import get_env_spec
 from ombrl.models import FittedModel, ModelConfig
 from ombrl.models.registry import build_net
-from ombrl.mopo import portable
-from ombrl.mopo.train import CHECKPOINT, MOPOConfig, replay_portable, train_mopo
+from ombrl.mopo.train import MOPOConfig, replay_portable, train_mopo
+from ombrl.runs import CHECKPOINT, CONFIG, PORTABLE, RUN, read_config, read_run
 
 
 def smoke_run(folder: Path) -> tuple[FittedModel, Transitions, MOPOConfig]:
@@ -46,15 +46,15 @@ def smoke_run(folder: Path) -> tuple[FittedModel, Transitions, MOPOConfig]:
                      heuristic="ma")
     train_mopo(model, data, get_env_spec("hopper"), folder, cfg, SACConfig(hidden=16, batch_size=32),
                progress=False)
-    (folder / CHECKPOINT).unlink()
+    CHECKPOINT.path(folder).unlink()
     return model, data, cfg
 
 
 def replay(run: Path) -> dict:
     """The replay's record for the MOPO run in `run`, reading its model and dataset from where it names."""
-    config = json.loads((run / "config.json").read_text())
-    inputs = json.loads((run / "run.json").read_text())["identity"]["inputs"]
-    model_info = json.loads((Path(inputs["model_run"]) / "run.json").read_text())
+    config = read_config(run)
+    inputs = read_run(run)["identity"]["inputs"]
+    model_info = read_run(inputs["model_run"])
     data, spec = load_dataset(inputs["dataset"], config["env"], model_info.get("drop_nonfinite", False))
     model = FittedModel.load(Path(inputs["model_run"]))
     return _replayed(model, data, spec, run, MOPOConfig(**config["mopo"]), SACConfig(**config["sac"]))
@@ -80,9 +80,9 @@ def main() -> None:
                                SACConfig(hidden=16, batch_size=32))
         if not record["exact"]:
             raise SystemExit(f"error: the smoke run's buffer did not come back bit for bit: {record}")
-    elif args.run is None or not (args.run / portable.PORTABLE).is_file():
-        raise SystemExit(f"error: {args.run} holds no {portable.PORTABLE}; pass a MOPO run folder")
-    elif not all((args.run / f).is_file() for f in ("config.json", "run.json")):
+    elif args.run is None or not PORTABLE.path(args.run).is_file():
+        raise SystemExit(f"error: {args.run} holds no {PORTABLE.name}; pass a MOPO run folder")
+    elif not all(f.path(args.run).is_file() for f in (CONFIG, RUN)):
         raise SystemExit(f"error: {args.run} lacks config.json or run.json (a MOPO run writes both when it "
                          "starts; in-flight copies carry them)")
     else:

@@ -29,6 +29,7 @@ from ombrl.experiments.evaluate import evaluate_run
 from ombrl.experiments.presets import TABLE4
 from ombrl.experiments.train_model import train_model
 from ombrl.models import ModelConfig, TrainConfig
+from ombrl.runs import HISTORY, RUN, STATIC, TRAIN_CONFIG
 
 RECIPES: dict[str, dict] = {  # every field spelled out: the comparison must not follow a changed default
     "constant": dict(lr_schedule="constant", ema=0.0),
@@ -48,7 +49,7 @@ neither)."""
 DEFAULT_RECIPES = ["constant", "cosine", "ema", "cosine+ema", "plateau"]
 """The comparison's recipes: the paper's constant lr, a decaying lr (cosine, and plateau: it needs no epoch
 budget), EMA and the two combined; plateau+ema is there for a second pass."""
-SUMMARY_FILES = ("run.json", "metrics.jsonl", "static_metrics.json", "train_config.json")
+SUMMARY_FILES = (RUN, HISTORY, STATIC, TRAIN_CONFIG)
 SUMMARY_FIGURES = ("pit_histograms.png", "per_dim_metrics.png")
 
 
@@ -83,8 +84,8 @@ def one_run(dataset: Path, runs: Path, results: Path, kind: str, recipe: str, se
     out = results / "runs" / name
     out.mkdir(parents=True, exist_ok=True)
     for f in SUMMARY_FILES:
-        if (folder / f).is_file():
-            shutil.copy2(folder / f, out / f)
+        if f.path(folder).is_file():
+            shutil.copy2(f.path(folder), f.path(out))
     for f in SUMMARY_FIGURES:
         if (folder / "figures" / f).is_file():
             shutil.copy2(folder / "figures" / f, out / f)

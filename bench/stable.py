@@ -31,10 +31,9 @@ from ombrl.experiments.archive import archive_inflight, archive_trial, restore, 
 from ombrl.experiments.grids import point_name
 from ombrl.experiments.presets import dataset_level, paper_setting
 from ombrl.experiments.protocol import EVALUATE, _model_trial, round_points
-from ombrl.experiments.report import read_curve
 from ombrl.experiments.sweep import Trial, TrialOutcome, run_trials
 from ombrl.mopo.train import MOPOConfig
-from ombrl.runfolder import read_json
+from ombrl.runs import RUN, read_curve, read_record, read_static
 
 ROOT = Path(__file__).resolve().parent.parent
 PLAN = ROOT / "bench" / "plans" / "stable.json"
@@ -53,8 +52,8 @@ def model_trials(plan: dict, dataset: Path, runs: Path, smoke: bool) -> list[Tri
     dataset than the recipe's, with the architecture of the paper's Table 4 for that dataset's level."""
     out = []
     for fam in plan["families"]:
-        rec = read_json(ROOT / plan["recipe"] / fam / "run.json")
-        ev = (read_json(ROOT / plan["recipe"] / fam / "static_metrics.json") or {}).get("identity", {})
+        rec = read_record(ROOT / plan["recipe"] / fam, RUN)
+        ev = (read_static(ROOT / plan["recipe"] / fam) or {}).get("identity", {})
         evaluate = {k: ev.get(k, v) for k, v in EVALUATE.items()}
         model, train = dict(rec["model"]), dict(rec["train"])
         if dataset_level(Path(rec["dataset"]).name) != dataset_level(dataset.name):

@@ -18,9 +18,10 @@ from ombrl.data import split_episodes
 from ombrl.envs import get_env_spec
 from ombrl.errors import ConfigError
 from ombrl.models import ModelConfig, TrainConfig, fit
-from ombrl.mopo.results import AgentResult, EvalPoint
 from ombrl.mopo.train import MOPOConfig, train_mopo
-from ombrl.runlog import RunLog, Stream
+from ombrl.runs import RunFile
+from ombrl.runs.log import RunLog, Stream
+from ombrl.runs.records import AgentResult, EvalPoint
 from ombrl.tblog import read_scalars
 from test_models import synthetic
 
@@ -189,9 +190,9 @@ def test_eval_points_and_results_serialize_as_before():
 
 
 def test_run_log_writes_its_files_and_closes_its_events_on_error(tmp_path):
-    streams = {"curve": Stream("curve.jsonl", "updates", "eval"), "notes": Stream()}
+    streams = {"curve": Stream(RunFile("curve.jsonl", "evaluations"), "updates", "eval"), "notes": Stream()}
     with pytest.raises(RuntimeError):
-        with RunLog(tmp_path, streams, tensorboard=True, document="all.json") as log:
+        with RunLog(tmp_path, streams, tensorboard=True, document=RunFile("all.json", "every stream")) as log:
             log.restore(curve=[{"updates": 1, "x": 1.0}])
             log.append("curve", {"updates": 2, "x": 2.0})
             log.append("notes", {"text": "hi"})

@@ -9,8 +9,8 @@ from pathlib import Path
 import ombrl
 
 ROOT = Path(ombrl.__file__).parent
-RANK = {"errors": 0, "atomic": 0, "progress": 0, "runfolder": 0, "nn": 0, "tblog": 0, "checkpoint": 0,
-        "runlog": 0, "digest": 0,
+RANK = {"errors": 0, "atomic": 0, "progress": 0, "runs": 0, "nn": 0, "tblog": 0, "checkpoint": 0,
+        "digest": 0,
         "envs": 1, "data": 2, "models": 3, "metrics": 4, "agents": 5, "evaluation": 5,
         "behavior": 6, "mopo": 6, "experiments": 7, "cli": 8}
 

@@ -15,9 +15,9 @@ from conftest import random_walk_model, tiny_data
 from ombrl.agents.sac import SAC, Batch, SACConfig
 from ombrl.envs import get_env_spec
 from ombrl.errors import ConfigError
-from ombrl.mopo.results import AgentResult, EvalPoint
 from ombrl.mopo.rollout import ModelBuffer, penalized_step, rollout
 from ombrl.mopo.train import MOPOConfig, check_buffer_fits, train_mopo
+from ombrl.runs.records import AgentResult, EvalPoint
 
 
 def test_penalty_is_lambda_times_uncertainty():

@@ -18,7 +18,8 @@ from ombrl.errors import ConfigError
 from ombrl.experiments.archive import archive_inflight, restore_inflight
 from ombrl.mopo import portable
 from ombrl.mopo.rollout import ModelBuffer
-from ombrl.mopo.train import CHECKPOINT, MOPOConfig, train_mopo
+from ombrl.mopo.train import MOPOConfig, train_mopo
+from ombrl.runs import CHECKPOINT
 
 SMALL = SACConfig(hidden=16, batch_size=32)
 
@@ -31,7 +32,7 @@ def _cfg(n: int, max_buffer: int, retain_rounds: int = 5) -> MOPOConfig:
 
 
 def _fresh_machine(run) -> None:
-    (run / CHECKPOINT).unlink()  # what a commit keeps of a run in flight: the portable checkpoint
+    CHECKPOINT.path(run).unlink()  # what a commit keeps of a run in flight: the portable checkpoint
 
 
 # a buffer wrapped many times over (the window is the last rounds); one smaller than a round's rollouts (a
@@ -47,7 +48,7 @@ def test_a_run_resumed_from_its_portable_checkpoint_is_the_uninterrupted_run(tmp
                progress=False)
     archive_inflight(tmp_path / "runs", tmp_path / "arch")
     assert restore_inflight(tmp_path / "arch", tmp_path / "fresh") == [tmp_path / "fresh" / "b"]
-    assert not (tmp_path / "fresh" / "b" / CHECKPOINT).exists()
+    assert not CHECKPOINT.path(tmp_path / "fresh" / "b").exists()
     res = train_mopo(model, data, spec, tmp_path / "fresh" / "b", _cfg(160, max_buffer, retain), SMALL,
                      progress=False)
     assert res.updates == 160

@@ -21,7 +21,7 @@ from ombrl.errors import DatasetError
 from ombrl.experiments import render
 from ombrl.experiments.render import Link, Table
 from ombrl.experiments.report import build_report, gaussian_ci90, t_ci90, table2_line
-from ombrl.runfolder import claim_run, write_json
+from ombrl.runs import claim_run, write_json
 
 DATASET = "/data/hopper-medium-n1000-s0.hdf5"
 
@@ -384,7 +384,7 @@ def test_copies_of_a_run_count_once(runs, tmp_path):
     """An archive restored beside the original (the same identities) adds no seed and no model point."""
     # one run restored on a machine whose folders differ: its identity names its model run and dataset by
     # that machine's paths (its hash differs), and by the same model identity and dataset checksum
-    from ombrl.runfolder import identity_hash
+    from ombrl.runs import identity_hash
 
     moved = runs / "moved" / "a-darmdn-s0"
     shutil.copytree(runs / "a-darmdn-s0", moved)
@@ -404,7 +404,7 @@ def test_copies_of_a_run_count_once(runs, tmp_path):
 def test_a_run_key_cuts_only_the_paths_whose_content_is_recorded():
     """Two legacy agents on two model runs with no identity hash, in folders of the same name, are two runs;
     the same agents on models with one, moved elsewhere, are one."""
-    from ombrl.runfolder import identity_hash, run_key
+    from ombrl.runs import identity_hash, run_key
 
     def info(root: str, model_identity: str | None) -> dict:
         inputs = {"model_run": f"{root}/models/ens", "model_identity": model_identity,

@@ -184,7 +184,7 @@ def test_eval_models_must_be_other_model_runs_of_the_same_env(tmp_path):
 
 def test_kept_actors_scored_later_match_the_returns_logged_in_training(tmp_path, capsys, monkeypatch):
     from ombrl.data import write_d4rl
-    from ombrl.mopo.train import ACTORS
+    from ombrl.runs import ACTORS
 
     spec = get_env_spec("hopper")
     data = tiny_data()
@@ -203,7 +203,7 @@ def test_kept_actors_scored_later_match_the_returns_logged_in_training(tmp_path,
     res = train_mopo(own, data, spec, agent, cfg, SACConfig(hidden=16, batch_size=32), progress=False,
                      inputs={"dataset": str(dataset), "model_identity": "own"},
                      eval_models={"ens": runs["ens"]}, keep_actors=True)
-    assert sorted(p.name for p in (agent / ACTORS).glob("*.msgpack")) == ["20.msgpack", "40.msgpack"]
+    assert sorted(p.name for p in ACTORS.path(agent).glob("*.msgpack")) == ["20.msgpack", "40.msgpack"]
     # "ens" again after training, as a model trained later would be: the same numbers as logged in training
     own_folder = tmp_path / "models" / "own"
     own.save(own_folder)
@@ -233,7 +233,7 @@ def test_kept_actors_scored_later_match_the_returns_logged_in_training(tmp_path,
     assert "2 new value(s)" in capsys.readouterr().out
     lines = [json.loads(line) for line in (agent / "fqe.jsonl").read_text().splitlines()]
     assert [d["updates"] for d in lines] == [20, 40]
-    sac, actor, _ = load_actor(agent / ACTORS / "40.msgpack")
+    sac, actor, _ = load_actor(ACTORS.path(agent) / "40.msgpack")
     starts = episode_starts(data)
     alone = fit_fqe(data, np.asarray(sac.act(actor, data.next_obs))[None], starts,
                     np.asarray(sac.act(actor, starts))[None], FQEConfig(n_steps=200, hidden=8), [40])

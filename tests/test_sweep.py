@@ -552,7 +552,7 @@ def _machine(tmp_path: Path, name: str, monkeypatch) -> tuple[Path, Path]:
 
 def _agent_identity(runs: Path, data: Path, seed: int) -> dict:
     """A MOPO run's identity as `ombrl mopo` records it: its model run and dataset by absolute path."""
-    from ombrl.runfolder import agent_inputs
+    from ombrl.runs import agent_inputs
 
     return {"env": "hopper", "inputs": agent_inputs(runs / "models" / "ens", data / "d.hdf5"),
             "mopo": {"horizon": 50, "seed": seed}}
@@ -565,8 +565,8 @@ def _agent_params(runs: Path, seed: int) -> dict:
 
 
 def _finish(run: Path, params: dict, best: float) -> None:
-    from ombrl.experiments.sweep import TRIAL_FILE
-    from ombrl.runfolder import identity_hash, write_json
+    TRIAL_FILE = "trial.json"
+    from ombrl.runs import identity_hash, write_json
 
     write_json(run / TRIAL_FILE, {"name": run.name, "kind": "agent", "params": params,
                                   "params_hash": identity_hash(params), "result": {"best": best}})
@@ -574,8 +574,10 @@ def _finish(run: Path, params: dict, best: float) -> None:
 
 def test_a_study_archived_on_one_machine_goes_on_where_its_folders_are_elsewhere(tmp_path, monkeypatch):
     from ombrl.experiments.archive import ROOTS_FILE, archive_all, archive_trial, restore, restore_inflight
-    from ombrl.experiments.sweep import TRIAL_FILE, Trial, finished_result
-    from ombrl.runfolder import claim_run, identity_hash, write_json
+    from ombrl.experiments.sweep import Trial, finished_result
+
+    TRIAL_FILE = "trial.json"
+    from ombrl.runs import claim_run, identity_hash, write_json
 
     runs1, data1 = _machine(tmp_path, "first", monkeypatch)
     data1.mkdir(parents=True)
@@ -732,7 +734,7 @@ def test_archive_and_restore_write_trial_json_last(tmp_path, monkeypatch):
     assert order.pop(0) == archive.ROOTS_FILE  # before any file naming the folders it records
     archive.restore(arch, tmp_path / "fresh")
     n = len(archive.SUMMARY_FILES)
-    assert order[n - 1] == order[-1] == archive.TRIAL_FILE and len(order) == 2 * n  # each copy ends with it
+    assert order[n - 1] == order[-1] == "trial.json" and len(order) == 2 * n  # each copy ends with it
 
 
 def test_cross_eval_gives_every_agent_trial_the_other_model_runs(tmp_path, monkeypatch):
@@ -837,7 +839,7 @@ def test_a_grid_s_best_point_ranks_a_nan_best_agent_last():
 
 def test_a_fresh_machine_resuming_a_study_keeps_the_estimate_its_start_measured(tmp_path):
     from ombrl.experiments.reproduce import recorded_estimate
-    from ombrl.runfolder import write_json
+    from ombrl.runs import write_json
 
     same = {"preset": "study", "datasets": ["hopper-medium"], "families": ["darmdn"], "seeds": 3}
     out, archive = tmp_path / "runs", tmp_path / "archive"

@@ -147,7 +147,18 @@ class Checkpointer:
                 raise refusal(where, f"its metadata cannot be read: {e}") from None
         return Restored(tree, meta, version, where)
 
-    def _read(self) -> tuple[Path, dict, dict]:
+    def peek_meta(self, data: bytes | None = None) -> Restored | None:
+        """The checkpoint's metadata and where it is, without fitting its arrays to a template (`tree` is
+        the raw state dict); None when there is none. What a caller that only reports on a run needs (how far
+        it got), refused like `load` when it cannot be read. `data`: a one-file checkpoint's bytes, read
+        already, so that the metadata is of exactly those bytes (a save meanwhile does not mix in)."""
+        if data is None and not self.exists():
+            return None
+        where, raw, meta = self._read(data)
+        version = meta.pop(VERSION_KEY, 1)
+        return Restored(raw, meta, version if isinstance(version, int) else 0, where)
+
+    def _read(self, data: bytes | None = None) -> tuple[Path, dict, dict]:
         """(where, the pytree's state dict, the metadata) of the checkpoint, or its refusal."""
         if self._stepped:
             try:
@@ -160,7 +171,7 @@ class Checkpointer:
         else:
             folder = self.path
             try:
-                raw = flax.serialization.msgpack_restore(self.path.read_bytes())
+                raw = flax.serialization.msgpack_restore(self.path.read_bytes() if data is None else data)
                 meta = json.loads(raw.pop(self.meta_key))
             except (*_UNREADABLE, OSError):
                 raise refusal(self.path, f"not a msgpack state with its metadata under {self.meta_key!r}"

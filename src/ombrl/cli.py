@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import inspect
 import json
+import shlex
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,6 +24,7 @@ from ombrl.errors import ConfigError, DatasetError, OmbrlError
 from ombrl.models.config import ModelConfig
 from ombrl.models.trainer import TrainConfig
 from ombrl.mopo.train import MOPOConfig
+from ombrl.runs.files import AGENTS_SUMMARY, FIGURES, MODELS_SUMMARY, STATIC
 
 console = Console()
 
@@ -164,14 +167,14 @@ class TrainBehavior:
     tensorboard: bool = True
     """Write TensorBoard event files into the run folder's tensorboard/ (`tensorboard --logdir runs`)."""
 
-    def run(self) -> None:
+    def run(self, command: str | None = None) -> None:
         from ombrl.behavior.online import train_online
         from ombrl.envs import get_env_spec
 
         out = self.out or cache_dir() / "behavior" / f"{self.env}-sac-s{self.online.seed}"
         console.print(f"training SAC on {self.env} into {out} (resumes from its latest checkpoint)")
         res = train_online(get_env_spec(self.env), out, self.online, self.sac, self.progress, self.overwrite,
-                           tensorboard=self.tensorboard)
+                           tensorboard=self.tensorboard, command=command)
         if res.best is not None:
             console.print(f"best evaluation: return {res.best.return_mean:.1f} at step {res.best.step}")
 
@@ -270,7 +273,7 @@ class TrainModel:
     tensorboard: bool = True
     """Write TensorBoard event files into the run folder's tensorboard/ (`tensorboard --logdir runs`)."""
 
-    def run(self) -> None:
+    def run(self, command: str | None = None) -> None:
         from ombrl.experiments.stages import DataSplit, run_model
 
         check_training(self.train, self.val_fraction, self.stop_fraction, self.train_subset)
@@ -278,7 +281,7 @@ class TrainModel:
                           self.drop_nonfinite)
         run_model(dataset=self.dataset, arch=self.arch, train=self.train, out=self.out, split=split,
                   env=self.env, preset=self.preset, overwrite=self.overwrite, progress=self.progress,
-                  tensorboard=self.tensorboard)
+                  tensorboard=self.tensorboard, command=command)
 
 
 @dataclass
@@ -309,8 +312,8 @@ class Evaluate:
         check_scoring(self.max_horizon, self.n_samples, self.n_starts)
         evaluate_run(self.model, self.max_horizon, self.n_samples, self.n_starts, self.seed, self.figures,
                      self.target, self.overwrite)
-        console.print(f"wrote {self.model / 'static_metrics.json'}" + (f" and {self.model / 'figures'}/"
-                                                                      if self.figures else ""))
+        console.print(f"wrote {STATIC.path(self.model)}" + (f" and {FIGURES.path(self.model)}/"
+                                                              if self.figures else ""))
 
 
 @dataclass
@@ -431,7 +434,7 @@ class SweepModels(_SweepEngine):
     n_starts: int = 100
     """Start points of the long-horizon metrics."""
 
-    def run(self) -> None:
+    def run(self, command: str | None = None) -> None:
         from ombrl.data import resolve_dataset_path
         from ombrl.experiments.grids import PAPER_MODEL_GRID, load_grid
         from ombrl.experiments.protocol import sweep_models
@@ -458,13 +461,13 @@ class SweepModels(_SweepEngine):
                                seed=self.seed, evaluate={"max_horizon": self.max_horizon,
                                                          "n_samples": self.n_samples,
                                                          "n_starts": self.n_starts, "seed": 0},
-                               **self.engine_args())
+                               **self.engine_args(), command=command)
         for fam, b in summary["best"].items():
             console.print(f"best {fam}: {b['trial']} (LR {b['result']['LR']:.1f}, KS "
                           f"{b['result']['KS']:.3f})")
         for fam, f in summary["final"].items():
             console.print(f"final {fam}: {f['folder']}")
-        console.print(f"wrote {self.out / 'models.json'}")
+        console.print(f"wrote {MODELS_SUMMARY.path(self.out)}")
         _report_unselected([f"{fam}: {why}" for fam, why in summary["unselected"].items()])
         _report_failures(summary)
 
@@ -497,7 +500,7 @@ class SweepAgents(_SweepEngine):
     mopo: Annotated[MOPOConfig, tyro.conf.OmitArgPrefixes] = field(default_factory=MOPOConfig)
     sac: Annotated[SACConfig, tyro.conf.OmitArgPrefixes] = field(default_factory=SACConfig)
 
-    def run(self) -> None:
+    def run(self, command: str | None = None) -> None:
         from ombrl.experiments.grids import PAPER_AGENT_GRID, load_grid
         from ombrl.experiments.protocol import SelectedPoint, sweep_agents
 
@@ -506,13 +509,13 @@ class SweepAgents(_SweepEngine):
         grid = load_grid(self.grid, PAPER_AGENT_GRID)
         summary = sweep_agents(list(self.model), self.out, grid, self.mopo, self.sac, seeds=self.seeds,
                                round_transitions=self.round_transitions, cross_eval=self.cross_eval,
-                               keep_actors=self.keep_actors, **self.engine_args())
+                               keep_actors=self.keep_actors, **self.engine_args(), command=command)
         for tag, m in summary["models"].items():
             if m["selected_point"]:
                 b = SelectedPoint.from_json(m["selected_point"])
                 console.print(f"{tag}: selected point {b.point}: best agent {b.best_agent_mean:.1f} over "
                               f"{len(b.seeds)} seed(s), last agent {b.last_agent_mean:.1f}")
-        console.print(f"wrote {self.out / 'agents.json'}")
+        console.print(f"wrote {AGENTS_SUMMARY.path(self.out)}")
         _report_unselected([f"{tag}: {m['unselected']}" for tag, m in summary["models"].items()
                             if m.get("unselected")])
         _report_failures(summary)
@@ -558,7 +561,7 @@ class Reproduce(_SweepEngine):
     and the finished trials' summaries again (e.g. the fqe.jsonl that `ombrl select --fqe` added). Commit
     both folders. Safe beside a running reproduce."""
 
-    def run(self) -> None:
+    def run(self, command: str | None = None) -> None:
         from ombrl.experiments.reproduce import reproduce
 
         if self.snapshot:
@@ -566,7 +569,7 @@ class Reproduce(_SweepEngine):
             return
 
         res = reproduce(self.preset, self.out, self.datasets, self.models, self.seeds, self.seed,
-                        self.engine_args(), self.dry_run, stop_after=self.stop_after,
+                        {**self.engine_args(), "command": command}, self.dry_run, stop_after=self.stop_after,
                         archive=self.archive)
         if self.dry_run:
             return
@@ -738,7 +741,7 @@ class Select:
     def run(self) -> None:
         from ombrl.experiments import selection as sel
         from ombrl.experiments.report import CORR_METRICS
-        from ombrl.runfolder import write_json
+        from ombrl.runs.files import write_json
 
         if self.estimator not in sel.ESTIMATORS:
             raise ConfigError(f"unknown estimator {self.estimator!r}",
@@ -856,19 +859,20 @@ class Mopo:
     """Train even when --dataset is not the file the model was trained on (its checksum differs); the
     mismatch is recorded in the run's identity. Without it such a pair is refused."""
 
-    def run(self) -> None:
+    def run(self, command: str | None = None) -> None:
         from ombrl.experiments.stages import run_agent
-        from ombrl.mopo.results import RESULTS_FILE
         from ombrl.mopo.train import diagnose
+        from ombrl.runs.files import RESULTS
 
         res = run_agent(model_run=self.model, mopo=self.mopo, sac=self.sac, out=self.out,
                         dataset=self.dataset, preset=self.preset, overwrite=self.overwrite,
                         progress=self.progress, tensorboard=self.tensorboard, eval_models=self.eval_model,
-                        keep_actors=self.keep_actors, allow_other_dataset=self.allow_other_dataset)
+                        keep_actors=self.keep_actors, allow_other_dataset=self.allow_other_dataset,
+                        command=command)
         best, last = res.result.best, res.result.last
         console.print(f"best: return {best.return_mean:.1f} (normalized {best.normalized:.1f}) at "
                       f"{best.updates} updates; last: {last.return_mean:.1f} (normalized "
-                      f"{last.normalized:.1f}); results in {res.folder / RESULTS_FILE}")
+                      f"{last.normalized:.1f}); results in {RESULTS.path(res.folder)}")
         for line in diagnose(last):
             console.print(f"[yellow]diagnostics of the last agent:[/] {escape(line)}")
 
@@ -892,14 +896,15 @@ class Demo:
     """Replace the runs in --out made with other settings (without it, rerunning with other settings is
     refused; with the same settings the finished stages are reused)."""
 
-    def run(self) -> None:
+    def run(self, command: str | None = None) -> None:
         from ombrl.experiments.demo import run_demo
 
         sizes = (("steps", self.steps), ("epochs", self.epochs), ("mopo-updates", self.mopo_updates))
         for name, value in sizes:
             if value < 1:  # --steps 0 would generate D4RL's 1M transitions
                 raise ConfigError(f"--{name} must be >= 1, got {value}")
-        run_demo(self.out, self.steps, self.seed, self.epochs, self.mopo_updates, self.overwrite, self.sac)
+        run_demo(self.out, self.steps, self.seed, self.epochs, self.mopo_updates, self.overwrite, self.sac,
+                 command=command)
 
 
 COMMANDS: dict[str, type | dict[str, type]] = {
@@ -926,7 +931,10 @@ def _usage(prog: str, table: dict) -> str:
     return "\n".join(lines)
 
 
-def _dispatch(argv: list[str], table: dict, prog: str) -> None:
+def _dispatch(argv: list[str], table: dict, prog: str, command: list[str] | None = None) -> None:
+    """Run the command `argv` names in `table`; `command`: the whole command line's arguments (recorded in
+    the run folders it makes)."""
+    command = list(argv) if command is None else command
     if not argv or argv[0] in ("-h", "--help"):
         print(_usage(prog, table))
         if not argv:
@@ -936,9 +944,13 @@ def _dispatch(argv: list[str], table: dict, prog: str) -> None:
     if entry is None:
         raise ConfigError(f"unknown command {argv[0]!r}", f"run `{prog} --help` for the list of commands")
     if isinstance(entry, dict):
-        return _dispatch(argv[1:], entry, f"{prog} {argv[0]}")
+        return _dispatch(argv[1:], entry, f"{prog} {argv[0]}", command)
     cfg = tyro.cli(entry, args=argv[1:], prog=f"{prog} {argv[0]}", description=entry.__doc__)
-    cfg.run()
+    # the commands that make run folders record this command line in them
+    if "command" in inspect.signature(cfg.run).parameters:
+        cfg.run(command=shlex.join(["ombrl", *command]))
+    else:
+        cfg.run()
 
 
 def _log_to_console() -> None:
@@ -957,11 +969,6 @@ def main(argv: list[str] | None = None) -> None:
     """Entry point of the `ombrl` command."""
     _log_to_console()
     args = sys.argv[1:] if argv is None else list(argv)
-    import shlex
-
-    from ombrl import runfolder
-
-    runfolder.COMMAND = shlex.join(["ombrl", *args])  # recorded in the run folders this command makes
     try:
         _dispatch(args, COMMANDS, "ombrl")
     except OmbrlError as e:

@@ -7,7 +7,6 @@ at any point resumes and ends exactly as an uninterrupted run would.
 
 from __future__ import annotations
 
-import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Callable
@@ -23,8 +22,18 @@ from ombrl.checkpoint import Checkpointer
 from ombrl.envs import EnvSpec
 from ombrl.evaluation import evaluate_policy
 from ombrl.progress import progress_bar
-from ombrl.runfolder import claim_run, write_json
-from ombrl.runlog import RunLog, Stream
+from ombrl.runs.files import (
+    CONFIG,
+    FINAL_ACTOR,
+    ONLINE_CURVE,
+    ONLINE_STATE,
+    ONLINE_TRAINER,
+    POLICIES,
+    online_actor_file,
+    write_record,
+)
+from ombrl.runs.folder import claim_run
+from ombrl.runs.log import RunLog, Stream
 
 
 @dataclass(frozen=True)
@@ -92,17 +101,6 @@ def _identity(env: str | None, online: dict, sac: dict | None) -> dict:
     return {"env": env, "online": kept, "sac": sac}
 
 
-def _legacy_identity(run: Path) -> dict | None:
-    """The identity of a run written before run.json existed (its config.json), so it can still resume."""
-    path = Path(run) / "config.json"
-    if (Path(run) / "run.json").is_file() or not path.is_file():
-        return None
-    c = json.loads(path.read_text())
-    return _identity(c.get("env"), c.get("online", {}), c.get("sac"))
-
-
-CURVE_DOC = "curve.json"
-"""An online run's evaluations and episodes as one JSON document {"curve": [...], "episodes": [...]}."""
 ONLINE_STREAMS = {"curve": Stream(step="step", prefix="eval"), "episodes": Stream()}
 """Its logs: evaluation points (TensorBoard eval/...) and finished training episodes."""
 
@@ -142,16 +140,24 @@ class OnlineResult:
         return max(self.curve, key=lambda c: c.return_mean, default=None)
 
 
+def checkpointer(run: Path) -> Checkpointer:
+    """An online run's checkpoints: ckpt-<step>/ folders holding the SAC state, the trainer's progress and
+    the replay buffer (buffer.npz), and the `latest` pointer."""
+    return Checkpointer.steps(run, tree_file=ONLINE_STATE.name, meta_file=ONLINE_TRAINER.name)
+
+
 def train_online(env_spec: EnvSpec, run: Path, cfg: OnlineConfig = OnlineConfig(),
                  sac_cfg: SACConfig = SACConfig(), progress: bool = True, overwrite: bool = False,
-                 on_eval: Callable[[dict], None] | None = None, tensorboard: bool = False) -> OnlineResult:
+                 on_eval: Callable[[dict], None] | None = None, tensorboard: bool = False,
+                 command: str | None = None) -> OnlineResult:
     """Train SAC online into `run` (resuming from its latest checkpoint); returns the learning curve.
 
     A folder holding a run of another configuration is refused unless `overwrite`; a longer `total_steps`
     extends the same run. `on_eval` gets each evaluation point {step, return_mean, return_std, normalized}
-    as it is logged; with `tensorboard` they are also written as event files into `run`/tensorboard."""
+    as it is logged; with `tensorboard` they are also written as event files into `run`/tensorboard.
+    `command` (the command line that started the run) is recorded in a new run's run.json."""
     claim_run(run, "behavior", _identity(env_spec.name, asdict(cfg), sac_cfg.identity()), overwrite,
-              legacy=_legacy_identity(run))
+              command=command)
     sac = SAC(env_spec.obs_dim, env_spec.action_dim, sac_cfg)
     key = jax.random.PRNGKey(cfg.seed)
     key, k_init = jax.random.split(key)
@@ -159,9 +165,9 @@ def train_online(env_spec: EnvSpec, run: Path, cfg: OnlineConfig = OnlineConfig(
     buffer = ReplayBuffer(cfg.buffer_size, env_spec.obs_dim, env_spec.action_dim)
     env = _Env(env_spec, cfg.seed)
     rng = np.random.default_rng(cfg.seed)
-    ckpt = Checkpointer.steps(run, tree_file="sac.msgpack", meta_file="trainer.json")
+    ckpt = checkpointer(run)
     restored = ckpt.load(state)
-    with RunLog(run, ONLINE_STREAMS, tensorboard, document=CURVE_DOC) as log:
+    with RunLog(run, ONLINE_STREAMS, tensorboard, document=ONLINE_CURVE) as log:
         step = 0
         if restored is not None:
             state, meta = restored.tree, restored.meta
@@ -171,9 +177,8 @@ def train_online(env_spec: EnvSpec, run: Path, cfg: OnlineConfig = OnlineConfig(
             key = jax.numpy.asarray(np.array(meta["key"], dtype=np.uint32))
             rng.bit_generator.state = meta["rng"]
             log.restore(curve=meta["curve"], episodes=meta["episodes"])
-        write_json(run / "config.json", {"env": env_spec.name, "online": asdict(cfg), "sac": asdict(sac_cfg)})
-        policies = run / "policies"
-        policies.mkdir(exist_ok=True)
+        write_record(run, CONFIG, {"env": env_spec.name, "online": asdict(cfg), "sac": asdict(sac_cfg)})
+        POLICIES.path(run).mkdir(exist_ok=True)
 
         def save(step: int) -> None:
             meta = {"step": step, "env": env.state(), "key": np.asarray(key).tolist(),
@@ -204,7 +209,7 @@ def train_online(env_spec: EnvSpec, run: Path, cfg: OnlineConfig = OnlineConfig(
                     point = OnlinePoint(step, float(rets.mean()), float(rets.std()),
                                         float(env_spec.normalized_score(rets.mean())))
                     log.append("curve", point.to_json())
-                    save_actor(policies / f"actor-{step}.msgpack", sac, state.actor, point.to_json())
+                    save_actor(online_actor_file(run, step), sac, state.actor, point.to_json())
                     log.write()  # watchable progress
                     advance(0, eval_return=point.return_mean)
                     if on_eval is not None:
@@ -213,7 +218,7 @@ def train_online(env_spec: EnvSpec, run: Path, cfg: OnlineConfig = OnlineConfig(
                     save(step)
                 advance(1)
         save(step)
-        save_actor(run / "actor.msgpack", sac, state.actor, {"step": step})
+        save_actor(FINAL_ACTOR.path(run), sac, state.actor, {"step": step})
         log.write()
         return OnlineResult(tuple(OnlinePoint(**c) for c in log.records("curve")),
                             tuple(log.records("episodes")), step)

@@ -18,6 +18,7 @@ from ombrl.checkpoint import tree_bytes
 from ombrl.data.packed import write_packed_parts
 from ombrl.data.transitions import Transitions, episode_ids_from_ends
 from ombrl.errors import DatasetError
+from ombrl.runs.files import ONLINE_CURVE, online_actor_file, read_record
 
 
 def select_policies(curve: list[dict], lo: float = 1 / 3, hi: float = 1 / 2) -> dict:
@@ -36,11 +37,12 @@ def select_policies(curve: list[dict], lo: float = 1 / 3, hi: float = 1 / 2) -> 
 
 def replay_dataset(run: Path, until_step: int) -> Transitions:
     """The first `until_step` transitions the run collected, from its latest checkpoint's replay buffer."""
-    latest = run / "latest"
-    if not latest.is_file():
+    from ombrl.behavior.online import checkpointer
+
+    peeked = checkpointer(run).peek_meta()
+    if peeked is None:
         raise DatasetError(f"{run} has no checkpoint", "pass a folder written by `ombrl data train-behavior`")
-    ck = run / f"ckpt-{latest.read_text().strip()}"
-    meta = json.loads((ck / "trainer.json").read_text())
+    ck, meta = peeked.path, peeked.meta
     with np.load(ck / "buffer.npz") as z:
         buf = {k: z[k] for k in z}
     held = len(buf["rewards"])
@@ -68,17 +70,18 @@ def replay_dataset(run: Path, until_step: int) -> Transitions:
 def ship_policies(run: Path, dest: Path) -> dict:
     """Copy the selected actors of `run` (with their evaluation), its learning curve (json and figure) and the
     replay buffer up to the medium policy (`medium-replay.h5`, or its parts) into `dest`."""
-    curve_file = run / "curve.json"
-    if not curve_file.is_file():
-        raise DatasetError(f"{run} has no curve.json", "pass a folder written by `ombrl data train-behavior`")
-    curve = json.loads(curve_file.read_text())["curve"]
+    doc = read_record(run, ONLINE_CURVE)
+    if doc is None or not isinstance(doc.get("curve"), list):
+        raise DatasetError(f"{run} has no readable {ONLINE_CURVE.name}",
+                           "pass a folder written by `ombrl data train-behavior`")
+    curve = doc["curve"]
     chosen = select_policies(curve)
     replay = replay_dataset(run, chosen["medium"]["step"])  # before writing anything: it may refuse
     dest.mkdir(parents=True, exist_ok=True)
     for level, point in chosen.items():
-        sac, actor, meta = load_actor(run / "policies" / f"actor-{point['step']}.msgpack")
+        sac, actor, meta = load_actor(online_actor_file(run, point["step"]))
         save_actor(dest / f"{level}.msgpack", sac, actor, {**point, "level": level, "source_run": str(run)})
-    shutil.copyfile(curve_file, dest / "curve.json")
+    shutil.copyfile(ONLINE_CURVE.path(run), ONLINE_CURVE.path(dest))  # the shipped folder keeps its name
     plot_behavior_curve(curve, chosen, dest / "curve.png")
     write_packed_parts(dest / "medium-replay.h5", replay)  # in parts if one file would be too large
     return chosen
@@ -115,7 +118,7 @@ def ship_replay(run: Path, dest: Path) -> dict:
         raise DatasetError(f"{dest} has no medium policy (medium.json) to match the buffer to",
                            "ship the policies first: `ombrl data ship-policies RUN` without --replay-only")
     step = json.loads(meta_file.read_text())["step"]
-    actor_file = run / "policies" / f"actor-{step}.msgpack"
+    actor_file = online_actor_file(run, step)
     if not actor_file.is_file():
         raise DatasetError(f"{run} has no actor at step {step}, the shipped medium policy's",
                            f"run `ombrl data train-behavior` into it with --total-steps {step} or more")

@@ -30,30 +30,21 @@ import shutil
 from collections.abc import Iterable
 from pathlib import Path
 
-import flax.serialization
-
 from ombrl.atomic import atomic_write_bytes
+from ombrl.checkpoint import Checkpointer
 from ombrl.data.cache import cache_dir
 from ombrl.errors import ConfigError
-from ombrl.experiments.sweep import TRIAL_FILE, attempts_log
-from ombrl.mopo.portable import PORTABLE, REPLAY_FILE
-from ombrl.mopo.results import CROSS_FILE, FQE_FILE
-from ombrl.mopo.train import ACTORS, CHECKPOINT
-from ombrl.runfolder import RUN_FILE, identity_hash, read_json
+from ombrl.runs import files as rf
+from ombrl.runs.files import attempts_log, read_json
+from ombrl.runs.folder import identity_hash
 
 logger = logging.getLogger(__name__)
 
-SUMMARY_FILES = ("run.json", TRIAL_FILE, "results.json", "curve.jsonl", "rounds.jsonl", "static_metrics.json",
-                 "metrics.jsonl", "train_config.json", "model.json", "model.msgpack", CROSS_FILE,
-                 FQE_FILE, REPLAY_FILE)
-"""A finished run's small files (model.msgpack: a model run's fitted parameters, which its agents need;
-cross_eval.jsonl and fqe.jsonl: its kept actors' returns in models scored later and their FQE values,
-archived again when re-archived; replays.jsonl: its resumes from a portable checkpoint)."""
-SWEEP_FILES = ("models.json", "agents.json", "reproduce.json")
-"""Sweep summaries, archived beside the trial folders they name."""
+SUMMARY_FILES = tuple(f.name for f in rf.SUMMARY)
+"""A finished run's small files: the run store's declared summary (`ombrl.runs.files.SUMMARY`)."""
 MAX_BYTES = 16 * 2**20
 """A file larger than this is not archived (the repository's files stay under 20 MiB)."""
-INFLIGHT_FILES = ("run.json", "config.json", REPLAY_FILE, "best_actor.msgpack", "best_actor.json")
+INFLIGHT_FILES = tuple(f.name for f in rf.INFLIGHT)
 """What an unfinished MOPO trial's in-flight copy holds besides its kept actors (actors/*, which only its
 machine has until FQE scores them) and, last, its portable checkpoint; its attempts log goes beside it."""
 
@@ -61,7 +52,7 @@ machine has until FQE scores them) and, last, its portable checkpoint; its attem
 ROOTS_FILE = "roots.json"
 """In an archive: the absolute run folders ("runs") and dataset caches ("data") its trials were archived from,
 every one seen (a restore elsewhere maps each of them to its own)."""
-RELOCATED = (RUN_FILE, TRIAL_FILE)
+RELOCATED = tuple(f.name for f in rf.RELOCATED)
 """The archived files whose paths a restore elsewhere rewrites (run identities, trial parameters)."""
 
 
@@ -173,9 +164,9 @@ def inflight_files(folder: Path) -> list[Path]:
     """The files of an in-flight copy in `folder`, relative to it, the portable checkpoint last (a restore
     cut short is not taken as whole)."""
     names = [Path(f) for f in INFLIGHT_FILES if (folder / f).is_file()]
-    names += sorted(p.relative_to(folder) for p in (folder / ACTORS).glob("*")
+    names += sorted(p.relative_to(folder) for p in rf.ACTORS.path(folder).glob("*")
                     if p.is_file() and not p.name.startswith("."))
-    return names + [Path(PORTABLE)] if (folder / PORTABLE).is_file() else names
+    return names + [Path(rf.PORTABLE.name)] if rf.PORTABLE.path(folder).is_file() else names
 
 
 def _inflight_copy(folder: Path) -> dict[Path, bytes] | None:
@@ -183,10 +174,11 @@ def _inflight_copy(folder: Path) -> dict[Path, bytes] | None:
     checkpoint last), consistent with that checkpoint, which is read first (one saved meanwhile does not mix
     in): the kept actors up to its updates and the best actor its log names. None, with a warning, when the
     checkpoint is unreadable or too large to commit."""
-    path = folder / PORTABLE
+    path = rf.PORTABLE.path(folder)
     try:
         ckpt = path.read_bytes()
-        log = json.loads(flax.serialization.msgpack_restore(ckpt)["log"])
+        peeked = Checkpointer.file(path, meta_key="log").peek_meta(ckpt)
+        log = peeked.meta if peeked is not None else {}
         updates, best = int(log["updates"]), (log.get("best") or {}).get("updates")
     except Exception as e:  # noqa: BLE001 - one unreadable run must not stop the others' snapshot
         logger.warning(f"not archived: {path} cannot be read ({type(e).__name__}: {e})")
@@ -203,18 +195,18 @@ def _inflight_copy(folder: Path) -> dict[Path, bytes] | None:
         except FileNotFoundError:  # replaced in the meantime
             pass
 
-    for name in ("run.json", "config.json", REPLAY_FILE):
-        if (folder / name).is_file():
-            take(folder / name, Path(name))
-    for p in sorted((folder / ACTORS).glob("*")):
+    for f in (rf.RUN, rf.CONFIG, rf.REPLAYS):
+        if f.path(folder).is_file():
+            take(f.path(folder), Path(f.name))
+    for p in sorted(rf.ACTORS.path(folder).glob("*")):
         if p.is_file() and not p.name.startswith(".") and p.stem.isdigit() and int(p.stem) <= updates:
             take(p, p.relative_to(folder))
-    best_json = read_json(folder / "best_actor.json") or {}
-    src = folder / "best_actor" if best_json.get("updates") == best else folder / ACTORS / str(best)
-    if best is not None and src.with_suffix(".msgpack").is_file() and src.with_suffix(".json").is_file():
-        take(src.with_suffix(".msgpack"), Path("best_actor.msgpack"))
-        take(src.with_suffix(".json"), Path("best_actor.json"))
-    files[Path(PORTABLE)] = ckpt
+    best_json = rf.read_record(folder, rf.BEST_ACTOR_INFO) or {}
+    src = rf.BEST_ACTOR.path(folder) if best_json.get("updates") == best else rf.actor_file(folder, best)
+    if best is not None and src.is_file() and src.with_suffix(".json").is_file():
+        take(src, Path(rf.BEST_ACTOR.name))
+        take(src.with_suffix(".json"), Path(rf.BEST_ACTOR_INFO.name))
+    files[Path(rf.PORTABLE.name)] = ckpt
     return files
 
 
@@ -244,7 +236,7 @@ def summary_files(folder: Path) -> list[Path]:
     """The files of a run folder that an archive keeps: SUMMARY_FILES and figures/*.png, each under
     MAX_BYTES (checkpoints, buffers and event files are never among them); a larger one is named in a
     warning, since a fresh machine will lack it (a model's parameters: its agents could not run there)."""
-    files = [f for f in [folder / f for f in SUMMARY_FILES] + sorted((folder / "figures").glob("*.png"))
+    files = [f for f in [f.path(folder) for f in rf.SUMMARY] + sorted(rf.FIGURES.path(folder).glob("*.png"))
              if f.is_file()]
     for f in files:
         if f.stat().st_size > MAX_BYTES:
@@ -257,12 +249,12 @@ def archive_trial(folder: Path, runs: Path, archive: Path) -> list[Path]:
     """Copy the summary of the finished trial in `folder` (under `runs`) to the same place under `archive`;
     returns the files written (none when the archive already holds them)."""
     folder, runs = Path(folder).resolve(), Path(runs).resolve()
-    if not (folder / TRIAL_FILE).is_file():
+    if not rf.is_finished_trial(folder):
         return []
     rel = folder.relative_to(runs)
     dst = Path(archive) / rel
     # trial.json last: an archive cut short (a kill as a trial lands) is not taken as a finished trial
-    files = sorted(summary_files(folder), key=lambda f: f.name == TRIAL_FILE)
+    files = sorted(summary_files(folder), key=lambda f: f.name == rf.TRIAL.name)
     targets = [(f, dst / f.relative_to(folder)) for f in files]
     pairs = relocation(archive, runs)
     record_roots(runs, archive, files)  # first: no file naming a folder is archived before it is recorded
@@ -286,9 +278,9 @@ def archive_inflight(runs: Path, archive: Path) -> list[Path]:
     and a fresh machine resumes those trials where they were (`restore_inflight`)."""
     runs, root = Path(runs).resolve(), inflight_root(archive)
     out = []
-    for ckpt in sorted(runs.rglob(PORTABLE)):
+    for ckpt in sorted(runs.rglob(rf.PORTABLE.name)):
         folder = ckpt.parent
-        if (folder / TRIAL_FILE).is_file():
+        if rf.is_finished_trial(folder):
             continue
         dst = root / folder.relative_to(runs)
         files = _inflight_copy(folder)
@@ -298,23 +290,23 @@ def archive_inflight(runs: Path, archive: Path) -> list[Path]:
         if log.is_file() and _write(attempts_log(dst), log.read_bytes()):
             out.append(attempts_log(dst))
         pairs = relocation(archive, runs)
-        record_roots(runs, archive, [folder / RUN_FILE])
+        record_roots(runs, archive, [rf.RUN.path(folder)])
         out += [dst / f for f, data in files.items() if _archive_copy(dst / f, data, pairs)]
     return out
 
 
-def _archived(root: Path, marker: str, runs: Path, pairs: Relocation):
+def _archived(root: Path, marker: rf.RunFile, runs: Path, pairs: Relocation):
     """(archived folder, its run folder under `runs`) for every folder under `root` holding `marker`, but
     those whose run folder holds another run (its run.json differs from the archived one, relocated by
     `pairs`)."""
     if not root.is_dir():
         return
-    for found in sorted(root.rglob(marker)):
+    for found in sorted(root.rglob(marker.name)):
         src = found.parent
         dst = Path(runs) / src.relative_to(root)
-        mine, archived = dst / RUN_FILE, src / RUN_FILE
+        mine, archived = rf.RUN.path(dst), rf.RUN.path(src)
         if mine.is_file() and (not archived.is_file() or
-                               mine.read_bytes() != relocated(RUN_FILE, archived.read_bytes(), pairs)):
+                               mine.read_bytes() != relocated(rf.RUN.name, archived.read_bytes(), pairs)):
             continue
         yield src, dst
 
@@ -325,8 +317,8 @@ def restore_inflight(archive: Path, runs: Path) -> list[Path]:
     A folder holding another run (its run.json differs) is never touched. The portable checkpoint is copied
     last, so a restore cut short is finished by the next one."""
     restored, pairs = [], relocation(archive, runs)
-    for src, dst in _archived(inflight_root(archive), PORTABLE, runs, pairs):
-        if any((dst / f).is_file() for f in (TRIAL_FILE, CHECKPOINT, PORTABLE)):
+    for src, dst in _archived(inflight_root(archive), rf.PORTABLE, runs, pairs):
+        if any(f.path(dst).is_file() for f in (rf.TRIAL, rf.CHECKPOINT, rf.PORTABLE)):
             continue
         dst.mkdir(parents=True, exist_ok=True)
         if attempts_log(src).is_file() and not attempts_log(dst).is_file():
@@ -357,15 +349,17 @@ def _relative_folders(obj, base: Path):
     return obj
 
 
-def archive_sweeps(runs: Path, archive: Path, names: tuple[str, ...] = SWEEP_FILES) -> list[Path]:
-    """Copy the sweep summaries (`names`, of SWEEP_FILES) under `runs` to the archive, their folder paths made
-    relative to the file's own folder (so the report finds the archived folders they name); returns the files
-    written."""
+def archive_sweeps(runs: Path, archive: Path,
+                   files: tuple[rf.RunFile, ...] = rf.SWEEP_SUMMARIES) -> list[Path]:
+    """Copy the sweep summaries (`files`, of the run store's SWEEP_SUMMARIES) under `runs` to the archive,
+    their folder paths made relative to the file's own folder (so the report finds the archived folders they
+    name); returns the files written."""
     runs = Path(runs).resolve()
     out, pairs = [], relocation(archive, runs)
-    for name in names:
-        for src in sorted(runs.rglob(name)):
-            data = _relative_folders(json.loads(src.read_text()), src.parent)
+    for file in files:
+        for folder, rec in rf.find_summaries(runs, file):
+            src = file.path(folder)
+            data = _relative_folders(rec, folder)
             dst = Path(archive) / src.relative_to(runs)
             text = json.dumps(data, indent=2).encode()
             if dst.is_file() and json.dumps(_moved(read_json(dst), pairs), indent=2).encode() == text:
@@ -381,8 +375,8 @@ def archive_finished(runs: Path, archive: Path) -> list[Path]:
     returns the files written."""
     runs = Path(runs).resolve()
     out = []
-    for trial in sorted(runs.rglob(TRIAL_FILE)):
-        out += archive_trial(trial.parent, runs, archive)
+    for folder in rf.finished_trials(runs):
+        out += archive_trial(folder, runs, archive)
     return out
 
 
@@ -398,12 +392,12 @@ def restore(archive: Path, runs: Path) -> list[Path]:
     not: its run.json differs from the archived one) is never touched; one holding the archived run.json
     without a trial.json is a restore cut short, and is finished."""
     restored, pairs = [], relocation(archive, runs)
-    for src, dst in _archived(Path(archive), TRIAL_FILE, runs, pairs):
-        if (dst / TRIAL_FILE).is_file():
+    for src, dst in _archived(Path(archive), rf.TRIAL, runs, pairs):
+        if rf.is_finished_trial(dst):
             continue
         # trial.json last, each file whole: a restore cut short leaves a folder that is not taken as
         # finished, and that the next restore finishes
-        for f in sorted(summary_files(src), key=lambda f: f.name == TRIAL_FILE):
+        for f in sorted(summary_files(src), key=lambda f: f.name == rf.TRIAL.name):
             target = dst / f.relative_to(src)
             target.parent.mkdir(parents=True, exist_ok=True)
             atomic_write_bytes(target, relocated(f.name, f.read_bytes(), pairs))

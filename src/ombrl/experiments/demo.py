@@ -27,8 +27,8 @@ from ombrl.experiments.stages import run_agent, run_model
 from ombrl.experiments.tables import markdown_table
 from ombrl.models import ModelConfig, TrainConfig
 from ombrl.models.registry import FAMILIES
-from ombrl.mopo.results import AgentResult
 from ombrl.mopo.train import MOPOConfig
+from ombrl.runs.records import AgentResult
 
 console = Console()
 # Small nets and few epochs so the demo ends in about a minute on 2 cores; the paper sizes are the defaults.
@@ -60,9 +60,9 @@ def _best_agent_clip(out: Path, agents: dict[str, AgentResult], seed: int) -> st
 
 
 def run_demo(out: Path, steps: int, seed: int, epochs: int = 15, mopo_updates: int = 2000,
-             overwrite: bool = False, sac: SACConfig = SACConfig()) -> Path:
+             overwrite: bool = False, sac: SACConfig = SACConfig(), command: str | None = None) -> Path:
     """Run every available stage into `out` and write `out/report.md`; returns the report path. `sac` is
-    every MOPO agent's SAC.
+    every MOPO agent's SAC; the runs record `command`, the command line that started the demo.
 
     Rerunning with the same settings reuses the finished stages; other settings into the same `out` are
     refused by the first stage that differs, unless `overwrite`."""
@@ -82,7 +82,7 @@ def run_demo(out: Path, steps: int, seed: int, epochs: int = 15, mopo_updates: i
         console.rule(f"{3 + i}. train and evaluate {name}")
         run = out / "models" / name
         run_model(dataset=path, arch=cfg, train=TrainConfig(max_epochs=epochs, seed=seed), out=run,
-                  overwrite=overwrite, tensorboard=False)
+                  overwrite=overwrite, tensorboard=False, command=command)
         results[name] = evaluate_run(run, max_horizon=10, n_samples=50, n_starts=100, seed=seed,
                                      overwrite=overwrite)
     plot_long_horizon({k: v["long_horizon"] for k, v in results.items()}, out / "long_horizon.png")
@@ -92,7 +92,8 @@ def run_demo(out: Path, steps: int, seed: int, epochs: int = 15, mopo_updates: i
         console.rule(f"MOPO on {name} ({mopo_updates} SAC updates, real-env evaluation)")
         cfg = replace(DEMO_MOPO, heuristic=heuristics[name], seed=seed, n_updates=mopo_updates)
         res = run_agent(model_run=out / "models" / name, mopo=cfg, sac=sac, out=out / "mopo" / name,
-                        dataset=path, overwrite=overwrite, tensorboard=False, title=f"demo MOPO on {name}")
+                        dataset=path, overwrite=overwrite, tensorboard=False, title=f"demo MOPO on {name}",
+                        command=command)
         agents[name] = res.result
     summary = summarize(loaded, spec)
     mopo_table = render.Table.of(

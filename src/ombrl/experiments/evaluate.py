@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import jax
 import numpy as np
 
+from ombrl.digest import file_checksum
 from ombrl.envs import get_env_spec
 from ombrl.errors import ConfigError, DatasetError
 from ombrl.experiments.figures import plot_long_horizon, plot_per_dim, plot_pit_histograms
@@ -16,10 +16,9 @@ from ombrl.experiments.train_model import load_run_data
 from ombrl.metrics import long_horizon_metrics, static_metrics
 from ombrl.metrics.long_horizon import start_points
 from ombrl.models import FittedModel, Mixture
-from ombrl.models.fitted import PARAMS_FILE
-from ombrl.runfolder import differing_fields, file_checksum, read_run_info, write_json
-
-METRICS_FILE = "static_metrics.json"
+from ombrl.runs.files import FIGURES as FIGURE_DIR
+from ombrl.runs.files import MODEL_PARAMS, STATIC, read_static, write_record
+from ombrl.runs.folder import differing_fields, read_run
 
 
 def predict_chunked(model: FittedModel, t, chunk: int = 20000, target: str = "next") -> Mixture:
@@ -56,18 +55,17 @@ def evaluate_run(run: Path, max_horizon: int = 20, n_samples: int = 100, n_start
     `show` prints the tables."""
     if target not in TARGET_NAMES:
         raise ConfigError(f"unknown target {target!r}", "use --target next (the paper's) or --target delta")
-    identity = {"model_identity": read_run_info(run).get("identity_hash"), "max_horizon": max_horizon,
+    identity = {"model_identity": read_run(run).get("identity_hash"), "max_horizon": max_horizon,
                 "n_samples": n_samples, "n_starts": n_starts, "seed": seed, "target": target}
-    path = run / METRICS_FILE
-    weights = run / PARAMS_FILE
+    weights = MODEL_PARAMS.path(run)
     checksum = file_checksum(weights) if weights.is_file() else None
-    if path.is_file() and not overwrite:
-        old = json.loads(path.read_text())
+    old = read_static(run) if not overwrite else None
+    if old is not None:
         # reused only when it scored these very weights (a run extended since, e.g. to more epochs of a
         # schedule its identity leaves out, has new ones; records from before the checksum are taken as
         # they are) and holds what this call asks for (figures drawn)
         same_model = old.get("model_sha256", checksum) == checksum
-        drawn = not figures or all((run / "figures" / f).is_file() for f in FIGURES)
+        drawn = not figures or all((FIGURE_DIR.path(run) / f).is_file() for f in FIGURES)
         if old.get("identity") == identity and "pit_histogram" in old and same_model and drawn:
             if show:
                 print_static_table(old)
@@ -75,7 +73,7 @@ def evaluate_run(run: Path, max_horizon: int = 20, n_samples: int = 100, n_start
         diff = differing_fields(old.get("identity", {}), identity)
         if diff:  # none: evaluated before PIT histograms were kept, so the same evaluation is redone
             raise ConfigError(f"{run} was already evaluated with other settings. Differing: "
-                              + "; ".join(diff), "pass --overwrite to replace static_metrics.json")
+                              + "; ".join(diff), f"pass --overwrite to replace {STATIC.name}")
     model, _, val, env = load_run_data(run)
     names = list(get_env_spec(env).target_names)
     if model.net.out_dim != len(names):
@@ -92,9 +90,9 @@ def evaluate_run(run: Path, max_horizon: int = 20, n_samples: int = 100, n_start
               "target": target, "target_description": TARGET_NAMES[target], "identity": identity, **one_step,
               "pit_histogram": pit_histogram(pit), "long_horizon": long,
               **({"model_sha256": checksum} if checksum else {})}
-    write_json(path, result)
+    write_record(run, STATIC, result)
     if figures:
-        fig_dir = run / "figures"
+        fig_dir = FIGURE_DIR.path(run)
         fig_dir.mkdir(exist_ok=True)
         per_dim, pits, long_png = FIGURES
         plot_per_dim(result, fig_dir / per_dim)
@@ -106,7 +104,10 @@ def evaluate_run(run: Path, max_horizon: int = 20, n_samples: int = 100, n_start
 
 
 def load_metrics(run: Path) -> dict:
-    path = Path(run) / METRICS_FILE
-    if not path.is_file():
-        raise DatasetError(f"{run} has no {METRICS_FILE}", f"run `ombrl evaluate --model {run}` first")
-    return json.loads(path.read_text())
+    """The static metrics of the model run in `run`; refused, with the command that makes them, when it has
+    none."""
+    res = read_static(run)
+    if res is None:
+        raise DatasetError(f"{run} has no readable {STATIC.name}",
+                           f"run `ombrl evaluate --model {run}` first")
+    return res

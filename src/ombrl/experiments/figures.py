@@ -13,7 +13,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 if TYPE_CHECKING:
-    from ombrl.mopo.results import AgentResult
+    from ombrl.runs.records import AgentResult
 
 
 def plot_per_dim(result: dict, path: Path) -> None:

@@ -7,7 +7,6 @@ OSMesa) backend: GIF through Pillow, MP4 through imageio-ffmpeg when installed.
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 
@@ -17,22 +16,19 @@ from ombrl.agents.io import batch_policy, load_actor
 from ombrl.envs import EnvSpec, get_env_spec, guess_env_spec
 from ombrl.errors import ConfigError, DatasetError
 from ombrl.evaluation import evaluate_policy
+from ombrl.runs.files import BEST_ACTOR, LAST_ACTOR, RUN, read_json, read_record
 
 
 def resolve_agent(agent: Path, which: str = "best") -> tuple[Path, str | None]:
     """(actor file, env name if recorded) of a run folder or an actor file."""
     agent = Path(agent)
     if agent.is_dir():
-        file = agent / f"{which}_actor.msgpack"
+        file = {"best": BEST_ACTOR, "last": LAST_ACTOR}[which].path(agent)
         if not file.is_file():
             raise DatasetError(f"{agent} holds no {which} actor ({file.name})",
                                "pass a MOPO run folder, or an actor .msgpack file")
-        info = agent / "run.json"
-        env = json.loads(info.read_text()).get("env") if info.is_file() else None
-        return file, env
-    meta = agent.with_suffix(".json")
-    env = json.loads(meta.read_text()).get("env") if meta.is_file() else None
-    return agent, env
+        return file, (read_record(agent, RUN) or {}).get("env")
+    return agent, (read_json(agent.with_suffix(".json")) or {}).get("env")
 
 
 def render_video(spec: EnvSpec, policy, path: Path, seed: int, max_steps: int = 300, size: int = 240,

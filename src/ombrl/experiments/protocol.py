@@ -22,7 +22,7 @@ from scipy import stats
 from ombrl.errors import ConfigError
 from ombrl.experiments.grids import agent_points, model_points, point_name, split_point
 from ombrl.experiments.sweep import Trial, TrialOutcome, run_trials
-from ombrl.runfolder import write_json
+from ombrl.runs.files import AGENTS_SUMMARY, MODELS_SUMMARY, write_record
 
 RANKED = (("LR", -1.0), ("R2", -1.0), ("OR", 1.0), ("KS", 1.0))
 """One-step metrics of the model-selection aggregate, with the sign that makes lower better."""
@@ -108,7 +108,7 @@ def sweep_models(dataset: Path, out: Path, grid: dict, *, train_subset: int = 50
                  final: bool = True, final_epochs: int | None = None, final_val_fraction: float = 0.1,
                  ens_members: int = 3, seed: int = 0, split_seed: int = 0, evaluate: dict | None = None,
                  engine: str = "ray", address: str | None = None, cpus_per_trial: int = 1, retries: int = 1,
-                 on_done: Callable[[TrialOutcome], None] | None = None) -> dict:
+                 on_done: Callable[[TrialOutcome], None] | None = None, command: str | None = None) -> dict:
     """Model HPO on `dataset` into `out`: every grid point on a `train_subset` fit split, scored on a
     `hpo_val_fraction` held-out split; then each family's best retrained on all but `final_val_fraction`
     (and ENS = `ens_members` copies of the best DMDN). Writes and returns `out/models.json`."""
@@ -125,7 +125,7 @@ def sweep_models(dataset: Path, out: Path, grid: dict, *, train_subset: int = 50
         trials.append(_model_trial(name, out / "hpo" / name, dataset, cfg, train, hpo_val_fraction,
                                    train_subset, split_seed, evaluate))
     outcomes = run_trials(trials, out / "ray", "models-hpo", engine, address, cpus_per_trial, retries,
-                          on_done)
+                          on_done, command)
     summary: dict = {"dataset": str(dataset), "grid": grid, "trials": [], "best": {}, "final": {},
                      "failures": _failures(outcomes),
                      "aggregate": "lowest mean rank over LR, R2 (higher better), OR, KS (lower better) "
@@ -155,17 +155,17 @@ def sweep_models(dataset: Path, out: Path, grid: dict, *, train_subset: int = 50
         fin = train_finals(dataset, out, archs, {**train, "max_epochs": final_epochs or max_epochs},
                            final_val_fraction=final_val_fraction, split_seed=split_seed, evaluate=evaluate,
                            engine=engine, address=address, cpus_per_trial=cpus_per_trial, retries=retries,
-                           on_done=on_done)
+                           on_done=on_done, command=command)
         summary["failures"] += fin["failures"]
         summary["final"] = fin["final"]
-    write_json(out / "models.json", summary)
+    write_record(out, MODELS_SUMMARY, summary)
     return summary
 
 
 def train_finals(dataset: Path, out: Path, archs: dict[str, dict], train: dict, *,
                  final_val_fraction: float = 0.1, split_seed: int = 0, evaluate: dict | None = None,
                  engine: str = "ray", address: str | None = None, cpus_per_trial: int = 1, retries: int = 1,
-                 on_done: Callable[[TrialOutcome], None] | None = None) -> dict:
+                 on_done: Callable[[TrialOutcome], None] | None = None, command: str | None = None) -> dict:
     """Each family's final model (`archs`: family -> ModelConfig dict) trained on all the training data
     (all but `final_val_fraction`, held out for the static metrics) into `out/final/<family>`.
 
@@ -173,7 +173,8 @@ def train_finals(dataset: Path, out: Path, archs: dict[str, dict], train: dict, 
     evaluate = evaluate or EVALUATE
     trials = [_model_trial(fam, out / "final" / fam, dataset, cfg, train, final_val_fraction, 0, split_seed,
                            evaluate) for fam, cfg in archs.items()]
-    fin = run_trials(trials, out / "ray", "models-final", engine, address, cpus_per_trial, retries, on_done)
+    fin = run_trials(trials, out / "ray", "models-final", engine, address, cpus_per_trial, retries, on_done,
+                     command)
     return {"final": {o.trial.name: {"folder": o.trial.folder, "model": o.trial.params["model"],
                                      "result": o.result, "error": o.error} for o in fin},
             "failures": _failures(fin)}
@@ -183,7 +184,7 @@ def fixed_models(dataset: Path, out: Path, archs: dict[str, dict], *, max_epochs
                  seed: int = 0, split_seed: int = 0, final_val_fraction: float = 0.1,
                  evaluate: dict | None = None, engine: str = "ray", address: str | None = None,
                  cpus_per_trial: int = 1, retries: int = 1,
-                 on_done: Callable[[TrialOutcome], None] | None = None) -> dict:
+                 on_done: Callable[[TrialOutcome], None] | None = None, command: str | None = None) -> dict:
     """No model HPO: each family's final trained with a given architecture (`archs`: family -> ModelConfig
     overrides, e.g. the paper's Table 4), as the study preset does. Writes and returns `out/models.json` in
     sweep_models' layout (no trials; best = the given architecture)."""
@@ -202,12 +203,12 @@ def fixed_models(dataset: Path, out: Path, archs: dict[str, dict], *, max_epochs
                               "give ModelConfig fields with valid values") from None
     fin = train_finals(dataset, out, cfgs, train, final_val_fraction=final_val_fraction,
                        split_seed=split_seed, evaluate=evaluate, engine=engine, address=address,
-                       cpus_per_trial=cpus_per_trial, retries=retries, on_done=on_done)
+                       cpus_per_trial=cpus_per_trial, retries=retries, on_done=on_done, command=command)
     summary = {"dataset": str(dataset), "grid": None, "trials": [], "failures": fin["failures"],
                "best": {fam: {"trial": None, "params": archs[fam], "model": cfgs[fam], "result": None}
                         for fam in archs},
                "final": fin["final"], "aggregate": "none: fixed architectures, no model HPO"}
-    write_json(out / "models.json", summary)
+    write_record(out, MODELS_SUMMARY, summary)
     return summary
 
 
@@ -233,7 +234,7 @@ def round_points(points: list[dict], round_transitions: int) -> list[dict]:
 def sweep_agents(model_runs: list[Path], out: Path, grid: dict, base, sac, *, seeds: int = 3,
                  round_transitions: int = 0, cross_eval: bool = False, keep_actors: bool = False,
                  engine: str = "ray", address: str | None = None, cpus_per_trial: int = 1, retries: int = 1,
-                 on_done: Callable[[TrialOutcome], None] | None = None) -> dict:
+                 on_done: Callable[[TrialOutcome], None] | None = None, command: str | None = None) -> dict:
     """MOPO HPO on each model run (seed `base.seed`, 0 by default), then the best point per model rerun with
     the next seeds - 1 seeds (seeds 1..seeds-1 by default). `base` (MOPOConfig) and `sac` (SACConfig) set
     everything the grid does not; `round_transitions` (when not 0) sets each point's rollout batch from its
@@ -242,7 +243,7 @@ def sweep_agents(model_runs: list[Path], out: Path, grid: dict, base, sac, *, se
     actors/ folder. Writes `out/agents.json`."""
     from ombrl.models.config import ModelConfig
     from ombrl.models.registry import family
-    from ombrl.runfolder import read_run_info
+    from ombrl.runs.folder import read_run
 
     if seeds < 1:
         raise ConfigError(f"--seeds must be >= 1, got {seeds}")
@@ -259,7 +260,7 @@ def sweep_agents(model_runs: list[Path], out: Path, grid: dict, base, sac, *, se
     if base.seed:  # only then: the summaries of sweeps from seed 0 stay as they were
         summary["first_seed"] = base.seed
     for run in model_runs:
-        info = read_run_info(run)
+        info = read_run(run)
         if info.get("stage") != "model":
             raise ConfigError(f"{run} is not a model run (its run.json says stage {info.get('stage')!r})",
                               "pass folders written by `ombrl train-model` or `ombrl sweep models`")
@@ -283,7 +284,7 @@ def sweep_agents(model_runs: list[Path], out: Path, grid: dict, base, sac, *, se
                          str((out / tag / f"{point_name(point)}-s{s}").resolve()), params)
 
         hpo = run_trials([trial(p, base.seed) for p in pts], out / "ray", f"agents-{tag}-hpo", engine,
-                         address, cpus_per_trial, retries, on_done)
+                         address, cpus_per_trial, retries, on_done, command)
         summary["failures"] += _failures(hpo)
         grid_rows = [{"point": p, "folder": o.trial.folder, "result": o.result, "error": o.error}
                      for p, o in zip(pts, hpo)]
@@ -296,12 +297,12 @@ def sweep_agents(model_runs: list[Path], out: Path, grid: dict, base, sac, *, se
             best_point, best_o = max(zip(pts, hpo), key=_best_or_nan_last)
             rest = run_trials([trial(best_point, s) for s in range(base.seed + 1, base.seed + seeds)],
                               out / "ray", f"agents-{tag}-seeds", engine, address, cpus_per_trial, retries,
-                              on_done)
+                              on_done, command)
             summary["failures"] += _failures(rest)
             runs = [best_o] + [o for o in rest if o.result is not None]
             entry["selected_point"] = SelectedPoint(
                 best_point, tuple(o.trial.folder for o in runs), tuple(o.result["best"] for o in runs),
                 tuple(o.result["last"] for o in runs)).to_json()
         summary["models"][tag] = entry
-    write_json(out / "agents.json", summary)
+    write_record(out, AGENTS_SUMMARY, summary)
     return summary

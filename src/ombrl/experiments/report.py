@@ -51,12 +51,23 @@ from ombrl.experiments.intervals import Estimate, mean_and_iqm, probability_of_i
 from ombrl.experiments.literature import table3_literature
 from ombrl.experiments.presets import PAPER_ENV, dataset_level
 from ombrl.experiments.render import Cell, Link, Table
-from ombrl.experiments.sweep import TRIAL_FILE, TrialTiming
+from ombrl.experiments.sweep import TrialTiming
 from ombrl.experiments.tables import COLUMNS, table1_row
 from ombrl.models.registry import KINDS
-from ombrl.mopo.results import CURVE_FILE
 from ombrl.mopo.train import EXPLOIT_RATIO, OVERESTIMATE_RATIO, exploits_model, overestimates
-from ombrl.runfolder import RUN_FILE, read_json, run_key, write_json
+from ombrl.runs.files import (
+    MODELS_SUMMARY,
+    REPRODUCE_SUMMARY,
+    find_runs,
+    find_summaries,
+    read_curve,
+    read_record,
+    read_results,
+    read_static,
+    read_trial,
+    write_json,
+)
+from ombrl.runs.folder import run_key
 
 Z90 = 1.6448536269514722  # two-sided 90%: the normal's 95% quantile
 # (name, how to read it from static_metrics.json, sign making higher better)
@@ -150,26 +161,6 @@ def table2_line(row: dict) -> str:
             f"{f' ({n} seeds)' if n > 1 else ''}, last agent {_pm(row['last_mean'], row['last_t90'], n)}")
 
 
-def read_curve(run: Path) -> list[dict]:
-    """The evaluation points of a MOPO run folder's curve.jsonl, in order (none when it has none yet).
-
-    A torn last line (a run killed mid-append; its resume rewrites the file) is left out; a bad line
-    before the last is a damaged file, named in the error."""
-    path = Path(run) / CURVE_FILE
-    lines = [line for line in path.read_text().splitlines() if line.strip()] if path.is_file() else []
-    out = []
-    for i, line in enumerate(lines):
-        try:
-            out.append(json.loads(line))
-        except ValueError:
-            if i == len(lines) - 1:
-                break
-            raise DatasetError(f"{path}: line {i + 1} of {len(lines)} is not JSON",
-                               "the file is damaged: restore the run from its checkpoint (rerun the "
-                               "command that made it) or move the run out of the folder") from None
-    return out
-
-
 def dataset_label(path: str | Path) -> str:
     """The label a dataset's runs are grouped under: its file name without .hdf5 / .h5."""
     name = Path(path).name
@@ -188,22 +179,21 @@ def collect(root: Path) -> tuple[list[ModelRun], list[AgentRun]]:
         raise DatasetError(f"{root} is not a folder", "pass the folder holding your run folders (e.g. runs)")
     models: dict[str, ModelRun] = {}
     agents: dict[str, AgentRun] = {}
-    for info_path in sorted(root.rglob(RUN_FILE)):
-        info, run = read_json(info_path), info_path.parent
-        if not info or "identity" not in info:
+    for run, info in find_runs(root):
+        if "identity" not in info:
             continue
         key = run_key(info) if "identity_hash" in info else str(run)
         if info.get("stage") == "model":
             cfg = info["identity"]["model"]
             m = ModelRun(run, info["identity_hash"], dataset_label(info["dataset"]), cfg["kind"], cfg,
-                         info.get("command"), read_json(run / "static_metrics.json"),
+                         info.get("command"), read_static(run),
                          info["identity"].get("env", "hopper"))
             if key not in models or (m.static is not None and models[key].static is None):
                 models[key] = m
         elif info.get("stage") == "mopo":
             ident = info["identity"]
             a = AgentRun(run, ident["inputs"].get("model_identity"), ident["mopo"], ident["sac"],
-                         info.get("command"), read_json(run / "results.json"), read_curve(run))
+                         info.get("command"), read_results(run), read_curve(run))
             if key not in agents or _more_complete(a) > _more_complete(agents[key]):
                 agents[key] = a
     return list(models.values()), list(agents.values())
@@ -217,12 +207,11 @@ def sweep_roles(root: Path) -> dict[str, str]:
     """Model run folders (resolved paths) named by the model sweeps' summaries (`models.json`) under `root`:
     "final" for a family's retrained best, "HPO" for a grid point."""
     roles: dict[str, str] = {}
-    for path in sorted(Path(root).rglob("models.json")):
-        summary = read_json(path)
-        if not summary or "trials" not in summary:
+    for base, summary in find_summaries(root, MODELS_SUMMARY):
+        if "trials" not in summary:
             continue
         def where(folder: str) -> str:  # archived summaries name their folders relative to themselves
-            return str((path.parent / folder).resolve())
+            return str((base / folder).resolve())
 
         for t in summary["trials"]:
             roles.setdefault(where(t["folder"]), "HPO")
@@ -691,7 +680,7 @@ def _compute_table(rows: list[dict]) -> Table:
 
 
 def _timing(run: Path) -> TrialTiming | None:
-    rec = read_json(run / TRIAL_FILE)
+    rec = read_trial(run)
     return TrialTiming.of(rec) if rec else None
 
 
@@ -703,7 +692,7 @@ def select(root: Path, out: Path, note: str = "") -> ReportData:
     if not models:
         raise DatasetError(f"no model run folders under {root}",
                            "train models with `ombrl train-model` (and score them with `ombrl evaluate`)")
-    made_by = read_json(root / "reproduce.json")
+    made_by = read_record(root, REPRODUCE_SUMMARY)
     if not note and made_by:
         note = (f"Made by `ombrl reproduce --preset {made_by['preset']}`. Cut from the paper's protocol: "
                 f"{made_by['cut']}. {made_by['estimate']}.")

@@ -256,10 +256,10 @@ def recorded_estimate(out: Path, archive: Path | None, same: dict) -> str | None
     study, from the archived one; None when neither records a measured one. A record of another protocol
     in `out` ends the search (its run folders are another study's); one that was not measured (a call that
     stopped after the models) does not."""
-    from ombrl.runfolder import read_json
+    from ombrl.runs.files import REPRODUCE_SUMMARY, read_record
 
     for folder in (out, archive):
-        before = read_json(Path(folder) / "reproduce.json") if folder is not None else None
+        before = read_record(folder, REPRODUCE_SUMMARY) if folder is not None else None
         if before:
             if {k: before.get(k) for k in same} != same:
                 return None
@@ -309,7 +309,7 @@ def reproduce(preset_name: str, out: Path, datasets: tuple[str, ...] = (), model
     from ombrl.experiments.report import build_report
     from ombrl.models.registry import FAMILIES
     from ombrl.mopo.train import MOPOConfig
-    from ombrl.runfolder import write_json
+    from ombrl.runs.files import AGENTS_SUMMARY, MODELS_SUMMARY, REPRODUCE_SUMMARY, write_record
 
     if preset is None:
         if preset_name not in PRESETS:
@@ -352,13 +352,13 @@ def reproduce(preset_name: str, out: Path, datasets: tuple[str, ...] = (), model
     if archive is not None:
         engine_args = _archiving(engine_args, out, Path(archive))
     cut = preset.cut.replace("{datasets}", ", ".join(preset.datasets))
-    write_json(out / "reproduce.json", {"preset": preset_name, "datasets": preset.datasets,
+    write_record(out, REPRODUCE_SUMMARY, {"preset": preset_name, "datasets": preset.datasets,
                                         "families": sorted(wanted), "seeds": preset.seeds, "cut": cut,
                                         "estimate": line})
     if archive is not None:
         # now, not only at the end: a study's calls are mostly interrupted, and the report built from the
         # archive would say what an earlier call measured (seen: another call's families and rate)
-        archive_sweeps(out, Path(archive), ("reproduce.json",))
+        archive_sweeps(out, Path(archive), (REPRODUCE_SUMMARY,))
     failures: list[dict] = []
     unselected: list[str] = []  # grids with a failed point, where no point was selected (and why)
 
@@ -385,7 +385,7 @@ def reproduce(preset_name: str, out: Path, datasets: tuple[str, ...] = (), model
         failures += ms["failures"]
         if archive is not None:  # now, not only at the end: the agents' stage is mostly interrupted,
             # and the report built from the archive would not know the finals as finals
-            archive_sweeps(out, Path(archive), ("models.json",))
+            archive_sweeps(out, Path(archive), (MODELS_SUMMARY,))
         unselected += [f"{name} {fam} models: {why}" for fam, why in ms.get("unselected", {}).items()]
         finals = [Path(f["folder"]) for fam, f in ms["final"].items() if fam in wanted and f["result"]]
         if stop_after == "models":
@@ -398,7 +398,7 @@ def reproduce(preset_name: str, out: Path, datasets: tuple[str, ...] = (), model
                           **engine_args)
         failures += ag["failures"]
         if archive is not None:
-            archive_sweeps(out, Path(archive), ("agents.json",))
+            archive_sweeps(out, Path(archive), (AGENTS_SUMMARY,))
         unselected += [f"{name} agents on {tag}: {m['unselected']}" for tag, m in ag["models"].items()
                        if m.get("unselected")]
     if archive is not None:

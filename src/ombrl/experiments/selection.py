@@ -43,9 +43,21 @@ import numpy as np
 from scipy import stats
 
 from ombrl.errors import ConfigError, DatasetError
-from ombrl.experiments.report import CORR_METRICS, collect, dataset_label, read_curve, static_metric
-from ombrl.mopo.results import CROSS_FILE, FQE_FILE, RESULTS_FILE
-from ombrl.runfolder import RUN_FILE, read_json, run_key
+from ombrl.experiments.report import CORR_METRICS, collect, dataset_label, static_metric
+from ombrl.runs.files import (
+    ACTORS,
+    CROSS,
+    CURVE,
+    FQE,
+    append_lines,
+    find_runs,
+    kept_actors,
+    read_config,
+    read_curve,
+    read_lines,
+    read_results,
+)
+from ombrl.runs.folder import flatten, run_key
 
 if TYPE_CHECKING:
     from ombrl.agents.fqe import FQEConfig
@@ -171,16 +183,14 @@ def _read_candidates(root: Path, dataset: str | None, fqe: FQEConfig | None) -> 
     wanted = None if dataset is None else dataset_label(dataset)
     settings = fqe_settings(fqe)
     runs: dict[str, tuple[Path, dict, dict, list[dict]]] = {}
-    for info_path in sorted(root.rglob(RUN_FILE)):
-        info = read_json(info_path)
-        if not info or info.get("stage") != "mopo" or "identity" not in info:
+    for run, info in find_runs(root, "mopo"):
+        if "identity" not in info:
             continue
-        run = info_path.parent
-        config = read_json(run / "config.json") or {}
+        config = read_config(run)
         curve, later, values = read_curve(run), _cross_lines(run), _fqe_lines(run, settings)
         for p in curve:  # returns in models scored after training join those logged during it
             if "updates" not in p or "normalized" not in p:
-                raise DatasetError(f"{run / 'curve.jsonl'} has an evaluation without updates or normalized "
+                raise DatasetError(f"{CURVE.path(run)} has an evaluation without updates or normalized "
                                    "return", "pass run folders written by `ombrl mopo` (or a sweep)")
             extra = later.get(int(p["updates"]))
             if extra:
@@ -204,7 +214,7 @@ def _read_candidates(root: Path, dataset: str | None, fqe: FQEConfig | None) -> 
         label = (f"{kind} ({model_name})" if kind else model_name) + (
             f" h {mopo.get('horizon')} lam {mopo.get('penalty'):g} {mopo.get('heuristic')}")
         seed = int(ident["mopo"].get("seed", 0))
-        finished = (run / RESULTS_FILE).is_file()
+        finished = read_results(run) is not None
         out.setdefault(label_ds, []).extend(
             Candidate(label_ds, run, key, label, seed, int(p["updates"]), p, model_name, finished)
             for p in curve)
@@ -225,23 +235,12 @@ def _distinct_labels(cands: list[Candidate]) -> list[Candidate]:
     for label, configs in keys.items():
         if len(configs) < 2:
             continue
-        flat = {k: _flatten(json.loads(k)) for k in configs}
+        flat = {k: flatten(json.loads(k)) for k in configs}
         fields = {f for d in flat.values() for f in d}
         differ = sorted(f for f in fields if len({str(d.get(f)) for d in flat.values()}) > 1)
         for k, d in flat.items():
             extra[k] = ", ".join(f"{f} {d.get(f)}" for f in differ)
     return [replace(c, label=f"{c.label} ({extra[c.config]})") if c.config in extra else c for c in cands]
-
-
-def _flatten(d: dict, prefix: str = "") -> dict:
-    """{"a.b": value} of a nested dict."""
-    out = {}
-    for k, v in d.items():
-        if isinstance(v, dict):
-            out.update(_flatten(v, f"{prefix}{k}."))
-        else:
-            out[f"{prefix}{k}"] = v
-    return out
 
 
 def _common_models(cands: list[Candidate]) -> None:
@@ -256,28 +255,16 @@ def _common_models(cands: list[Candidate]) -> None:
             del c.point["cross_model_returns"]
 
 
-def append_lines(path: Path, text: str) -> None:
-    """Append JSON lines to `path`; a torn last line (a kill mid-write) is ended first, so it stays one
-    skipped line instead of swallowing the first new one."""
-    torn = path.is_file() and path.stat().st_size > 0 and not path.read_bytes().endswith(b"\n")
-    with open(path, "a") as f:
-        f.write(("\n" if torn else "") + text)
-
-
 def _kept_actor_runs(root: Path, dataset: str | None = None) -> list[tuple[Path, dict, list[Path]]]:
     """(run folder, run.json, its kept actors by updates) of every MOPO run under `root` (on the dataset
     `dataset`, a label or path, if given) that kept them."""
-    from ombrl.mopo.train import ACTORS
-
     jobs = []
-    for info_path in sorted(Path(root).rglob(RUN_FILE)):
-        run = info_path.parent
-        info = read_json(info_path)
-        if not info or info.get("stage") != "mopo" or not (run / ACTORS).is_dir():
+    for run, info in find_runs(root, "mopo"):
+        if not ACTORS.path(run).is_dir():
             continue
         if dataset is not None and dataset_label(info.get("dataset", "")) != dataset_label(dataset):
             continue
-        actors = sorted((run / ACTORS).glob("*.msgpack"), key=lambda p: int(p.stem))
+        actors = kept_actors(run)
         if actors:
             if "dataset" not in info:
                 raise DatasetError(f"{run}'s run.json names no dataset, so its evaluation starts cannot be "
@@ -346,7 +333,7 @@ def cross_evaluate(root: Path, eval_models: Sequence[Path], progress: bool = Tru
                     models[name] = loaded[name]
             done = _cross_lines(run)
             curve = {int(p["updates"]): p for p in read_curve(run)}
-            cfg = (read_json(run / "config.json") or {}).get("mopo", {})
+            cfg = read_config(run).get("mopo", {})
             _, starts = _run_data(info, cache)
             for path in actors:
                 updates = int(path.stem)
@@ -358,7 +345,7 @@ def cross_evaluate(root: Path, eval_models: Sequence[Path], progress: bool = Tru
                     _, s0 = model_eval_starts(starts, seed, int(cfg.get("model_eval_starts", 50)))
                     line = {"updates": updates, "cross_model_returns": {
                         n: return_in_model(sac, actor, m, env, seed, s0) for n, m in todo.items()}}
-                    append_lines(run / CROSS_FILE, json.dumps(line) + "\n")
+                    append_lines(run, CROSS, [line])
                     added += len(todo)
                 advance(1)
     return added
@@ -414,9 +401,8 @@ def fqe_evaluate(root: Path, cfg: FQEConfig | None = None, progress: bool = True
                 diverged.append(f"{run} (actors {group[0].stem}-{group[-1].stem}: values {values}; none can "
                                 f"exceed max|r| / (1 - gamma) = {res.scale:.4g})")
                 continue
-            append_lines(run / FQE_FILE, "".join(
-                json.dumps({"updates": int(a.stem), "fqe": float(v), "td_loss": res.td_loss,
-                            "fqe_config": settings}) + "\n" for a, v in zip(group, res.values)))
+            append_lines(run, FQE, [{"updates": int(a.stem), "fqe": float(v), "td_loss": res.td_loss,
+                                     "fqe_config": settings} for a, v in zip(group, res.values)])
             added += len(group)
     if diverged:
         raise ConfigError(f"FQE diverged on {len(diverged)} of {len(jobs)} fit(s), which were not written "
@@ -427,18 +413,6 @@ def fqe_evaluate(root: Path, cfg: FQEConfig | None = None, progress: bool = True
                           "(a rerun with it fits the diverged runs again) to rank or validate on the values "
                           "written so far")
     return added
-
-
-def _jsonl(path: Path) -> list[dict]:
-    """The lines of a JSONL file appended to after training (none without the file); a torn line, from a
-    kill mid-write, is skipped."""
-    out = []
-    for line in (path.read_text().splitlines() if path.is_file() else ()):
-        try:
-            out.append(json.loads(line))
-        except ValueError:
-            continue
-    return out
 
 
 def fqe_settings(cfg: FQEConfig | None = None) -> dict:
@@ -452,14 +426,14 @@ def fqe_settings(cfg: FQEConfig | None = None) -> dict:
 
 def _fqe_lines(run: Path, settings: dict) -> dict[int, float]:
     """{updates: value} of a run's fqe.jsonl lines fitted with `settings` (`fqe_settings`)."""
-    return {int(d["updates"]): float(d["fqe"]) for d in _jsonl(run / FQE_FILE)
+    return {int(d["updates"]): float(d["fqe"]) for d in read_lines(run, FQE)
             if isinstance(d, dict) and {"updates", "fqe"} <= d.keys() and d.get("fqe_config") == settings}
 
 
 def _cross_lines(run: Path) -> dict[int, dict[str, float]]:
     """{updates: {model: return}} of a run's cross_eval.jsonl."""
     out: dict[int, dict[str, float]] = {}
-    for d in _jsonl(run / CROSS_FILE):
+    for d in read_lines(run, CROSS):
         if isinstance(d, dict) and "updates" in d and isinstance(d.get("cross_model_returns"), dict):
             out.setdefault(int(d["updates"]), {}).update(d["cross_model_returns"])
     return out

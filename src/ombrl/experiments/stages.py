@@ -25,9 +25,9 @@ from ombrl.experiments.presets import paper_setting
 from ombrl.experiments.train_model import train_model
 from ombrl.models import FittedModel, ModelConfig, TrainConfig
 from ombrl.models.registry import resolve_config
-from ombrl.mopo.results import AgentResult
 from ombrl.mopo.train import MOPOConfig, train_mopo
-from ombrl.runfolder import agent_inputs, read_run_info
+from ombrl.runs.folder import agent_inputs, read_run
+from ombrl.runs.records import AgentResult
 from ombrl.tblog import EventLog
 
 console = Console()
@@ -98,8 +98,10 @@ def default_model_folder(dataset: Path, kind: str, seed: int) -> Path:
 
 def run_model(*, dataset: Path, arch: ModelConfig, train: TrainConfig, out: Path | None = None,
               split: DataSplit = DataSplit(), env: str | None = None, preset: Preset = "none",
-              overwrite: bool = False, progress: bool = True, tensorboard: bool = True) -> ModelRunResult:
-    """Train (or resume) a dynamics model run of `arch` on `dataset` into `out`."""
+              overwrite: bool = False, progress: bool = True, tensorboard: bool = True,
+              command: str | None = None) -> ModelRunResult:
+    """Train (or resume) a dynamics model run of `arch` on `dataset` into `out`; a new run records
+    `command`, the command line that started it."""
     resolve_config(arch)  # an unknown family or a bad field fails before any data is read
     arch = resolve_model_preset(arch, preset, dataset, env, split.drop_nonfinite)
     if preset != "none":
@@ -110,7 +112,7 @@ def run_model(*, dataset: Path, arch: ModelConfig, train: TrainConfig, out: Path
     try:
         res = train_model(dataset, out, arch, train, env, split.val_fraction, split.train_subset,
                           split.drop_nonfinite, progress, split.split_seed, split.stop_fraction, overwrite,
-                          on_epoch=tb.hook("epoch", "model"))
+                          on_epoch=tb.hook("epoch", "model"), command=command)
     finally:
         tb.close()
     return ModelRunResult(out, res.model, resolve_config(arch), res.best["epoch"], res.best["val_nll"],
@@ -137,7 +139,7 @@ def eval_model_runs(folders: tuple[Path, ...]) -> dict[str, tuple[Path, dict]]:
     folder names (which name them in curve.jsonl and cross_eval.jsonl) distinct."""
     out: dict[str, tuple[Path, dict]] = {}
     for folder in map(Path, folders):
-        info = read_run_info(folder)
+        info = read_run(folder)
         if info.get("stage") != "model":
             raise ConfigError(f"--eval-model {folder} is not a model run (its run.json says stage "
                               f"{info.get('stage')!r})", "pass folders written by `ombrl train-model`")
@@ -202,7 +204,8 @@ def run_agent(*, model_run: Path, mopo: MOPOConfig, sac: SACConfig, out: Path | 
               dataset: Path | None = None, preset: Preset = "none", overwrite: bool = False,
               progress: bool = True, tensorboard: bool = True, figures: bool = True,
               title: str | None = None, eval_models: tuple[Path, ...] = (),
-              keep_actors: bool = False, allow_other_dataset: bool = False) -> AgentRunResult:
+              keep_actors: bool = False, allow_other_dataset: bool = False,
+              command: str | None = None) -> AgentRunResult:
     """Train (or resume) a MOPO agent on the model in `model_run` into `out`.
 
     `dataset` supplies start states and real data (default: the one the model was trained on). With
@@ -210,8 +213,9 @@ def run_agent(*, model_run: Path, mopo: MOPOConfig, sac: SACConfig, out: Path | 
     records the policy's return in the models of `eval_models` (model run folders of the same env, named by
     their folder names), which the agent is not trained on; with `keep_actors` every evaluated actor is kept
     in the run's actors/ folder. A dataset other than the model's is refused unless `allow_other_dataset`,
-    which records the mismatch in the run's identity."""
-    info = read_run_info(model_run)
+    which records the mismatch in the run's identity. A new run records `command`, the command line that
+    started it."""
+    info = read_run(model_run)
     model = FittedModel.load(model_run)
     data_path = resolve_dataset_path(dataset) if dataset else Path(info["dataset"])
     mismatch = check_model_dataset(model_run, info, data_path, allow_other_dataset)
@@ -229,7 +233,7 @@ def run_agent(*, model_run: Path, mopo: MOPOConfig, sac: SACConfig, out: Path | 
         inputs["eval_models"] = {name: ident for name, (ident, _) in others.items()}
     res = train_mopo(model, data, spec, out, m, sac, progress, inputs=inputs, overwrite=overwrite,
                      tensorboard=tensorboard, eval_models={name: mod for name, (_, mod) in others.items()},
-                     keep_actors=keep_actors)
+                     keep_actors=keep_actors, command=command)
     if figures:
         write_agent_figures(out, res, title or f"MOPO {model.config.kind}, h={m.horizon}, "
                                                f"lambda={m.penalty:g}, {m.heuristic}, seed {m.seed}")

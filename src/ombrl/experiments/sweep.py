@@ -15,7 +15,6 @@ A trial that raises is retried `retries` times and then reported with its error,
 from __future__ import annotations
 
 import fcntl
-import json
 import os
 import time
 import traceback
@@ -25,18 +24,19 @@ from typing import Callable
 
 from rich.console import Console
 
-from ombrl import runfolder
 from ombrl.errors import ConfigError
-from ombrl.runfolder import RUN_FILE, identity_hash, read_json, write_json
+from ombrl.runs.files import (
+    RUN,
+    TRIAL,
+    attempts_log,
+    is_finished_trial,
+    read_record,
+    read_trial,
+    write_record,
+)
+from ombrl.runs.folder import identity_hash
 
 console = Console(stderr=True)
-
-TRIAL_FILE = "trial.json"
-
-
-def attempts_log(folder: str | os.PathLike) -> Path:
-    """<folder>.attempts.log, beside a trial's run folder: a line for every start of the trial."""
-    return Path(folder).with_name(Path(folder).name + ".attempts.log")
 
 
 @dataclass(frozen=True)
@@ -81,7 +81,7 @@ def trial_dataset(params: dict) -> Path | None:
     """The dataset file a trial trains on: its own, or its model run's."""
     if params.get("dataset"):
         return Path(params["dataset"])
-    model = read_json(Path(params["model_run"]) / RUN_FILE) if params.get("model_run") else None
+    model = read_record(params["model_run"], RUN) if params.get("model_run") else None
     return Path(model["dataset"]) if isinstance(model, dict) and model.get("dataset") else None
 
 
@@ -91,7 +91,7 @@ def dataset_change(trial: Trial) -> str | None:
     from ombrl.digest import dataset_checksum, dataset_matches
     from ombrl.experiments.stages import recorded_dataset
 
-    info = read_json(Path(trial.folder) / RUN_FILE)
+    info = read_record(trial.folder, RUN)
     recorded = recorded_dataset(info) if isinstance(info, dict) else None
     if recorded is None:
         return None
@@ -107,12 +107,8 @@ def dataset_change(trial: Trial) -> str | None:
 def finished_result(trial: Trial) -> dict | None:
     """The recorded result of a finished trial with these parameters (up to RESULT_NEUTRAL ones) and its
     dataset's content, else None."""
-    path = Path(trial.folder) / TRIAL_FILE
-    if not path.is_file():
-        return None
-    try:
-        rec = json.loads(path.read_text())
-    except ValueError:
+    rec = read_trial(trial.folder)
+    if rec is None:
         return None
     if "params" in rec:
         same = identity_hash(result_params(rec["params"])) == identity_hash(result_params(trial.params))
@@ -137,7 +133,7 @@ def set_aside(trial: Trial) -> Path | None:
     return aside
 
 
-def _run_model_trial(p: dict, folder: Path) -> dict:
+def _run_model_trial(p: dict, folder: Path, command: str | None) -> dict:
     from ombrl.experiments.evaluate import evaluate_run
     from ombrl.experiments.stages import DataSplit, run_model
     from ombrl.models import ModelConfig, TrainConfig
@@ -145,7 +141,7 @@ def _run_model_trial(p: dict, folder: Path) -> dict:
     split = DataSplit(p["val_fraction"], p["split_seed"], p["stop_fraction"], p["train_subset"])
     run = run_model(dataset=Path(p["dataset"]), arch=ModelConfig.from_dict(p["model"]),
                     train=TrainConfig(**p["train"]), out=folder, split=split, env=p.get("env"),
-                    progress=False)
+                    progress=False, command=command)
     ev = p["evaluate"]
     res = evaluate_run(folder, ev["max_horizon"], ev["n_samples"], ev["n_starts"], ev["seed"],
                        figures=ev.get("figures", False), show=False)
@@ -183,7 +179,7 @@ class AgentTrialResult:
         return AgentTrialResult(d["best"], d["last"], d["best_updates"], d["updates"])
 
 
-def _run_agent_trial(p: dict, folder: Path) -> dict:
+def _run_agent_trial(p: dict, folder: Path, command: str | None) -> dict:
     from ombrl.agents.sac import SACConfig
     from ombrl.experiments.stages import run_agent
     from ombrl.mopo.train import MOPOConfig
@@ -191,15 +187,18 @@ def _run_agent_trial(p: dict, folder: Path) -> dict:
     res = run_agent(model_run=Path(p["model_run"]), mopo=MOPOConfig(**p["mopo"]), sac=SACConfig(**p["sac"]),
                     out=folder, dataset=Path(p["dataset"]) if p.get("dataset") else None, progress=False,
                     figures=False, eval_models=tuple(Path(m) for m in p.get("eval_models", ())),
-                    keep_actors=p.get("keep_actors", False)).result
+                    keep_actors=p.get("keep_actors", False), command=command).result
     return AgentTrialResult(res.best.normalized, res.last.normalized, res.best.updates, res.updates).to_json()
 
 
-RUNNERS: dict[str, Callable[[dict, Path], dict]] = {"model": _run_model_trial, "agent": _run_agent_trial}
+RUNNERS: dict[str, Callable[[dict, Path, str | None], dict]] = {"model": _run_model_trial,
+                                                                 "agent": _run_agent_trial}
+"""How each kind of trial runs: (its parameters, its folder, the command line to record) -> its result."""
 
 
-def execute_trial(trial: Trial) -> dict:
-    """Run `trial` (or return its recorded result) and record the result in its folder's trial.json."""
+def execute_trial(trial: Trial, command: str | None = None) -> dict:
+    """Run `trial` (or return its recorded result) and record the result in its folder's trial.json; a new
+    run records `command`, the command line of the sweep that started it."""
     done = finished_result(trial)
     if done is not None:
         return done
@@ -216,7 +215,7 @@ def execute_trial(trial: Trial) -> dict:
         raise RuntimeError(f"trial {trial.name} failed on purpose (OMBRL_TEST_FAIL_TRIAL)")
     if os.environ.get(HOLD_ENV):
         _hold(Path(os.environ[HOLD_ENV]))
-    result = RUNNERS[trial.kind](trial.params, folder)
+    result = RUNNERS[trial.kind](trial.params, folder, command)
     ended = time.time()
     logged = log.read_bytes()
     if len(logged) > mine:
@@ -225,10 +224,10 @@ def execute_trial(trial: Trial) -> dict:
         # one to write too, the record would be whichever wrote last, its timing counting too few starts
         return result
     starts = logged.count(b"\n")
-    write_json(folder / TRIAL_FILE, {"name": trial.name, "kind": trial.kind, "params": trial.params,
-                                     "params_hash": identity_hash(trial.params), "result": result,
-                                     "timing": TrialTiming(starts, _stamp(started), _stamp(ended),
-                                                           round(ended - started, 1)).to_json()})
+    write_record(folder, TRIAL, {"name": trial.name, "kind": trial.kind, "params": trial.params,
+                                 "params_hash": identity_hash(trial.params), "result": result,
+                                 "timing": TrialTiming(starts, _stamp(started), _stamp(ended),
+                                                       round(ended - started, 1)).to_json()})
     return result
 
 
@@ -281,15 +280,15 @@ class TrialTiming:
         return cls(t["starts"], t["last_start"], t["finished"], float(t["last_attempt_s"]))
 
 
-def _run_sequential(trials: list[Trial], retries: int, on_done: Callable[[TrialOutcome], None] | None
-                    ) -> list[TrialOutcome]:
+def _run_sequential(trials: list[Trial], retries: int, on_done: Callable[[TrialOutcome], None] | None,
+                    command: str | None) -> list[TrialOutcome]:
     out = []
     for t in trials:
         outcome = TrialOutcome(t, None)
         for attempt in range(retries + 1):
             outcome.attempts = attempt + 1
             try:
-                outcome.result, outcome.error = execute_trial(t), None
+                outcome.result, outcome.error = execute_trial(t, command), None
                 break
             except Exception:  # a trial's failure is recorded and reported, never fatal to the sweep
                 outcome.error = traceback.format_exc(limit=4)
@@ -326,10 +325,9 @@ def _ray_trainable(config: dict) -> None:
     from ray import tune
 
     trial = Trial(**config["trial"])
-    runfolder.COMMAND = config.get("command")  # the driver's command: a worker process has none of its own
     cores, _locks = claim_cores(int(config["cpus"]))
     os.environ["OMBRL_TRIAL_CORES"] = ",".join(map(str, cores))
-    result = execute_trial(trial)
+    result = execute_trial(trial, config.get("command"))  # the driver's command line
     tune.report({**{k: v for k, v in result.items() if isinstance(v, (int, float))}, "trial_name": trial.name,
                  "cores": len(cores)})
 
@@ -357,7 +355,8 @@ def _result_trial_name(res) -> str:
 
 
 def _run_ray(trials: list[Trial], storage: Path, name: str, address: str | None, cpus_per_trial: int,
-             retries: int, on_done: Callable[[TrialOutcome], None] | None = None) -> list[TrialOutcome]:
+             retries: int, on_done: Callable[[TrialOutcome], None] | None = None,
+             command: str | None = None) -> list[TrialOutcome]:
     try:
         import ray
         from ray import tune
@@ -396,7 +395,7 @@ def _run_ray(trials: list[Trial], storage: Path, name: str, address: str | None,
     tuner = tune.Tuner(
         tune.with_resources(_ray_trainable, {"cpu": cpus_per_trial}),
         param_space={"trial": tune.grid_search([t.__dict__ for t in trials]), "cpus": cpus_per_trial,
-                     "command": runfolder.COMMAND},
+                     "command": command},
         tune_config=tune.TuneConfig(trial_dirname_creator=_trial_dirname, trial_name_creator=_trial_dirname),
         run_config=tune.RunConfig(name=name, storage_path=str(storage.resolve()), verbose=0,
                                   failure_config=tune.FailureConfig(max_failures=retries),
@@ -417,10 +416,12 @@ def _run_ray(trials: list[Trial], storage: Path, name: str, address: str | None,
 
 def run_trials(trials: list[Trial], storage: Path, name: str, engine: str = "ray", address: str | None = None,
                cpus_per_trial: int = 1, retries: int = 1,
-               on_done: Callable[[TrialOutcome], None] | None = None) -> list[TrialOutcome]:
+               on_done: Callable[[TrialOutcome], None] | None = None,
+               command: str | None = None) -> list[TrialOutcome]:
     """Run every trial that has not finished before; returns an outcome per trial, in order.
 
-    `storage` keeps Ray Tune's own records (results, TensorBoard event files) under `storage/name`."""
+    `storage` keeps Ray Tune's own records (results, TensorBoard event files) under `storage/name`; the runs
+    the trials start record `command`, the command line that started the sweep."""
     if len({t.name for t in trials}) != len(trials):
         raise ConfigError("two trials of the sweep share a name", "give every grid point its own name")
     if engine not in ("ray", "sequential"):
@@ -428,7 +429,7 @@ def run_trials(trials: list[Trial], storage: Path, name: str, engine: str = "ray
     done = {t.name: finished_result(t) for t in trials}
     pending = [t for t in trials if done[t.name] is None]
     for t in pending:  # said before anything runs: which finished runs are of another dataset, and why
-        if (Path(t.folder) / TRIAL_FILE).is_file() and (why := dataset_change(t)):
+        if is_finished_trial(t.folder) and (why := dataset_change(t)):
             console.print(f"[yellow]{t.name} is not reused: {why}[/]")
     outcomes = {t.name: TrialOutcome(t, done[t.name], reused=True) for t in trials
                 if done[t.name] is not None}
@@ -437,8 +438,8 @@ def run_trials(trials: list[Trial], storage: Path, name: str, engine: str = "ray
             on_done(o)
     if pending:
         if engine == "sequential":
-            new = _run_sequential(pending, retries, on_done)
+            new = _run_sequential(pending, retries, on_done, command)
         else:
-            new = _run_ray(pending, storage, name, address, cpus_per_trial, retries, on_done)
+            new = _run_ray(pending, storage, name, address, cpus_per_trial, retries, on_done, command)
         outcomes.update({o.trial.name: o for o in new})
     return [outcomes[t.name] for t in trials]

@@ -14,7 +14,7 @@ from ombrl.digest import dataset_checksum, dataset_matches
 from ombrl.errors import DatasetError
 from ombrl.models import FittedModel, ModelConfig, TrainConfig, fit
 from ombrl.models.registry import resolve_config
-from ombrl.runfolder import claim_run, read_run_info
+from ombrl.runs.folder import claim_run, read_run
 
 console = Console()
 
@@ -50,14 +50,16 @@ class TrainedModel:
 def train_model(dataset: Path, out: Path, cfg: ModelConfig, tcfg: TrainConfig, env: str | None = None,
                 val_fraction: float = 0.1, train_subset: int = 0, drop_nonfinite: bool = False,
                 progress: bool = True, split_seed: int = 0, stop_fraction: float = 0.1,
-                overwrite: bool = False, on_epoch: Callable[[dict], None] | None = None) -> TrainedModel:
+                overwrite: bool = False, on_epoch: Callable[[dict], None] | None = None,
+                command: str | None = None) -> TrainedModel:
     """Train `cfg` on `dataset` into `out`; a rerun with the same folder resumes from its checkpoint.
 
     The dataset's episodes are split by `split_seed` (the same for every model of a dataset) into training
     and a held-out `val_fraction` that only the static metrics see; early stopping uses `stop_fraction` of the
     training episodes (split by the training seed), as rl_simulator does. `train_subset` then subsamples the
     rest for fitting (the paper's HPO: 50K training points). A folder holding a run of another configuration
-    or dataset is refused unless `overwrite`. `on_epoch` gets each epoch's {epoch, train_nll, val_nll}."""
+    or dataset is refused unless `overwrite`. `on_epoch` gets each epoch's {epoch, train_nll, val_nll}.
+    `command` (the command line that started the run) is recorded in a new run's run.json."""
     resolved = resolve_config(cfg)  # an unknown family or a bad field fails before the dataset loads
     dataset = resolve_dataset_path(dataset)  # a Minari id names its folder
     train, val, env_name = dataset_split(dataset, env, val_fraction, split_seed, drop_nonfinite)
@@ -73,7 +75,7 @@ def train_model(dataset: Path, out: Path, cfg: ModelConfig, tcfg: TrainConfig, e
         "dataset": str(Path(dataset).resolve()), "env": env_name, "val_fraction": val_fraction,
         "split_seed": split_seed, "stop_fraction": stop_fraction, "train_subset": train_subset,
         "drop_nonfinite": drop_nonfinite, "n_train": len(fit_part), "n_stop": len(stop), "n_val": len(val),
-        "model": cfg.to_dict(), "train": tdict})
+        "model": cfg.to_dict(), "train": tdict}, command=command)
     console.print(f"training {cfg.kind} on {len(fit_part)} transitions, early stopping on {len(stop)}, "
                   f"{len(val)} held out for evaluation -> {out}")
     model, hist = fit(cfg, fit_part, stop, tcfg, out, progress, on_epoch)
@@ -86,7 +88,7 @@ def train_model(dataset: Path, out: Path, cfg: ModelConfig, tcfg: TrainConfig, e
 
 def load_run_data(run: Path) -> tuple[FittedModel, Transitions, Transitions, str]:
     """A model run's fitted model and its exact (train, validation) split."""
-    info = read_run_info(run)
+    info = read_run(run)
     recorded = info.get("identity", {}).get("dataset_sha256")
     path = Path(info["dataset"])
     if recorded and path.exists() and not dataset_matches(recorded, path):

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import dataclass
 from functools import partial
@@ -20,8 +19,8 @@ from ombrl.models.config import ModelConfig
 from ombrl.models.mixture import Mixture, affine
 from ombrl.models.registry import DynamicsNet, build_net
 from ombrl.models.uncertainty import uncertainty
+from ombrl.runs.files import MODEL, MODEL_PARAMS, read_record, write_record
 
-CONFIG_FILE, PARAMS_FILE = "model.json", "model.msgpack"
 TARGETS = ("model", "next", "delta")
 """What a mixture describes: the model's own targets, (s', r) or (s' - s, r)."""
 
@@ -134,20 +133,23 @@ class FittedModel:
                 "obs_dim": self.obs_dim,
                 "x_norm": {k: v.tolist() for k, v in self.x_norm.to_dict().items()},
                 "y_norm": {k: v.tolist() for k, v in self.y_norm.to_dict().items()}}
-        atomic_write_bytes(folder / PARAMS_FILE, flax.serialization.msgpack_serialize(
+        atomic_write_bytes(MODEL_PARAMS.path(folder), flax.serialization.msgpack_serialize(
             jax.tree_util.tree_map(np.asarray, flax.serialization.to_state_dict(self.variables))))
-        atomic_write_bytes(folder / CONFIG_FILE, json.dumps(meta, indent=2).encode())
+        write_record(folder, MODEL, meta)
         return folder
 
     @staticmethod
     def load(folder: str | os.PathLike) -> "FittedModel":
         folder = Path(folder)
-        if not (folder / CONFIG_FILE).is_file() or not (folder / PARAMS_FILE).is_file():
-            raise DatasetError(f"no trained model in {folder} (expected {CONFIG_FILE} and {PARAMS_FILE})",
+        if not MODEL.path(folder).is_file() or not MODEL_PARAMS.path(folder).is_file():
+            raise DatasetError(f"no trained model in {folder} (expected {MODEL.name} and "
+                               f"{MODEL_PARAMS.name})",
                                "pass the run folder written by `ombrl train-model`")
+        meta = read_record(folder, MODEL)
         try:
-            meta = json.loads((folder / CONFIG_FILE).read_text())
-            variables = flax.serialization.msgpack_restore((folder / PARAMS_FILE).read_bytes())
+            if meta is None:
+                raise ValueError(f"{MODEL.name} is not a JSON object")
+            variables = flax.serialization.msgpack_restore(MODEL_PARAMS.path(folder).read_bytes())
         except (ValueError, OSError) as e:
             raise DatasetError(f"model files in {folder} are unreadable ({e})", "retrain the model") from None
         net = build_net(ModelConfig.from_dict(meta["config"]), meta["in_dim"], meta["out_dim"])

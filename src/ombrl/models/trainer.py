@@ -8,11 +8,9 @@ the same size as sigma, and the PIT skews; a decaying rate or an average of the 
 
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import asdict, dataclass
 from functools import partial
-from pathlib import Path
 from typing import Callable, Literal
 
 import jax
@@ -20,7 +18,6 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from ombrl.atomic import atomic_write_bytes
 from ombrl.checkpoint import Checkpointer
 from ombrl.data.normalize import Normalizer, model_inputs, model_targets
 from ombrl.data.transitions import Transitions
@@ -30,9 +27,8 @@ from ombrl.models.config import ModelConfig
 from ombrl.models.fitted import FittedModel
 from ombrl.models.registry import DynamicsNet, build_net
 from ombrl.progress import progress_bar
-from ombrl.runlog import RunLog, Stream
-
-CHECKPOINT = "train_state.msgpack"
+from ombrl.runs.files import HISTORY, TRAIN_CONFIG, TRAIN_STATE, write_record
+from ombrl.runs.log import RunLog, Stream
 
 
 @dataclass(frozen=True)
@@ -261,7 +257,7 @@ class _State:
 
 def checkpointer(run_dir: str | os.PathLike) -> Checkpointer:
     """The resumable training state of the model run in `run_dir` (train_state.msgpack, metadata "meta")."""
-    return Checkpointer.file(Path(run_dir) / CHECKPOINT, meta_key="meta")
+    return Checkpointer.file(TRAIN_STATE.path(run_dir), meta_key="meta")
 
 
 def fit(cfg: ModelConfig, train: Transitions, val: Transitions, tcfg: TrainConfig = TrainConfig(),
@@ -297,7 +293,7 @@ def fit(cfg: ModelConfig, train: Transitions, val: Transitions, tcfg: TrainConfi
     if ckpt is not None:
         state = state.restored(ckpt)
     # metrics.jsonl is rewritten with every checkpoint, so it always holds exactly the epochs a resume keeps
-    log = RunLog(run_dir, {"epochs": Stream(file="metrics.jsonl")}) if run_dir is not None else None
+    log = RunLog(run_dir, {"epochs": Stream(file=HISTORY)}) if run_dir is not None else None
     with progress_bar(tcfg.max_epochs, f"train {cfg.kind}", progress) as advance:
         advance(state.epoch)
         while state.epoch < tcfg.max_epochs and state.epoch - state.best_epoch <= tcfg.patience:
@@ -330,7 +326,7 @@ def fit(cfg: ModelConfig, train: Transitions, val: Transitions, tcfg: TrainConfi
     if run_dir is not None:
         fitted.save(run_dir)
         state.save(ckpt)
-        atomic_write_bytes(Path(run_dir) / "train_config.json", json.dumps(asdict(tcfg), indent=2).encode())
+        write_record(run_dir, TRAIN_CONFIG, asdict(tcfg))
         _write_history(log, state.history)
     return fitted, state.history
 

@@ -10,7 +10,7 @@ write position. On the same software and CPU that gives the buffer back bit for 
 buffer at the save is recorded and checked. Another CPU may round the rollouts differently (XLA compiles for
 the host's vector units), as it would round every later update: the resume then goes on, and what the
 replay matched (write position, size, the largest difference over a fixed sample of rows) is recorded in the
-run's REPLAY_FILE, which is archived with the run.
+run's replays.jsonl, which is archived with the run.
 """
 
 from __future__ import annotations
@@ -29,12 +29,6 @@ from ombrl.checkpoint import Checkpointer, refusal
 from ombrl.errors import ConfigError
 from ombrl.mopo.rollout import ModelBuffer
 
-PORTABLE = "portable.msgpack"
-"""A MOPO run's buffer-free checkpoint (SAC state, key, the window's actors and keys) with its progress and
-the window's write positions as JSON under "log"."""
-REPLAY_FILE = "replays.jsonl"
-"""A line for every resume from a portable checkpoint: the updates, the rounds replayed, whether the buffer
-came back bit for bit, and if not how close it came."""
 SAMPLE_ROWS = 1024
 """Rows of the buffer (evenly spaced slots) saved beside its digest, to measure an inexact replay."""
 
@@ -135,7 +129,7 @@ class Resumed:
     window: Window
     """The rounds replayed, to go on from."""
     replay: dict
-    """What the replay matched (a line of REPLAY_FILE, without the updates)."""
+    """What the replay matched (a line of replays.jsonl, without the updates)."""
 
 
 def _read(path: Path, state: Any, key: jax.Array, capacity: int) -> tuple[dict, dict, dict, dict] | None:

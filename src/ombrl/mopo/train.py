@@ -7,7 +7,6 @@ Python only loops over rounds, evaluates in the real env every `eval_every` upda
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 from dataclasses import asdict, dataclass, replace
@@ -30,19 +29,28 @@ from ombrl.models.fitted import FittedModel
 from ombrl.models.uncertainty import DISAGREEMENT, HEURISTICS
 from ombrl.mopo import portable
 from ombrl.mopo.bellman import bellman_penalty
-from ombrl.mopo.results import CURVE_FILE, RESULTS_FILE, ROUNDS_FILE, AgentResult, EvalPoint
 from ombrl.mopo.rollout import ModelBuffer, policy_return_in_model, rollout
 from ombrl.progress import progress_bar
-from ombrl.runfolder import claim_run, write_json
-from ombrl.runlog import RunLog, Stream
+from ombrl.runs.files import (
+    BEST_ACTOR,
+    CHECKPOINT,
+    CONFIG,
+    CURVE,
+    LAST_ACTOR,
+    PORTABLE,
+    REPLAYS,
+    ROUNDS,
+    actor_file,
+    append_lines,
+    write_record,
+)
+from ombrl.runs.folder import claim_run
+from ombrl.runs.log import RunLog, Stream
+from ombrl.runs.records import AgentResult, EvalPoint
 
 logger = logging.getLogger(__name__)
 
 
-CHECKPOINT = "checkpoint.msgpack"
-"""A MOPO run's resumable state (SAC, model buffer, key) with its progress as JSON under "log"."""
-ACTORS = "actors"
-"""With keep_actors, the folder of a MOPO run holding every evaluated actor, named by its updates."""
 MOPO_DEFAULTS = {"horizon": 5, "penalty": 1.0, "heuristic": "std"}
 BELLMAN = "bellman"
 """The heuristic applied in the critics' target (mopo/bellman.py), not in the rollouts."""
@@ -344,8 +352,7 @@ def _data_batch(t: Transitions) -> Batch:
                  jnp.asarray(t.terminals, jnp.float32))
 
 
-MOPO_STREAMS = {"curve": Stream(CURVE_FILE, "updates", "eval"),
-                "rounds": Stream(ROUNDS_FILE, "updates", "mopo")}
+MOPO_STREAMS = {"curve": Stream(CURVE, "updates", "eval"), "rounds": Stream(ROUNDS, "updates", "mopo")}
 """A MOPO run's logs: evaluations in curve.jsonl (TensorBoard eval/...), rounds in rounds.jsonl (mopo/...)."""
 
 
@@ -379,7 +386,8 @@ def train_mopo(model: FittedModel, data: Transitions, env: EnvSpec, run: Path, c
                on_round: Callable[[dict], None] | None = None,
                on_eval: Callable[[dict], None] | None = None, inputs: dict | None = None,
                overwrite: bool = False, tensorboard: bool = False,
-               eval_models: dict[str, FittedModel] | None = None, keep_actors: bool = False) -> AgentResult:
+               eval_models: dict[str, FittedModel] | None = None, keep_actors: bool = False,
+               command: str | None = None) -> AgentResult:
     """Train a MOPO agent into `run` (resuming from its checkpoint); returns best/last results and the curve.
 
     `on_round` gets each round's diagnostics (SAC losses, Q statistics and bound, rollout statistics) and
@@ -390,7 +398,8 @@ def train_mopo(model: FittedModel, data: Transitions, env: EnvSpec, run: Path, c
     `overwrite`. `eval_models` (name -> model) are models the agent is not trained on: each evaluation also
     records the policy's return in each of them (curve.jsonl's `cross_model_returns`), for offline selection
     (`ombrl select`); they never change what is trained. With `keep_actors`, every evaluated actor is also
-    kept, as `run`/actors/<updates>.msgpack (with its .json), so models trained later can score it too."""
+    kept, as `run`/actors/<updates>.msgpack (with its .json), so models trained later can score it too.
+    `command` (the command line that started the run) is recorded in a new run's run.json."""
     cfg = cfg.resolved()
     eval_models = dict(eval_models or {})
     if eval_models and cfg.model_eval_starts <= 0:
@@ -407,7 +416,7 @@ def train_mopo(model: FittedModel, data: Transitions, env: EnvSpec, run: Path, c
         sac_cfg = replace(sac_cfg, schedule_updates=cfg.n_updates)
     mopo_id = {k: v for k, v in cfg.params().items() if k not in ("checkpoint_every", "n_updates")}
     identity = {"env": env.name, "inputs": inputs, "mopo": mopo_id, "sac": sac_cfg.identity()}
-    claim_run(run, "mopo", identity, overwrite, info={"env": env.name, **inputs})
+    claim_run(run, "mopo", identity, overwrite, info={"env": env.name, **inputs}, command=command)
     sac = SAC(env.obs_dim, env.action_dim, sac_cfg)
     key = jax.random.PRNGKey(cfg.seed)
     key, k_init = jax.random.split(key)
@@ -415,7 +424,7 @@ def train_mopo(model: FittedModel, data: Transitions, env: EnvSpec, run: Path, c
     buffer = ModelBuffer.empty(cfg.capacity, env.obs_dim, env.action_dim)
     data_b = _data_batch(data)
     starts = episode_starts(data)
-    ckpt = Checkpointer.file(run / CHECKPOINT, meta_key="log")
+    ckpt = Checkpointer.file(CHECKPOINT.path(run), meta_key="log")
     done = _Progress((), (), None, 0)
     shape, penalty = RoundShape.of(cfg), jnp.float32(cfg.penalty)
     window = portable.Window(cfg.capacity)
@@ -425,15 +434,15 @@ def train_mopo(model: FittedModel, data: Transitions, env: EnvSpec, run: Path, c
         state, buffer, key = (restored.tree["state"], restored.tree["buffer"],
                               jnp.asarray(restored.tree["key"]))
         # the window saved with it, if any: the portable checkpoints go on from the next one
-        window = portable.read_window(run / portable.PORTABLE, state, key, done.updates, buffer) or window
+        window = portable.read_window(PORTABLE.path(run), state, key, done.updates, buffer) or window
     else:  # a run moved to another machine: its committed portable checkpoint, the buffer replayed
         back = _load_portable(sac, shape, env, model, data_b, run, state, key, buffer, penalty)
         if back is not None:
             state, buffer, key, done, window = back.state, back.buffer, back.key, back.progress, back.window
             _record_replay(run, done.updates, back.replay)
     curve, rounds, best, done_updates = list(done.curve), list(done.rounds), done.best, done.updates
-    write_json(run / "config.json", {"env": env.name, "model": model.config.to_dict(), "mopo": asdict(cfg),
-                                     "sac": asdict(sac_cfg)})
+    write_record(run, CONFIG, {"env": env.name, "model": model.config.to_dict(), "mopo": asdict(cfg),
+                               "sac": asdict(sac_cfg)})
     rounds_per_eval = max(1, -(-cfg.eval_every // cfg.rollout_every))
     rounds_per_ckpt = max(1, -(-cfg.checkpoint_every // cfg.rollout_every))
     n_rounds = -(-cfg.n_updates // cfg.rollout_every)
@@ -455,10 +464,10 @@ def train_mopo(model: FittedModel, data: Transitions, env: EnvSpec, run: Path, c
             if (r + 1) % rounds_per_eval == 0 or r + 1 == n_rounds:
                 point = _evaluate(sac, state, env, cfg, done_updates, model, starts, data.obs, eval_models)
                 if keep_actors:
-                    save_actor(run / ACTORS / f"{done_updates}.msgpack", sac, state.actor, point.to_json())
+                    save_actor(actor_file(run, done_updates), sac, state.actor, point.to_json())
                 if best is None or point.return_mean > best.return_mean:  # the paper's best agent
                     best = point
-                    save_actor(run / "best_actor.msgpack", sac, state.actor, best.to_json())
+                    save_actor(BEST_ACTOR.path(run), sac, state.actor, best.to_json())
                 # both curves: the score of the current agent and of the best agent kept so far
                 curve.append(replace(point, best_normalized=best.normalized))
                 log.append("curve", curve[-1].to_json())
@@ -469,12 +478,12 @@ def train_mopo(model: FittedModel, data: Transitions, env: EnvSpec, run: Path, c
                 progress_log = _Progress(tuple(curve), tuple(rounds), best, done_updates).to_json()
                 ckpt.save({"state": state, "buffer": buffer, "key": key}, progress_log)
                 if window.complete:  # (a run resumed from an older full checkpoint refills its window first)
-                    portable.save(run / portable.PORTABLE, state, key, window, buffer, progress_log)
+                    portable.save(PORTABLE.path(run), state, key, window, buffer, progress_log)
                 log.write()  # the logs on disk end where the checkpoint does, so a resume appends to them
             advance(cfg.rollout_every, critic=float(info["critic_loss"]), u=float(info["rollout_u"]))
         result = AgentResult(best, curve[-1], done_updates, tuple(curve), tuple(rounds))
-        save_actor(run / "last_actor.msgpack", sac, state.actor, result.last.to_json())
-        write_json(run / RESULTS_FILE, result.to_json())
+        save_actor(LAST_ACTOR.path(run), sac, state.actor, result.last.to_json())
+        result.write(run)
         log.write()
     return result
 
@@ -484,7 +493,7 @@ def _load_portable(sac: SAC, shape: RoundShape, env: EnvSpec, model: FittedModel
     def replay(actor, buf: ModelBuffer, k) -> ModelBuffer:
         return _replay(sac, shape, env.termination_fn, model, actor, buf, data_b, k, penalty)
 
-    return portable.load(run / portable.PORTABLE, state, key, buffer, replay, _Progress.from_json)
+    return portable.load(PORTABLE.path(run), state, key, buffer, replay, _Progress.from_json)
 
 
 def replay_portable(model: FittedModel, data: Transitions, env: EnvSpec, run: Path, cfg: MOPOConfig,
@@ -501,10 +510,9 @@ def replay_portable(model: FittedModel, data: Transitions, env: EnvSpec, run: Pa
 
 
 def _record_replay(run: Path, updates: int, replay: dict) -> None:
-    """Append the replay's record to the run's REPLAY_FILE and say how it went."""
-    with open(run / portable.REPLAY_FILE, "a") as f:
-        f.write(json.dumps({"updates": updates, **replay}) + "\n")
-    where = f"{run} at {updates:,} updates from {portable.PORTABLE} ({replay['rounds']} rounds replayed"
+    """Append the replay's record to the run's replays.jsonl and say how it went."""
+    append_lines(run, REPLAYS, [{"updates": updates, **replay}])
+    where = f"{run} at {updates:,} updates from {PORTABLE.name} ({replay['rounds']} rounds replayed"
     if replay["exact"]:
         logger.info(f"resumed {where}: the model buffer is back bit for bit)")
     else:
@@ -512,7 +520,7 @@ def _record_replay(run: Path, updates: int, replay: dict) -> None:
                        f"rollouts differently; write position and size "
                        f"{'equal' if replay['same_write_position'] else 'DIFFER'}, largest difference over "
                        f"{portable.SAMPLE_ROWS} sampled rows {replay['sample_max_abs_diff']:.3g}); recorded "
-                       f"in {portable.REPLAY_FILE}")
+                       f"in {REPLAYS.name}")
 
 
 def _evaluate(sac: SAC, state, env: EnvSpec, cfg: MOPOConfig, updates: int, model: FittedModel,

@@ -1,5 +1,5 @@
-"""What a MOPO run produces, typed, and its serialization in one place: evaluation points (curve.jsonl's
-lines, the actors' descriptions) and the run's result (results.json, beside its curve and rounds).
+"""The typed records of a MOPO run: its evaluation points (curve.jsonl's lines, the actors' descriptions) and
+its result (results.json, beside its curve and rounds).
 
 The JSON is exactly what the report and older runs read: the same keys in the same order, optional entries
 left out when there is no value.
@@ -7,22 +7,11 @@ left out when there is no value.
 
 from __future__ import annotations
 
-import json
+import os
 from dataclasses import dataclass, fields
-from pathlib import Path
 
-RESULTS_FILE = "results.json"
-"""The best and last evaluation and the updates trained: {"best": point, "last": point, "updates": n}."""
-CURVE_FILE = "curve.jsonl"
-"""Every evaluation point, one JSON object a line."""
-ROUNDS_FILE = "rounds.jsonl"
-"""Every round's diagnostics, one JSON object a line."""
-CROSS_FILE = "cross_eval.jsonl"
-"""The kept actors' returns in models scored after training (`ombrl select --eval-model`): {"updates",
-"cross_model_returns"} a line, merged with the curve's by `ombrl select`."""
-FQE_FILE = "fqe.jsonl"
-"""The kept actors' FQE values (`ombrl select --fqe`): {"updates", "fqe", "td_loss", "fqe_config"} a line,
-merged with the curve's by `ombrl select`."""
+from ombrl.errors import DatasetError
+from ombrl.runs.files import CURVE, RESULTS, ROUNDS, read_lines, read_record, write_record
 
 
 @dataclass(frozen=True)
@@ -89,11 +78,16 @@ class AgentResult:
         return {"best": self.best.to_json(), "last": self.last.to_json(), "updates": self.updates}
 
     @staticmethod
-    def read(run: str | Path) -> "AgentResult":
+    def read(run: str | os.PathLike) -> "AgentResult":
         """The result of a finished run folder (results.json, curve.jsonl and rounds.jsonl)."""
-        run = Path(run)
-        res = json.loads((run / RESULTS_FILE).read_text())
-        curve, rounds = (tuple(json.loads(line) for line in (run / name).read_text().splitlines()
-                               if line.strip()) for name in (CURVE_FILE, ROUNDS_FILE))
+        res = read_record(run, RESULTS)
+        if res is None:
+            raise DatasetError(f"{run} holds no finished MOPO run (no readable {RESULTS.name})",
+                               "pass a folder written by `ombrl mopo` that ran to its end")
         return AgentResult(EvalPoint.from_json(res["best"]), EvalPoint.from_json(res["last"]), res["updates"],
-                           tuple(EvalPoint.from_json(c) for c in curve), rounds)
+                           tuple(EvalPoint.from_json(c) for c in read_lines(run, CURVE)),
+                           tuple(read_lines(run, ROUNDS)))
+
+    def write(self, run: str | os.PathLike) -> None:
+        """Write results.json (the curve and rounds are the run log's, written as they grow)."""
+        write_record(run, RESULTS, self.to_json())

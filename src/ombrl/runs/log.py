@@ -9,12 +9,11 @@ on error too.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable
 
-from ombrl.atomic import atomic_write_bytes
+from ombrl.runs.files import RunFile, write_lines, write_record
 from ombrl.tblog import EventLog
 
 
@@ -22,7 +21,7 @@ from ombrl.tblog import EventLog
 class Stream:
     """One kind of record of a run."""
 
-    file: str | None = None
+    file: RunFile | None = None
     """JSON-lines file of the records in the run folder (None: none of its own)."""
     step: str | None = None
     """The records' step entry; with it, each record's numbers become TensorBoard scalars at that step."""
@@ -37,7 +36,7 @@ class RunLog:
     {stream: records} of every stream; `tensorboard` turns the event files on."""
 
     def __init__(self, folder: str | Path, streams: dict[str, Stream], tensorboard: bool = False,
-                 document: str | None = None) -> None:
+                 document: RunFile | None = None) -> None:
         self.folder = Path(folder)
         self.streams = dict(streams)
         self.document = document
@@ -70,10 +69,9 @@ class RunLog:
         """Rewrite every stream's file, and the document, from the records kept (atomically)."""
         for name, s in self.streams.items():
             if s.file is not None:
-                lines = "".join(json.dumps(r) + "\n" for r in self._records[name])
-                atomic_write_bytes(self.folder / s.file, lines.encode())
+                write_lines(self.folder, s.file, self._records[name])
         if self.document is not None:
-            atomic_write_bytes(self.folder / self.document, json.dumps(self._records, indent=2).encode())
+            write_record(self.folder, self.document, self._records)
 
     def close(self) -> None:
         """Close the event files (the JSON files are only written by `write`)."""

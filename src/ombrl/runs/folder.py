@@ -1,6 +1,5 @@
-"""Run folders: every stage reads and writes its artifacts (config, metrics, checkpoints) in one folder.
-
-A folder holds one run. Each stage records a hash of its resolved configuration and inputs (dataset checksum,
+"""Run folders' identities: every stage reads and writes its artifacts (config, metrics, checkpoints) in one
+folder, which holds one run. Each stage records a hash of its resolved configuration and inputs (dataset
 parent run) in run.json: rerunning with the same identity resumes, a different one is refused with the
 differing fields named, unless the caller asks to overwrite.
 """
@@ -13,40 +12,18 @@ import os
 import shutil
 from pathlib import Path
 
-from ombrl.atomic import atomic_write_bytes, remove_stale_temps
-from ombrl.digest import dataset_checksum, file_checksum  # noqa: F401 (file_checksum: the runs' API)
+from ombrl.atomic import remove_stale_temps
+from ombrl.digest import dataset_checksum
 from ombrl.errors import ConfigError, DatasetError
-
-RUN_FILE = "run.json"
-COMMAND: str | None = None
-"""The command line being run (set by the CLI): recorded in the run folders it creates."""
+from ombrl.runs.files import RUN, read_json, write_json
 
 
-def write_json(path: Path, obj) -> None:
-    """Write `obj` as indented JSON atomically (a reader never sees a half-written file)."""
-    atomic_write_bytes(Path(path), json.dumps(obj, indent=2, default=str).encode())
-
-
-def write_run_info(folder: Path, info: dict) -> None:
-    """Record what produced this run (dataset, split, configs) so later stages can rebuild its inputs."""
-    Path(folder).mkdir(parents=True, exist_ok=True)
-    write_json(Path(folder) / RUN_FILE, info)
-
-
-def read_json(path: str | os.PathLike) -> dict | None:
-    """The JSON object in `path`; None when it is missing, unreadable, not JSON or not an object (a damaged
-    or absent record, which callers treat as no record)."""
-    try:
-        obj = json.loads(Path(path).read_text())
-    except (OSError, UnicodeDecodeError, ValueError):
-        return None
-    return obj if isinstance(obj, dict) else None
-
-
-def read_run_info(folder: str | os.PathLike) -> dict:
-    path = Path(folder) / RUN_FILE
+def read_run(folder: str | os.PathLike) -> dict:
+    """The run.json record of the run in `folder`; refused, with what to do, when there is none or it is
+    damaged."""
+    path = RUN.path(folder)
     if not path.is_file():
-        raise DatasetError(f"{folder} is not an ombrl run folder (no {RUN_FILE})",
+        raise DatasetError(f"{folder} is not an ombrl run folder (no {RUN.name})",
                            "pass a folder written by `ombrl train-model`")
     try:
         info = json.loads(path.read_text())
@@ -65,12 +42,13 @@ def identity_hash(identity: dict) -> str:
     return hashlib.sha256(json.dumps(identity, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
-def _flatten(d: dict, prefix: str = "") -> dict:
+def flatten(d: dict, prefix: str = "") -> dict:
+    """{"a.b": value} of a nested dict."""
     out = {}
     for k, v in d.items():
         key = f"{prefix}{k}"
         if isinstance(v, dict):
-            out.update(_flatten(v, key + "."))
+            out.update(flatten(v, key + "."))
         else:
             out[key] = v
     return out
@@ -78,29 +56,24 @@ def _flatten(d: dict, prefix: str = "") -> dict:
 
 def differing_fields(old: dict, new: dict) -> list[str]:
     """'field: old -> new' for every leaf that differs between two identities."""
-    a, b = _flatten(old), _flatten(new)
+    a, b = flatten(old), flatten(new)
     return [f"{k}: {a.get(k, '(absent)')} -> {b.get(k, '(absent)')}" for k in sorted(set(a) | set(b))
             if a.get(k) != b.get(k)]
 
 
 def claim_run(folder: Path, stage: str, identity: dict, overwrite: bool = False, info: dict | None = None,
-              legacy: dict | None = None) -> bool:
+              command: str | None = None) -> bool:
     """Make `folder` the run of `identity`; True when it already held this run (resume), False when new.
 
     A folder holding a run of another identity, or files that are not an ombrl run, is refused unless
     `overwrite`, which empties it first. `info` (what later stages read: dataset path, sizes, configs) is
-    written into run.json with the identity, in one atomic write. `legacy` is the identity of a run folder
-    written before run.json existed: when it equals `identity`, the folder is adopted and resumed."""
+    written into run.json with the identity, in one atomic write; a new run also records `command`, the
+    command line that made it (None: none recorded)."""
     folder = Path(folder)
     new_hash = identity_hash(identity)
-    info_path = folder / RUN_FILE
+    info_path = RUN.path(folder)
     if folder.exists() and any(folder.iterdir()):
         old = read_json(info_path)  # a damaged run.json counts as no run: refused unless --overwrite
-        if old is None and legacy is not None and identity_hash(legacy) == new_hash:
-            write_json(info_path, {"stage": stage, "identity_hash": new_hash, "identity": identity,
-                                   **(info or {})})
-            remove_stale_temps(folder)
-            return True
         if old is not None and old.get("identity_hash") == new_hash and old.get("stage") == stage:
             write_json(info_path, {**old, **(info or {})})
             remove_stale_temps(folder)  # what a killed run of it was writing
@@ -121,18 +94,10 @@ def claim_run(folder: Path, stage: str, identity: dict, overwrite: bool = False,
         shutil.rmtree(folder)
     folder.mkdir(parents=True, exist_ok=True)
     record = {"stage": stage, "identity_hash": new_hash, "identity": identity, **(info or {})}
-    if COMMAND:
-        record["command"] = COMMAND
+    if command:
+        record["command"] = command
     write_json(info_path, record)
     return False
-
-
-def update_run_info(folder: Path, **fields) -> dict:
-    """Add fields to a claimed run's run.json (atomically); returns the whole record."""
-    info = read_run_info(folder)
-    info.update(fields)
-    write_json(Path(folder) / RUN_FILE, info)
-    return info
 
 
 PATH_INPUTS = {"model_run": "model_identity", "dataset": "dataset_sha256"}
@@ -160,5 +125,5 @@ def run_key(info: dict) -> str:
 def agent_inputs(model_run: Path, dataset: Path) -> dict:
     """What an agent run is trained from, recorded in its run.json so results join to their model later."""
     model_run, dataset = Path(model_run).resolve(), Path(dataset).resolve()
-    return {"model_run": str(model_run), "model_identity": read_run_info(model_run).get("identity_hash"),
+    return {"model_run": str(model_run), "model_identity": read_run(model_run).get("identity_hash"),
             "dataset": str(dataset), "dataset_sha256": dataset_checksum(dataset)}
