@@ -162,13 +162,6 @@ def mopo_updates_per_second(model: dict, mopo: dict, scale: int = 10, sac: dict 
     return every / times[-1]
 
 
-def agent_trials(preset: ReproducePreset, n_models: dict[str, bool]) -> int:
-    """MOPO runs per dataset: each model's grid points, plus seeds - 1 reruns of its selected point."""
-    from ombrl.experiments.grids import agent_points
-
-    return sum(len(agent_points(preset.agent_grid, ens)) + preset.seeds - 1 for ens in n_models.values())
-
-
 def _round_settings(preset: ReproducePreset, ensemble: bool) -> list[dict]:
     """The MOPOConfig fields of each agent grid point of a family (its rollout batch set as the preset's)."""
     from ombrl.experiments.grids import agent_points
