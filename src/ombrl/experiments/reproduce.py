@@ -71,45 +71,51 @@ STUDY_EVALUATE = {**EVALUATE, "figures": True}
 
 PRESETS: dict[str, ReproducePreset] = {
     "paper": ReproducePreset(
-        ("hopper-random", "hopper-medium", "hopper-medium-replay", "hopper-medium-expert"), None,
-        PAPER_MODEL_GRID, 50_000, 0.5, 200, 200, PAPER_AGENT_GRID, 3, {"n_updates": 1_000_000},
-        "nothing: the paper's grids, budgets and seeds"),
+        datasets=("hopper-random", "hopper-medium", "hopper-medium-replay", "hopper-medium-expert"),
+        steps=None, model_grid=PAPER_MODEL_GRID, train_subset=50_000, hpo_val_fraction=0.5, max_epochs=200,
+        final_epochs=200, agent_grid=PAPER_AGENT_GRID, seeds=3, mopo={"n_updates": 1_000_000},
+        cut="nothing: the paper's grids, budgets and seeds"),
     "quick": ReproducePreset(
-        ("hopper-random",), 100_000,
-        {"darmdn": {"hidden": [64, 128], "n_layers": [1, 2]},
-         "dmdn": {"hidden": [128, 256], "n_layers": [2]}},
-        20_000, 0.2, 15, 15, {"horizon": [5], "penalty": [1.0, 5.0], "heuristic": ["ma", "esd"]}, 3,
-        {"n_updates": 15_000, "rollout_batch": 5000, "eval_every": 5000, "eval_episodes": 5},
-        "{datasets} at 100K transitions instead of D4RL's 1M; model grids of 4 DARMDN and 2 DMDN "
+        datasets=("hopper-random",), steps=100_000,
+        model_grid={"darmdn": {"hidden": [64, 128], "n_layers": [1, 2]},
+                    "dmdn": {"hidden": [128, 256], "n_layers": [2]}},
+        train_subset=20_000, hpo_val_fraction=0.2, max_epochs=15, final_epochs=15,
+        agent_grid={"horizon": [5], "penalty": [1.0, 5.0], "heuristic": ["ma", "esd"]}, seeds=3,
+        mopo={"n_updates": 15_000, "rollout_batch": 5000, "eval_every": 5000, "eval_episodes": 5},
+        cut="{datasets} at 100K transitions instead of D4RL's 1M; model grids of 4 DARMDN and 2 DMDN "
         "points on 20K-transition subsets, 15 epochs; agent grid h {5} x lambda {1, 5} (x heuristic "
         "{ma, esd} for ENS) instead of 4 x 4 (x 3); 15K SAC updates per agent with 5K start states a "
         "round instead of 1M with 50K; 3 seeds as in the paper"),
     "smoke": ReproducePreset(
-        ("hopper-random",), 3000,
-        {"darmdn": {"hidden": [16], "n_layers": [1]}, "dmdn": {"hidden": [16, 32], "n_layers": [1]}},
-        1000, 0.2, 2, 2, {"horizon": [2], "penalty": [1.0], "heuristic": ["ma", "esd"]}, 2,
-        {"n_updates": 200, "rollout_batch": 64, "rollout_every": 100, "eval_every": 100, "eval_episodes": 1,
-         "model_eval_starts": 2},
-        "everything: toy budgets (3K transitions, 2 epochs, 200 SAC updates of 32-unit nets on batches of "
-        "64) that check an installation runs every stage; its numbers mean nothing",
+        datasets=("hopper-random",), steps=3000,
+        model_grid={"darmdn": {"hidden": [16], "n_layers": [1]},
+                    "dmdn": {"hidden": [16, 32], "n_layers": [1]}},
+        train_subset=1000, hpo_val_fraction=0.2, max_epochs=2, final_epochs=2,
+        agent_grid={"horizon": [2], "penalty": [1.0], "heuristic": ["ma", "esd"]}, seeds=2,
+        mopo={"n_updates": 200, "rollout_batch": 64, "rollout_every": 100, "eval_every": 100,
+              "eval_episodes": 1, "model_eval_starts": 2},
+        cut="everything: toy budgets (3K transitions, 2 epochs, 200 SAC updates of 32-unit nets on batches "
+        "of 64) that check an installation runs every stage; its numbers mean nothing",
         # SB3's 256-unit nets made the agents' rounds over a quarter of the smoke run's time (cProfile of
         # `ombrl reproduce --preset smoke --no-ray` under the tests' XLA flags, warm cache: 36 of 131 s), and
         # the smoke checks code paths, not sizes
         sac={"hidden": 32, "batch_size": 64},
         evaluate={"max_horizon": 3, "n_samples": 5, "n_starts": 10, "seed": 0}),
     "study": ReproducePreset(
-        ("hopper-medium",), None, {}, 0, 0.1, 40, 40,
-        {"horizon": [5, 50], "penalty": [1.0, 5.0], "heuristic": ["ma", "esd"]}, 3,
-        {"n_updates": 200_000, "eval_every": 10_000, "eval_episodes": 10, "checkpoint_every": 10_000},
-        "{datasets} only; no model HPO (the paper's Table 4 architectures, its HPO result), each family's "
-        "final on all the training data for 40 epochs; agent grid h {5, 50} x lambda {1, 5} (x u {ma, esd} "
-        "for ENS) instead of 4 x 4 (x 3), each point with 250K model transitions per round (50K start "
-        "states at h = 5, 5K at h = 50); 200K SAC updates per agent instead of 1M; 3 seeds as in the paper",
+        datasets=("hopper-medium",), steps=None, model_grid={}, train_subset=0, hpo_val_fraction=0.1,
+        max_epochs=40, final_epochs=40,
+        agent_grid={"horizon": [5, 50], "penalty": [1.0, 5.0], "heuristic": ["ma", "esd"]}, seeds=3,
+        mopo={"n_updates": 200_000, "eval_every": 10_000, "eval_episodes": 10, "checkpoint_every": 10_000},
+        cut="{datasets} only; no model HPO (the paper's Table 4 architectures, its HPO result), each "
+        "family's final on all the training data for 40 epochs; agent grid h {5, 50} x lambda {1, 5} (x u "
+        "{ma, esd} for ENS) instead of 4 x 4 (x 3), each point with 250K model transitions per round (50K "
+        "start states at h = 5, 5K at h = 50); 200K SAC updates per agent instead of 1M; 3 seeds as in the "
+        "paper",
         # no batch norm, no dropout: on 50K-transition subsets each lost to neither, on both LR and KS, for
         # DARMDN and DMDN (results/study/regularizers/recipes.md); ENS's members are those DMDN nets
         # checkpoint_every 10K: a long trial is often interrupted, and each interruption loses the updates
         # since the last checkpoint; the interval changes no result (RESULT_NEUTRAL)
-        STUDY_EVALUATE, model_archs="table4", model_overrides={}, round_transitions=250_000,
+        evaluate=STUDY_EVALUATE, model_archs="table4", model_overrides={}, round_transitions=250_000,
         cross_eval=True),
 }
 
