@@ -88,3 +88,19 @@ def test_fields_the_sweep_sets_and_values_that_name_one_point_twice_are_refused(
         with pytest.raises(ConfigError, match="twice"):  # the last two: values a point's name spells alike
             model_points({"darmdn": {name: values}})
     assert len(model_points({"darmdn": {"lr": [1e-3, 3e-4]}})) == 2
+
+
+def test_the_registrys_grids_and_demo_models_are_valid():
+    """Each family's grids (every scale) expand to valid points, a derived family has none of its own, and
+    every demo model resolves."""
+    from ombrl.models import ModelConfig
+    from ombrl.models.registry import FAMILIES, model_grid, resolve_config
+
+    scales = {s for f in FAMILIES.values() for s in f.grids}
+    assert "paper" in scales
+    for scale in scales:
+        grid = model_grid(scale)
+        assert {fam for fam, _ in model_points(grid)} == set(grid)
+    for f in FAMILIES.values():
+        assert not (f.derived_from and f.grids), f"{f.name}: a derived family's architecture is its source's"
+        resolve_config(ModelConfig(kind=f.name, **f.demo))

@@ -31,19 +31,14 @@ from ombrl.mopo.results import AgentResult
 from ombrl.mopo.train import MOPOConfig
 
 console = Console()
-# Small nets and few epochs so the demo ends in about a minute on 2 cores; the paper sizes are the defaults.
-# Every registered family runs; one without an entry here runs at its own defaults.
-DEMO_SIZES: dict[str, dict] = {"darmdn": {"hidden": 64, "n_layers": 2},
-                               "dmdn": {"hidden": 128, "n_layers": 2},
-                               "ens": {"hidden": 128, "n_layers": 2}}
 # A short MOPO run per model: the real loop (rollouts, penalty, SAC, real-env evaluation), tiny budget.
 DEMO_MOPO = MOPOConfig(horizon=5, penalty=1.0, rollout_batch=5000, rollout_every=500, n_updates=2000,
                        eval_every=1000, eval_episodes=5)
 
 
 def demo_models() -> dict[str, ModelConfig]:
-    """The demo's model of every registered family."""
-    return {name: ModelConfig(kind=name, **DEMO_SIZES.get(name, {})) for name in FAMILIES}
+    """The demo's model of every registered family: its registry entry's small net (`Family.demo`)."""
+    return {name: ModelConfig(kind=name, **f.demo) for name, f in FAMILIES.items()}
 
 
 def _best_agent_clip(out: Path, agents: dict[str, AgentResult], seed: int) -> str:

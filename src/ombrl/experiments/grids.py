@@ -15,11 +15,10 @@ from pathlib import Path
 from typing import Annotated, Literal, Union, get_args, get_origin, get_type_hints
 
 from ombrl.errors import ConfigError
+from ombrl.models.registry import model_grid
 
-PAPER_MODEL_GRID: dict[str, dict[str, list]] = {
-    "darmdn": {"lr": [1e-3, 3e-4], "hidden": [50, 100, 200], "n_layers": [1, 2]},
-    "dmdn": {"lr": [1e-3, 3e-4], "hidden": [100, 200, 500], "n_layers": [2, 3, 4]},
-}
+PAPER_MODEL_GRID: dict[str, dict[str, list]] = model_grid("paper")
+"""The paper's model HPO grid (appendix A): each family's own, from the registry."""
 PAPER_AGENT_GRID: dict[str, list] = {"horizon": [1, 5, 50, 100], "penalty": [0.1, 1.0, 5.0, 25.0],
                                      "heuristic": ["ma", "mpd", "esd"]}
 ENSEMBLE_ONLY = ("heuristic",)

@@ -16,6 +16,7 @@ from ombrl.errors import ConfigError
 from ombrl.experiments.archive import archive_all, archive_sweeps, archive_trial, restore, restore_inflight
 from ombrl.experiments.grids import PAPER_AGENT_GRID, PAPER_MODEL_GRID
 from ombrl.experiments.protocol import EVALUATE
+from ombrl.models.registry import model_grid
 
 console = Console()
 
@@ -77,8 +78,7 @@ PRESETS: dict[str, ReproducePreset] = {
         cut="nothing: the paper's grids, budgets and seeds"),
     "quick": ReproducePreset(
         datasets=("hopper-random",), steps=100_000,
-        model_grid={"darmdn": {"hidden": [64, 128], "n_layers": [1, 2]},
-                    "dmdn": {"hidden": [128, 256], "n_layers": [2]}},
+        model_grid=model_grid("quick"),
         train_subset=20_000, hpo_val_fraction=0.2, max_epochs=15, final_epochs=15,
         agent_grid={"horizon": [5], "penalty": [1.0, 5.0], "heuristic": ["ma", "esd"]}, seeds=3,
         mopo={"n_updates": 15_000, "rollout_batch": 5000, "eval_every": 5000, "eval_episodes": 5},
@@ -88,8 +88,7 @@ PRESETS: dict[str, ReproducePreset] = {
         "round instead of 1M with 50K; 3 seeds as in the paper"),
     "smoke": ReproducePreset(
         datasets=("hopper-random",), steps=3000,
-        model_grid={"darmdn": {"hidden": [16], "n_layers": [1]},
-                    "dmdn": {"hidden": [16, 32], "n_layers": [1]}},
+        model_grid=model_grid("smoke"),
         train_subset=1000, hpo_val_fraction=0.2, max_epochs=2, final_epochs=2,
         agent_grid={"horizon": [2], "penalty": [1.0], "heuristic": ["ma", "esd"]}, seeds=2,
         mopo={"n_updates": 200, "rollout_batch": 64, "rollout_every": 100, "eval_every": 100,

@@ -1,17 +1,18 @@
 """The model families: one public contract every dynamics net implements, and the registry of families.
 
 A family is a network class implementing `DynamicsNet` plus one `Family` entry in `FAMILIES` (its paper
-defaults and capabilities: whether it is an ensemble, which family it is derived from, its default MOPO
-heuristic). Everything else (trainer, `FittedModel`, MOPO, the CLI, the protocol, the report) asks the
-registry or the net, never a family's name, so a new family is one new file and one entry here (a test
-checks that no other module branches on a family name).
+defaults, its capabilities: whether it is an ensemble, which family it is derived from, its default MOPO
+heuristic; and its settings elsewhere: its model HPO grids, its demo model). Everything else (trainer,
+`FittedModel`, MOPO, the CLI, the protocol, the demo, the report) asks the registry or the net, never a
+family's name, so a new family is one new file and one entry here (a test checks that no other module
+names a family, outside the paper's own tables, which it checks name registered families).
 
 Shapes: S = parallel data streams (K for an ensemble, 1 otherwise), B batch, d output dims, C components.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Any, Callable, Protocol, runtime_checkable
 
 from ombrl.errors import ConfigError
@@ -83,14 +84,31 @@ class Family:
     derived_from: str | None = None
     """The family whose selected architecture this one reuses instead of its own HPO (ENS: K copies of the
     best DMDN, as the paper builds it)."""
+    grids: dict[str, dict[str, list]] = field(default_factory=dict)
+    """Its model HPO grids (ModelConfig field -> values) by scale: "paper" (the paper's appendix A) and
+    the smaller ones of the `reproduce` presets of that name; none for a derived family."""
+    demo: dict[str, Any] = field(default_factory=dict)
+    """ModelConfig fields of its model in `make demo` (smaller than the paper's, so that the demo ends in
+    about a minute on 2 cores); {} = the paper defaults."""
 
 
 FAMILIES: dict[str, Family] = {f.name: f for f in (
-    Family("darmdn", "autoregressive: one mixture net per output dim, conditioned on the previous dims",
-           AutoregressiveNet, 200, 2, 1e-3, "std"),
-    Family("dmdn", "one mixture net of diagonal Gaussians over all dims", MixtureNet, 500, 3, 3e-4, "std"),
-    Family("ens", "ensemble of K DMDNs, stacked in one vectorized net (MOPO's model)", MixtureNet,
-           500, 3, 3e-4, "esd", ensemble=True, default_members=3, derived_from="dmdn"),
+    Family(name="darmdn",
+           description="autoregressive: one mixture net per output dim, conditioned on the previous dims",
+           build=AutoregressiveNet, hidden=200, n_layers=2, lr=1e-3, default_heuristic="std",
+           grids={"paper": {"lr": [1e-3, 3e-4], "hidden": [50, 100, 200], "n_layers": [1, 2]},
+                  "quick": {"hidden": [64, 128], "n_layers": [1, 2]},
+                  "smoke": {"hidden": [16], "n_layers": [1]}},
+           demo={"hidden": 64, "n_layers": 2}),
+    Family(name="dmdn", description="one mixture net of diagonal Gaussians over all dims",
+           build=MixtureNet, hidden=500, n_layers=3, lr=3e-4, default_heuristic="std",
+           grids={"paper": {"lr": [1e-3, 3e-4], "hidden": [100, 200, 500], "n_layers": [2, 3, 4]},
+                  "quick": {"hidden": [128, 256], "n_layers": [2]},
+                  "smoke": {"hidden": [16, 32], "n_layers": [1]}},
+           demo={"hidden": 128, "n_layers": 2}),
+    Family(name="ens", description="ensemble of K DMDNs, stacked in one vectorized net (MOPO's model)",
+           build=MixtureNet, hidden=500, n_layers=3, lr=3e-4, default_heuristic="esd", ensemble=True,
+           default_members=3, derived_from="dmdn", demo={"hidden": 128, "n_layers": 2}),
 )}
 KINDS = tuple(FAMILIES)
 
@@ -100,6 +118,13 @@ def family(name: str) -> Family:
     if name not in FAMILIES:
         raise ConfigError(f"unknown model {name!r}", f"use one of: {', '.join(FAMILIES)}")
     return FAMILIES[name]
+
+
+def model_grid(scale: str) -> dict[str, dict[str, list]]:
+    """The model HPO grid of every family with one at `scale` (a key of `Family.grids`), in registry order:
+    family -> ModelConfig field -> values (fresh lists, so that a caller's edit stays its own)."""
+    return {f.name: {k: list(v) for k, v in f.grids[scale].items()} for f in FAMILIES.values()
+            if scale in f.grids}
 
 
 def derived_families(source: str) -> list[Family]:
