@@ -14,12 +14,20 @@ from dataclasses import dataclass
 import numpy as np
 
 from ombrl.experiments.intervals import Estimate
-from ombrl.experiments.literature import PAPER_DYNAMIC, PAPER_STATIC
+from ombrl.experiments.literature import (
+    PAPER_BEST,
+    PAPER_CORRELATIONS,
+    PAPER_DYNAMIC,
+    PAPER_LONG_HORIZON,
+    PAPER_ORDER,
+    PAPER_PIT_PILED,
+    PAPER_STATIC,
+)
 
 CONFIRMED, REFUTED, OPEN = "confirmed", "refuted", "not settled"
-ORDER = ("darmdn", "dmdn", "ens")
-"""The paper's families, in the order it finds them, best first (its claims name them, so this module
-does, as the presets name Table 4's)."""
+ORDER = PAPER_ORDER
+"""The paper's families, in the order it finds them, best first (`literature` names them, as its claims
+do)."""
 PIT_CENTRE = (0.25, 0.75)
 """The middle half of the PIT's range: a calibrated model puts half of the truths there."""
 NO_SEEDS = "one model per family: no interval over model seeds (the paper gives none either)"
@@ -78,7 +86,7 @@ def _in_order(values: dict[str, float], higher_better: bool) -> bool:
 
 def one_step_order(ds: str, level: str | None, static: dict[str, dict]) -> Finding:
     """The paper's DARMDN > DMDN > ENS on the one-step LR (higher) and KS (lower), both."""
-    claim = "one-step LR and KS order DARMDN > DMDN > ENS"
+    claim = f"one-step LR and KS order {' > '.join(k.upper() for k in ORDER)}"
     lr = {k: s["aggregate"]["LR"] for k, s in static.items()}
     ks = {k: 1e3 * s["aggregate"]["KS"] for k, s in static.items()}
     paper = f"LR {_paper_order(level, 0, True)}; KS {_paper_order(level, 1, False)}"
@@ -98,30 +106,31 @@ def one_step_order(ds: str, level: str | None, static: dict[str, dict]) -> Findi
 def ens_pit(ds: str, static: dict[str, dict]) -> Finding:
     """ENS's PIT piled at 0.5: more than half of the truths in the middle half of its predictions, and more
     than in the single models'."""
-    claim = "ENS's PIT piled at 0.5 (it overestimates its error)"
+    piled, name = PAPER_PIT_PILED, PAPER_PIT_PILED.upper()
+    claim = f"{name}'s PIT piled at 0.5 (it overestimates its error)"
     paper = "truths concentrated around 0.5 (its Figure 2; no number)"
     masses = {k: m for k, s in static.items() if (m := pit_centre_mass(s)) is not None}
     lo, hi = PIT_CENTRE
-    if "ens" not in masses:
-        why = ("no ENS model evaluated" if "ens" not in static else
+    if piled not in masses:
+        why = (f"no {name} model evaluated" if piled not in static else
                "its static_metrics.json has no PIT histogram: rerun `ombrl evaluate` on it")
         return Finding(ds, claim, paper, "-", OPEN, why)
     ours = "; ".join(f"{k.upper()} {100 * m:.1f}%" for k, (m, _, _) in masses.items())
     ours = f"PIT in [{lo}, {hi}]: {ours} (calibrated: 50%)"
     # dim by dim, not one binomial interval over every PIT value (the dims of one point are not independent):
     # a model piled at 0.5 is so on every dim, each beyond its own 95% binomial interval of 50%
-    _, ens, n = masses["ens"]
+    _, ens, n = masses[piled]
     half = 1.96 * np.sqrt(0.25 / n)
-    others = {k: d for k, (_, d, _) in masses.items() if k != "ens"}
+    others = {k: d for k, (_, d, _) in masses.items() if k != piled}
     ranges = "; ".join(f"{k.upper()} {100 * d.min():.1f}-{100 * d.max():.1f}%"
-                       for k, d in [("ens", ens), *others.items()])
+                       for k, d in [(piled, ens), *others.items()])
     why = (f"per-dim ranges: {ranges} ({len(ens)} dims; a dim's 95% binomial interval of 50% is +-"
            f"{100 * half.max():.1f} points or less)")
     if (ens - half > 0.5).all() and all(ens.min() > d.max() for d in others.values()):
-        return Finding(ds, claim, paper, ours, CONFIRMED, f"{why}: every ENS dim is above 50% beyond its "
-                       "interval, and above every dim of the others")
+        return Finding(ds, claim, paper, ours, CONFIRMED, f"{why}: every {name} dim is above 50% beyond "
+                       "its interval, and above every dim of the others")
     if (ens + half < 0.5).all():
-        return Finding(ds, claim, paper, ours, REFUTED, f"{why}: every ENS dim is below 50% beyond its "
+        return Finding(ds, claim, paper, ours, REFUTED, f"{why}: every {name} dim is below 50% beyond its "
                        "interval")
     return Finding(ds, claim, paper, ours, OPEN, f"{why}: some dim is within its interval, or overlaps the "
                    "others'")
@@ -129,17 +138,19 @@ def ens_pit(ds: str, static: dict[str, dict]) -> Finding:
 
 def long_horizon(ds: str, level: str | None, static: dict[str, dict]) -> Finding:
     """DARMDN below DMDN at R2(10) and above it at KS(10)."""
-    claim = "DARMDN worse than DMDN at R2(10) and KS(10)"
+    worse_fam, better_fam = PAPER_LONG_HORIZON
+    claim = f"{worse_fam.upper()} worse than {better_fam.upper()} at R2(10) and KS(10)"
     row = PAPER_STATIC.get(level or "", {})
     paper = ("; ".join(f"{k.upper()} R2(10) {v[2]}, KS(10) {v[3]}" for k, v in row.items()) if row else "-")
     lh = {k: s["long_horizon"] for k, s in static.items()
           if len(s.get("long_horizon", {}).get("R2", [])) >= 10}
     ours = "; ".join(f"{k.upper()} R2(10) {1e4 * v['R2'][9]:.0f}, KS(10) {1e3 * v['KS'][9]:.0f}"
                      for k, v in lh.items()) or "-"
-    if not {"darmdn", "dmdn"} <= set(lh):
-        return Finding(ds, claim, paper, ours, OPEN, "DARMDN and DMDN need long-horizon metrics to L = 10")
-    worse = {"R2(10)": lh["darmdn"]["R2"][9] < lh["dmdn"]["R2"][9],
-             "KS(10)": lh["darmdn"]["KS"][9] > lh["dmdn"]["KS"][9]}
+    if not {worse_fam, better_fam} <= set(lh):
+        return Finding(ds, claim, paper, ours, OPEN, f"{worse_fam.upper()} and {better_fam.upper()} need "
+                       "long-horizon metrics to L = 10")
+    worse = {"R2(10)": lh[worse_fam]["R2"][9] < lh[better_fam]["R2"][9],
+             "KS(10)": lh[worse_fam]["KS"][9] > lh[better_fam]["KS"][9]}
     verdict = CONFIRMED if all(worse.values()) else REFUTED
     held = ", ".join(f"{m} {'worse' if v else 'not worse'}" for m, v in worse.items())
     return Finding(ds, claim, paper, ours, verdict, f"{held}; {NO_SEEDS}")
@@ -149,25 +160,28 @@ def dynamic(ds: str, level: str | None, best: dict[str, tuple[float, ...]],
             improvements: dict[tuple[str, str], Estimate]) -> Finding:
     """`best`: per family, its reported configuration's best-agent scores over seeds; `improvements`: P(X >
     Y) over best agents per (X, Y)."""
-    claim = "MOPO on DARMDN beats MOPO on DMDN and on ENS (best agents)"
-    improvement = {y: e for (x, y), e in improvements.items() if x == "darmdn"}
+    rivals = [k for k in ORDER if k != PAPER_BEST]
+    claim = (f"MOPO on {PAPER_BEST.upper()} beats MOPO on {' and on '.join(k.upper() for k in rivals)} "
+             "(best agents)")
+    improvement = {y: e for (x, y), e in improvements.items() if x == PAPER_BEST}
     paper = "; ".join(f"{k.upper()} {v}" for k, v in PAPER_DYNAMIC.get(level or "", {}).items()) or "-"
     ours = "; ".join(f"{k.upper()} {np.mean(v):.1f} ({len(v)} seed{'s' * (len(v) > 1)})"
                      for k, v in best.items()) or "-"
-    if "darmdn" not in best or not improvement:
-        return Finding(ds, claim, paper, ours, OPEN, "DARMDN and another family need finished agents")
-    why = "; ".join(f"P(DARMDN > {k.upper()}) {e.text(2)}" for k, e in improvement.items())
+    if PAPER_BEST not in best or not improvement:
+        return Finding(ds, claim, paper, ours, OPEN, f"{PAPER_BEST.upper()} and another family need "
+                       "finished agents")
+    why = "; ".join(f"P({PAPER_BEST.upper()} > {k.upper()}) {e.text(2)}" for k, e in improvement.items())
     rule = ("95% stratified-bootstrap intervals, rliable; confirmed when both intervals lie above 0.5, "
             "refuted when one lies below")
     # a family of one seed has no interval; one against a family that has lies below 0.5 or does not
     thin = sorted(k for k, v in best.items() if len(v) < 2)
-    usable = {} if "darmdn" in thin else {y: e for y, e in improvement.items() if y not in thin}
+    usable = {} if PAPER_BEST in thin else {y: e for y, e in improvement.items() if y not in thin}
     if any(e.high < 0.5 for e in usable.values()):
         return Finding(ds, claim, paper, ours, REFUTED, f"{why} ({rule})")
     if thin:
         return Finding(ds, claim, paper, ours, OPEN,
                        f"{why}; one seed of {', '.join(k.upper() for k in thin)}: no interval")
-    missing = [k.upper() for k in ORDER[1:] if k not in improvement]
+    missing = [k.upper() for k in rivals if k not in improvement]
     verdict = CONFIRMED if all(e.low > 0.5 for e in improvement.values()) and not missing else OPEN
     more = f"; no agents on {', '.join(missing)} yet" if missing and verdict == OPEN else ""
     return Finding(ds, claim, paper, ours, verdict, f"{why} ({rule}){more}")
@@ -176,7 +190,7 @@ def dynamic(ds: str, level: str | None, best: dict[str, tuple[float, ...]],
 def predictive(ds: str, corr: dict | None) -> Finding:
     """LR and KS(1) ranking the models as their agents' scores do (`corr`: the report's correlations)."""
     claim = "LR and KS(1) rank the models as their agents rank (Spearman rho = 1)"
-    paper = "medium: LR rho 1.0 (r 0.93), KS(1) rho 1.0 (r 0.83); most datasets alike"
+    paper = PAPER_CORRELATIONS
     if not corr:
         return Finding(ds, claim, paper, "-", OPEN, "no model has finished agents")
     c = {m: corr[m] for m in ("LR", "KS(1)")}

@@ -1,5 +1,6 @@
 """The published numbers the report sets beside ours, each typed once: the paper's Table 1 (static metrics),
-its Table 2 (its own MOPO agents) and the other methods' rows of its Table 3 (D4RL Hopper).
+its Table 2 (its own MOPO agents), the other methods' rows of its Table 3 (D4RL Hopper), and the families
+its findings name. Every family named here is a registered one (tests/test_structure.py checks).
 
 Table 3 prints the paper's own agents rounded to one decimal (66.9 ± 5.1 for 66.96 ± 5.14); the report
 takes them from Table 2 at its precision instead, so that the two never disagree."""
@@ -22,8 +23,23 @@ PAPER_DYNAMIC = {"random": {"darmdn": "31.34 ± 0.41", "dmdn": "17.54 ± 7.96", 
                  "medium-expert": {"darmdn": "64.18 ± 20.39", "ens": "32.10 ± 0.54"}}
 """The paper's Table 2: best-agent score, mean ± 90% Gaussian CI over 3 seeds, per level and family."""
 
-PAPER_COLUMN = "paper (DARMDN)"
-"""Table 3's column of the paper's own agents (its DARMDN row of Table 2)."""
+PAPER_ORDER = ("darmdn", "dmdn", "ens")
+"""The paper's families in the order its Table 1 finds them on one-step LR and KS, best first."""
+
+PAPER_PIT_PILED = "ens"
+"""The family whose PIT the paper's Figure 2 finds piled at 0.5 (it overestimates its error)."""
+
+PAPER_LONG_HORIZON = ("darmdn", "dmdn")
+"""(worse, better) at R2(10) and KS(10) in the paper's Table 1."""
+
+PAPER_BEST = "darmdn"
+"""The family whose MOPO agents the paper finds best and reports as its own (Table 3's column)."""
+
+PAPER_CORRELATIONS = "medium: LR rho 1.0 (r 0.93), KS(1) rho 1.0 (r 0.83); most datasets alike"
+"""How the paper finds LR and KS(1) ranking the models as their agents rank (Spearman rho, Pearson r)."""
+
+PAPER_COLUMN = f"paper ({PAPER_BEST.upper()})"
+"""Table 3's column of the paper's own agents (its PAPER_BEST row of Table 2)."""
 
 OTHER_METHODS = {
     "random": {"BC": "1.6", "MOPO": "11.7 ± 0.1", "COMBO": "17.9", "MOReL": "53.6", "SAC": "11.3",
@@ -40,8 +56,8 @@ D4RL paper)."""
 
 
 def table3_literature(level: str) -> dict[str, str]:
-    """Table 3's literature cells for a D4RL level, in the paper's column order: BC, the paper's own DARMDN
-    (from its Table 2), then the other methods."""
+    """Table 3's literature cells for a D4RL level, in the paper's column order: BC, the paper's own agents
+    (PAPER_BEST's, from its Table 2), then the other methods."""
     others = OTHER_METHODS[level]
-    return {"BC": others["BC"], PAPER_COLUMN: PAPER_DYNAMIC[level]["darmdn"],
+    return {"BC": others["BC"], PAPER_COLUMN: PAPER_DYNAMIC[level][PAPER_BEST],
             **{k: v for k, v in others.items() if k != "BC"}}
