@@ -14,9 +14,9 @@ from rich.console import Console
 
 from ombrl.errors import ConfigError
 from ombrl.experiments.archive import archive_all, archive_sweeps, archive_trial, restore, restore_inflight
-from ombrl.experiments.grids import PAPER_AGENT_GRID, PAPER_MODEL_GRID
+from ombrl.experiments.grids import PAPER_AGENT_GRID, PAPER_MODEL_GRID, expand
 from ombrl.experiments.protocol import EVALUATE
-from ombrl.models.registry import model_grid
+from ombrl.models.registry import FAMILIES, model_grid
 
 console = Console()
 
@@ -70,6 +70,15 @@ class ReproducePreset:
 STUDY_EVALUATE = {**EVALUATE, "figures": True}
 
 
+def _grid_sizes(grid: dict[str, dict[str, list]]) -> str:
+    """A model grid's points per family, as a preset's cut says them: "4 DARMDN and 2 DMDN"."""
+    return " and ".join(f"{len(expand(sub))} {fam.upper()}" for fam, sub in grid.items())
+
+
+_ENSEMBLES = ", ".join(f.name.upper() for f in FAMILIES.values() if f.ensemble)
+"""The families the heuristic is swept on, as the cuts name them."""
+
+
 PRESETS: dict[str, ReproducePreset] = {
     "paper": ReproducePreset(
         datasets=("hopper-random", "hopper-medium", "hopper-medium-replay", "hopper-medium-expert"),
@@ -77,18 +86,16 @@ PRESETS: dict[str, ReproducePreset] = {
         final_epochs=200, agent_grid=PAPER_AGENT_GRID, seeds=3, mopo={"n_updates": 1_000_000},
         cut="nothing: the paper's grids, budgets and seeds"),
     "quick": ReproducePreset(
-        datasets=("hopper-random",), steps=100_000,
-        model_grid=model_grid("quick"),
+        datasets=("hopper-random",), steps=100_000, model_grid=model_grid("quick"),
         train_subset=20_000, hpo_val_fraction=0.2, max_epochs=15, final_epochs=15,
         agent_grid={"horizon": [5], "penalty": [1.0, 5.0], "heuristic": ["ma", "esd"]}, seeds=3,
         mopo={"n_updates": 15_000, "rollout_batch": 5000, "eval_every": 5000, "eval_episodes": 5},
-        cut="{datasets} at 100K transitions instead of D4RL's 1M; model grids of 4 DARMDN and 2 DMDN "
-        "points on 20K-transition subsets, 15 epochs; agent grid h {5} x lambda {1, 5} (x heuristic "
-        "{ma, esd} for ENS) instead of 4 x 4 (x 3); 15K SAC updates per agent with 5K start states a "
-        "round instead of 1M with 50K; 3 seeds as in the paper"),
+        cut="{datasets} at 100K transitions instead of D4RL's 1M; model grids of "
+        + _grid_sizes(model_grid("quick")) + " points on 20K-transition subsets, 15 epochs; agent grid h {5} "
+        "x lambda {1, 5} (x heuristic {ma, esd} for " + _ENSEMBLES + ") instead of 4 x 4 (x 3); 15K SAC "
+        "updates per agent with 5K start states a round instead of 1M with 50K; 3 seeds as in the paper"),
     "smoke": ReproducePreset(
-        datasets=("hopper-random",), steps=3000,
-        model_grid=model_grid("smoke"),
+        datasets=("hopper-random",), steps=3000, model_grid=model_grid("smoke"),
         train_subset=1000, hpo_val_fraction=0.2, max_epochs=2, final_epochs=2,
         agent_grid={"horizon": [2], "penalty": [1.0], "heuristic": ["ma", "esd"]}, seeds=2,
         mopo={"n_updates": 200, "rollout_batch": 64, "rollout_every": 100, "eval_every": 100,
@@ -107,9 +114,9 @@ PRESETS: dict[str, ReproducePreset] = {
         mopo={"n_updates": 200_000, "eval_every": 10_000, "eval_episodes": 10, "checkpoint_every": 10_000},
         cut="{datasets} only; no model HPO (the paper's Table 4 architectures, its HPO result), each "
         "family's final on all the training data for 40 epochs; agent grid h {5, 50} x lambda {1, 5} (x u "
-        "{ma, esd} for ENS) instead of 4 x 4 (x 3), each point with 250K model transitions per round (50K "
-        "start states at h = 5, 5K at h = 50); 200K SAC updates per agent instead of 1M; 3 seeds as in the "
-        "paper",
+        "{ma, esd} for " + _ENSEMBLES + ") instead of 4 x 4 (x 3), each point with 250K model transitions "
+        "per round (50K start states at h = 5, 5K at h = 50); 200K SAC updates per agent instead of 1M; 3 "
+        "seeds as in the paper",
         # no batch norm, no dropout: on 50K-transition subsets each lost to neither, on both LR and KS, for
         # DARMDN and DMDN (results/study/regularizers/recipes.md); ENS's members are those DMDN nets
         # checkpoint_every 10K: a long trial is often interrupted, and each interruption loses the updates
