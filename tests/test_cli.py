@@ -61,6 +61,20 @@ def test_errors_are_clean(argv, message, capsys, tmp_path, monkeypatch):
     assert message in err.replace("\n", " ") and "Traceback" not in err
 
 
+@pytest.mark.parametrize("argv, message", [
+    (["train-model", "--dataset", "x.hdf5", "--batch-size", "0"], "--batch-size must be >= 1, got 0"),
+    (["mopo", "--model", "m", "--eval-episodes", "0"], "eval_episodes 0: must be >= 1"),
+    (["select", "runs", "--fqe-config.gamma", "1.0"], "FQE's gamma must be in (0, 1), got 1.0"),
+])
+def test_a_config_refusing_its_value_while_the_cli_parses_is_a_clean_error(argv, message, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert message in err.replace("\n", " ") and "hint:" in err
+    assert "Traceback" not in err and "usage:" not in err.lower()
+
+
 def test_reproduce_snapshot_copies_the_unfinished_trials(tmp_path, capsys):
     from test_sweep import portable_bytes
 

@@ -33,3 +33,32 @@ def test_model_preset_fills_the_zero_fields_only(tmp_path):
 def test_default_agent_folder_names_the_resolved_setting():
     m = MOPOConfig(seed=2).resolved(horizon=50, penalty=5.0, heuristic="std")
     assert default_agent_folder(Path("runs/models/x"), m) == Path("runs/mopo/x-h50-lam5-std-s2")
+
+
+@pytest.mark.parametrize("field, value, flag", [("batch_size", 0, "--batch-size must be >= 1"),
+                                                ("max_epochs", 0, "--max-epochs must be >= 1"),
+                                                ("val_batch", -3, "--val-batch must be >= 1"),
+                                                ("patience", -1, "--patience must be >= 0"),
+                                                ("checkpoint_every", -1, "--checkpoint-every must be >= 0")])
+def test_the_stage_api_refuses_a_training_config_that_cannot_train(field, value, flag):
+    from dataclasses import replace
+
+    from ombrl.models import TrainConfig
+
+    with pytest.raises(ConfigError, match=flag) as e:
+        TrainConfig(**{field: value})
+    assert f"TrainConfig.{field}" in e.value.hint and "e.g." in e.value.hint
+    with pytest.raises(ConfigError, match=flag):  # a config derived from a valid one is checked too
+        replace(TrainConfig(), **{field: value})
+    assert TrainConfig(checkpoint_every=0).checkpoint_every == 0  # 0 = never, as documented
+
+
+@pytest.mark.parametrize("field, value", [("val_fraction", 0.0), ("val_fraction", 1.0),
+                                          ("stop_fraction", float("nan")), ("train_subset", -1)])
+def test_the_stage_api_refuses_a_split_that_leaves_a_part_empty(field, value):
+    from ombrl.experiments.stages import DataSplit
+
+    with pytest.raises(ConfigError, match=f"--{field.replace('_', '-')} must be") as e:
+        DataSplit(**{field: value})
+    assert f"DataSplit.{field}" in e.value.hint
+    assert DataSplit(val_fraction=0.5, stop_fraction=0.2, train_subset=0).val_fraction == 0.5

@@ -216,24 +216,6 @@ def check_scoring(max_horizon: int, n_samples: int, n_starts: int) -> None:
                           f"{n_samples}, {n_starts})", "e.g. --max-horizon 10 --n-samples 50 --n-starts 100")
 
 
-def check_training(train: TrainConfig, val_fraction: float = 0.1, stop_fraction: float = 0.1,
-                   train_subset: int = 0) -> None:
-    """ConfigError, naming the option, on training settings that would crash mid-run or save an untrained
-    model (a zero batch, no epochs, an empty split)."""
-    for name in ("max_epochs", "batch_size", "val_batch", "checkpoint_every"):
-        if getattr(train, name) < 1:
-            raise ConfigError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(train, name)}")
-    if train.patience < 0:
-        raise ConfigError(f"--patience must be >= 0, got {train.patience}",
-                          "epochs without a better early-stopping NLL before training stops, e.g. 10")
-    for name, value in (("val-fraction", val_fraction), ("stop-fraction", stop_fraction)):
-        if not 0.0 < value < 1.0:
-            raise ConfigError(f"--{name} must be in (0, 1), got {value}",
-                              "a share of the episodes, e.g. 0.1")
-    if train_subset < 0:
-        raise ConfigError(f"--train-subset must be >= 0 (0 = all), got {train_subset}")
-
-
 @dataclass
 class TrainModel:
     """Train a dynamics model (DARMDN, DMDN or ENS) on a dataset and write a run folder."""
@@ -273,7 +255,6 @@ class TrainModel:
     def run(self) -> None:
         from ombrl.experiments.stages import DataSplit, run_model
 
-        check_training(self.train, self.val_fraction, self.stop_fraction, self.train_subset)
         split = DataSplit(self.val_fraction, self.split_seed, self.stop_fraction, self.train_subset,
                           self.drop_nonfinite)
         run_model(dataset=self.dataset, arch=self.arch, train=self.train, out=self.out, split=split,
@@ -748,8 +729,6 @@ class Select:
         metrics = [name for name, _, _ in CORR_METRICS]
         if self.metric not in metrics:
             raise ConfigError(f"unknown static metric {self.metric!r}", f"use one of: {', '.join(metrics)}")
-        if self.fqe:
-            self.fqe_config.check()
         if self.eval_model or self.fqe:  # no runs (of --dataset) is said before the slow part
             sel.candidates(self.runs, self.dataset)
         if self.eval_model:  # after the checks: it is the slow part

@@ -50,15 +50,20 @@ class FQEConfig:
     """Seed of the minibatch draws (the same for every policy) and, with each policy's own seed, of its
     network's initialization."""
 
+    def __post_init__(self) -> None:
+        self.check()
+
     def check(self) -> None:
-        """Raise ConfigError on settings FQE cannot run with."""
+        """Raise ConfigError on settings FQE cannot run with (every construction checks them)."""
         if not 0.0 < self.gamma < 1.0:
-            raise ConfigError(f"FQE's gamma must be in (0, 1), got {self.gamma}")
+            raise ConfigError(f"FQE's gamma must be in (0, 1), got {self.gamma}",
+                              "FQEConfig.gamma: the discount, e.g. 0.99")
         if not self.lr > 0.0:
             raise ConfigError(f"FQE's lr must be > 0, got {self.lr}", "Adam's step size, e.g. 3e-4")
         for name in ("hidden", "n_layers", "batch_size", "n_steps", "target_every"):
             if getattr(self, name) < 1:
-                raise ConfigError(f"FQE's {name} must be >= 1, got {getattr(self, name)}")
+                raise ConfigError(f"FQE's {name} must be >= 1, got {getattr(self, name)}",
+                                  f"FQEConfig.{name}: a count, e.g. {getattr(FQEConfig, name)}")
         if self.n_steps % self.target_every:
             raise ConfigError(f"FQE's n_steps ({self.n_steps}) must be a multiple of target_every "
                               f"({self.target_every})", "round n_steps to whole target refreshes")

@@ -49,6 +49,15 @@ class DataSplit:
     drop_nonfinite: bool = False
     """Drop the dataset's episodes with a NaN/inf row instead of refusing the dataset."""
 
+    def __post_init__(self) -> None:
+        for name, value in (("val_fraction", self.val_fraction), ("stop_fraction", self.stop_fraction)):
+            if not 0.0 < value < 1.0:  # also NaN
+                raise ConfigError(f"--{name.replace('_', '-')} must be in (0, 1), got {value}",
+                                  f"DataSplit.{name}: a share of the episodes, e.g. 0.1")
+        if self.train_subset < 0:
+            raise ConfigError(f"--train-subset must be >= 0 (0 = all), got {self.train_subset}",
+                              "DataSplit.train_subset: training transitions to fit on, e.g. 50000")
+
 
 @dataclass(frozen=True)
 class ModelRunResult:

@@ -68,6 +68,21 @@ class TrainConfig:
     scored and saved instead of the raw weights; 0 = off (the old recipe: --lr-schedule constant --ema 0)."""
 
     def __post_init__(self) -> None:
+        # checked here, not by the CLI, so that every caller of the stage API is refused the settings that
+        # would crash mid-run or save an untrained model (a zero batch, no epochs)
+        for name, hint in (("max_epochs", "passes over the training data at most, e.g. 50"),
+                           ("batch_size", "the minibatch size, e.g. 256"),
+                           ("val_batch", "rows scored at a time on the early-stopping split, e.g. 8192")):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}",
+                                  f"TrainConfig.{name}: {hint}")
+        if self.patience < 0:
+            raise ConfigError(f"--patience must be >= 0, got {self.patience}",
+                              "TrainConfig.patience: epochs without a better early-stopping NLL before "
+                              "training stops, e.g. 10")
+        if self.checkpoint_every < 0:
+            raise ConfigError(f"--checkpoint-every must be >= 0 (0 = never), got {self.checkpoint_every}",
+                              "TrainConfig.checkpoint_every: epochs between resumable states, e.g. 1")
         if self.lr_schedule not in RECIPE_SCHEDULES:
             raise ConfigError(f"unknown lr_schedule {self.lr_schedule!r}",
                               f"use one of {', '.join(RECIPE_SCHEDULES)}")
