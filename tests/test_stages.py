@@ -62,3 +62,31 @@ def test_the_stage_api_refuses_a_split_that_leaves_a_part_empty(field, value):
         DataSplit(**{field: value})
     assert f"DataSplit.{field}" in e.value.hint
     assert DataSplit(val_fraction=0.5, stop_fraction=0.2, train_subset=0).val_fraction == 0.5
+
+
+def test_the_stages_refuse_sizes_they_cannot_run_with_before_any_work(tmp_path):
+    from ombrl.agents.fqe import FQEConfig
+    from ombrl.behavior.online import OnlineConfig
+    from ombrl.experiments.demo import run_demo
+    from ombrl.experiments.evaluate import evaluate_run
+    from ombrl.experiments.protocol import sweep_models
+
+    missing = tmp_path / "none"  # reading it would be a different error: the check comes first
+    with pytest.raises(ConfigError, match="--n-starts >= 2"):
+        evaluate_run(missing, n_starts=1)
+    with pytest.raises(ConfigError, match="--ens-members must be >= 1"):
+        sweep_models(missing, tmp_path / "sweep", {}, ens_members=0)
+    with pytest.raises(ConfigError, match="--final-val-fraction must be in"):
+        sweep_models(missing, tmp_path / "sweep", {}, final_val_fraction=1.0)
+    with pytest.raises(ConfigError, match="--n-samples must be >= 1"):
+        sweep_models(missing, tmp_path / "sweep", {}, evaluate={"max_horizon": 2, "n_samples": 0,
+                                                                "n_starts": 4, "seed": 0})
+    with pytest.raises(ConfigError, match="--steps must be >= 1"):
+        run_demo(tmp_path / "demo", steps=0, seed=0)
+    assert not (tmp_path / "demo").exists() and not (tmp_path / "sweep").exists()
+    with pytest.raises(ConfigError, match="--buffer-size must be >= 1") as e:
+        OnlineConfig(buffer_size=0)
+    assert "OnlineConfig.buffer_size" in e.value.hint
+    assert OnlineConfig(eval_every=0, checkpoint_every=0).eval_every == 0  # 0 = off
+    with pytest.raises(ConfigError, match="gamma must be in"):
+        FQEConfig(gamma=1.0)

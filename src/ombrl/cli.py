@@ -209,13 +209,6 @@ class ShipPolicies:
                           f"(normalized {spec.normalized_score(p['return_mean']):.1f})")
 
 
-def check_scoring(max_horizon: int, n_samples: int, n_starts: int) -> None:
-    """ConfigError on long-horizon scoring settings no evaluation can run with."""
-    if max_horizon < 1 or n_samples < 1 or n_starts < 2:
-        raise ConfigError(f"--max-horizon and --n-samples must be >= 1, --n-starts >= 2 (got {max_horizon}, "
-                          f"{n_samples}, {n_starts})", "e.g. --max-horizon 10 --n-samples 50 --n-starts 100")
-
-
 @dataclass
 class TrainModel:
     """Train a dynamics model (DARMDN, DMDN or ENS) on a dataset and write a run folder."""
@@ -287,9 +280,9 @@ class Evaluate:
     def run(self) -> None:
         from ombrl.experiments.evaluate import evaluate_run
 
-        check_scoring(self.max_horizon, self.n_samples, self.n_starts)
-        evaluate_run(self.model, self.max_horizon, self.n_samples, self.n_starts, self.seed, self.figures,
-                     self.target, self.overwrite)
+        evaluate_run(self.model, max_horizon=self.max_horizon, n_samples=self.n_samples,
+                     n_starts=self.n_starts, seed=self.seed, figures=self.figures, target=self.target,
+                     overwrite=self.overwrite)
         console.print(f"wrote {self.model / 'static_metrics.json'}" + (f" and {self.model / 'figures'}/"
                                                                       if self.figures else ""))
 
@@ -420,21 +413,10 @@ class SweepModels(_SweepEngine):
         dataset = resolve_dataset_path(self.dataset)
         if not dataset.exists():
             raise DatasetError(f"dataset {self.dataset} does not exist", "pass --dataset PATH or a Minari id")
-        # checked before any trial trains: otherwise every trial (and its retries) fails after training
-        check_scoring(self.max_horizon, self.n_samples, self.n_starts)
-        for name, value in (("max-epochs", self.max_epochs), ("ens-members", self.ens_members)):
-            if value < 1:
-                raise ConfigError(f"--{name} must be >= 1, got {value}")
-        if self.final_epochs < 0:
-            raise ConfigError(f"--final-epochs must be >= 0 (0 = --max-epochs), got {self.final_epochs}")
-        for name, value in (("hpo-val-fraction", self.hpo_val_fraction),
-                            ("final-val-fraction", self.final_val_fraction)):
-            if not 0.0 < value < 1.0:
-                raise ConfigError(f"--{name} must be in (0, 1), got {value}", "a share of the episodes")
         grid = load_grid(self.grid, PAPER_MODEL_GRID)
         summary = sweep_models(dataset, self.out, grid, train_subset=self.train_subset,
                                hpo_val_fraction=self.hpo_val_fraction, max_epochs=self.max_epochs,
-                               final=self.final, final_epochs=self.final_epochs or None,
+                               final=self.final, final_epochs=self.final_epochs,
                                final_val_fraction=self.final_val_fraction, ens_members=self.ens_members,
                                seed=self.seed, evaluate={"max_horizon": self.max_horizon,
                                                          "n_samples": self.n_samples,
@@ -874,11 +856,8 @@ class Demo:
     def run(self) -> None:
         from ombrl.experiments.demo import run_demo
 
-        sizes = (("steps", self.steps), ("epochs", self.epochs), ("mopo-updates", self.mopo_updates))
-        for name, value in sizes:
-            if value < 1:  # --steps 0 would generate D4RL's 1M transitions
-                raise ConfigError(f"--{name} must be >= 1, got {value}")
-        run_demo(self.out, self.steps, self.seed, self.epochs, self.mopo_updates, self.overwrite, self.sac)
+        run_demo(self.out, steps=self.steps, seed=self.seed, epochs=self.epochs,
+                 mopo_updates=self.mopo_updates, overwrite=self.overwrite, sac=self.sac)
 
 
 COMMANDS: dict[str, type | dict[str, type]] = {

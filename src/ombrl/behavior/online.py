@@ -21,6 +21,7 @@ from ombrl.agents.io import batch_policy, save_actor
 from ombrl.agents.sac import SAC, SACConfig, act, update
 from ombrl.checkpoint import Checkpointer
 from ombrl.envs import EnvSpec
+from ombrl.errors import ConfigError
 from ombrl.evaluation import evaluate_policy
 from ombrl.progress import progress_bar
 from ombrl.runfolder import claim_run, write_json
@@ -45,6 +46,16 @@ class OnlineConfig:
     """Save a resumable checkpoint every this many steps."""
     seed: int = 0
     """Seed of everything: env, exploration, minibatches, initialization."""
+
+    def __post_init__(self) -> None:
+        for name in ("total_steps", "buffer_size", "eval_episodes"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}",
+                                  f"OnlineConfig.{name}: e.g. {getattr(OnlineConfig, name)}")
+        for name in ("learning_starts", "eval_every", "checkpoint_every"):
+            if getattr(self, name) < 0:  # 0: learning from the first step, no evaluations, no checkpoints
+                raise ConfigError(f"--{name.replace('_', '-')} must be >= 0, got {getattr(self, name)}",
+                                  f"OnlineConfig.{name}: e.g. {getattr(OnlineConfig, name)}")
 
 
 _FULL = mujoco.mjtState.mjSTATE_INTEGRATION

@@ -20,6 +20,7 @@ from ombrl.behavior.named import make_named
 from ombrl.data import load_dataset, write_d4rl
 from ombrl.data.summary import summarize
 from ombrl.envs import get_env_spec
+from ombrl.errors import ConfigError
 from ombrl.experiments import render
 from ombrl.experiments.evaluate import evaluate_run
 from ombrl.experiments.figures import plot_long_horizon
@@ -59,13 +60,19 @@ def _best_agent_clip(out: Path, agents: dict[str, AgentResult], seed: int) -> st
     return f"The best agent ({best}, one episode in the real env):\n\n![best agent](best_agent.gif)"
 
 
-def run_demo(out: Path, steps: int, seed: int, epochs: int = 15, mopo_updates: int = 2000,
+def run_demo(out: Path, *, steps: int, seed: int, epochs: int = 15, mopo_updates: int = 2000,
              overwrite: bool = False, sac: SACConfig = SACConfig()) -> Path:
     """Run every available stage into `out` and write `out/report.md`; returns the report path. `sac` is
     every MOPO agent's SAC.
 
     Rerunning with the same settings reuses the finished stages; other settings into the same `out` are
     refused by the first stage that differs, unless `overwrite`."""
+    sizes = (("steps", steps, "transitions of the demo's dataset, e.g. 20000"),
+             ("epochs", epochs, "training epochs of each model, e.g. 15"),
+             ("mopo-updates", mopo_updates, "SAC updates of each agent, e.g. 2000"))
+    for name, value, hint in sizes:
+        if value < 1:  # steps 0 would generate D4RL's 1M transitions
+            raise ConfigError(f"--{name} must be >= 1, got {value}", hint)
     out.mkdir(parents=True, exist_ok=True)
     spec = get_env_spec("hopper")
     console.rule("1. generate hopper-random (D4RL protocol: a randomly initialized SAC actor) on Hopper-v5")

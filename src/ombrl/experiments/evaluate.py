@@ -45,8 +45,15 @@ def pit_histogram(pit: np.ndarray) -> dict:
                                          for j in range(pit.shape[1])]}
 
 
+def check_scoring(max_horizon: int, n_samples: int, n_starts: int) -> None:
+    """ConfigError on long-horizon scoring settings no evaluation can run with."""
+    if max_horizon < 1 or n_samples < 1 or n_starts < 2:
+        raise ConfigError(f"--max-horizon and --n-samples must be >= 1, --n-starts >= 2 (got {max_horizon}, "
+                          f"{n_samples}, {n_starts})", "e.g. --max-horizon 10 --n-samples 50 --n-starts 100")
+
+
 def evaluate_run(run: Path, max_horizon: int = 20, n_samples: int = 100, n_starts: int = 200, seed: int = 0,
-                 figures: bool = True, target: str = "next", overwrite: bool = False,
+                 *, figures: bool = True, target: str = "next", overwrite: bool = False,
                  show: bool = True) -> dict:
     """All static metrics of the model in `run` on its held-out split; writes run/static_metrics.json.
 
@@ -56,6 +63,7 @@ def evaluate_run(run: Path, max_horizon: int = 20, n_samples: int = 100, n_start
     `show` prints the tables."""
     if target not in TARGET_NAMES:
         raise ConfigError(f"unknown target {target!r}", "use --target next (the paper's) or --target delta")
+    check_scoring(max_horizon, n_samples, n_starts)
     identity = {"model_identity": read_run_info(run).get("identity_hash"), "max_horizon": max_horizon,
                 "n_samples": n_samples, "n_starts": n_starts, "seed": seed, "target": target}
     path = run / METRICS_FILE

@@ -111,11 +111,23 @@ def sweep_models(dataset: Path, out: Path, grid: dict, *, train_subset: int = 50
                  on_done: Callable[[TrialOutcome], None] | None = None) -> dict:
     """Model HPO on `dataset` into `out`: every grid point on a `train_subset` fit split, scored on a
     `hpo_val_fraction` held-out split; then each family's best retrained on all but `final_val_fraction`
-    (and ENS = `ens_members` copies of the best DMDN). Writes and returns `out/models.json`."""
+    (and ENS = `ens_members` copies of the best DMDN); `final_epochs` None or 0 = `max_epochs`. Writes and
+    returns `out/models.json`."""
+    from ombrl.experiments.evaluate import check_scoring
     from ombrl.models.config import ModelConfig
     from ombrl.models.registry import derived_families, resolve_config
 
     evaluate = evaluate or EVALUATE
+    # checked before any trial trains: otherwise every trial (and its retries) fails after training
+    check_scoring(evaluate["max_horizon"], evaluate["n_samples"], evaluate["n_starts"])
+    for name, value in (("max-epochs", max_epochs), ("ens-members", ens_members)):
+        if value < 1:
+            raise ConfigError(f"--{name} must be >= 1, got {value}")
+    if final_epochs is not None and final_epochs < 0:
+        raise ConfigError(f"--final-epochs must be >= 0 (0 = --max-epochs), got {final_epochs}")
+    for name, value in (("hpo-val-fraction", hpo_val_fraction), ("final-val-fraction", final_val_fraction)):
+        if not 0.0 < value < 1.0:
+            raise ConfigError(f"--{name} must be in (0, 1), got {value}", "a share of the episodes")
     train = {"batch_size": 256, "max_epochs": max_epochs, "patience": patience, "seed": seed}
     trials, points = [], {}
     for fam, over in model_points(grid):
