@@ -77,7 +77,8 @@ def one_run(dataset: Path, runs: Path, results: Path, kind: str, recipe: str, se
     cfg = replace(arch(kind), **spec.pop("model", {}))
     tcfg = replace(base, seed=seed, **spec)
     t0 = time.perf_counter()
-    trained = train_model(dataset, folder, cfg, tcfg, train_subset=subset, progress=False)
+    trained = train_model(dataset=dataset, out=folder, arch=cfg, train=tcfg, train_subset=subset,
+                          progress=False)
     metrics = evaluate_run(folder, max_horizon=max_horizon, show=False)
     seconds = time.perf_counter() - t0
     out = results / "runs" / name

@@ -168,9 +168,8 @@ def two_datasets_and_a_model(tmp_path_factory):
     eps = make_episodes([60] * 6, [False] * 6)
     a = write_d4rl_v2(tmp / "a.hdf5", eps)
     b = write_d4rl_v2(tmp / "b.hdf5", make_episodes([60] * 6, [False] * 6, seed=1))
-    train_model(a, tmp / "model", ModelConfig(kind="dmdn", hidden=8, n_layers=1),
-                TrainConfig(max_epochs=1, batch_size=32),
-                env="hopper", progress=False)
+    train_model(dataset=a, out=tmp / "model", arch=ModelConfig(kind="dmdn", hidden=8, n_layers=1),
+                train=TrainConfig(max_epochs=1, batch_size=32), env="hopper", progress=False)
     return tmp, a, b
 
 
@@ -220,9 +219,8 @@ def test_eval_models_of_another_dataset_are_refused(two_datasets_and_a_model):
     from ombrl.models import ModelConfig, TrainConfig
 
     tmp, a, b = two_datasets_and_a_model
-    train_model(b, tmp / "model-b", ModelConfig(kind="dmdn", hidden=8, n_layers=1),
-                TrainConfig(max_epochs=1, batch_size=32),
-                env="hopper", progress=False)
+    train_model(dataset=b, out=tmp / "model-b", arch=ModelConfig(kind="dmdn", hidden=8, n_layers=1),
+                train=TrainConfig(max_epochs=1, batch_size=32), env="hopper", progress=False)
     from ombrl.experiments.stages import load_eval_models
 
     with pytest.raises(DatasetError, match="trained on dataset sha256"):

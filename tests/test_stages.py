@@ -90,3 +90,16 @@ def test_the_stages_refuse_sizes_they_cannot_run_with_before_any_work(tmp_path):
     assert OnlineConfig(eval_every=0, checkpoint_every=0).eval_every == 0  # 0 = off
     with pytest.raises(ConfigError, match="gamma must be in"):
         FQEConfig(gamma=1.0)
+
+
+def test_the_stage_functions_take_their_configs_by_keyword():
+    import inspect
+
+    from ombrl.experiments.stages import run_agent, run_model
+    from ombrl.experiments.train_model import train_model
+
+    for stage in (run_model, run_agent, train_model):
+        kinds = {p.kind for p in inspect.signature(stage).parameters.values()}
+        assert kinds == {inspect.Parameter.KEYWORD_ONLY}, stage.__name__
+    with pytest.raises(TypeError):
+        train_model(Path("x.hdf5"), Path("out"), ModelConfig(), None)  # type: ignore[misc]

@@ -170,8 +170,8 @@ class TrainBehavior:
 
         out = self.out or cache_dir() / "behavior" / f"{self.env}-sac-s{self.online.seed}"
         console.print(f"training SAC on {self.env} into {out} (resumes from its latest checkpoint)")
-        res = train_online(get_env_spec(self.env), out, self.online, self.sac, self.progress, self.overwrite,
-                           tensorboard=self.tensorboard)
+        res = train_online(get_env_spec(self.env), out, self.online, self.sac, progress=self.progress,
+                           overwrite=self.overwrite, tensorboard=self.tensorboard)
         if res.best is not None:
             console.print(f"best evaluation: return {res.best.return_mean:.1f} at step {res.best.step}")
 

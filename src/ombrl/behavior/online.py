@@ -154,7 +154,7 @@ class OnlineResult:
 
 
 def train_online(env_spec: EnvSpec, run: Path, cfg: OnlineConfig = OnlineConfig(),
-                 sac_cfg: SACConfig = SACConfig(), progress: bool = True, overwrite: bool = False,
+                 sac_cfg: SACConfig = SACConfig(), *, progress: bool = True, overwrite: bool = False,
                  on_eval: Callable[[dict], None] | None = None, tensorboard: bool = False) -> OnlineResult:
     """Train SAC online into `run` (resuming from its latest checkpoint); returns the learning curve.
 

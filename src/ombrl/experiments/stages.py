@@ -117,8 +117,10 @@ def run_model(*, dataset: Path, arch: ModelConfig, train: TrainConfig, out: Path
     out = out or default_model_folder(dataset, arch.kind, train.seed)
     tb = EventLog(out, tensorboard)
     try:
-        res = train_model(dataset, out, arch, train, env, split.val_fraction, split.train_subset,
-                          split.drop_nonfinite, progress, split.split_seed, split.stop_fraction, overwrite,
+        res = train_model(dataset=dataset, out=out, arch=arch, train=train, env=env,
+                          val_fraction=split.val_fraction, train_subset=split.train_subset,
+                          drop_nonfinite=split.drop_nonfinite, progress=progress, split_seed=split.split_seed,
+                          stop_fraction=split.stop_fraction, overwrite=overwrite,
                           on_epoch=tb.hook("epoch", "model"))
     finally:
         tb.close()
@@ -236,7 +238,7 @@ def run_agent(*, model_run: Path, mopo: MOPOConfig, sac: SACConfig, out: Path | 
         inputs["other_dataset"] = mismatch
     if others:  # only then: the identities of runs without them stay as they were
         inputs["eval_models"] = {name: ident for name, (ident, _) in others.items()}
-    res = train_mopo(model, data, spec, out, m, sac, progress, inputs=inputs, overwrite=overwrite,
+    res = train_mopo(model, data, spec, out, m, sac, progress=progress, inputs=inputs, overwrite=overwrite,
                      tensorboard=tensorboard, eval_models={name: mod for name, (_, mod) in others.items()},
                      keep_actors=keep_actors)
     if figures:

@@ -47,36 +47,37 @@ class TrainedModel:
         return min(self.history, key=lambda h: h["val_nll"])
 
 
-def train_model(dataset: Path, out: Path, cfg: ModelConfig, tcfg: TrainConfig, env: str | None = None,
+def train_model(*, dataset: Path, out: Path, arch: ModelConfig, train: TrainConfig, env: str | None = None,
                 val_fraction: float = 0.1, train_subset: int = 0, drop_nonfinite: bool = False,
                 progress: bool = True, split_seed: int = 0, stop_fraction: float = 0.1,
                 overwrite: bool = False, on_epoch: Callable[[dict], None] | None = None) -> TrainedModel:
-    """Train `cfg` on `dataset` into `out`; a rerun with the same folder resumes from its checkpoint.
+    """Train `arch` with `train` on `dataset` into `out`; a rerun with the same folder resumes from its
+    checkpoint.
 
     The dataset's episodes are split by `split_seed` (the same for every model of a dataset) into training
     and a held-out `val_fraction` that only the static metrics see; early stopping uses `stop_fraction` of the
     training episodes (split by the training seed), as rl_simulator does. `train_subset` then subsamples the
     rest for fitting (the paper's HPO: 50K training points). A folder holding a run of another configuration
     or dataset is refused unless `overwrite`. `on_epoch` gets each epoch's {epoch, train_nll, val_nll}."""
-    resolved = resolve_config(cfg)  # an unknown family or a bad field fails before the dataset loads
+    resolved = resolve_config(arch)  # an unknown family or a bad field fails before the dataset loads
     dataset = resolve_dataset_path(dataset)  # a Minari id names its folder
-    train, val, env_name = dataset_split(dataset, env, val_fraction, split_seed, drop_nonfinite)
-    fit_part, stop = stopping_split(train, stop_fraction, tcfg.seed)
+    rows, val, env_name = dataset_split(dataset, env, val_fraction, split_seed, drop_nonfinite)
+    fit_part, stop = stopping_split(rows, stop_fraction, train.seed)
     if train_subset:
-        fit_part = subsample(fit_part, train_subset, tcfg.seed)
-    tdict = asdict(tcfg)
+        fit_part = subsample(fit_part, train_subset, train.seed)
+    tdict = asdict(train)
     identity = {"dataset_sha256": dataset_checksum(dataset), "env": env_name, "val_fraction": val_fraction,
                 "split_seed": split_seed, "stop_fraction": stop_fraction, "train_subset": train_subset,
                 "drop_nonfinite": drop_nonfinite, "model": resolved.to_dict(),
-                "train": tcfg.identity()}
+                "train": train.identity()}
     claim_run(out, "model", identity, overwrite, info={
         "dataset": str(Path(dataset).resolve()), "env": env_name, "val_fraction": val_fraction,
         "split_seed": split_seed, "stop_fraction": stop_fraction, "train_subset": train_subset,
         "drop_nonfinite": drop_nonfinite, "n_train": len(fit_part), "n_stop": len(stop), "n_val": len(val),
-        "model": cfg.to_dict(), "train": tdict})
-    console.print(f"training {cfg.kind} on {len(fit_part)} transitions, early stopping on {len(stop)}, "
+        "model": arch.to_dict(), "train": tdict})
+    console.print(f"training {arch.kind} on {len(fit_part)} transitions, early stopping on {len(stop)}, "
                   f"{len(val)} held out for evaluation -> {out}")
-    model, hist = fit(cfg, fit_part, stop, tcfg, out, progress, on_epoch)
+    model, hist = fit(arch, fit_part, stop, train, out, progress, on_epoch)
     res = TrainedModel(model, tuple(hist))
     best = res.best
     console.print(f"best epoch {best['epoch']}: early-stopping NLL {best['val_nll']:.4f}; model saved in "

@@ -375,7 +375,7 @@ class _Progress:
 
 
 def train_mopo(model: FittedModel, data: Transitions, env: EnvSpec, run: Path, cfg: MOPOConfig = MOPOConfig(),
-               sac_cfg: SACConfig = SACConfig(), progress: bool = True,
+               sac_cfg: SACConfig = SACConfig(), *, progress: bool = True,
                on_round: Callable[[dict], None] | None = None,
                on_eval: Callable[[dict], None] | None = None, inputs: dict | None = None,
                overwrite: bool = False, tensorboard: bool = False,
