@@ -66,10 +66,11 @@ def test_the_stage_api_refuses_a_split_that_leaves_a_part_empty(field, value):
 
 def test_the_stages_refuse_sizes_they_cannot_run_with_before_any_work(tmp_path):
     from ombrl.agents.fqe import FQEConfig
+    from ombrl.agents.sac import SACConfig
     from ombrl.behavior.online import OnlineConfig
     from ombrl.experiments.demo import run_demo
     from ombrl.experiments.evaluate import evaluate_run
-    from ombrl.experiments.protocol import sweep_models
+    from ombrl.experiments.protocol import sweep_agents, sweep_models
 
     missing = tmp_path / "none"  # reading it would be a different error: the check comes first
     with pytest.raises(ConfigError, match="--n-starts >= 2"):
@@ -81,6 +82,8 @@ def test_the_stages_refuse_sizes_they_cannot_run_with_before_any_work(tmp_path):
     with pytest.raises(ConfigError, match="--n-samples must be >= 1"):
         sweep_models(missing, tmp_path / "sweep", {}, evaluate={"max_horizon": 2, "n_samples": 0,
                                                                 "n_starts": 4, "seed": 0})
+    with pytest.raises(ConfigError, match="no model runs given"):
+        sweep_agents([], tmp_path / "sweep", {}, MOPOConfig(), SACConfig())
     with pytest.raises(ConfigError, match="--steps must be >= 1"):
         run_demo(tmp_path / "demo", steps=0, seed=0)
     assert not (tmp_path / "demo").exists() and not (tmp_path / "sweep").exists()

@@ -464,8 +464,6 @@ class SweepAgents(_SweepEngine):
         from ombrl.experiments.grids import PAPER_AGENT_GRID, load_grid
         from ombrl.experiments.protocol import SelectedPoint, sweep_agents
 
-        if not self.model:
-            raise ConfigError("no model runs given", "pass --model RUN [RUN ...]")
         grid = load_grid(self.grid, PAPER_AGENT_GRID)
         summary = sweep_agents(list(self.model), self.out, grid, self.mopo, self.sac, seeds=self.seeds,
                                round_transitions=self.round_transitions, cross_eval=self.cross_eval,

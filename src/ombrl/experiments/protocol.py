@@ -256,6 +256,8 @@ def sweep_agents(model_runs: list[Path], out: Path, grid: dict, base, sac, *, se
     from ombrl.models.registry import family
     from ombrl.runfolder import read_run_info
 
+    if not model_runs:
+        raise ConfigError("no model runs given", "pass --model RUN [RUN ...]")
     if seeds < 1:
         raise ConfigError(f"--seeds must be >= 1, got {seeds}")
     names = [Path(r).name for r in model_runs]
