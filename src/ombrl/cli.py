@@ -173,8 +173,8 @@ class TrainBehavior:
 
         out = self.out or cache_dir() / "behavior" / f"{self.env}-sac-s{self.online.seed}"
         console.print(f"training SAC on {self.env} into {out} (resumes from its latest checkpoint)")
-        res = train_online(get_env_spec(self.env), out, self.online, self.sac, self.progress, self.overwrite,
-                           tensorboard=self.tensorboard, command=command)
+        res = train_online(get_env_spec(self.env), out, self.online, self.sac, progress=self.progress,
+                           overwrite=self.overwrite, tensorboard=self.tensorboard, command=command)
         if res.best is not None:
             console.print(f"best evaluation: return {res.best.return_mean:.1f} at step {res.best.step}")
 
@@ -210,31 +210,6 @@ class ShipPolicies:
         for level, p in chosen.items():
             console.print(f"{level}: step {p['step']}, return {p['return_mean']:.1f} "
                           f"(normalized {spec.normalized_score(p['return_mean']):.1f})")
-
-
-def check_scoring(max_horizon: int, n_samples: int, n_starts: int) -> None:
-    """ConfigError on long-horizon scoring settings no evaluation can run with."""
-    if max_horizon < 1 or n_samples < 1 or n_starts < 2:
-        raise ConfigError(f"--max-horizon and --n-samples must be >= 1, --n-starts >= 2 (got {max_horizon}, "
-                          f"{n_samples}, {n_starts})", "e.g. --max-horizon 10 --n-samples 50 --n-starts 100")
-
-
-def check_training(train: TrainConfig, val_fraction: float = 0.1, stop_fraction: float = 0.1,
-                   train_subset: int = 0) -> None:
-    """ConfigError, naming the option, on training settings that would crash mid-run or save an untrained
-    model (a zero batch, no epochs, an empty split)."""
-    for name in ("max_epochs", "batch_size", "val_batch", "checkpoint_every"):
-        if getattr(train, name) < 1:
-            raise ConfigError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(train, name)}")
-    if train.patience < 0:
-        raise ConfigError(f"--patience must be >= 0, got {train.patience}",
-                          "epochs without a better early-stopping NLL before training stops, e.g. 10")
-    for name, value in (("val-fraction", val_fraction), ("stop-fraction", stop_fraction)):
-        if not 0.0 < value < 1.0:
-            raise ConfigError(f"--{name} must be in (0, 1), got {value}",
-                              "a share of the episodes, e.g. 0.1")
-    if train_subset < 0:
-        raise ConfigError(f"--train-subset must be >= 0 (0 = all), got {train_subset}")
 
 
 @dataclass
@@ -276,7 +251,6 @@ class TrainModel:
     def run(self, command: str | None = None) -> None:
         from ombrl.experiments.stages import DataSplit, run_model
 
-        check_training(self.train, self.val_fraction, self.stop_fraction, self.train_subset)
         split = DataSplit(self.val_fraction, self.split_seed, self.stop_fraction, self.train_subset,
                           self.drop_nonfinite)
         run_model(dataset=self.dataset, arch=self.arch, train=self.train, out=self.out, split=split,
@@ -309,9 +283,9 @@ class Evaluate:
     def run(self) -> None:
         from ombrl.experiments.evaluate import evaluate_run
 
-        check_scoring(self.max_horizon, self.n_samples, self.n_starts)
-        evaluate_run(self.model, self.max_horizon, self.n_samples, self.n_starts, self.seed, self.figures,
-                     self.target, self.overwrite)
+        evaluate_run(self.model, max_horizon=self.max_horizon, n_samples=self.n_samples,
+                     n_starts=self.n_starts, seed=self.seed, figures=self.figures, target=self.target,
+                     overwrite=self.overwrite)
         console.print(f"wrote {STATIC.path(self.model)}" + (f" and {FIGURES.path(self.model)}/"
                                                               if self.figures else ""))
 
@@ -442,21 +416,10 @@ class SweepModels(_SweepEngine):
         dataset = resolve_dataset_path(self.dataset)
         if not dataset.exists():
             raise DatasetError(f"dataset {self.dataset} does not exist", "pass --dataset PATH or a Minari id")
-        # checked before any trial trains: otherwise every trial (and its retries) fails after training
-        check_scoring(self.max_horizon, self.n_samples, self.n_starts)
-        for name, value in (("max-epochs", self.max_epochs), ("ens-members", self.ens_members)):
-            if value < 1:
-                raise ConfigError(f"--{name} must be >= 1, got {value}")
-        if self.final_epochs < 0:
-            raise ConfigError(f"--final-epochs must be >= 0 (0 = --max-epochs), got {self.final_epochs}")
-        for name, value in (("hpo-val-fraction", self.hpo_val_fraction),
-                            ("final-val-fraction", self.final_val_fraction)):
-            if not 0.0 < value < 1.0:
-                raise ConfigError(f"--{name} must be in (0, 1), got {value}", "a share of the episodes")
         grid = load_grid(self.grid, PAPER_MODEL_GRID)
         summary = sweep_models(dataset, self.out, grid, train_subset=self.train_subset,
                                hpo_val_fraction=self.hpo_val_fraction, max_epochs=self.max_epochs,
-                               final=self.final, final_epochs=self.final_epochs or None,
+                               final=self.final, final_epochs=self.final_epochs,
                                final_val_fraction=self.final_val_fraction, ens_members=self.ens_members,
                                seed=self.seed, evaluate={"max_horizon": self.max_horizon,
                                                          "n_samples": self.n_samples,
@@ -504,8 +467,6 @@ class SweepAgents(_SweepEngine):
         from ombrl.experiments.grids import PAPER_AGENT_GRID, load_grid
         from ombrl.experiments.protocol import SelectedPoint, sweep_agents
 
-        if not self.model:
-            raise ConfigError("no model runs given", "pass --model RUN [RUN ...]")
         grid = load_grid(self.grid, PAPER_AGENT_GRID)
         summary = sweep_agents(list(self.model), self.out, grid, self.mopo, self.sac, seeds=self.seeds,
                                round_transitions=self.round_transitions, cross_eval=self.cross_eval,
@@ -751,8 +712,6 @@ class Select:
         metrics = [name for name, _, _ in CORR_METRICS]
         if self.metric not in metrics:
             raise ConfigError(f"unknown static metric {self.metric!r}", f"use one of: {', '.join(metrics)}")
-        if self.fqe:
-            self.fqe_config.check()
         if self.eval_model or self.fqe:  # no runs (of --dataset) is said before the slow part
             sel.candidates(self.runs, self.dataset)
         if self.eval_model:  # after the checks: it is the slow part
@@ -899,12 +858,8 @@ class Demo:
     def run(self, command: str | None = None) -> None:
         from ombrl.experiments.demo import run_demo
 
-        sizes = (("steps", self.steps), ("epochs", self.epochs), ("mopo-updates", self.mopo_updates))
-        for name, value in sizes:
-            if value < 1:  # --steps 0 would generate D4RL's 1M transitions
-                raise ConfigError(f"--{name} must be >= 1, got {value}")
-        run_demo(self.out, self.steps, self.seed, self.epochs, self.mopo_updates, self.overwrite, self.sac,
-                 command=command)
+        run_demo(self.out, steps=self.steps, seed=self.seed, epochs=self.epochs,
+                 mopo_updates=self.mopo_updates, overwrite=self.overwrite, sac=self.sac, command=command)
 
 
 COMMANDS: dict[str, type | dict[str, type]] = {

@@ -49,6 +49,15 @@ class DataSplit:
     drop_nonfinite: bool = False
     """Drop the dataset's episodes with a NaN/inf row instead of refusing the dataset."""
 
+    def __post_init__(self) -> None:
+        for name, value in (("val_fraction", self.val_fraction), ("stop_fraction", self.stop_fraction)):
+            if not 0.0 < value < 1.0:  # also NaN
+                raise ConfigError(f"--{name.replace('_', '-')} must be in (0, 1), got {value}",
+                                  f"DataSplit.{name}: a share of the episodes, e.g. 0.1")
+        if self.train_subset < 0:
+            raise ConfigError(f"--train-subset must be >= 0 (0 = all), got {self.train_subset}",
+                              "DataSplit.train_subset: training transitions to fit on, e.g. 50000")
+
 
 @dataclass(frozen=True)
 class ModelRunResult:
@@ -110,8 +119,10 @@ def run_model(*, dataset: Path, arch: ModelConfig, train: TrainConfig, out: Path
     out = out or default_model_folder(dataset, arch.kind, train.seed)
     tb = EventLog(out, tensorboard)
     try:
-        res = train_model(dataset, out, arch, train, env, split.val_fraction, split.train_subset,
-                          split.drop_nonfinite, progress, split.split_seed, split.stop_fraction, overwrite,
+        res = train_model(dataset=dataset, out=out, arch=arch, train=train, env=env,
+                          val_fraction=split.val_fraction, train_subset=split.train_subset,
+                          drop_nonfinite=split.drop_nonfinite, progress=progress, split_seed=split.split_seed,
+                          stop_fraction=split.stop_fraction, overwrite=overwrite,
                           on_epoch=tb.hook("epoch", "model"), command=command)
     finally:
         tb.close()
@@ -231,7 +242,7 @@ def run_agent(*, model_run: Path, mopo: MOPOConfig, sac: SACConfig, out: Path | 
         inputs["other_dataset"] = mismatch
     if others:  # only then: the identities of runs without them stay as they were
         inputs["eval_models"] = {name: ident for name, (ident, _) in others.items()}
-    res = train_mopo(model, data, spec, out, m, sac, progress, inputs=inputs, overwrite=overwrite,
+    res = train_mopo(model, data, spec, out, m, sac, progress=progress, inputs=inputs, overwrite=overwrite,
                      tensorboard=tensorboard, eval_models={name: mod for name, (_, mod) in others.items()},
                      keep_actors=keep_actors, command=command)
     if figures:
