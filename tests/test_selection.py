@@ -302,7 +302,9 @@ def test_a_torn_last_line_stays_one_skipped_line(tmp_path):
     """A kill mid-write leaves a line without its newline; the next append must not glue onto it."""
     path = tmp_path / "fqe.jsonl"
     path.write_text('{"updates": 10, "fqe": 1.0, "fqe_config": {}}\n{"updates": 20, "fq')
-    sel.append_lines(path, '{"updates": 30, "fqe": 3.0, "fqe_config": {}}\n')
+    from ombrl.runs import FQE, append_lines
+
+    append_lines(tmp_path, FQE, [{"updates": 30, "fqe": 3.0, "fqe_config": {}}])
     assert sel._fqe_lines(tmp_path, {}) == {10: 1.0, 30: 3.0}
 
 

@@ -68,8 +68,25 @@ def _sweep_cmd(tiny, grid, out, *extra):
             "--out", str(out), "--no-final", *TINY, *extra]
 
 
+def fail_in(monkeypatch, folder: Path) -> None:
+    """Make the sweep's trials in `folder` raise (each of its attempts), the others run as they would."""
+    from ombrl.experiments import sweep
+
+    for kind, run in list(sweep.RUNNERS.items()):
+        def failing(params: dict, at: Path, command: str | None, run=run) -> dict:
+            if Path(at).resolve() == Path(folder).resolve():
+                raise RuntimeError(f"the trial in {at} failed on purpose")
+            return run(params, at, command)
+
+        monkeypatch.setitem(sweep.RUNNERS, kind, failing)
+
+
+INJECT = Path(__file__).parent / "inject"
+"""tests/inject/sitecustomize.py: what the processes a test starts (Ray's workers) are made to do."""
+
+
 def test_a_failing_trial_is_retried_then_reported(tiny, tmp_path, monkeypatch):
-    monkeypatch.setenv("OMBRL_TEST_FAIL_TRIAL", "darmdn-hidden8-n_layers1")
+    fail_in(monkeypatch, tmp_path / "s" / "hpo" / "darmdn-hidden8-n_layers1")
     summary = sweep_models(tiny, tmp_path / "s", {"darmdn": {"hidden": [8, 12], "n_layers": [1]}},
                            train_subset=1000, max_epochs=1, final=False, engine="sequential", retries=1,
                            evaluate={"max_horizon": 2, "n_samples": 3, "n_starts": 4, "seed": 0})
@@ -114,7 +131,8 @@ def test_a_node_sees_a_folder_only_when_it_reads_the_drivers_token_there(tmp_pat
     assert rep["unseen"] == [str(other), str(lone)] and rep["unwritable"] == []
     assert rep["missing"] == [str(tmp_path / "no")]
     assert (shared / cluster.PROBE_DIR / "t0k3n.node.answer").is_file()  # what the driver reads back
-    monkeypatch.setenv(cluster.UNMOUNTED_ENV, str(shared))
+    sees = cluster.node_sees
+    monkeypatch.setattr(cluster, "node_sees", lambda p: not p.startswith(str(shared)) and sees(p))
     rep = cluster._probe([str(shared)], "t0k3n", [str(shared / "x"), str(data)], "t0k3n.node.answer")
     assert rep["unseen"] == [str(shared)] and rep["missing"] == [str(shared / "x")]
 
@@ -127,7 +145,7 @@ def test_an_attempt_outlived_by_a_later_one_leaves_the_record_to_it(tmp_path, mo
     trial = sweep.Trial("t", "model", str(tmp_path / "t"), {"x": 1})
     depth = []
 
-    def runner(params: dict, folder: Path) -> dict:
+    def runner(params: dict, folder: Path, command: str | None) -> dict:
         depth.append(1)
         if len(depth) == 1:  # the first attempt: the later one starts, runs and finishes inside it
             assert sweep.execute_trial(trial) == {"by": "second"}
@@ -197,11 +215,11 @@ def test_a_cluster_sweep_checks_its_nodes_survives_losing_one_and_equals_the_seq
     ray = pytest.importorskip("ray")
     from ray.cluster_utils import Cluster
 
-    from ombrl.experiments.cluster import UNMOUNTED_ENV
-    from ombrl.experiments.sweep import HOLD_ENV
-
     release = tmp_path / "release"  # every trial waits, once started, until it exists
-    monkeypatch.setenv(HOLD_ENV, str(release))  # before the cluster starts: its nodes' workers inherit it
+    # before the cluster starts: its nodes' workers inherit them
+    monkeypatch.setenv("OMBRL_INJECT_HOLD", str(release))
+    path = os.environ.get("PYTHONPATH")
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(INJECT), path] if path else [str(INJECT)]))
 
     grid = _grid(tmp_path, {"dmdn": {"hidden": [8, 16], "n_layers": [1]}})
     env = {**os.environ, "JAX_PLATFORMS": "cpu"}
@@ -210,7 +228,7 @@ def test_a_cluster_sweep_checks_its_nodes_survives_losing_one_and_equals_the_seq
     try:
         # a node whose disk lacks the sweep's folder (the stand-in for a second machine without the mount)
         hidden = os.path.commonpath([tmp_path, tiny.resolve()])  # the sweep's folder and its dataset
-        blind = cluster.add_node(num_cpus=1, env_vars={UNMOUNTED_ENV: hidden})
+        blind = cluster.add_node(num_cpus=1, env_vars={"OMBRL_INJECT_UNSEEN": hidden})
         try:  # in this process (the CLI's exit 2 for a ConfigError is checked for every command elsewhere)
             with pytest.raises(ConfigError, match="1 of the cluster's 2 nodes cannot see") as refused:
                 sweep_models(tiny, tmp_path / "blind", {"dmdn": {"hidden": [8], "n_layers": [1]}},
@@ -404,7 +422,7 @@ def test_sweep_agents_cli_selects_a_point_and_reruns_it_with_seeds(tiny, tmp_pat
     # a grid point that fails (as an interruption kills points mid-run): no point is selected from the rest,
     # which could be another than the whole grid's, and no seed of it runs
     failing = "model-" + Path(entry["grid"][1]["folder"]).name
-    monkeypatch.setenv("OMBRL_TEST_FAIL_TRIAL", failing)
+    fail_in(monkeypatch, tmp_path / "partial" / "model" / Path(entry["grid"][1]["folder"]).name)
     capsys.readouterr()
     with pytest.raises(SystemExit) as exit_:
         main(sweep(tmp_path / "partial"))

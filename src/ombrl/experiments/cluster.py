@@ -25,14 +25,11 @@ PROBE_TIMEOUT_S = 120
 """How long a node may take to run the check (it may have to start a worker process first)."""
 ANSWER_WAIT_S = 30
 """How long a file written on one machine may take to appear on another's view of a shared folder."""
-# A path prefix that a node started with this variable in its environment treats as not mounted there: the
-# tests' stand-in for a second machine's disk, since every node of a one-machine test cluster shares one disk.
-UNMOUNTED_ENV = "OMBRL_TEST_UNMOUNTED"
 
 
-def _mounted(path: str) -> bool:
-    hidden = os.environ.get(UNMOUNTED_ENV)
-    return not (hidden and (path == hidden or path.startswith(hidden.rstrip("/") + "/")))
+def node_sees(path: str) -> bool:
+    """Whether this node has `path` at all (a folder not mounted here, an input not copied here)."""
+    return os.path.exists(path)
 
 
 def _appeared(expected: dict[Path, str | None]) -> set[Path]:
@@ -55,7 +52,7 @@ def _appeared(expected: dict[Path, str | None]) -> set[Path]:
 def _probe(folders: list[str], token: str, inputs: list[str], answer_name: str) -> dict:
     """Runs on one node: the shared folders in which it cannot read the driver's token or cannot write its
     answer, and the inputs it cannot see."""
-    tokens = {f: Path(f, PROBE_DIR, f"{token}.token") for f in folders if _mounted(f)}
+    tokens = {f: Path(f, PROBE_DIR, f"{token}.token") for f in folders if node_sees(f)}
     seen = _appeared({p: token for p in tokens.values()})
     unseen = [f for f in folders if tokens.get(f) not in seen]
     unwritable = []
@@ -65,7 +62,7 @@ def _probe(folders: list[str], token: str, inputs: list[str], answer_name: str) 
                 Path(folder, PROBE_DIR, answer_name).write_text(socket.gethostname())
             except OSError:
                 unwritable.append(folder)
-    missing = [p for p in inputs if not (_mounted(p) and os.path.exists(p))]
+    missing = [p for p in inputs if not node_sees(p)]
     return {"host": socket.gethostname(), "unseen": unseen, "unwritable": unwritable, "missing": missing}
 
 

@@ -110,10 +110,7 @@ def finished_result(trial: Trial) -> dict | None:
     rec = read_trial(trial.folder)
     if rec is None:
         return None
-    if "params" in rec:
-        same = identity_hash(result_params(rec["params"])) == identity_hash(result_params(trial.params))
-    else:  # a record without its parameters: only its hash of all of them
-        same = rec.get("params_hash") == identity_hash(trial.params)
+    same = identity_hash(result_params(rec.get("params", {}))) == identity_hash(result_params(trial.params))
     return rec["result"] if same and dataset_change(trial) is None else None
 
 
@@ -211,10 +208,6 @@ def execute_trial(trial: Trial, command: str | None = None) -> dict:
         f.write(f"{_stamp(started)} pid {os.getpid()}\n".encode())
         f.flush()  # the O_APPEND write lands at the log's end now, and the offset after it ends this line
         mine = f.tell()  # (on one machine's disk: appends over NFS from several machines are not atomic)
-    if os.environ.get("OMBRL_TEST_FAIL_TRIAL") == trial.name:  # lets the tests make one trial raise
-        raise RuntimeError(f"trial {trial.name} failed on purpose (OMBRL_TEST_FAIL_TRIAL)")
-    if os.environ.get(HOLD_ENV):
-        _hold(Path(os.environ[HOLD_ENV]))
     result = RUNNERS[trial.kind](trial.params, folder, command)
     ended = time.time()
     logged = log.read_bytes()
@@ -229,19 +222,6 @@ def execute_trial(trial: Trial, command: str | None = None) -> dict:
                                  "timing": TrialTiming(starts, _stamp(started), _stamp(ended),
                                                        round(ended - started, 1)).to_json()})
     return result
-
-
-HOLD_ENV = "OMBRL_TEST_HOLD_TRIALS"
-"""Lets the tests hold every trial just after its start is logged, until the file this names exists (so a
-test can lose a node while its trial is surely unfinished, however loaded the machine)."""
-
-
-def _hold(release: Path, timeout_s: float = 900.0) -> None:
-    deadline = time.time() + timeout_s
-    while not release.exists():
-        if time.time() > deadline:
-            raise RuntimeError(f"{HOLD_ENV}: {release} did not appear within {timeout_s:.0f} s")
-        time.sleep(0.1)
 
 
 def _stamp(t: float) -> str:
