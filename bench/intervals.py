@@ -15,7 +15,7 @@ import warnings
 import numpy as np
 
 from machine import print_machine
-from ombrl.experiments import intervals
+from ombrl.report import intervals
 
 
 def rliable_mean_and_iqm(scores: list[float], reps: int) -> list[float]:

@@ -78,7 +78,7 @@ def pytest_terminal_summary(terminalreporter) -> None:
 def few_bootstrap_reps(monkeypatch):
     """Reports in tests bootstrap their intervals 200 times, not 2000: what the tests check does not
     depend on the bootstrap's size, their time does."""
-    from ombrl.experiments import intervals
+    from ombrl.report import intervals
 
     monkeypatch.setattr(intervals, "REPS", 200)
 

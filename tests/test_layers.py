@@ -1,5 +1,6 @@
 """The package's layering: no module imports a layer above its own (envs -> data -> models -> metrics ->
-agents -> behavior/mopo -> experiments -> cli), checked on every import statement, lazy ones included."""
+agents -> behavior/mopo -> report -> experiments -> select -> cli), checked on every import statement, lazy
+ones included. The report sits below the stage API and the protocol, which draw its figures and build it."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ ROOT = Path(ombrl.__file__).parent
 RANK = {"errors": 0, "atomic": 0, "progress": 0, "runs": 0, "nn": 0, "tblog": 0, "checkpoint": 0,
         "digest": 0,
         "envs": 1, "data": 2, "models": 3, "metrics": 4, "agents": 5, "evaluation": 5,
-        "behavior": 6, "mopo": 6, "experiments": 7, "cli": 8}
+        "behavior": 6, "mopo": 6, "report": 7, "experiments": 8, "select": 9, "cli": 10}
 
 
 def _layer(module: str) -> str:
@@ -50,6 +51,16 @@ def test_no_module_imports_a_layer_above_it():
 
 def test_the_layer_check_catches_an_upward_import(tmp_path):
     bad = tmp_path / "x.py"
-    bad.write_text("def f():\n    from ombrl.experiments.figures import write_agent_figures\n")
-    assert _imports(bad) == ["ombrl.experiments.figures"]
+    bad.write_text("def f():\n    from ombrl.report.figures import write_agent_figures\n")
+    assert _imports(bad) == ["ombrl.report.figures"]
     assert RANK[_layer(_imports(bad)[0])] > RANK["agents"]
+
+
+def test_select_reads_the_run_index_without_the_report_renderers():
+    import subprocess
+    import sys
+
+    code = ("import sys, ombrl.select; print(sorted(m for m in sys.modules if m.startswith('ombrl.report.')))")
+    loaded = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert "ombrl.report.runs_index" in loaded
+    assert not {"ombrl.report.render", "ombrl.report.build", "ombrl.report.tables"} & set(eval(loaded)), loaded

@@ -18,9 +18,10 @@ from scipy import stats
 
 from ombrl.cli import main
 from ombrl.errors import DatasetError
-from ombrl.experiments import render
-from ombrl.experiments.render import Link, Table
-from ombrl.experiments.report import build_report, gaussian_ci90, t_ci90, table2_line
+from ombrl.report import render
+from ombrl.report.build import build_report
+from ombrl.report.data import gaussian_ci90, t_ci90, table2_line
+from ombrl.report.render import Link, Table
 from ombrl.runs import claim_run, write_json
 
 DATASET = "/data/hopper-medium-n1000-s0.hdf5"
@@ -83,7 +84,7 @@ def test_interval_metrics_equal_rliables():
     unequal run counts included; and so do the intervals built on them."""
     from rliable import library, metrics
 
-    from ombrl.experiments import intervals
+    from ombrl.report import intervals
 
     rng = np.random.default_rng(0)
     for trial in range(200):
@@ -117,7 +118,7 @@ def test_interval_metrics_equal_rliables():
 
 
 def test_rliable_estimates_against_closed_forms():
-    from ombrl.experiments.intervals import mean_and_iqm, probability_of_improvement
+    from ombrl.report.intervals import mean_and_iqm, probability_of_improvement
 
     x = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 100.0]
     mean, iqm = mean_and_iqm(x)
@@ -221,7 +222,7 @@ def test_the_other_seeds_mean_leaves_out_the_seed_that_chose(tmp_path):
 def test_ks1_is_the_rollouts_first_step_not_the_one_step_ks():
     """The one-step KS and KS(1) read different numbers of static_metrics.json (DARMDN's are 0.025 and 0.10
     in the study): here they rank three models oppositely, and each correlation follows its own."""
-    from ombrl.experiments.report import correlations
+    from ombrl.report.data import correlations
 
     def static(one_step: float, rollout: float) -> dict:
         return {"aggregate": {"KS": one_step}, "long_horizon": {"L": [1], "R2": [0.9], "KS": [rollout]}}
@@ -235,7 +236,7 @@ def test_ks1_is_the_rollouts_first_step_not_the_one_step_ks():
 def test_the_papers_figures_are_typed_once():
     """Table 3's paper column is its Table 2's figure, which the findings quote too; no other source file
     types a paper figure, at that precision or shortened."""
-    from ombrl.experiments import findings, literature
+    from ombrl.report import findings, literature
 
     assert findings.PAPER_DYNAMIC is literature.PAPER_DYNAMIC
     for level, row in literature.PAPER_DYNAMIC.items():
@@ -434,7 +435,7 @@ def test_one_table_type_renders_markdown_latex_and_html(tmp_path):
 
 
 def test_pit_findings_from_the_kept_histograms():
-    from ombrl.experiments.findings import ens_pit, pit_centre_mass
+    from ombrl.report.findings import ens_pit, pit_centre_mass
 
     def static(centre: int, edge: int) -> dict:  # 20 bins: 10 in [0.25, 0.75], 5 on each side
         return {"pit_histogram": {"bins": 20, "counts": [[edge] * 5 + [centre] * 10 + [edge] * 5] * 3}}
@@ -456,8 +457,8 @@ def test_pit_findings_from_the_kept_histograms():
 
 
 def test_three_family_claims_need_the_three_families():
-    from ombrl.experiments.findings import dynamic, one_step_order
-    from ombrl.experiments.intervals import Estimate
+    from ombrl.report.findings import dynamic, one_step_order
+    from ombrl.report.intervals import Estimate
 
     def static(lr: float, ks: float) -> dict:
         return {"aggregate": {"LR": lr, "KS": ks}}

@@ -10,12 +10,13 @@ import numpy as np
 import pytest
 
 from conftest import random_walk_model, tiny_data
+from ombrl import select as sel
 from ombrl.agents.sac import SACConfig
 from ombrl.cli import main
 from ombrl.envs import get_env_spec
 from ombrl.errors import ConfigError
-from ombrl.experiments import selection as sel
 from ombrl.mopo.train import MOPOConfig, train_mopo
+from ombrl.runs.files import FQE, append_lines
 
 
 def test_regret_and_spearman_match_hand_values():
@@ -302,8 +303,8 @@ def test_a_torn_last_line_stays_one_skipped_line(tmp_path):
     """A kill mid-write leaves a line without its newline; the next append must not glue onto it."""
     path = tmp_path / "fqe.jsonl"
     path.write_text('{"updates": 10, "fqe": 1.0, "fqe_config": {}}\n{"updates": 20, "fq')
-    sel.append_lines(path, '{"updates": 30, "fqe": 3.0, "fqe_config": {}}\n')
-    assert sel._fqe_lines(tmp_path, {}) == {10: 1.0, 30: 3.0}
+    append_lines(tmp_path, FQE, [{"updates": 30, "fqe": 3.0, "fqe_config": {}}])
+    assert sel.fqe_lines(tmp_path, {}) == {10: 1.0, 30: 3.0}
 
 
 def test_unfinished_runs_are_left_out_of_validation_and_a_torn_curve_line_is_skipped(tmp_path, capsys):
@@ -461,7 +462,7 @@ def test_a_nan_estimate_leaves_its_configuration_unscored_wherever_it_falls(tmp_
         points[where]["model_return"] = float("nan")
         _agent(root / "h5-s0", 0, 5, points)
         _agent(root / "h50-s0", 0, 50, [_point(10, 20, 600), _point(20, 5, 700)])
-        groups = sel._configurations(sel.candidates(root)["hopper-medium"])
+        groups = sel.group_configurations(sel.candidates(root)["hopper-medium"])
         estimates = sorted((k, sel.configuration_estimate(runs, sel.ESTIMATORS["own-model"]))
                            for k, runs in groups.items())
         assert [e is None for _, e in estimates] == [json.loads(k)["mopo"]["horizon"] == 5

@@ -13,7 +13,7 @@ REGISTRY = "models/registry.py"
 # families (Table 4's settings, its published results and the families its findings name). Only these
 # assignments may name one, and each is checked to name registered families.
 DATA_TABLES = {"experiments/presets.py": {"TABLE4"},
-               "experiments/literature.py": {"PAPER_STATIC", "PAPER_DYNAMIC", "PAPER_ORDER",
+               "report/literature.py": {"PAPER_STATIC", "PAPER_DYNAMIC", "PAPER_ORDER",
                                              "PAPER_PIT_PILED", "PAPER_LONG_HORIZON", "PAPER_BEST"}}
 
 
@@ -63,7 +63,8 @@ def test_no_module_outside_the_registry_names_a_family():
 
 def _families_named() -> dict[str, list[str]]:
     """Every family each data table names (its keys, or its values where it lists families)."""
-    from ombrl.experiments import literature, presets
+    from ombrl.experiments import presets
+    from ombrl.report import literature
 
     return {"TABLE4": [f for row in presets.TABLE4.values() for f in row],
             "PAPER_STATIC": [f for row in literature.PAPER_STATIC.values() for f in row],

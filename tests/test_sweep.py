@@ -350,7 +350,7 @@ def test_study_preset_trains_table4_finals_without_hpo_and_stops_after_models(tm
     assert sorted(summary["final"]) == ["darmdn", "ens"]
     # a fresh machine, its clone and dataset cache elsewhere: the archive restores the run folders (their
     # paths moved to this machine's) and nothing trains again
-    from ombrl.experiments.report import build_report
+    from ombrl.report import build_report
 
     shutil.rmtree(out)
     out = tmp_path / "elsewhere" / "rep"

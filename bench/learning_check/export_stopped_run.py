@@ -10,7 +10,7 @@ import sys
 from pathlib import Path
 
 from ombrl.checkpoint import Checkpointer
-from ombrl.experiments.figures import write_agent_figures
+from ombrl.report.figures import write_agent_figures
 from ombrl.runs import CHECKPOINT, CURVE, RESULTS, ROUNDS, read_config, write_lines, write_record
 
 

@@ -301,9 +301,9 @@ class Compare:
 
     def run(self) -> None:
         from ombrl.experiments.evaluate import load_metrics
-        from ombrl.experiments.figures import plot_long_horizon
-        from ombrl.experiments.selection import run_names
-        from ombrl.experiments.tables import latex_table, markdown_table
+        from ombrl.report.figures import plot_long_horizon
+        from ombrl.report.static_table import latex_table, markdown_table
+        from ombrl.select import run_names
 
         if not self.runs:
             raise ConfigError("no run folders to compare", "pass one or more evaluated run folders, e.g. "
@@ -534,7 +534,7 @@ class Reproduce(_SweepEngine):
                         archive=self.archive)
         if self.dry_run:
             return
-        from ombrl.experiments.report import table2_line
+        from ombrl.report import table2_line
 
         for row in res["table2"]:
             console.print(table2_line(row))
@@ -616,7 +616,7 @@ class Report:
     """Draw the correlation and learning-curve figures (and link the models' own figures)."""
 
     def run(self) -> None:
-        from ombrl.experiments.report import build_report, table2_line
+        from ombrl.report import build_report, table2_line
 
         res = build_report(self.runs, self.out, self.figures)
         for row in res["table2"]:
@@ -671,7 +671,7 @@ class Select:
     (fitted Q evaluation on the dataset; see --fqe). The cross-model three need agents trained with
     --eval-model / --cross-eval, or kept actors scored in other models by --eval-model here;
     own-model-penalized is the fallback when a run lacks what the estimator needs."""
-    metric: str = "LR"  # selection.MODEL_METRIC (a test keeps them equal; not imported at the CLI's start)
+    metric: str = "LR"  # ombrl.select.MODEL_METRIC (a test keeps them equal; not imported at the CLI's start)
     """Static metric ranking the models: LR, OR, R2, KS, R2(1), KS(1), R2(10) or KS(10) (the paper: LR and
     KS(1) rank agents at rho = 1)."""
     top: int = 5
@@ -700,90 +700,59 @@ class Select:
     """Show a progress bar while scoring kept actors (--eval-model, --fqe)."""
 
     def run(self) -> None:
-        from ombrl.experiments import selection as sel
-        from ombrl.experiments.report import CORR_METRICS
         from ombrl.runs.files import write_json
+        from ombrl.select import NEEDS, select
 
-        if self.estimator not in sel.ESTIMATORS:
-            raise ConfigError(f"unknown estimator {self.estimator!r}",
-                              f"use one of: {', '.join(sel.ESTIMATORS)}")
         if self.top < 1:
             raise ConfigError(f"--top must be >= 1, got {self.top}")
-        metrics = [name for name, _, _ in CORR_METRICS]
-        if self.metric not in metrics:
-            raise ConfigError(f"unknown static metric {self.metric!r}", f"use one of: {', '.join(metrics)}")
-        if self.eval_model or self.fqe:  # no runs (of --dataset) is said before the slow part
-            sel.candidates(self.runs, self.dataset)
-        if self.eval_model:  # after the checks: it is the slow part
-            added = sel.cross_evaluate(self.runs, self.eval_model, self.progress, self.dataset)
-            console.print(f"scored kept actors in {len(self.eval_model)} model(s): {added} new return(s)")
-        if self.fqe:
-            added = sel.fqe_evaluate(self.runs, self.fqe_config, self.progress, self.dataset)
-            console.print(f"fitted FQE for the kept actors: {added} new value(s)")
-        if self.validate:
-            res = sel.validate(self.runs, self.dataset, self.fqe_config)
-            for ds, v in res.items():
+        res = select(self.runs, self.dataset, self.estimator, self.metric, self.validate, self.eval_model,
+                     self.fqe, self.fqe_config, self.progress)
+        if res.cross_added is not None:
+            console.print(f"scored kept actors in {len(self.eval_model)} model(s): {res.cross_added} new "
+                          "return(s)")
+        if res.fqe_added is not None:
+            console.print(f"fitted FQE for the kept actors: {res.fqe_added} new value(s)")
+        if res.validation is not None:
+            for ds, v in res.validation.items():
                 _print_validation(ds, v)
                 for name, sub in v.get("subsets", {}).items():
                     _print_validation(f"{ds}, the runs {name} scored", sub)
             out = self.out or Path("selection.json")
-            write_json(out, res)
+            write_json(out, res.to_json())
             console.print(f"wrote {out}")
             return
-        models = sel.rank_models(self.runs, self.metric, self.dataset)
-        result: dict = {}
-        for ds, cands in sorted(sel.candidates(self.runs, self.dataset, self.fqe_config).items()):
-            name = self.estimator
-            lacking = sum(not sel.finite(sel.ESTIMATORS[name](c.point)) for c in cands)
-            if lacking:  # never rank a subset silently
-                fallback = sel.FALLBACK
-                still = sum(not sel.finite(sel.ESTIMATORS[fallback](c.point)) for c in cands)
-                if name == fallback or still:
-                    also = "" if name == fallback else f", and {still} have none of the fallback {fallback}"
-                    raise DatasetError(f"{ds}: {lacking} of {len(cands)} checkpoints have no {name} "
-                                       f"estimate{also}", f"{sel.NEEDS[name]}; or pass --dataset to rank "
-                                       "another dataset's runs")
-                name = fallback
-                console.print(f"[yellow]{ds}: {lacking} of {len(cands)} checkpoints have no "
-                              f"{self.estimator} estimate[/] ({sel.NEEDS[self.estimator]}); "
-                              f"ranking by {name}")
-            unfinished = len({c.run for c in cands if not c.finished})
-            if unfinished:
-                console.print(f"{ds}: {unfinished} run(s) still training: their checkpoints so far are "
+        for d in res.datasets:
+            name, ds = d.estimator, d.dataset
+            if d.lacking:
+                console.print(f"[yellow]{ds}: {d.lacking} of {d.candidates} checkpoints have no "
+                              f"{self.estimator} estimate[/] ({NEEDS[self.estimator]}); ranking by {name}")
+            if d.unfinished:
+                console.print(f"{ds}: {d.unfinished} run(s) still training: their checkpoints so far are "
                               "ranked")
-            ranked = sel.rank_checkpoints(cands, name)
             table = Table(title=f"{ds}: checkpoints by {name} (no real return used)")
             for col in ("rank", "run", "updates", name):
                 table.add_column(col)
-            for i, (c, v) in enumerate(ranked[: self.top], 1):
+            for i, (c, v) in enumerate(d.checkpoints[: self.top], 1):
                 table.add_row(str(i), escape(str(c.run)), str(c.updates), f"{v:.1f}")
             console.print(table)
-            configs = sel.rank_configurations(cands, name)
             ct = Table(title=f"{ds}: configurations by {name} (mean over seeds of each run's best)")
             for col in ("rank", "configuration", "seeds", name):
                 ct.add_column(col)
-            for i, (label, n_seeds, v) in enumerate(configs[: self.top], 1):
+            for i, (label, n_seeds, v) in enumerate(d.configurations[: self.top], 1):
                 ct.add_row(str(i), escape(label), str(n_seeds), f"{v:.1f}")
             console.print(ct)
-            ms = models.get(ds, [])
-            if not ms:
+            if not d.models:
                 console.print(f"{ds}: no model runs under {self.runs}, so no models are ranked")
-            if ms:
-                mt = Table(title=f"{ds}: models by {self.metric}")
-                for col in ("rank", "model run", "family", self.metric):
-                    mt.add_column(col)
-                for i, m in enumerate(ms[: self.top], 1):
-                    mt.add_row(str(i), escape(str(m.folder)), m.kind,
-                               "-" if m.value is None else f"{m.value:.4g}")
-                console.print(mt)
-            result[ds] = {"estimator": name, "metric": self.metric,
-                          "checkpoints": [{"run": str(c.run), "updates": c.updates, "estimate": v}
-                                          for c, v in ranked],
-                          "configurations": [{"configuration": label, "seeds": n, "estimate": v}
-                                             for label, n, v in configs],
-                          "models": [{"run": str(m.folder), "kind": m.kind, "value": m.value} for m in ms]}
+                continue
+            mt = Table(title=f"{ds}: models by {self.metric}")
+            for col in ("rank", "model run", "family", self.metric):
+                mt.add_column(col)
+            for i, m in enumerate(d.models[: self.top], 1):
+                mt.add_row(str(i), escape(str(m.folder)), m.kind,
+                           "-" if m.value is None else f"{m.value:.4g}")
+            console.print(mt)
         if self.out:
-            write_json(self.out, result)
+            write_json(self.out, res.to_json())
             console.print(f"wrote {self.out}")
 
 

@@ -21,14 +21,14 @@ from ombrl.data import load_dataset, write_d4rl
 from ombrl.data.summary import summarize
 from ombrl.envs import get_env_spec
 from ombrl.errors import ConfigError
-from ombrl.experiments import render
 from ombrl.experiments.evaluate import evaluate_run
-from ombrl.experiments.figures import plot_long_horizon
 from ombrl.experiments.stages import run_agent, run_model
-from ombrl.experiments.tables import markdown_table
 from ombrl.models import ModelConfig, TrainConfig
 from ombrl.models.registry import FAMILIES
 from ombrl.mopo.train import MOPOConfig
+from ombrl.report import render
+from ombrl.report.figures import plot_long_horizon
+from ombrl.report.static_table import markdown_table
 from ombrl.runs.records import AgentResult
 
 console = Console()

@@ -10,12 +10,12 @@ import numpy as np
 from ombrl.digest import file_checksum
 from ombrl.envs import get_env_spec
 from ombrl.errors import ConfigError, DatasetError
-from ombrl.experiments.figures import plot_long_horizon, plot_per_dim, plot_pit_histograms
-from ombrl.experiments.tables import print_static_table
 from ombrl.experiments.train_model import load_run_data
 from ombrl.metrics import long_horizon_metrics, static_metrics
 from ombrl.metrics.long_horizon import start_points
 from ombrl.models import FittedModel, Mixture
+from ombrl.report.figures import plot_long_horizon, plot_per_dim, plot_pit_histograms
+from ombrl.report.static_table import print_static_table
 from ombrl.runs.files import FIGURES as FIGURE_DIR
 from ombrl.runs.files import MODEL_PARAMS, STATIC, read_static, write_record
 from ombrl.runs.folder import differing_fields, read_run

@@ -9,11 +9,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from ombrl.errors import ConfigError
+from ombrl.report.literature import LEVELS, PAPER_ENV, dataset_level
 
-LEVELS = ("medium-expert", "medium-replay", "medium",
-          "random")  # longest first: names are matched by substring
-PAPER_ENV = "hopper"
-"""The only environment the paper tuned and reported (its Tables 3 and 4)."""
+__all__ = ["LEVELS", "PAPER_ENV", "TABLE4", "PaperSetting", "dataset_level", "paper_setting"]
 
 
 @dataclass(frozen=True)
@@ -48,17 +46,6 @@ TABLE4: dict[str, dict[str, PaperSetting]] = {
     "medium-expert": {"darmdn": PaperSetting(1e-3, 200, 1, 100, 0.1, "std"),
                       "ens": PaperSetting(3e-4, 200, 3, 5, 0.1, "esd")},
 }
-
-
-def dataset_level(name: str) -> str:
-    """The D4RL level in a dataset's name (hopper-medium-v2.hdf5, hopper-medium-replay-n100000-s0.hdf5,
-    ...)."""
-    for level in LEVELS:
-        if f"-{level}" in name or name.startswith(level):
-            return level
-    raise ConfigError(f"no paper preset for dataset {name!r}: its name names none of the levels "
-                      f"{', '.join(LEVELS)}", "the paper tuned only those four Hopper datasets; pass the "
-                      "hyperparameters explicitly instead of --preset paper")
 
 
 def paper_setting(dataset_name: str, kind: str, env: str) -> PaperSetting:

@@ -311,9 +311,9 @@ def reproduce(preset_name: str, out: Path, datasets: tuple[str, ...] = (), model
     from ombrl.behavior.named import cached_dataset
     from ombrl.data.cache import cache_dir
     from ombrl.experiments.protocol import fixed_models, sweep_agents, sweep_models
-    from ombrl.experiments.report import build_report
     from ombrl.models.registry import FAMILIES
     from ombrl.mopo.train import MOPOConfig
+    from ombrl.report import build_report
     from ombrl.runs.files import AGENTS_SUMMARY, MODELS_SUMMARY, REPRODUCE_SUMMARY, write_record
 
     if preset is None:

@@ -20,12 +20,12 @@ from ombrl.data import load_dataset, resolve_dataset_path
 from ombrl.digest import dataset_checksum, dataset_matches
 from ombrl.envs import get_env_spec
 from ombrl.errors import ConfigError, DatasetError
-from ombrl.experiments.figures import write_agent_figures
 from ombrl.experiments.presets import paper_setting
 from ombrl.experiments.train_model import train_model
 from ombrl.models import FittedModel, ModelConfig, TrainConfig
 from ombrl.models.registry import resolve_config
 from ombrl.mopo.train import MOPOConfig, train_mopo
+from ombrl.report.figures import write_agent_figures
 from ombrl.runs.folder import agent_inputs, read_run
 from ombrl.runs.records import AgentResult
 from ombrl.tblog import EventLog

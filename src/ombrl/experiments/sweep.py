@@ -18,13 +18,14 @@ import fcntl
 import os
 import time
 import traceback
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
 from rich.console import Console
 
 from ombrl.errors import ConfigError
+from ombrl.metrics.catalog import ROLLOUT
 from ombrl.runs.files import (
     RUN,
     TRIAL,
@@ -35,6 +36,7 @@ from ombrl.runs.files import (
     write_record,
 )
 from ombrl.runs.folder import identity_hash
+from ombrl.runs.records import TrialTiming
 
 console = Console(stderr=True)
 
@@ -145,11 +147,8 @@ def _run_model_trial(p: dict, folder: Path, command: str | None) -> dict:
     ev = p["evaluate"]
     res = evaluate_run(folder, ev["max_horizon"], ev["n_samples"], ev["n_starts"], ev["seed"],
                        figures=ev.get("figures", False), show=False)
-    lh = res["long_horizon"]
     out = dict(res["aggregate"])
-    for name, i in (("R2(1)", 0), ("KS(1)", 0), ("R2(10)", 9), ("KS(10)", 9)):
-        if len(lh["L"]) > i:
-            out[name] = lh[name[:2]][i]
+    out.update({m.name: v for m in ROLLOUT if (v := m.value(res)) is not None})
     out["stop_nll"] = run.stop_nll
     out["epochs"] = run.epochs
     return out
@@ -246,38 +245,6 @@ def _hold(release: Path, timeout_s: float = 900.0) -> None:
 
 def _stamp(t: float) -> str:
     return time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(t))
-
-
-@dataclass(frozen=True)
-class TrialTiming:
-    """When a finished trial ran, as its trial.json records it (with its summary, so a long study's committed
-    runs say what they cost and how often they resumed; a trial finished before ombrl recorded this has
-    none)."""
-
-    starts: int
-    """Times the trial was started (its attempts log's lines): 1 + its restarts, whether after an
-    interruption or after a failure the sweep retried."""
-    last_start: str
-    """UTC time the attempt that finished started (ISO 8601, seconds)."""
-    finished: str
-    """UTC time it finished."""
-    last_attempt_s: float
-    """Wall seconds of that attempt: the whole run when starts is 1, the part after the last restart else."""
-
-    def to_json(self) -> dict:
-        """The record trial.json keeps under "timing"."""
-        return asdict(self)
-
-    @classmethod
-    def of(cls, record: dict) -> "TrialTiming | None":
-        """The timing in a trial.json record; None when it has none or a damaged one (a report counts such a
-        trial as untimed rather than failing)."""
-        t = record.get("timing")
-        types = {"starts": int, "last_start": str, "finished": str, "last_attempt_s": (int, float)}
-        if not isinstance(t, dict) or set(t) != set(types) or isinstance(t["starts"], bool) or \
-                not all(isinstance(t[k], ty) for k, ty in types.items()):
-            return None
-        return cls(t["starts"], t["last_start"], t["finished"], float(t["last_attempt_s"]))
 
 
 def _run_sequential(trials: list[Trial], retries: int, on_done: Callable[[TrialOutcome], None] | None,

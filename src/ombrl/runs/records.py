@@ -1,5 +1,5 @@
 """The typed records of a MOPO run: its evaluation points (curve.jsonl's lines, the actors' descriptions) and
-its result (results.json, beside its curve and rounds).
+its result (results.json, beside its curve and rounds); and of a sweep trial, its timing (trial.json's).
 
 The JSON is exactly what the report and older runs read: the same keys in the same order, optional entries
 left out when there is no value.
@@ -8,7 +8,7 @@ left out when there is no value.
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, fields
+from dataclasses import asdict, dataclass, fields
 
 from ombrl.errors import DatasetError
 from ombrl.runs.files import CURVE, RESULTS, ROUNDS, read_lines, read_record, write_record
@@ -91,3 +91,35 @@ class AgentResult:
     def write(self, run: str | os.PathLike) -> None:
         """Write results.json (the curve and rounds are the run log's, written as they grow)."""
         write_record(run, RESULTS, self.to_json())
+
+
+@dataclass(frozen=True)
+class TrialTiming:
+    """When a finished trial ran, as its trial.json records it (with its summary, so a long study's committed
+    runs say what they cost and how often they resumed; a trial finished before ombrl recorded this has
+    none)."""
+
+    starts: int
+    """Times the trial was started (its attempts log's lines): 1 + its restarts, whether after an
+    interruption or after a failure the sweep retried."""
+    last_start: str
+    """UTC time the attempt that finished started (ISO 8601, seconds)."""
+    finished: str
+    """UTC time it finished."""
+    last_attempt_s: float
+    """Wall seconds of that attempt: the whole run when starts is 1, the part after the last restart else."""
+
+    def to_json(self) -> dict:
+        """The record trial.json keeps under "timing"."""
+        return asdict(self)
+
+    @classmethod
+    def of(cls, record: dict) -> "TrialTiming | None":
+        """The timing in a trial.json record; None when it has none or a damaged one (a report counts such a
+        trial as untimed rather than failing)."""
+        t = record.get("timing")
+        types = {"starts": int, "last_start": str, "finished": str, "last_attempt_s": (int, float)}
+        if not isinstance(t, dict) or set(t) != set(types) or isinstance(t["starts"], bool) or \
+                not all(isinstance(t[k], ty) for k, ty in types.items()):
+            return None
+        return cls(t["starts"], t["last_start"], t["finished"], float(t["last_attempt_s"]))

@@ -1,30 +1,23 @@
-"""Tables in the paper's units (KS x 10^3, OR and R2 x 10^4, LR plain): terminal, Markdown, LaTeX."""
+"""Table 1 of named model runs in the paper's units (KS x 10^3, OR and R2 x 10^4, LR plain): terminal,
+Markdown, LaTeX (`ombrl evaluate` and `ombrl compare`; the report's Table 1 shares its rows). The columns
+are the metric catalog's, `ombrl.metrics.catalog.TABLE1`."""
 
 from __future__ import annotations
 
 from rich.console import Console
 from rich.table import Table as RichTable
 
-from ombrl.experiments import render
-
-# (column, metric key in static_metrics.json, scale, better)
-COLUMNS = (("LR", "LR", 1.0, "up"), ("OR/1e-4", "OR", 1e4, "down"), ("R2/1e-4", "R2", 1e4, "up"),
-           ("KS/1e-3", "KS", 1e3, "down"), ("R2(10)/1e-4", "R2(10)", 1e4, "up"),
-           ("KS(10)/1e-3", "KS(10)", 1e3, "down"))
+from ombrl.metrics.catalog import TABLE1
+from ombrl.report import render
 
 
 def table1_row(result: dict) -> list[str]:
     """One row of the paper's Table 1 for a static_metrics.json result."""
-    agg = dict(result["aggregate"])
-    lh = result["long_horizon"]
-    if len(lh["L"]) >= 10:
-        agg["R2(10)"], agg["KS(10)"] = lh["R2"][9], lh["KS"][9]
-    return [f"{agg[key] * scale:.0f}" if key in agg else "-" for _, key, scale, _ in COLUMNS]
+    return [m.cell(result) for m in TABLE1]
 
 
 def _header() -> list[str]:
-    arrows = {"up": "↑", "down": "↓"}
-    return ["Model"] + [f"{c}{arrows[b]}" for c, _, _, b in COLUMNS]
+    return ["Model"] + [m.column for m in TABLE1]
 
 
 def scored_targets(rows: dict[str, dict]) -> str:
@@ -50,8 +43,7 @@ def markdown_table(rows: dict[str, dict]) -> str:
 def latex_table(rows: dict[str, dict]) -> str:
     """Table 1 of named static_metrics.json results as a LaTeX tabular, under a comment saying what they
     score."""
-    cols = ["Model", "LR$\\uparrow$", "OR$/10^{-4}\\downarrow$", "R2$/10^{-4}\\uparrow$",
-            "KS$/10^{-3}\\downarrow$", "R2(10)$/10^{-4}\\uparrow$", "KS(10)$/10^{-3}\\downarrow$"]
+    cols = ["Model", *(m.latex_column for m in TABLE1)]
     # the heads are LaTeX already, so only the run names are escaped (their underscores, as always)
     body = ([name.replace("_", "\\_"), *table1_row(r)] for name, r in rows.items())
     return "% " + scored_targets(rows) + "\n" + render.latex(render.Table.of(cols, body), escape=False)

@@ -1,11 +1,31 @@
-"""The published numbers the report sets beside ours, each typed once: the paper's Table 1 (static metrics),
-its Table 2 (its own MOPO agents), the other methods' rows of its Table 3 (D4RL Hopper), and the families
-its findings name. Every family named here is a registered one (tests/test_structure.py checks).
+"""The published numbers the report sets beside ours, each typed once: the paper's environment and dataset
+levels, its Table 1 (static metrics), its Table 2 (its own MOPO agents), the other methods' rows of its
+Table 3 (D4RL Hopper), and the families its findings name. Every family named here is a registered one
+(tests/test_structure.py checks).
 
 Table 3 prints the paper's own agents rounded to one decimal (66.9 ± 5.1 for 66.96 ± 5.14); the report
 takes them from Table 2 at its precision instead, so that the two never disagree."""
 
 from __future__ import annotations
+
+from ombrl.errors import ConfigError
+
+LEVELS = ("medium-expert", "medium-replay", "medium",
+          "random")  # longest first: names are matched by substring
+PAPER_ENV = "hopper"
+"""The only environment the paper tuned and reported (its Tables 3 and 4)."""
+
+
+def dataset_level(name: str) -> str:
+    """The D4RL level in a dataset's name (hopper-medium-v2.hdf5, hopper-medium-replay-n100000-s0.hdf5,
+    ...)."""
+    for level in LEVELS:
+        if f"-{level}" in name or name.startswith(level):
+            return level
+    raise ConfigError(f"no paper preset for dataset {name!r}: its name names none of the levels "
+                      f"{', '.join(LEVELS)}", "the paper tuned only those four Hopper datasets; pass the "
+                      "hyperparameters explicitly instead of --preset paper")
+
 
 PAPER_STATIC = {
     "random": {"dmdn": (976, 146, 8017, 190), "darmdn": (1141, 134, 5011, 377), "ens": (304, 217, 9442, 190)},

@@ -13,8 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ombrl.experiments.intervals import Estimate
-from ombrl.experiments.literature import (
+from ombrl.report.intervals import Estimate
+from ombrl.report.literature import (
     PAPER_BEST,
     PAPER_CORRELATIONS,
     PAPER_DYNAMIC,
