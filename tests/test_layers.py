@@ -60,7 +60,8 @@ def test_select_reads_the_run_index_without_the_report_renderers():
     import subprocess
     import sys
 
-    code = ("import sys, ombrl.select; print(sorted(m for m in sys.modules if m.startswith('ombrl.report.')))")
-    loaded = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    code = "import sys, ombrl.select; print(' '.join(m for m in sys.modules if m.startswith('ombrl.report')))"
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    loaded = set(run.stdout.split())
     assert "ombrl.report.runs_index" in loaded
-    assert not {"ombrl.report.render", "ombrl.report.build", "ombrl.report.tables"} & set(eval(loaded)), loaded
+    assert not {"ombrl.report.render", "ombrl.report.build", "ombrl.report.tables"} & loaded, loaded
