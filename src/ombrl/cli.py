@@ -563,6 +563,59 @@ class Reproduce(_SweepEngine):
                          else ""))
 
 
+@dataclass(kw_only=True)
+class Run(_SweepEngine):
+    """Run, resume or archive a named experiment from its file (experiments/NAME.toml): its runs in its out
+    folder, each finished trial archived as it lands, its report built from the archive at the end."""
+
+    experiment: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="EXPERIMENT.toml")]
+    """The experiment's file, e.g. experiments/study.toml (its format: the user guide's Sweeps page)."""
+    dry_run: bool = False
+    """Only print the plan: what the file says it runs, where, and the compute estimate measured here."""
+    snapshot: bool = False
+    """Only archive what the out folder holds now, and exit (`reproduce --snapshot`): the unfinished
+    trials' portable checkpoints into ARCHIVE-inflight and the finished trials' summaries again. Safe beside
+    a running `ombrl run` of the same experiment."""
+    core: int | None = None
+    """Run on this core only, with one XLA thread, and run the trials in this process one at a time (as
+    --no-ray): two such runs share a 2-core machine without oversubscribing it. Default: the trials run on
+    Ray Tune, one per core."""
+    nice: int = 0
+    """Lower this process's priority (and its trials') by this much, as `nice -n` (10: nice's default)."""
+
+    def run(self, command: str | None = None) -> None:
+        import shlex
+
+        from ombrl.experiments.config import load_experiment
+        from ombrl.pinning import lower_priority, pin_to_core
+
+        exp = load_experiment(self.experiment)  # a bad file fails before the process is started again
+        if self.core is not None:
+            if self.address:
+                raise ConfigError("--core runs the trials in this process, and --address names a Ray cluster",
+                                  "drop --core to run on the cluster, or drop --address")
+            pin_to_core(self.core, shlex.split(command)[1:] if command else sys.argv[1:])
+        lower_priority(self.nice)
+        if self.dry_run:
+            for line in exp.plan():
+                console.print(line, highlight=False, soft_wrap=True)
+        r = exp.reproduce
+        Reproduce(preset=r.preset, datasets=r.datasets, models=r.models, seeds=r.seeds, out=exp.out,
+                  seed=r.seed, dry_run=self.dry_run, stop_after=r.stop_after, archive=exp.archive,
+                  snapshot=self.snapshot, ray=self.ray and self.core is None, address=self.address,
+                  cpus_per_trial=self.cpus_per_trial, retries=self.retries).run(command=command)
+        if self.dry_run or self.snapshot:
+            return
+        from ombrl.atomic import atomic_write_bytes
+        from ombrl.experiments.report import build_report
+
+        build_report(exp.archive, exp.report)
+        copy = exp.report / f"{exp.name}.toml"
+        if not (copy.is_file() and copy.samefile(exp.source)):
+            atomic_write_bytes(copy, exp.source.read_bytes())
+        console.print(f"report from the archive: {exp.report / 'report.md'}; the experiment: {copy}")
+
+
 @dataclass
 class Play:
     """Evaluate a saved agent in the real env: per-episode returns, the normalized score, optionally a
@@ -874,6 +927,7 @@ COMMANDS: dict[str, type | dict[str, type]] = {
     "play": Play,
     "sweep": {"models": SweepModels, "agents": SweepAgents},
     "reproduce": Reproduce,
+    "run": Run,
     "demo": Demo,
 }
 

@@ -293,6 +293,15 @@ def _archiving(engine_args: dict, out: Path, archive: Path) -> dict:
     return {**engine_args, "on_done": on_done}
 
 
+def run_families(preset: ReproducePreset, models: tuple[str, ...] = ()) -> set[str]:
+    """The model families a call of `preset` runs: `models` when given, else every family without HPO,
+    and with it the grid's families and those derived from them (no grid of their own)."""
+    if models:
+        return set(models)
+    derived = {f.name for f in FAMILIES.values() if f.derived_from}
+    return set(FAMILIES) if preset.model_archs else set(preset.model_grid) | derived
+
+
 STAGES = ("models", "agents")
 """Where `reproduce --stop-after` may stop (the report is written either way)."""
 
@@ -326,12 +335,7 @@ def reproduce(preset_name: str, out: Path, datasets: tuple[str, ...] = (), model
         preset = replace(preset, datasets=tuple(datasets))
     if seeds:
         preset = replace(preset, seeds=seeds)
-    derived = {f.name for f in FAMILIES.values() if f.derived_from}  # no grid of their own
-    # without HPO every family is trained as given; with it, the grid's families and those derived
-    if models:
-        wanted = set(models)
-    else:
-        wanted = set(FAMILIES) if preset.model_archs else set(preset.model_grid) | derived
+    wanted = run_families(preset, models)
     unknown = wanted - set(FAMILIES)
     if unknown:
         raise ConfigError(f"unknown model families {sorted(unknown)}", f"use some of: {', '.join(FAMILIES)}")

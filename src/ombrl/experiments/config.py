@@ -1,0 +1,234 @@
+"""Experiment files: a named experiment as a TOML file (`experiments/NAME.toml`), read by `ombrl run`.
+
+    name = "study"                 # optional: the file's name without .toml
+    kind = "reproduce"
+    out = "runs/study"             # optional: runs/NAME
+    archive = "results/study/runs" # optional: results/NAME/runs
+    report = "results/study"       # optional: results/NAME
+
+    [reproduce]
+    preset = "study"
+    datasets = ["hopper-medium"]   # optional overrides of the preset: datasets, models, seeds, seed,
+    stop_after = "agents"          # stop_after
+
+Paths are relative to the folder `ombrl run` runs in (the repository root), as the CLI's are: the report
+records the archive's path as given, so the committed reports name `results/NAME/runs`.
+"""
+
+from __future__ import annotations
+
+import re
+import tomllib
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+
+from ombrl.errors import ConfigError
+
+KINDS = ("reproduce",)
+"""The kinds of experiment: each has a table of that name holding its settings."""
+
+NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")
+"""An experiment's name: one folder name (it names its run, archive and report folders)."""
+
+
+def _where(source: Path, key: str) -> str:
+    return f"{source}: {key}"
+
+
+def _check_type(source: Path, key: str, value: object, kind: type, what: str) -> None:
+    """Refuse `value` unless it is a `kind` (a bool is no int here: TOML's true is not a seed)."""
+    if not isinstance(value, kind) or (kind is int and isinstance(value, bool)):
+        raise ConfigError(f"{_where(source, key)} = {value!r} is not {what}", f"write {key} as {what}")
+
+
+def _check_strings(source: Path, key: str, value: object) -> None:
+    if not isinstance(value, tuple) or not all(isinstance(v, str) for v in value):
+        raise ConfigError(f"{_where(source, key)} = {value!r} is not a list of strings",
+                          f'write {key} as a list of strings, e.g. {key} = ["a", "b"]')
+
+
+def _refuse_unknown(source: Path, table: str, given: dict, known: list[str]) -> None:
+    unknown = sorted(set(given) - set(known))
+    if unknown:
+        where = f"[{table}]" if table else "the top level"
+        raise ConfigError(f"{source}: unknown key(s) {', '.join(unknown)} at {where}",
+                          f"use some of: {', '.join(known)} (a misspelt key would be ignored otherwise)")
+
+
+@dataclass(frozen=True)
+class ReproduceSpec:
+    """An experiment of kind "reproduce": an `ombrl reproduce` preset and the options that change it."""
+
+    source: Path
+    """The file it was read from (its errors name it)."""
+    preset: str
+    """The `ombrl reproduce` preset: quick, study, paper or smoke."""
+    datasets: tuple[str, ...] = ()
+    """Named datasets to run instead of the preset's (`--datasets`); empty = the preset's."""
+    models: tuple[str, ...] = ()
+    """Model families to run (`--models`); empty = the preset's."""
+    seeds: int = 0
+    """Seeds of each selected agent configuration (`--seeds`); 0 = the preset's."""
+    seed: int = 0
+    """Seed of the datasets and of the model training (`--seed`)."""
+    stop_after: str = "agents"
+    """models: stop once the final models are trained and scored; agents: run every stage (`--stop-after`)."""
+
+    def __post_init__(self) -> None:
+        from ombrl.experiments.reproduce import PRESETS, STAGES
+        from ombrl.models.registry import FAMILIES
+
+        src = self.source
+        _check_type(src, "reproduce.preset", self.preset, str, "a string")
+        if self.preset not in PRESETS:
+            raise ConfigError(f"{_where(src, 'reproduce.preset')}: unknown preset {self.preset!r}",
+                              f"use one of: {', '.join(PRESETS)}")
+        _check_strings(src, "reproduce.datasets", self.datasets)
+        _check_strings(src, "reproduce.models", self.models)
+        unknown = sorted(set(self.models) - set(FAMILIES))
+        if unknown:
+            raise ConfigError(f"{_where(src, 'reproduce.models')}: unknown model families {unknown}",
+                              f"use some of: {', '.join(FAMILIES)}")
+        for key in ("seeds", "seed"):
+            value = getattr(self, key)
+            _check_type(src, f"reproduce.{key}", value, int, "an integer")
+            if value < 0:
+                zero = " (0 = the preset's)" if key == "seeds" else ""
+                raise ConfigError(f"{_where(src, f'reproduce.{key}')} = {value} is negative",
+                                  f"give reproduce.{key} >= 0{zero}")
+        _check_type(src, "reproduce.stop_after", self.stop_after, str, "a string")
+        if self.stop_after not in STAGES:
+            raise ConfigError(f"{_where(src, 'reproduce.stop_after')}: unknown stage {self.stop_after!r}",
+                              f"use one of: {', '.join(STAGES)}")
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """A named experiment: what it runs, where its runs go, where its results are archived and reported."""
+
+    source: Path
+    """The file it was read from (its errors name it, and a run copies it into the report folder)."""
+    name: str
+    """Its name: the default run, archive and report folders are named by it."""
+    kind: str
+    """What it runs: "reproduce" (`ombrl reproduce` with a preset)."""
+    reproduce: ReproduceSpec
+    """The settings of a "reproduce" experiment."""
+    out: Path = Path()
+    """Folder of every run, checkpoints included (not committed); default runs/NAME."""
+    archive: Path = Path()
+    """Folder every finished trial's summary is copied to as it lands (committed; a fresh machine restores
+    the trials from it), and ARCHIVE-inflight the unfinished ones' with --snapshot; default
+    results/NAME/runs."""
+    report: Path = Path()
+    """Folder the report is built into from the archive once a run ends, with a copy of the experiment file
+    (NAME.toml); default results/NAME."""
+    defaults: tuple[str, ...] = field(default=(), compare=False)
+    """The folders the file left to their defaults (out, archive, report), as the plan says."""
+
+    def __post_init__(self) -> None:
+        src = self.source
+        _check_type(src, "name", self.name, str, "a string")
+        if not NAME.fullmatch(self.name):
+            raise ConfigError(f"{_where(src, 'name')} = {self.name!r} is not one folder name",
+                              "use letters, digits, '.', '_' and '-' (e.g. name = \"study\")")
+        _check_type(src, "kind", self.kind, str, "a string")
+        if self.kind not in KINDS:
+            raise ConfigError(f"{_where(src, 'kind')}: unknown kind {self.kind!r}",
+                              f"use one of: {', '.join(KINDS)}")
+        for key in ("out", "archive", "report"):
+            _check_type(src, key, getattr(self, key), Path, "a path (a string)")
+
+    def reproduce_args(self) -> list[str]:
+        """The `ombrl reproduce` options this experiment runs with (what `--dry-run` says it equals)."""
+        r = self.reproduce
+        args = ["--preset", r.preset, "--out", str(self.out), "--archive", str(self.archive)]
+        if r.datasets:
+            args += ["--datasets", *r.datasets]
+        if r.models:
+            args += ["--models", *r.models]
+        for key, value, default in (("seeds", r.seeds, 0), ("seed", r.seed, 0),
+                                    ("stop-after", r.stop_after, "agents")):
+            if value != default:
+                args += [f"--{key}", str(value)]
+        return args
+
+    def plan(self) -> list[str]:
+        """What a run of this experiment does, from its file (without the compute estimate, which
+        `reproduce` measures)."""
+        import shlex
+
+        from ombrl.experiments.reproduce import PRESETS, run_families
+
+        r = self.reproduce
+        preset = PRESETS[r.preset]
+        datasets = r.datasets or preset.datasets
+        default = {k: " (default)" if k in self.defaults else "" for k in ("out", "archive", "report")}
+        cut = preset.cut.replace("{datasets}", ", ".join(datasets))
+        return [
+            f"experiment {self.name} ({self.source}): {self.kind}, preset {r.preset}",
+            f"  datasets: {', '.join(datasets)}",
+            f"  model families: {', '.join(sorted(run_families(preset, r.models)))}",
+            f"  seeds per selected agent configuration: {r.seeds or preset.seeds}",
+            f"  stops after: {r.stop_after}",
+            f"  cut from the paper's protocol: {cut}",
+            f"  runs: {self.out}{default['out']}",
+            f"  archive: {self.archive}{default['archive']} (unfinished trials with --snapshot: "
+            f"{self.archive}-inflight)",
+            f"  report: {self.report}{default['report']} (built from the archive when a run ends, with "
+            f"{self.name}.toml)",
+            f"  same as: {shlex.join(['ombrl', 'reproduce', *self.reproduce_args()])}",
+        ]
+
+
+_TOP = ["name", "kind", "out", "archive", "report", *KINDS]
+"""The keys an experiment file may have at its top level."""
+
+
+def load_experiment(path: Path) -> Experiment:
+    """Read and validate the experiment file `path` (TOML); a `ConfigError` names the file, the key and the
+    fix of anything wrong."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"experiment file {path} not found",
+                          "give the path of an experiment's .toml file, e.g. experiments/study.toml")
+    try:
+        raw = tomllib.loads(path.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise ConfigError(f"{path} is not valid TOML: {e}",
+                          "fix the file's syntax (https://toml.io)") from None
+    _refuse_unknown(path, "", raw, _TOP)
+    if "kind" not in raw:
+        raise ConfigError(f"{path}: no kind", f'add kind = "{KINDS[0]}" (one of: {", ".join(KINDS)})')
+    kind = raw["kind"]
+    _check_type(path, "kind", kind, str, "a string")
+    if kind not in KINDS:
+        raise ConfigError(f"{_where(path, 'kind')}: unknown kind {kind!r}", f"use one of: {', '.join(KINDS)}")
+    other = [k for k in KINDS if k in raw and k != kind]
+    if other:
+        raise ConfigError(f"{path}: a [{other[0]}] table in an experiment of kind {kind!r}",
+                          f"drop the table, or set kind = {other[0]!r}")
+    if kind not in raw:
+        raise ConfigError(f"{path}: kind {kind!r} without its [{kind}] table",
+                          f'add a [{kind}] table with its settings, e.g. [{kind}] preset = "study"')
+    table = raw[kind]
+    if not isinstance(table, dict):
+        raise ConfigError(f"{path}: {kind} = {table!r} is not a table", f"write it as a [{kind}] table")
+    known = [f.name for f in fields(ReproduceSpec) if f.name != "source"]
+    _refuse_unknown(path, kind, table, known)
+    if "preset" not in table:
+        raise ConfigError(f"{path}: [{kind}] has no preset", 'add preset = "study" (or quick, paper, smoke)')
+    # lists become tuples (the spec is frozen); anything else is passed as read, for the checks to refuse
+    spec = ReproduceSpec(source=path, **{k: tuple(v) if isinstance(v, list) else v for k, v in table.items()})
+    name = raw.get("name", path.stem)
+    folders = {"out": f"runs/{name}", "archive": f"results/{name}/runs", "report": f"results/{name}"}
+    given = {}
+    for key, default in folders.items():
+        value = raw.get(key, default)
+        _check_type(path, key, value, str, "a path (a string)")
+        if not value:
+            raise ConfigError(f"{_where(path, key)} is empty",
+                              f"give a folder, or drop the key for {default}")
+        given[key] = Path(value)
+    return Experiment(source=path, name=name, kind=kind, reproduce=spec, **given,
+                      defaults=tuple(k for k in folders if k not in raw))
