@@ -90,17 +90,23 @@ def test_core_starts_the_process_again_with_one_xla_thread_then_pins_it(monkeypa
         raise Exec
 
     monkeypatch.setattr(os, "execve", fake_execve)
+    bound: list = []
+    monkeypatch.setattr(os, "sched_setaffinity", lambda tid, cores: bound.append((tid, cores)))
     with pytest.raises(Exec):
         main(["run", str(STUDY), "--core", str(core), "--nice", "5"])
     argv, env = calls["exec"]
     assert argv[1:] == ["-m", "ombrl.cli", "run", str(STUDY), "--core", str(core), "--nice", "5"]
     assert env["XLA_FLAGS"] == ONE_THREAD_XLA and "reproduce" not in calls
+    # bound before it starts again (the new process inherits it), every thread of it
+    assert bound and all(c == {core} for _, c in bound) and os.getpid() in {t for t, _ in bound}
     # the process started again: pinned, niced, its trials in-process
     monkeypatch.setenv("XLA_FLAGS", env["XLA_FLAGS"])
-    monkeypatch.setattr(os, "sched_setaffinity", lambda pid, cores: calls.setdefault("cores", cores))
-    monkeypatch.setattr(os, "nice", lambda n: calls.setdefault("nice", n))
+    niced: list = []
+    monkeypatch.setattr(os, "setpriority", lambda which, tid, value: niced.append((tid, value)))
+    bound.clear()
     main(["run", str(STUDY), "--core", str(core), "--nice", "5"])
-    assert calls["cores"] == {core} and calls["nice"] == 5
+    assert bound and all(c == {core} for _, c in bound)
+    assert (os.getpid(), min(19, os.getpriority(os.PRIO_PROCESS, 0) + 5)) in niced
     assert calls["reproduce"][0][6]["engine"] == "sequential"
 
 
