@@ -114,17 +114,17 @@ class Experiment:
     """What it runs: "reproduce" (`ombrl reproduce` with a preset)."""
     reproduce: ReproduceSpec
     """The settings of a "reproduce" experiment."""
-    out: Path = Path()
+    out: Path
     """Folder of every run, checkpoints included (not committed); default runs/NAME."""
-    archive: Path = Path()
+    archive: Path
     """Folder every finished trial's summary is copied to as it lands (committed; a fresh machine restores
     the trials from it), and ARCHIVE-inflight the unfinished ones' with --snapshot; default
     results/NAME/runs."""
-    report: Path = Path()
+    report: Path
     """Folder the report is built into from the archive once a run ends, with a copy of the experiment file
     (NAME.toml); default results/NAME."""
     defaults: tuple[str, ...] = field(default=(), compare=False)
-    """The folders the file left to their defaults (out, archive, report), as the plan says."""
+    """The folders the file left to their defaults (of out, archive and report), as the plan says."""
 
     def __post_init__(self) -> None:
         src = self.source
