@@ -11,7 +11,7 @@ import ombrl
 
 ROOT = Path(ombrl.__file__).parent
 RANK = {"errors": 0, "atomic": 0, "progress": 0, "runs": 0, "nn": 0, "tblog": 0, "checkpoint": 0,
-        "digest": 0,
+        "digest": 0, "pinning": 0,
         "envs": 1, "data": 2, "models": 3, "metrics": 4, "agents": 5, "evaluation": 5,
         "behavior": 6, "mopo": 6, "report": 7, "experiments": 8, "select": 9, "cli": 10}
 

@@ -19,7 +19,7 @@ from ombrl.experiments.archive import archive_inflight, restore_inflight
 from ombrl.mopo import portable
 from ombrl.mopo.rollout import ModelBuffer
 from ombrl.mopo.train import MOPOConfig, train_mopo
-from ombrl.runs import CHECKPOINT
+from ombrl.runs import CHECKPOINT, PORTABLE, REPLAYS
 
 SMALL = SACConfig(hidden=16, batch_size=32)
 
@@ -100,7 +100,7 @@ def _trained(tmp_path):
 
 def test_an_inexact_replay_goes_on_and_is_recorded(tmp_path, caplog):
     model, spec = _trained(tmp_path)
-    path = tmp_path / portable.PORTABLE
+    path = PORTABLE.path(tmp_path)
     raw = flax.serialization.msgpack_restore(path.read_bytes())
     # as if another CPU had rounded the saved rollouts differently
     raw["sample"] = raw["sample"] + 0.25
@@ -111,7 +111,7 @@ def test_an_inexact_replay_goes_on_and_is_recorded(tmp_path, caplog):
     with caplog.at_level("WARNING"):
         train_mopo(model, tiny_data(), spec, tmp_path, _cfg(80, 300), SMALL, progress=False)
     assert "not back bit for bit" in caplog.text
-    (line,) = [json.loads(x) for x in (tmp_path / portable.REPLAY_FILE).read_text().splitlines()]
+    (line,) = [json.loads(x) for x in REPLAYS.path(tmp_path).read_text().splitlines()]
     assert line["updates"] == 40 and not line["exact"] and line["same_write_position"]
     assert line["sample_max_abs_diff"] == pytest.approx(0.25, rel=1e-5) and line["rounds"] >= 2
 
@@ -119,7 +119,7 @@ def test_an_inexact_replay_goes_on_and_is_recorded(tmp_path, caplog):
 def test_an_exact_replay_is_recorded(tmp_path):
     model, spec = _trained(tmp_path)
     train_mopo(model, tiny_data(), spec, tmp_path, _cfg(80, 300), SMALL, progress=False)
-    (line,) = [json.loads(x) for x in (tmp_path / portable.REPLAY_FILE).read_text().splitlines()]
+    (line,) = [json.loads(x) for x in REPLAYS.path(tmp_path).read_text().splitlines()]
     assert line["exact"] and line["sample_max_abs_diff"] == 0.0 and line["updates"] == 40
 
 
@@ -127,7 +127,7 @@ def test_a_portable_checkpoint_of_another_buffer_size_is_refused(tmp_path):
     model, spec = _trained(tmp_path)
     with pytest.raises(ConfigError, match="300 transitions, this run's 400"):
         # max_buffer is in the run's identity: only a run folder edited by hand gets here
-        portable.load(tmp_path / portable.PORTABLE, *_templates(400), replay=None, parse=dict)
+        portable.load(PORTABLE.path(tmp_path), *_templates(400), replay=None, parse=dict)
 
 
 def _templates(cap: int):

@@ -236,7 +236,7 @@ def test_a_trial_whose_dataset_changed_is_set_aside_and_run_again(two_datasets_a
     shutil.copy(a, data)
     ran = []
 
-    def runner(p: dict, folder: Path) -> dict:  # a model trial's run folder, as train-model writes it
+    def runner(p: dict, folder: Path, command: str | None) -> dict:  # a run folder as train-model writes it
         ran.append(folder)
         folder.mkdir(parents=True, exist_ok=True)
         (folder / "run.json").write_text(json.dumps({"stage": "model", "identity": {

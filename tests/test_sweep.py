@@ -168,7 +168,7 @@ def test_a_finished_trial_is_reused_whatever_its_checkpoint_interval(tmp_path, m
     params = {"model_run": "/m", "mopo": {"penalty": 1.0, "checkpoint_every": 50_000, "seed": 0}}
     ran = []
 
-    def runner(p: dict, folder: Path) -> dict:
+    def runner(p: dict, folder: Path, command: str | None) -> dict:
         ran.append(p.get("mopo"))
         return {"best": 1.0}
 

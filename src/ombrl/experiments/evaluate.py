@@ -116,6 +116,6 @@ def load_metrics(run: Path) -> dict:
     none."""
     res = read_static(run)
     if res is None:
-        raise DatasetError(f"{run} has no readable {STATIC.name}",
+        raise DatasetError(f"{run} has no {STATIC.name} (or a damaged one)",
                            f"run `ombrl evaluate --model {run}` first")
     return res
