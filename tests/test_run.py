@@ -50,7 +50,7 @@ def test_dry_run_prints_the_plan_without_running_anything(monkeypatch, tmp_path,
 
 def _stub_stages(monkeypatch) -> dict:
     """Record what `ombrl run` passes to `reproduce` and `build_report` instead of running them."""
-    from ombrl.experiments import report
+    from ombrl import report
 
     calls: dict = {}
 

@@ -607,7 +607,7 @@ class Run(_SweepEngine):
         if self.dry_run or self.snapshot:
             return
         from ombrl.atomic import atomic_write_bytes
-        from ombrl.experiments.report import build_report
+        from ombrl.report import build_report
 
         build_report(exp.archive, exp.report)
         copy = exp.report / f"{exp.name}.toml"
