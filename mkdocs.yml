@@ -75,6 +75,7 @@ nav:
       - experiments/index.md
       - The study (Table 2): experiments/study.md
       - Model calibration: experiments/calibration.md
+      - Stable agents: experiments/stable.md
       - The learning check: experiments/learning-check.md
   - Datasets: datasets.md
   - Benchmarks: benchmarks.md

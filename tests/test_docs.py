@@ -18,7 +18,8 @@ make demo   # creates .venv, installs ombrl, runs the quick end-to-end pipeline,
 make test   # creates .venv, installs ombrl with test extras, runs lint (ruff) and the test suite
 ```"""
 PAGES = ["index.md", "getting-started.md", "concepts.md", "experiments/study.md",
-         "experiments/calibration.md", "experiments/learning-check.md", "benchmarks.md", "datasets.md",
+         "experiments/calibration.md", "experiments/stable.md", "experiments/learning-check.md",
+         "benchmarks.md", "datasets.md",
          "reliability.md", "reference/cli.md", "reference/api.md", "development.md"]
 """The pages a user looks for; mkdocs.yml's nav names them all."""
 LINK = re.compile(r"!?\[[^\]]*\]\(([^)\s]+)(?:\s+\"[^\"]*\")?\)|<img[^>]*\bsrc=\"([^\"]+)\"")

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
 import inspect
 import json
 import shlex
 import sys
+import threading
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Literal
@@ -583,6 +586,11 @@ class Run(_SweepEngine):
     nice: int = 0
     """Lower this process's priority (and its trials') by this much, as `nice -n` (10: nice's default)."""
 
+    snapshot_every: float = 0.0
+    """While the run goes on, archive the unfinished trials' portable checkpoints into ARCHIVE-inflight every
+    this many minutes, and once more when it stops (as --snapshot does; commit that folder with the landed
+    summaries and a fresh machine goes on where this one was). 0: only with --snapshot."""
+
     def run(self, command: str | None = None) -> None:
         import shlex
 
@@ -590,6 +598,9 @@ class Run(_SweepEngine):
         from ombrl.pinning import lower_priority, pin_to_core
 
         exp = load_experiment(self.experiment)  # a bad file fails before the process is started again
+        if self.snapshot_every < 0:
+            raise ConfigError(f"--snapshot-every {self.snapshot_every} is negative",
+                              "give minutes between snapshots, or 0 for none")
         if self.core is not None:
             if self.address:
                 raise ConfigError("--core runs the trials in this process, and --address names a Ray cluster",
@@ -599,21 +610,77 @@ class Run(_SweepEngine):
         if self.dry_run:
             for line in exp.plan():
                 console.print(line, highlight=False, soft_wrap=True)
-        r = exp.reproduce
-        Reproduce(preset=r.preset, datasets=r.datasets, models=r.models, seeds=r.seeds, out=exp.out,
-                  seed=r.seed, dry_run=self.dry_run, stop_after=r.stop_after, archive=exp.archive,
-                  snapshot=self.snapshot, ray=self.ray and self.core is None, address=self.address,
-                  cpus_per_trial=self.cpus_per_trial, retries=self.retries).run(command=command)
-        if self.dry_run or self.snapshot:
+        snapshot = Reproduce(out=exp.out, archive=exp.archive, snapshot=True)
+        if self.snapshot:
+            snapshot.run()
+            return
+        if self.dry_run and exp.kind == "stable":
+            return
+        with _every(self.snapshot_every * 60, snapshot.run):
+            if exp.kind == "stable":
+                self._stable(exp, command)
+            else:
+                r = exp.reproduce
+                Reproduce(preset=r.preset, datasets=r.datasets, models=r.models, seeds=r.seeds, out=exp.out,
+                          seed=r.seed, dry_run=self.dry_run, stop_after=r.stop_after, archive=exp.archive,
+                          ray=self.ray and self.core is None, address=self.address,
+                          cpus_per_trial=self.cpus_per_trial, retries=self.retries).run(command=command)
+        if self.dry_run:
             return
         from ombrl.atomic import atomic_write_bytes
-        from ombrl.report import build_report
 
-        build_report(exp.archive, exp.report)
+        if exp.kind == "stable":
+            from ombrl.report.stable import write_stable_report
+
+            path = write_stable_report(exp.archive, exp.report)
+        else:
+            from ombrl.report import build_report
+
+            build_report(exp.archive, exp.report)
+            path = exp.report / "report.md"
         copy = exp.report / f"{exp.name}.toml"
         if not (copy.is_file() and copy.samefile(exp.source)):
             atomic_write_bytes(copy, exp.source.read_bytes())
-        console.print(f"report from the archive: {exp.report / 'report.md'}; the experiment: {copy}")
+        console.print(f"report from the archive: {path}; the experiment: {copy}")
+
+    def _stable(self, exp, command: str | None) -> None:
+        from ombrl.behavior.named import cached_dataset
+        from ombrl.data.cache import cache_dir
+        from ombrl.experiments.stable import run_stable
+
+        spec = exp.stable
+        data = cached_dataset(spec.dataset, spec.steps, 0, cache_dir(), progress=True)
+        DataMake(name=spec.dataset, steps=spec.steps).report_canonical(data)
+        engine = {**self.engine_args(), "command": command, "on_done": None}
+        if self.core is not None:
+            engine["engine"] = "sequential"
+        run_stable(spec, data, exp.out, exp.archive, engine, report=exp.report)
+
+
+@contextlib.contextmanager
+def _every(seconds: float, job: Callable[[], None]) -> Iterator[None]:
+    """Run `job` every `seconds` (0: never) in a thread while the block runs, and once after it, however it
+    ends (a snapshot of what an interruption leaves)."""
+    if seconds <= 0:
+        yield
+        return
+    stop = threading.Event()
+
+    def loop() -> None:
+        while not stop.wait(seconds):
+            try:
+                job()
+            except Exception as e:  # a failed snapshot must not end the run; the next one retries
+                console.print(f"[yellow]snapshot failed: {escape(str(e))}[/]")
+
+    thread = threading.Thread(target=loop, name="snapshot", daemon=True)
+    thread.start()
+    try:
+        yield
+    finally:
+        stop.set()
+        thread.join()
+        job()
 
 
 @dataclass

@@ -11,6 +11,9 @@
     datasets = ["hopper-medium"]   # optional overrides of the preset: datasets, models, seeds, seed,
     stop_after = "agents"          # stop_after
 
+or kind = "stable" with a [stable] table: the stable-agents experiment (`ombrl.experiments.stable`, whose
+`read_stable` documents and checks its keys; experiments/stable.toml is one).
+
 Paths are relative to the folder `ombrl run` runs in (the repository root), as the CLI's are: the report
 records the archive's path as given, so the committed reports name `results/NAME/runs`.
 """
@@ -21,10 +24,14 @@ import re
 import tomllib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from ombrl.errors import ConfigError
 
-KINDS = ("reproduce",)
+if TYPE_CHECKING:
+    from ombrl.experiments.stable import StableSpec
+
+KINDS = ("reproduce", "stable")
 """The kinds of experiment: each has a table of that name holding its settings."""
 
 NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")
@@ -111,9 +118,8 @@ class Experiment:
     name: str
     """Its name: the default run, archive and report folders are named by it."""
     kind: str
-    """What it runs: "reproduce" (`ombrl reproduce` with a preset)."""
-    reproduce: ReproduceSpec
-    """The settings of a "reproduce" experiment."""
+    """What it runs: "reproduce" (`ombrl reproduce` with a preset) or "stable" (the stable-agents
+    experiment)."""
     out: Path
     """Folder of every run, checkpoints included (not committed); default runs/NAME."""
     archive: Path
@@ -123,6 +129,10 @@ class Experiment:
     report: Path
     """Folder the report is built into from the archive once a run ends, with a copy of the experiment file
     (NAME.toml); default results/NAME."""
+    reproduce: ReproduceSpec | None = None
+    """The settings of a "reproduce" experiment."""
+    stable: StableSpec | None = None
+    """The settings of a "stable" experiment."""
     defaults: tuple[str, ...] = field(default=(), compare=False)
     """The folders the file left to their defaults (of out, archive and report), as the plan says."""
 
@@ -138,10 +148,13 @@ class Experiment:
                               f"use one of: {', '.join(KINDS)}")
         for key in ("out", "archive", "report"):
             _check_type(src, key, getattr(self, key), Path, "a path (a string)")
+        if getattr(self, self.kind) is None:
+            raise ConfigError(f"{src}: kind {self.kind!r} without its settings", f"add a [{self.kind}] table")
 
     def reproduce_args(self) -> list[str]:
         """The `ombrl reproduce` options this experiment runs with (what `--dry-run` says it equals)."""
         r = self.reproduce
+        assert r is not None, "only a reproduce experiment has reproduce options"
         args = ["--preset", r.preset, "--out", str(self.out), "--archive", str(self.archive)]
         if r.datasets:
             args += ["--datasets", *r.datasets]
@@ -160,10 +173,20 @@ class Experiment:
 
         from ombrl.experiments.reproduce import PRESETS, run_families
 
+        default = {k: " (default)" if k in self.defaults else "" for k in ("out", "archive", "report")}
+        if self.stable is not None:
+            from ombrl.experiments.stable import plan_lines
+
+            return [f"experiment {self.name} ({self.source}): stable", *plan_lines(self.stable),
+                    f"  runs: {self.out}{default['out']}",
+                    f"  archive: {self.archive}{default['archive']} (unfinished trials: "
+                    f"{self.archive}-inflight)",
+                    f"  report: {self.report}{default['report']} (screening.md, built from the archive "
+                    f"when a run ends, with {self.name}.toml)"]
         r = self.reproduce
+        assert r is not None
         preset = PRESETS[r.preset]
         datasets = r.datasets or preset.datasets
-        default = {k: " (default)" if k in self.defaults else "" for k in ("out", "archive", "report")}
         cut = preset.cut.replace("{datasets}", ", ".join(datasets))
         return [
             f"experiment {self.name} ({self.source}): {self.kind}, preset {r.preset}",
@@ -210,16 +233,24 @@ def load_experiment(path: Path) -> Experiment:
                           f"drop the table, or set kind = {other[0]!r}")
     if kind not in raw:
         raise ConfigError(f"{path}: kind {kind!r} without its [{kind}] table",
-                          f'add a [{kind}] table with its settings, e.g. [{kind}] preset = "study"')
+                          f"add a [{kind}] table with its settings (e.g. experiments/"
+                          f"{'stable' if kind == 'stable' else 'study'}.toml)")
     table = raw[kind]
     if not isinstance(table, dict):
         raise ConfigError(f"{path}: {kind} = {table!r} is not a table", f"write it as a [{kind}] table")
-    known = [f.name for f in fields(ReproduceSpec) if f.name != "source"]
-    _refuse_unknown(path, kind, table, known)
-    if "preset" not in table:
-        raise ConfigError(f"{path}: [{kind}] has no preset", 'add preset = "study" (or quick, paper, smoke)')
-    # lists become tuples (the spec is frozen); anything else is passed as read, for the checks to refuse
-    spec = ReproduceSpec(source=path, **{k: tuple(v) if isinstance(v, list) else v for k, v in table.items()})
+    if kind == "stable":
+        from ombrl.experiments.stable import read_stable
+
+        specs = {"stable": read_stable(path, table)}
+    else:
+        known = [f.name for f in fields(ReproduceSpec) if f.name != "source"]
+        _refuse_unknown(path, kind, table, known)
+        if "preset" not in table:
+            raise ConfigError(f"{path}: [{kind}] has no preset",
+                              'add preset = "study" (or quick, paper, smoke)')
+        # lists become tuples (the spec is frozen); anything else is passed as read, for the checks to refuse
+        specs = {"reproduce": ReproduceSpec(source=path, **{k: tuple(v) if isinstance(v, list) else v
+                                                            for k, v in table.items()})}
     name = raw.get("name", path.stem)
     folders = {"out": f"runs/{name}", "archive": f"results/{name}/runs", "report": f"results/{name}"}
     given = {}
@@ -230,5 +261,5 @@ def load_experiment(path: Path) -> Experiment:
             raise ConfigError(f"{_where(path, key)} is empty",
                               f"give a folder, or drop the key for {default}")
         given[key] = Path(value)
-    return Experiment(source=path, name=name, kind=kind, reproduce=spec, **given,
+    return Experiment(source=path, name=name, kind=kind, **specs, **given,
                       defaults=tuple(k for k in folders if k not in raw))

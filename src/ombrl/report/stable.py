@@ -1,0 +1,141 @@
+"""The stable-agents experiment's report: the levers' screening, scored by each run's final agent, built from
+the experiment's archive alone (`ombrl run experiments/stable.toml` writes it when a run ends).
+
+A run's final agent is the mean of its last `FINAL_EVALS` evaluations; best, last and median are beside it,
+so a run whose best is one spike shows it.
+"""
+
+from __future__ import annotations
+
+import statistics
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ombrl.atomic import atomic_write_bytes
+from ombrl.report.data import relpath
+from ombrl.report.render import Link, Table, markdown
+from ombrl.runs import find_runs, read_curve, read_trial
+from ombrl.runs.folder import flatten
+from ombrl.runs.records import TrialTiming
+
+FINAL_EVALS = 5
+"""An agent's final score: the mean of its last this many evaluations."""
+
+BASELINE = "baseline"
+"""The screening run the others' levers are stated against."""
+
+
+def final_score(curve: list[dict], n: int = FINAL_EVALS) -> float | None:
+    """The mean normalized score of a MOPO curve's last `n` evaluations (None before it has `n`)."""
+    return float(np.mean([p["normalized"] for p in curve[-n:]])) if len(curve) >= n else None
+
+
+@dataclass(frozen=True)
+class ScreenedRun:
+    """One finished screening run: its lever, seed, scores and cost."""
+
+    lever: str
+    """The run's name without its seed (e.g. cosine)."""
+    seed: int
+    """The agent seed."""
+    path: Path
+    """Its archived run folder."""
+    params: dict
+    """Its trial's MOPO and SAC settings, flattened ({"mopo.horizon": 50, "sac.actor_lr": 0.0001, ...})."""
+    scores: tuple[float, ...]
+    """Its evaluations' normalized scores, in order."""
+    best_updates: int
+    """Updates at its best evaluation."""
+    updates: int
+    """Its SAC updates."""
+    timing: TrialTiming | None
+    """When it ran, as its trial.json says."""
+
+    @property
+    def final(self) -> float:
+        """Its final agent: the mean of its last `FINAL_EVALS` evaluations."""
+        return float(np.mean(self.scores[-FINAL_EVALS:]))
+
+
+def screened_runs(archive: Path) -> list[ScreenedRun]:
+    """Every finished run under `archive`/screening, by lever then seed."""
+    out = []
+    for folder, _ in find_runs(Path(archive) / "screening"):
+        rec, curve = read_trial(folder), read_curve(folder)
+        if rec is None or rec.get("kind") != "agent" or len(curve) < FINAL_EVALS:
+            continue
+        lever, _, seed = rec["name"].rpartition("-s")
+        p = rec["params"]
+        scores = tuple(float(c["normalized"]) for c in curve)
+        best = int(curve[int(np.argmax(scores))]["updates"])
+        out.append(ScreenedRun(lever, int(seed), folder, flatten({"mopo": p["mopo"], "sac": p["sac"]}),
+                               scores, best, int(curve[-1]["updates"]), TrialTiming.of(rec)))
+    return sorted(out, key=lambda r: (r.lever != BASELINE, r.lever, r.seed))
+
+
+def lever_text(run: ScreenedRun, runs: list[ScreenedRun]) -> str:
+    """The settings in which `run` differs from the baseline of its seed (or of any seed), but its seed."""
+    base = next((r for r in runs if r.lever == BASELINE and r.seed == run.seed), None) or \
+        next((r for r in runs if r.lever == BASELINE), None)
+    if base is None:
+        return "-"
+    keys = sorted(set(run.params) | set(base.params))
+    diff = [f"{k.split('.', 1)[1]} {run.params.get(k, '-')}" for k in keys
+            if k != "mopo.seed" and run.params.get(k) != base.params.get(k)]
+    return ", ".join(diff) or "(the baseline)"
+
+
+def _cost(t: TrialTiming | None) -> str:
+    if t is None:
+        return "-"
+    return f"{t.last_attempt_s / 3600:.2f} h" + ("" if t.starts == 1 else f" (last of {t.starts} starts)")
+
+
+def runs_table(runs: list[ScreenedRun], out: Path) -> Table:
+    """Every screening run: its final agent, with best, last and median evaluations beside it."""
+    return Table.of(["Run", "seed", "levers (vs the baseline)", "final agent", "best (at updates)", "last",
+                     "median", "updates", "trial time"],
+                    ([Link(r.lever, relpath(r.path, out)), str(r.seed), lever_text(r, runs), f"{r.final:.1f}",
+                      f"{max(r.scores):.1f} ({r.best_updates // 1000}K)", f"{r.scores[-1]:.1f}",
+                      f"{statistics.median(r.scores):.1f}", f"{r.updates:,}", _cost(r.timing)]
+                     for r in runs))
+
+
+def levers_table(runs: list[ScreenedRun]) -> Table:
+    """Each lever over its finished seeds: the mean final agent, and the seeds' finals."""
+    by: dict[str, list[ScreenedRun]] = {}
+    for r in runs:
+        by.setdefault(r.lever, []).append(r)
+    rows = []
+    for lever, rs in sorted(by.items(), key=lambda kv: -float(np.mean([r.final for r in kv[1]]))):
+        finals = [r.final for r in rs]
+        rows.append([lever, ", ".join(str(r.seed) for r in rs), f"{np.mean(finals):.1f}",
+                     ", ".join(f"{x:.1f}" for x in finals), f"{np.mean([max(r.scores) for r in rs]):.1f}",
+                     f"{np.mean([statistics.median(r.scores) for r in rs]):.1f}"])
+    return Table.of(["Lever", "seeds", "final agent, mean", "final agent per seed", "best, mean",
+                     "median, mean"], rows)
+
+
+def screening_markdown(archive: Path, out: Path, plan: str = "") -> str:
+    """screening.md: the levers ranked by their mean final agent, then every run."""
+    runs = screened_runs(archive)
+    where = "this folder" if Path(archive).resolve() == Path(out).resolve() else f"`{relpath(archive, out)}`"
+    head = ["# Stable agents: the levers' screening", "",
+            f"Each run is scored by its final agent, the mean normalized score of its last {FINAL_EVALS} "
+            f"evaluations; best, last and median evaluations are beside it. Built from the run summaries in "
+            f"{where} alone.", ""]
+    if plan:
+        head += [plan, ""]
+    if not runs:
+        return "\n".join(head + ["No screening run has finished yet.", ""])
+    return "\n".join(head + ["## Levers", "", markdown(levers_table(runs)), "", "## Runs", "",
+                             markdown(runs_table(runs, out)), ""])
+
+
+def write_stable_report(archive: Path, out: Path, plan: str = "") -> Path:
+    """Write `out`/screening.md from `archive`; returns its path."""
+    path = Path(out) / "screening.md"
+    atomic_write_bytes(path, screening_markdown(Path(archive), Path(out), plan).encode())
+    return path

@@ -1,0 +1,221 @@
+"""The stable-agents experiment (`ombrl run` of kind "stable"): the committed file rebuilds the committed
+trials exactly, a tiny experiment runs every stage end to end and resumes, bad files are clean errors, and
+the screening report recomputes from the archive."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import statistics
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ombrl.cli import _every, main
+from ombrl.experiments.config import load_experiment
+from ombrl.experiments.stable import block_trials, model_trials, screening_trials
+from ombrl.report.stable import FINAL_EVALS, levers_table, screened_runs, screening_markdown
+from ombrl.runs import read_curve, read_trial
+
+REPO = Path(__file__).resolve().parents[1]
+STABLE = REPO / "experiments" / "stable.toml"
+ARCHIVE = REPO / "results" / "stable" / "hopper-medium"
+
+
+def test_the_committed_file_rebuilds_the_committed_trials_exactly(tmp_path):
+    tmp_runs = tmp_path / "runs"  # a final's folder is not part of its params
+    # a finished trial is reused only when its params are the same: the file must give the archived ones
+    spec = load_experiment(STABLE).stable
+    for folder in sorted((ARCHIVE / "screening").iterdir()):
+        rec = read_trial(folder)
+        if rec is None:
+            continue
+        runs = Path(rec["params"]["model_run"]).parents[2]
+        built = {t.name: t for t in screening_trials(spec, runs)}[rec["name"]]
+        assert (built.kind, built.params) == (rec["kind"], rec["params"]), rec["name"]
+    for folder in sorted((ARCHIVE / "models" / "final").iterdir()):
+        rec = read_trial(folder)
+        built = {t.name: t for t in model_trials(spec, Path(rec["params"]["dataset"]), tmp_runs)}
+        assert built[rec["name"]].params == rec["params"], rec["name"]
+
+
+def _tiny_experiment(tmp_path: Path, stages: str, chosen: bool = True) -> Path:
+    """A stable experiment of two families at toy sizes, on a 2000-step hopper-medium, with the study's
+    finals' recipe (its run.json and static metrics settings only)."""
+    recipe = tmp_path / "recipe"
+    for fam in ("darmdn", "dmdn"):
+        src = REPO / "results" / "study" / "runs" / "hopper-medium" / "models" / "final" / fam
+        (recipe / fam).mkdir(parents=True)
+        for name in ("run.json", "static_metrics.json"):
+            shutil.copy(src / name, recipe / fam / name)
+    tiny = "horizon = 2, rollout_batch = 16, rollout_every = 10, eval_every = 10, eval_episodes = 1, " \
+           "model_eval_starts = 2, bellman_samples = 2"
+    path = tmp_path / "tiny.toml"
+    path.write_text(f"""
+kind = "stable"
+out = "{tmp_path}/runs"
+archive = "{tmp_path}/archive"
+report = "{tmp_path}/report"
+[stable]
+dataset = "hopper-medium"
+steps = 2000
+recipe = "{recipe}"
+families = ["darmdn", "dmdn"]
+stages = {stages}
+model = {{hidden = 8}}
+train = {{max_epochs = 1}}
+evaluate = {{max_horizon = 2, n_samples = 2, n_starts = 2}}
+[stable.screening]
+model = "darmdn"
+seeds = [0]
+n_updates = 50
+base = {{mopo = {{{tiny}, penalty = 1.0}}, sac = {{hidden = 8, batch_size = 16}}}}
+[stable.screening.runs]
+baseline = {{}}
+bellman = {{mopo = {{heuristic = "bellman"}}}}
+[stable.block]
+seeds = [3]
+choose_seed = 0
+n_updates = 50
+chosen = {"true" if chosen else "false"}
+levers = {{mopo = {{{tiny.replace("horizon = 2, ", "")}}}, sac = {{hidden = 8, batch_size = 16}}}}
+[stable.block.grid]
+darmdn = [{{horizon = 2, penalty = 1.0}}, {{horizon = 2, penalty = 5.0}}]
+dmdn = [{{horizon = 2, penalty = 1.0}}]
+""")
+    return path
+
+
+@pytest.mark.slow
+def test_a_tiny_experiment_runs_every_stage_archives_and_resumes(tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("OMBRL_DATA", str(tmp_path / "data"))
+    exp = _tiny_experiment(tmp_path, '["models", "screening", "block"]')
+    main(["run", str(exp), "--no-ray", "--snapshot-every", "60"])
+    out = capsys.readouterr().out
+    archive = tmp_path / "archive"
+    screened = sorted(p.name for p in (archive / "screening").iterdir())
+    assert screened == ["baseline-s0", "bellman-s0"]
+    # the grid on seed 0, then each family's chosen point on the block's seed
+    block = {p.name for p in (archive / "block").iterdir()}
+    grid = {"darmdn-horizon2-penalty1-s0", "darmdn-horizon2-penalty5-s0", "dmdn-horizon2-penalty1-s0"}
+    chosen = block - grid
+    assert grid <= block and len(chosen) == 2 and "dmdn-horizon2-penalty1-s3" in chosen
+    assert "darmdn: chose" in out and "final agent" in out
+    report = (tmp_path / "report" / "screening.md").read_text()
+    assert "[baseline](" in report and "[bellman](" in report and "heuristic bellman" in report
+    assert (tmp_path / "report" / "tiny.toml").read_bytes() == exp.read_bytes()
+    # rerun: every trial is reused, nothing is trained again
+    main(["run", str(exp), "--no-ray"])
+    again = capsys.readouterr().out
+    assert "done " not in again and again.count("reused ") == 2 + 2 + 3 + 2
+
+
+@pytest.mark.parametrize("edit, message", [
+    (('stages = ["models", "screening", "block"]', 'stages = ["models", "screening", "blocks"]'),
+     "unknown or no stages"),
+    (("chosen = true", "chosen = false"), "the block's levers are not chosen yet"),
+    (('bellman = {mopo = {heuristic = "bellman"}}', 'bellman = {mopo = {heuristc = "bellman"}}'),
+     "unknown option(s) heuristc"),
+    (('bellman = {mopo = {heuristic = "bellman"}}', 'bellman = {mopo = {heuristic = "belman"}}'),
+     "stable.screening.runs.bellman"),
+    (("seeds = [3]", "seeds = [0]"), "is also a block seed"),
+    (("n_updates = 50\nbase", "n_updates = 600000\nbase"), "is not in 1..500000"),
+    (('families = ["darmdn", "dmdn"]', 'families = ["darmdn", "gp"]'), "unknown or no families"),
+    (("dmdn = [{horizon = 2, penalty = 1.0}]", ""), "no grid for ['dmdn']"),
+    (("seeds = [0]", "seeds = 0"), "is not a list"),
+    (('model = "darmdn"', 'modle = "darmdn"'), "unknown key(s) modle"),
+])
+def test_a_bad_stable_file_is_a_clean_error(edit, message, tmp_path, capsys):
+    path = _tiny_experiment(tmp_path, '["models", "screening", "block"]')
+    text = path.read_text()
+    assert edit[0] in text
+    path.write_text(text.replace(edit[0], edit[1], 1))
+    with pytest.raises(SystemExit) as e:
+        main(["run", str(path), "--dry-run"])
+    assert e.value.code == 2
+    err = capsys.readouterr().err.replace("\n", " ")
+    assert message in err and "hint:" in err and "Traceback" not in err and str(path) in err
+
+
+def test_the_dry_run_prints_the_plan_and_runs_nothing(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    main(["run", str(STABLE), "--dry-run"])
+    out = capsys.readouterr().out.replace("\n", " ")
+    for line in ("experiment stable", "dataset: hopper-medium", "finals: darmdn, dmdn, ens",
+                 "screening on the darmdn final, seeds [0, 2], 200,000 updates, 12 runs",
+                 "cosine: actor_lr 0.0001, actor_lr_schedule cosine", "block: not run",
+                 "archive: results/stable/hopper-medium"):
+        assert line in out, line
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_the_block_chooses_each_familys_best_final_agent_on_its_seed(tmp_path):
+    spec = load_experiment(_tiny_experiment(tmp_path, '["models", "block"]')).stable
+    grid = block_trials(spec, tmp_path / "runs", None)
+    assert [t.name for t in grid] == ["darmdn-horizon2-penalty1-s0", "darmdn-horizon2-penalty5-s0",
+                                      "dmdn-horizon2-penalty1-s0"]
+    # every block agent logs its returns in the other families' finals, for `ombrl select`
+    assert grid[0].params["eval_models"] == [str((tmp_path / "runs" / "models" / "final" / "dmdn").resolve())]
+    chosen = block_trials(spec, tmp_path / "runs", {"darmdn": {"horizon": 2, "penalty": 5.0},
+                                                    "dmdn": {"horizon": 2, "penalty": 1.0}})
+    assert [t.name for t in chosen] == ["darmdn-horizon2-penalty5-s3", "dmdn-horizon2-penalty1-s3"]
+    assert chosen[0].params["mopo"]["penalty"] == 5.0 and chosen[0].params["sac"]["hidden"] == 8
+
+
+def test_the_snapshot_runs_while_the_block_runs_and_once_after_it_however_it_ends():
+    calls = []
+    gate = threading.Event()
+
+    def job():
+        calls.append(1)
+        gate.set()
+
+    with _every(0.01, job):
+        assert gate.wait(5)
+    assert len(calls) >= 2  # at least one in the block and the one after it
+    calls.clear()
+    with pytest.raises(KeyboardInterrupt), _every(3600, job):
+        raise KeyboardInterrupt
+    assert calls == [1]  # an interrupted run is snapshotted once more
+    with _every(0, job):
+        pass
+    assert calls == [1]  # 0: never
+
+
+def test_the_screening_report_recomputes_from_the_committed_curves():
+    runs = screened_runs(ARCHIVE)
+    assert runs, "the archive holds at least the baseline's first seed"
+    for r in runs:
+        scores = [p["normalized"] for p in read_curve(r.path)]
+        assert r.final == pytest.approx(sum(scores[-FINAL_EVALS:]) / FINAL_EVALS, abs=1e-12)
+        assert r.scores == tuple(scores) and max(scores) == max(r.scores)
+    text = screening_markdown(ARCHIVE, ARCHIVE)
+    base = next(r for r in runs if r.lever == "baseline" and r.seed == 0)
+    assert f"| {base.final:.1f} |" in text and f"{statistics.median(base.scores):.1f}" in text
+    means = {lv: np.mean([r.final for r in runs if r.lever == lv]) for lv in {r.lever for r in runs}}
+    assert levers_table(runs).rows[0][2] == f"{max(means.values()):.1f}"
+
+
+def test_the_committed_screening_report_is_what_the_archive_builds():
+    # `ombrl run experiments/stable.toml` rebuilds it as each run lands; a commit of the archive carries it
+    committed = (ARCHIVE / "screening.md").read_text()
+    assert committed == screening_markdown(ARCHIVE, ARCHIVE), \
+        "rebuild it: python -c 'from ombrl.report.stable import write_stable_report as w; " \
+        "w(\"results/stable/hopper-medium\", \"results/stable/hopper-medium\")'"
+
+
+def test_the_screening_report_states_each_lever_against_the_baseline(tmp_path):
+    for name, sac in (("baseline-s0", {}), ("cosine-s0", {"actor_lr": 0.0001})):
+        folder = tmp_path / "screening" / name
+        folder.mkdir(parents=True)
+        (folder / "run.json").write_text(json.dumps({"stage": "mopo"}))
+        (folder / "trial.json").write_text(json.dumps({
+            "name": name, "kind": "agent", "params": {"mopo": {"horizon": 50, "seed": 0},
+                                                      "sac": {"lr": 0.0003, **sac}}}))
+        points = [{"updates": 10 * (i + 1), "normalized": float(i)} for i in range(6)]
+        (folder / "curve.jsonl").write_text("".join(json.dumps(p) + "\n" for p in points))
+    text = screening_markdown(tmp_path, tmp_path)
+    assert "actor_lr 0.0001" in text and "(the baseline)" in text
+    assert "| 3.0 |" in text  # the mean of the last 5 of 0..5
