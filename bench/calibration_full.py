@@ -1,5 +1,5 @@
 """The all-data check of model calibration (docs/experiments/calibration.md), summarized from the committed
-files alone: per DARMDN seed (seed 0 is the study's final; seeds 1 and 2 are `bench/calibration_full.sh`'s,
+files alone: per DARMDN seed (seed 0 is the study's final; seeds 1 and 2 are `experiments/calibration.toml`'s,
 archived in results/calibration/full/), the held-out LR, KS, KS(10) and the worst dims with where their truths
 fall in the predicted distribution; and per seed its MOPO agent (h = 50, lambda 1, 150K updates): best and
 last score, and its return in the model against the real one at every evaluation (model exploitation where the

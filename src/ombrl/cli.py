@@ -614,11 +614,13 @@ class Run(_SweepEngine):
         if self.snapshot:
             snapshot.run()
             return
-        if self.dry_run and exp.kind == "stable":
+        if self.dry_run and exp.kind != "reproduce":
             return
         with _every(self.snapshot_every * 60, snapshot.run):
             if exp.kind == "stable":
                 self._stable(exp, command)
+            elif exp.kind == "runs":
+                self._listed(exp, command)
             else:
                 r = exp.reproduce
                 Reproduce(preset=r.preset, datasets=r.datasets, models=r.models, seeds=r.seeds, out=exp.out,
@@ -643,18 +645,32 @@ class Run(_SweepEngine):
             atomic_write_bytes(copy, exp.source.read_bytes())
         console.print(f"report from the archive: {path}; the experiment: {copy}")
 
-    def _stable(self, exp, command: str | None) -> None:
+    def _dataset(self, name: str, steps: int | None) -> Path:
+        """The named dataset from the cache (generated if absent), and whether it is the canonical file."""
         from ombrl.behavior.named import cached_dataset
-        from ombrl.data.cache import cache_dir
+
+        data = cached_dataset(name, steps, 0, cache_dir(), progress=True)
+        DataMake(name=name, steps=steps).report_canonical(data)
+        return data
+
+    def _engine(self, command: str | None) -> dict:
+        engine = {**self.engine_args(), "command": command}
+        if self.core is not None:
+            engine["engine"] = "sequential"
+        return engine
+
+    def _listed(self, exp, command: str | None) -> None:
+        from ombrl.experiments.listed import run_listed
+
+        spec = exp.runs
+        run_listed(spec, self._dataset(spec.dataset, spec.steps), exp.out, exp.archive, self._engine(command))
+
+    def _stable(self, exp, command: str | None) -> None:
         from ombrl.experiments.stable import run_stable
 
         spec = exp.stable
-        data = cached_dataset(spec.dataset, spec.steps, 0, cache_dir(), progress=True)
-        DataMake(name=spec.dataset, steps=spec.steps).report_canonical(data)
-        engine = {**self.engine_args(), "command": command, "on_done": None}
-        if self.core is not None:
-            engine["engine"] = "sequential"
-        run_stable(spec, data, exp.out, exp.archive, engine, report=exp.report)
+        run_stable(spec, self._dataset(spec.dataset, spec.steps), exp.out, exp.archive,
+                   {**self._engine(command), "on_done": None}, report=exp.report)
 
 
 @contextlib.contextmanager

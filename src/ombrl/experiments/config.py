@@ -12,7 +12,8 @@
     stop_after = "agents"          # stop_after
 
 or kind = "stable" with a [stable] table: the stable-agents experiment (`ombrl.experiments.stable`, whose
-`read_stable` documents and checks its keys; experiments/stable.toml is one).
+`read_stable` documents and checks its keys; experiments/stable.toml is one); or kind = "runs" with a [runs]
+table: named model and MOPO runs (`ombrl.experiments.listed`; experiments/learning-check.toml is one).
 
 Paths are relative to the folder `ombrl run` runs in (the repository root), as the CLI's are: the report
 records the archive's path as given, so the committed reports name `results/NAME/runs`.
@@ -29,9 +30,10 @@ from typing import TYPE_CHECKING
 from ombrl.errors import ConfigError
 
 if TYPE_CHECKING:
+    from ombrl.experiments.listed import RunsSpec
     from ombrl.experiments.stable import StableSpec
 
-KINDS = ("reproduce", "stable")
+KINDS = ("reproduce", "stable", "runs")
 """The kinds of experiment: each has a table of that name holding its settings."""
 
 NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")
@@ -118,8 +120,8 @@ class Experiment:
     name: str
     """Its name: the default run, archive and report folders are named by it."""
     kind: str
-    """What it runs: "reproduce" (`ombrl reproduce` with a preset) or "stable" (the stable-agents
-    experiment)."""
+    """What it runs: "reproduce" (`ombrl reproduce` with a preset), "stable" (the stable-agents
+    experiment) or "runs" (named model and MOPO runs)."""
     out: Path
     """Folder of every run, checkpoints included (not committed); default runs/NAME."""
     archive: Path
@@ -133,6 +135,8 @@ class Experiment:
     """The settings of a "reproduce" experiment."""
     stable: StableSpec | None = None
     """The settings of a "stable" experiment."""
+    runs: RunsSpec | None = None
+    """The settings of a "runs" experiment."""
     defaults: tuple[str, ...] = field(default=(), compare=False)
     """The folders the file left to their defaults (of out, archive and report), as the plan says."""
 
@@ -174,14 +178,17 @@ class Experiment:
         from ombrl.experiments.reproduce import PRESETS, run_families
 
         default = {k: " (default)" if k in self.defaults else "" for k in ("out", "archive", "report")}
-        if self.stable is not None:
-            from ombrl.experiments.stable import plan_lines
+        if self.stable is not None or self.runs is not None:
+            from ombrl.experiments import listed, stable
 
-            return [f"experiment {self.name} ({self.source}): stable", *plan_lines(self.stable),
+            lines = (stable.plan_lines(self.stable) if self.stable is not None
+                     else listed.plan_lines(self.runs))
+            report = "screening.md" if self.stable is not None else "report.md"
+            return [f"experiment {self.name} ({self.source}): {self.kind}", *lines,
                     f"  runs: {self.out}{default['out']}",
                     f"  archive: {self.archive}{default['archive']} (unfinished trials: "
                     f"{self.archive}-inflight)",
-                    f"  report: {self.report}{default['report']} (screening.md, built from the archive "
+                    f"  report: {self.report}{default['report']} ({report}, built from the archive "
                     f"when a run ends, with {self.name}.toml)"]
         r = self.reproduce
         assert r is not None
@@ -242,6 +249,10 @@ def load_experiment(path: Path) -> Experiment:
         from ombrl.experiments.stable import read_stable
 
         specs = {"stable": read_stable(path, table)}
+    elif kind == "runs":
+        from ombrl.experiments.listed import read_runs
+
+        specs = {"runs": read_runs(path, table)}
     else:
         known = [f.name for f in fields(ReproduceSpec) if f.name != "source"]
         _refuse_unknown(path, kind, table, known)
