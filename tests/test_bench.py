@@ -11,10 +11,10 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 SCRIPTS = ["agents.py", "models.py", "sac_vs_sb3.py", "sb3_online.py", "sweep.py", "dataset_cards.py",
-           "recipes.py", "intervals.py", "portable_replay.py", "calibration_full.py", "diagnose_peaks.py",
+           "intervals.py", "portable_replay.py", "calibration_full.py", "diagnose_peaks.py",
            "canonical_datasets.py", "bellman_cost.py"]
 """The Python benchmarks (bench/machine.py and bench/extras.py are their helpers)."""
-SLOW = {"agents.py", "models.py", "recipes.py", "sweep.py"}
+SLOW = {"agents.py", "models.py", "sweep.py"}
 """Scripts whose smoke run takes over 20 s on 2 cores (47-127 s in the suite; sweep.py's
 --smoke leaves Ray out, the sweep tests run it)."""
 

@@ -13,7 +13,7 @@ from ombrl.cli import main
 from ombrl.experiments.config import load_experiment
 from ombrl.experiments.listed import agent_trials, model_trials
 from ombrl.models import TrainConfig
-from ombrl.runs import RUN, read_record
+from ombrl.runs import RUN, read_record, read_static
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -23,14 +23,20 @@ def _identity(folder: Path) -> dict:
 
 
 @pytest.mark.parametrize("name, archive", [("learning-check", "results/learning-check"),
-                                           ("calibration", "results/calibration/full")])
+                                           ("calibration", "results/calibration/full"),
+                                           ("recipes", "results/calibration/runs"),
+                                           ("regularizers", "results/study/regularizers/runs")])
 def test_the_committed_files_restate_the_committed_runs(name, archive):
     spec = load_experiment(REPO / "experiments" / f"{name}.toml").runs
     models = model_trials(spec, Path("data.hdf5"), Path("runs"))
     agents = agent_trials(spec, Path("runs"))
-    assert models and agents
+    assert models
+    archived = {p.parent.name for p in (REPO / archive).glob("*/run.json")}
+    assert {t.name for t in models + agents} <= archived
     for t in models:
         committed = _identity(REPO / archive / t.name)
+        scored = read_static(REPO / archive / t.name)["identity"]
+        assert t.params["evaluate"] == {k: scored[k] for k in t.params["evaluate"]}, t.name
         assert json.loads(json.dumps(t.params["model"])) == committed["model"], t.name
         assert t.params["train_subset"] == committed["train_subset"], t.name
         # the identity leaves out the recipe options at constant lr without EMA, and then the run's length
@@ -123,3 +129,26 @@ def test_a_bad_runs_file_is_a_clean_error(extra, edit, message, tmp_path, capsys
     assert e.value.code == 2
     err = capsys.readouterr().err.replace("\n", " ")
     assert message in err and "hint:" in err and "Traceback" not in err and str(path) in err
+
+
+@pytest.mark.parametrize("report", ["results/calibration", "results/study/regularizers"])
+def test_the_committed_seed_tables_are_what_their_archives_build(report):
+    from ombrl.report.over_seeds import seed_groups, seeds_markdown, summary
+
+    entries = summary(seed_groups(REPO / report / "runs"))
+    assert (REPO / report / "seeds.md").read_text() == seeds_markdown(entries)
+    assert json.loads((REPO / report / "seeds.json").read_text()) == json.loads(json.dumps(entries))
+
+
+def test_a_seed_group_is_the_mean_and_spread_of_its_runs_static_metrics():
+    from ombrl.report.over_seeds import seed_groups, summary
+
+    archive = REPO / "results" / "calibration" / "runs"
+    entry = next(e for e in summary(seed_groups(archive)) if e["name"] == "darmdn-constant")
+    lr = [read_static(archive / f"darmdn-constant-s{s}")["aggregate"]["LR"] for s in (0, 1, 2)]
+    mean = sum(lr) / 3
+    std = (sum((x - mean) ** 2 for x in lr) / 2) ** 0.5
+    assert entry["seeds"] == [0, 1, 2]
+    assert entry["metrics"]["LR"]["mean"] == pytest.approx(mean) and entry["metrics"]["LR"]["std"] == \
+        pytest.approx(std)
+    assert entry["metrics"]["LR"]["min"] == min(lr) and entry["metrics"]["LR"]["max"] == max(lr)

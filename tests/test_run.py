@@ -20,9 +20,9 @@ STUDY = REPO / "experiments" / "study.toml"
 @pytest.mark.parametrize("path", EXPERIMENTS, ids=lambda p: p.name)
 def test_every_committed_experiment_loads(path):
     exp = load_experiment(path)
-    # each experiment's results live under results/NAME, beside its runs under runs/NAME
-    assert exp.name == path.stem and exp.report.parts[:2] == ("results", exp.name)
-    assert exp.archive.parts[:2] == ("results", exp.name) and exp.out.parts[:2] == ("runs", exp.name)
+    # its runs live under runs/, its archive and report under results/ (what the repository commits)
+    assert exp.name == path.stem and exp.out.parts[0] == "runs"
+    assert exp.archive.parts[0] == "results" and exp.report.parts[0] == "results"
 
 
 def test_the_study_file_is_the_study(monkeypatch, tmp_path, capsys):

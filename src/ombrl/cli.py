@@ -640,6 +640,10 @@ class Run(_SweepEngine):
 
             build_report(exp.archive, exp.report)
             path = exp.report / "report.md"
+            if exp.kind == "runs":
+                from ombrl.report.over_seeds import write_seeds_report
+
+                write_seeds_report(exp.archive, exp.report)
         copy = exp.report / f"{exp.name}.toml"
         if not (copy.is_file() and copy.samefile(exp.source)):
             atomic_write_bytes(copy, exp.source.read_bytes())

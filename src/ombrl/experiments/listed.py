@@ -5,7 +5,8 @@ the unfinished ones and skips the finished ones, and each is archived as it land
     kind = "runs"
     [runs]
     dataset = "hopper-medium"       # a named dataset at its default size (steps = N for another), seed 0
-    seeds = [1, 2]                  # optional: every run once per seed, named NAME-sSEED
+    seeds = [1, 2]                  # optional: every run once per seed, named NAME-sSEED (a run's own
+                                    # seeds = [...] overrides it)
 
     [runs.models.darmdn]            # a model run: ModelConfig and TrainConfig fields, the split, the scoring
     model = {kind = "darmdn", hidden = 200, n_layers = 1, lr = 0.001}
@@ -65,6 +66,8 @@ class ModelRunSpec:
     """Transitions of the training split used (0: all)."""
     evaluate: dict
     """`ombrl evaluate`'s settings: max_horizon, n_samples, n_starts, seed."""
+    seeds: tuple[int, ...] | None = None
+    """Its own seeds instead of the file's (None: the file's)."""
 
 
 @dataclass(frozen=True)
@@ -81,6 +84,8 @@ class AgentRunSpec:
     """Model run folders its agents' returns are logged in (for `ombrl select`)."""
     keep_actors: bool
     """Keep every evaluated actor (actors/), as `ombrl mopo --keep-actors`."""
+    seeds: tuple[int, ...] | None = None
+    """Its own seeds instead of the file's (None: the file's)."""
 
 
 @dataclass(frozen=True)
@@ -121,15 +126,16 @@ def _named(name: str, seed: int | None) -> str:
     return name if seed is None else f"{name}-s{seed}"
 
 
-def _seeds(spec: RunsSpec) -> tuple[int | None, ...]:
-    return spec.seeds or (None,)
+def _seeds(spec: RunsSpec, run: ModelRunSpec | AgentRunSpec) -> tuple[int | None, ...]:
+    seeds = spec.seeds if run.seeds is None else run.seeds
+    return seeds or (None,)
 
 
 def model_trials(spec: RunsSpec, dataset: Path, runs: Path) -> list[Trial]:
     """Every model run (on every seed) as a sweep trial on `dataset`, its folder under `runs`."""
     out = []
     for name, m in spec.models.items():
-        for seed in _seeds(spec):
+        for seed in _seeds(spec, m):
             key = f"runs.models.{name}"
             train = {**m.train, **({} if seed is None else {"seed": seed})}
             try:
@@ -151,8 +157,11 @@ def agent_trials(spec: RunsSpec, runs: Path) -> list[Trial]:
     file uses that model's run of its own seed."""
     out = []
     for name, a in spec.agents.items():
-        for seed in _seeds(spec):
+        for seed in _seeds(spec, a):
             key = f"runs.agents.{name}"
+            if a.model in spec.models and seed not in _seeds(spec, spec.models[a.model]):
+                raise _fail(spec.source, key, f"seed {seed} has no run of model {a.model}",
+                            "give the agent the seeds of its model, or the model the agent's")
             model_run = runs / _named(a.model, seed) if a.model in spec.models else Path(a.model)
             try:
                 mopo = MOPOConfig(**{**a.mopo, **({} if seed is None else {"seed": seed})}).resolved()
@@ -236,20 +245,23 @@ def _int(source: Path, key: str, v: object, least: int = 0) -> int:
     return v
 
 
+def _seed_list(source: Path, key: str, seeds: object) -> tuple[int, ...]:
+    if not isinstance(seeds, list) or len(set(map(str, seeds))) != len(seeds):
+        raise _fail(source, key, f"{seeds!r} is not a list of distinct seeds", f"e.g. {key} = [1, 2]")
+    return tuple(_int(source, key, s) for s in seeds)
+
+
 def read_runs(source: Path, raw: object) -> RunsSpec:
     """The [runs] table `raw` of experiment file `source`, validated."""
     t = _table(source, "runs", raw, ("dataset", "steps", "seeds", "models", "agents"), ("dataset",))
     if not isinstance(t["dataset"], str) or not t["dataset"]:
         raise _fail(source, "runs.dataset", f"{t['dataset']!r} is not a dataset name", 'e.g. "hopper-medium"')
-    seeds = t.get("seeds", [])
-    if not isinstance(seeds, list) or len(set(map(str, seeds))) != len(seeds):
-        raise _fail(source, "runs.seeds", f"{seeds!r} is not a list of distinct seeds", "e.g. seeds = [1, 2]")
-    seeds = tuple(_int(source, "runs.seeds", s) for s in seeds)
+    seeds = _seed_list(source, "runs.seeds", t.get("seeds", []))
     models, agents = {}, {}
     for name, m in t.get("models", {}).items():
         key = f"runs.models.{name}"
-        m = _table(source, key, m,
-                   ("model", "train", "val_fraction", "split_seed", "train_subset", "evaluate"), ("model",))
+        m = _table(source, key, m, ("model", "train", "val_fraction", "split_seed", "train_subset",
+                                    "evaluate", "seeds"), ("model",))
         ev = dict(m.get("evaluate", {}))
         bad = sorted(set(ev) - set(EVALUATE))
         if bad:
@@ -261,11 +273,13 @@ def read_runs(source: Path, raw: object) -> RunsSpec:
         if not isinstance(split["val_fraction"], float) or not 0 < split["val_fraction"] < 1:
             raise _fail(source, f"{key}.val_fraction", f"{split['val_fraction']!r} is not in (0, 1)",
                         "give a fraction, e.g. 0.1")
+        own = _seed_list(source, f"{key}.seeds", m["seeds"]) if "seeds" in m else None
         models[name] = ModelRunSpec(dict(m["model"]), dict(m.get("train", {})), evaluate=EVALUATE | ev,
-                                    **split)
+                                    seeds=own, **split)
     for name, a in t.get("agents", {}).items():
         key = f"runs.agents.{name}"
-        a = _table(source, key, a, ("model", "mopo", "sac", "eval_models", "keep_actors"), ("model", "mopo"))
+        a = _table(source, key, a, ("model", "mopo", "sac", "eval_models", "keep_actors", "seeds"),
+                   ("model", "mopo"))
         if not isinstance(a["model"], str):
             raise _fail(source, f"{key}.model", f"{a['model']!r} is not a name or a folder", "name a model")
         evm = a.get("eval_models", [])
@@ -280,6 +294,7 @@ def read_runs(source: Path, raw: object) -> RunsSpec:
         if bad:
             raise _fail(source, f"{key}.mopo", f"unknown option(s) {', '.join(bad)}",
                         f"use MOPOConfig fields: {', '.join(sorted(known))}")
-        agents[name] = AgentRunSpec(a["model"], dict(a["mopo"]), dict(a.get("sac", {})), tuple(evm), keep)
+        agents[name] = AgentRunSpec(a["model"], dict(a["mopo"]), dict(a.get("sac", {})), tuple(evm), keep,
+                                    _seed_list(source, f"{key}.seeds", a["seeds"]) if "seeds" in a else None)
     steps = _int(source, "runs.steps", t["steps"], 1) if "steps" in t else None
     return RunsSpec(source, t["dataset"], steps, seeds, models, agents)

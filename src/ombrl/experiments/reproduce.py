@@ -118,7 +118,7 @@ PRESETS: dict[str, ReproducePreset] = {
         "per round (50K start states at h = 5, 5K at h = 50); 200K SAC updates per agent instead of 1M; 3 "
         "seeds as in the paper",
         # no batch norm, no dropout: on 50K-transition subsets each lost to neither, on both LR and KS, for
-        # DARMDN and DMDN (results/study/regularizers/recipes.md); ENS's members are those DMDN nets
+        # DARMDN and DMDN (results/study/regularizers/seeds.md); ENS's members are those DMDN nets
         # checkpoint_every 10K: a long trial is often interrupted, and each interruption loses the updates
         # since the last checkpoint; the interval changes no result (RESULT_NEUTRAL)
         evaluate=STUDY_EVALUATE, model_archs="table4", model_overrides={}, round_transitions=250_000,
