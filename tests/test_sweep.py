@@ -7,6 +7,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -872,3 +873,16 @@ def test_a_fresh_machine_resuming_a_study_keeps_the_estimate_its_start_measured(
     assert recorded_estimate(out, None, same) is None
     write_json(out / "reproduce.json", {**same, "seeds": 5, "estimate": "compute estimate: 40 updates/s"})
     assert recorded_estimate(out, archive, same) is None  # another protocol's folder: measure again
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"cpus_per_trial": 0}, "cpus per trial must be >= 1"),
+    ({"retries": -1}, "retries >= 0"),
+    ({"engine": "sequential", "address": "auto"}, "a Ray cluster's address is given"),
+    ({"engine": "pool"}, "unknown sweep engine"),
+])
+def test_run_trials_refuses_engine_settings_no_sweep_can_run_with(kwargs, message, tmp_path):
+    from ombrl.experiments.sweep import run_trials
+
+    with pytest.raises(ConfigError, match=re.escape(message)):
+        run_trials([], tmp_path, "x", **kwargs)

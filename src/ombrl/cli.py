@@ -343,11 +343,9 @@ class _SweepEngine:
     """Times a trial that raises is retried before it is reported as failed."""
 
     def engine_args(self) -> dict:
-        if self.cpus_per_trial < 1 or self.retries < 0:
-            raise ConfigError("--cpus-per-trial must be >= 1 and --retries >= 0")
-        if self.address and not self.ray:
-            raise ConfigError("--address names a Ray cluster, but --no-ray runs the trials in this process",
-                              "drop --no-ray to run on the cluster, or drop --address")
+        from ombrl.experiments.sweep import check_engine
+
+        check_engine("ray" if self.ray else "sequential", self.address, self.cpus_per_trial, self.retries)
         return {"engine": "ray" if self.ray else "sequential", "address": self.address,
                 "cpus_per_trial": self.cpus_per_trial, "retries": self.retries, "on_done": _print_outcome}
 

@@ -22,10 +22,9 @@ from scipy import stats
 from ombrl.errors import ConfigError
 from ombrl.experiments.grids import agent_points, model_points, point_name, split_point
 from ombrl.experiments.sweep import Trial, TrialOutcome, run_trials
+from ombrl.metrics.catalog import MODEL_SELECTION
 from ombrl.runs.files import AGENTS_SUMMARY, MODELS_SUMMARY, write_record
 
-RANKED = (("LR", -1.0), ("R2", -1.0), ("OR", 1.0), ("KS", 1.0))
-"""One-step metrics of the model-selection aggregate, with the sign that makes lower better."""
 EVALUATE = {"max_horizon": 10, "n_samples": 50, "n_starts": 100, "seed": 0}
 """The static metrics' settings when a sweep is given none (`ombrl evaluate`'s defaults)."""
 
@@ -65,8 +64,8 @@ class SelectedPoint:
 
 
 def mean_ranks(results: list[dict]) -> list[float]:
-    """Each result's mean rank over RANKED (1 = best; ties share their average rank)."""
-    ranks = [stats.rankdata([sign * r[m] for r in results]) for m, sign in RANKED]
+    """Each result's mean rank over the model-selection metrics (1 = best; ties share their average rank)."""
+    ranks = [stats.rankdata([-m.sign * r[m.name] for r in results]) for m in MODEL_SELECTION]
     return np.mean(ranks, axis=0).tolist()
 
 

@@ -361,6 +361,19 @@ def _run_ray(trials: list[Trial], storage: Path, name: str, address: str | None,
             for t in trials]
 
 
+def check_engine(engine: str, address: str | None, cpus_per_trial: int, retries: int) -> None:
+    """Refuse settings no sweep can run with (`run_trials` checks them; a command checks them before its
+    slow first stage)."""
+    if engine not in ("ray", "sequential"):
+        raise ConfigError(f"unknown sweep engine {engine!r}", "use ray or sequential")
+    if cpus_per_trial < 1 or retries < 0:
+        raise ConfigError(f"cpus per trial must be >= 1 and retries >= 0 (got {cpus_per_trial}, {retries})",
+                          "give --cpus-per-trial 1 or more and --retries 0 or more")
+    if address and engine != "ray":
+        raise ConfigError("a Ray cluster's address is given, but the trials run in this process (--no-ray)",
+                          "drop --no-ray to run on the cluster, or drop --address")
+
+
 def run_trials(trials: list[Trial], storage: Path, name: str, engine: str = "ray", address: str | None = None,
                cpus_per_trial: int = 1, retries: int = 1,
                on_done: Callable[[TrialOutcome], None] | None = None,
@@ -371,8 +384,7 @@ def run_trials(trials: list[Trial], storage: Path, name: str, engine: str = "ray
     the trials start record `command`, the command line that started the sweep."""
     if len({t.name for t in trials}) != len(trials):
         raise ConfigError("two trials of the sweep share a name", "give every grid point its own name")
-    if engine not in ("ray", "sequential"):
-        raise ConfigError(f"unknown sweep engine {engine!r}", "use ray or sequential")
+    check_engine(engine, address, cpus_per_trial, retries)
     done = {t.name: finished_result(t) for t in trials}
     pending = [t for t in trials if done[t.name] is None]
     for t in pending:  # said before anything runs: which finished runs are of another dataset, and why

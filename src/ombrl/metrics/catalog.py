@@ -71,6 +71,10 @@ ROLLOUT = tuple(m for m in STATIC_METRICS if m.step is not None)
 """The rollout-step metrics a model sweep's trial records beside the one-step aggregate."""
 
 
+MODEL_SELECTION = tuple(m for name in ("LR", "R2", "OR", "KS") for m in STATIC_METRICS if m.name == name)
+"""The one-step metrics a model sweep's selection ranks its grid points by (mean rank; in this order)."""
+
+
 def metric(name: str) -> StaticMetric:
     """The metric called `name` (KeyError when none is)."""
     return {m.name: m for m in STATIC_METRICS}[name]
