@@ -219,3 +219,15 @@ def test_the_screening_report_states_each_lever_against_the_baseline(tmp_path):
     text = screening_markdown(tmp_path, tmp_path)
     assert "actor_lr 0.0001" in text and "(the baseline)" in text
     assert "| 3.0 |" in text  # the mean of the last 5 of 0..5
+
+
+def test_only_runs_some_of_the_files_stages_and_only_of_a_stable_experiment(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    main(["run", str(STABLE), "--dry-run", "--only", "models"])
+    assert "stages: models\n" in capsys.readouterr().out
+    with pytest.raises(SystemExit) as e:
+        main(["run", str(STABLE), "--dry-run", "--only", "block"])  # its levers are not chosen yet
+    assert e.value.code == 2 and "not chosen yet" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:
+        main(["run", str(REPO / "experiments" / "study.toml"), "--dry-run", "--only", "models"])
+    assert e.value.code == 2 and "--only picks stages of a stable experiment" in capsys.readouterr().err

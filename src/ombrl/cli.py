@@ -589,13 +589,24 @@ class Run(_SweepEngine):
     this many minutes, and once more when it stops (as --snapshot does; commit that folder with the landed
     summaries and a fresh machine goes on where this one was). 0: only with --snapshot."""
 
+    only: tuple[str, ...] = ()
+    """A stable experiment: run only these of its stages (models, screening, block), e.g. `--only models
+    --cpus-per-trial 2` to train the finals alone with both cores of a 2-core machine. Default: the file's
+    stages."""
+
     def run(self, command: str | None = None) -> None:
         import shlex
+        from dataclasses import replace
 
         from ombrl.experiments.config import load_experiment
         from ombrl.pinning import lower_priority, pin_to_core
 
         exp = load_experiment(self.experiment)  # a bad file fails before the process is started again
+        if self.only:
+            if exp.stable is None:
+                raise ConfigError(f"--only picks stages of a stable experiment, and {exp.source} is of kind "
+                                  f"{exp.kind!r}", "drop --only")
+            exp = replace(exp, stable=replace(exp.stable, stages=tuple(self.only)))
         if self.snapshot_every < 0:
             raise ConfigError(f"--snapshot-every {self.snapshot_every} is negative",
                               "give minutes between snapshots, or 0 for none")
