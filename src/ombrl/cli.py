@@ -572,7 +572,8 @@ class Run(_SweepEngine):
     experiment: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="EXPERIMENT.toml")]
     """The experiment's file, e.g. experiments/study.toml (its format: the user guide's Sweeps page)."""
     dry_run: bool = False
-    """Only print the plan: what the file says it runs, where, and the compute estimate measured here."""
+    """Only print the plan: what the file says it runs and where (a reproduce experiment: and the compute
+    estimate measured here)."""
     snapshot: bool = False
     """Only archive what the out folder holds now, and exit (`reproduce --snapshot`): the unfinished
     trials' portable checkpoints into ARCHIVE-inflight and the finished trials' summaries again. Safe beside
