@@ -37,7 +37,7 @@ AGENTS = {0: STUDY / "agents/darmdn/horizon50-penalty1-rollout_batch5000-s0", 1:
 INFLIGHT = {1: ROOT / "results/calibration/full-inflight/mopo-h50-lam1-s1",
             2: ROOT / "results/calibration/full-inflight/mopo-h50-lam1-s2"}
 """Where an unfinished agent's committed snapshot is (its curve is read from the portable checkpoint)."""
-REFERENCE = ROOT / "results/learning-check/darmdn-full"
+REFERENCE = ROOT / "results/learning-check/runs/darmdn-full"
 """The first all-data DARMDN (constant lr, seed 0, 40 epochs): KS 131, the reference row."""
 N_UPDATES = 150_000
 GOAL_KS = 0.080

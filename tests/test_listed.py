@@ -22,7 +22,7 @@ def _identity(folder: Path) -> dict:
     return read_record(folder, RUN)["identity"]
 
 
-@pytest.mark.parametrize("name, archive", [("learning-check", "results/learning-check"),
+@pytest.mark.parametrize("name, archive", [("learning-check", "results/learning-check/runs"),
                                            ("calibration", "results/calibration/full"),
                                            ("recipes", "results/calibration/runs"),
                                            ("regularizers", "results/study/regularizers/runs")])

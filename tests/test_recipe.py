@@ -164,7 +164,7 @@ def _interrupted_fit(cfg, train, val, tcfg, run, stop_after):
 
 
 def test_pre_recipe_runs_keep_their_identity():
-    run = json.loads((REPO / "results/learning-check/darmdn-full/run.json").read_text())
+    run = json.loads((REPO / "results/learning-check/runs/darmdn-full/run.json").read_text())
     old = run["identity"]["train"]
     assert TrainConfig(lr_schedule="constant", ema=0.0, **old).identity() == old
     # any other recipe is another run
