@@ -1,10 +1,11 @@
 """The all-data check of model calibration (docs/experiments/calibration.md), summarized from the committed
-files alone: per DARMDN seed (seed 0 is the study's final; seeds 1 and 2 are `experiments/calibration.toml`'s,
-archived in results/calibration/full/), the held-out LR, KS, KS(10) and the worst dims with where their truths
-fall in the predicted distribution; and per seed its MOPO agent (h = 50, lambda 1, 150K updates): best and
-last score, and its return in the model against the real one at every evaluation (model exploitation where the
-first is over EXPLOIT_RATIO times the second). The first constant-lr all-data run is the reference row. Writes
-results/calibration/full/summary.md, summary.json and agents.png.
+files alone: per DARMDN seed (seed 0 is the study's final; seeds 1 and 2 are
+`experiments/calibration.toml`'s, archived in results/calibration/full/runs/), the held-out LR, KS, KS(10)
+and the worst dims with where their truths fall in the predicted distribution; and per seed its MOPO agent
+(h = 50, lambda 1, 150K updates): best and last score, and its return in the model against the real one at
+every evaluation (model exploitation where the first is over EXPLOIT_RATIO times the second). The first
+constant-lr all-data run is the reference row. Writes results/calibration/full/summary.md, summary.json and
+agents.png.
 
     python bench/calibration_full.py
     python bench/calibration_full.py --smoke   # the same, into a temporary folder
@@ -29,13 +30,13 @@ from ombrl.runs import CURVE, portable_progress, read_curve, read_static  # noqa
 ROOT = Path(__file__).resolve().parents[1]
 FULL = ROOT / "results/calibration/full"
 STUDY = ROOT / "results/study/runs/hopper-medium"
-MODELS = {0: STUDY / "models/final/darmdn", 1: FULL / "darmdn-full-s1", 2: FULL / "darmdn-full-s2"}
+MODELS = {0: STUDY / "models/final/darmdn", 1: FULL / "runs/darmdn-full-s1", 2: FULL / "runs/darmdn-full-s2"}
 """Model seed -> its archived run folder (seed 0: the study's DARMDN final, trained by the same recipe)."""
-AGENTS = {0: STUDY / "agents/darmdn/horizon50-penalty1-rollout_batch5000-s0", 1: FULL / "mopo-h50-lam1-s1",
-          2: FULL / "mopo-h50-lam1-s2"}
+AGENTS = {0: STUDY / "agents/darmdn/horizon50-penalty1-rollout_batch5000-s0",
+          1: FULL / "runs/mopo-h50-lam1-s1", 2: FULL / "runs/mopo-h50-lam1-s2"}
 """Model seed -> its agent's archived folder (seed 0: the study's 200K trial, read to 150K updates)."""
-INFLIGHT = {1: ROOT / "results/calibration/full-inflight/mopo-h50-lam1-s1",
-            2: ROOT / "results/calibration/full-inflight/mopo-h50-lam1-s2"}
+INFLIGHT = {1: ROOT / "results/calibration/full/runs-inflight/mopo-h50-lam1-s1",
+            2: ROOT / "results/calibration/full/runs-inflight/mopo-h50-lam1-s2"}
 """Where an unfinished agent's committed snapshot is (its curve is read from the portable checkpoint)."""
 REFERENCE = ROOT / "results/learning-check/runs/darmdn-full"
 """The first all-data DARMDN (constant lr, seed 0, 40 epochs): KS 131, the reference row."""

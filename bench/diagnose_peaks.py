@@ -3,7 +3,7 @@
 Reads every h = 50 agent of the study (results/study/runs/hopper-medium/agents/{darmdn,dmdn,ens}/*/, each
 curve.jsonl: one real-env evaluation per 10K updates, rounds.jsonl: one line of SAC and rollout diagnostics
 per 1K updates, run.json: the config), the h = 5 agents for the critic's value check only, and the two
-DARMDN agents of the calibration check (results/calibration/full/mopo-h50-lam1-s{1,2}, 150K updates, on
+DARMDN agents of the calibration check (results/calibration/full/runs/mopo-h50-lam1-s{1,2}, 150K updates, on
 other DARMDN model seeds). Each evaluation gets the means of the rounds in the 10K updates before it.
 
 It measures what changes between a peak evaluation and its neighbours, the per-run rank correlations of
@@ -38,7 +38,7 @@ from ombrl.runs.records import AgentResult  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 AGENTS = ROOT / "results/study/runs/hopper-medium/agents"
-CALIBRATION = ROOT / "results/calibration/full"
+CALIBRATION = ROOT / "results/calibration/full/runs"
 OUT = ROOT / "results/stable"
 HEADLINE = {"darmdn": "horizon50-penalty1-rollout_batch5000", "dmdn": "horizon50-penalty5-rollout_batch5000",
             "ens": "horizon50-penalty5-heuristicesd-rollout_batch5000"}

@@ -23,7 +23,7 @@ def _identity(folder: Path) -> dict:
 
 
 @pytest.mark.parametrize("name, archive", [("learning-check", "results/learning-check/runs"),
-                                           ("calibration", "results/calibration/full"),
+                                           ("calibration", "results/calibration/full/runs"),
                                            ("recipes", "results/calibration/runs"),
                                            ("regularizers", "results/study/regularizers/runs")])
 def test_the_committed_files_restate_the_committed_runs(name, archive):
