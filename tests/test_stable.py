@@ -21,7 +21,7 @@ from ombrl.runs import read_curve, read_trial
 
 REPO = Path(__file__).resolve().parents[1]
 STABLE = REPO / "experiments" / "stable.toml"
-ARCHIVE = REPO / "results" / "stable" / "hopper-medium"
+ARCHIVE = REPO / "results" / "stable" / "hopper-medium" / "runs"
 
 
 def test_the_committed_file_rebuilds_the_committed_trials_exactly(tmp_path):
@@ -200,10 +200,10 @@ def test_the_screening_report_recomputes_from_the_committed_curves():
 
 def test_the_committed_screening_report_is_what_the_archive_builds():
     # `ombrl run experiments/stable.toml` rebuilds it as each run lands; a commit of the archive carries it
-    committed = (ARCHIVE / "screening.md").read_text()
-    assert committed == screening_markdown(ARCHIVE, ARCHIVE), \
+    committed = (ARCHIVE.parent / "screening.md").read_text()
+    assert committed == screening_markdown(ARCHIVE, ARCHIVE.parent), \
         "rebuild it: python -c 'from ombrl.report.stable import write_stable_report as w; " \
-        "w(\"results/stable/hopper-medium\", \"results/stable/hopper-medium\")'"
+        "w(\"results/stable/hopper-medium/runs\", \"results/stable/hopper-medium\")'"
 
 
 def test_the_screening_report_states_each_lever_against_the_baseline(tmp_path):
