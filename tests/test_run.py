@@ -37,7 +37,7 @@ def test_dry_run_prints_the_plan_without_running_anything(monkeypatch, tmp_path,
     # the estimate's rate is measured by a MOPO round; a fixed one keeps this test free of JAX work
     monkeypatch.setattr(reproduce_module, "mopo_updates_per_second", lambda model, mopo, sac=None: 100.0)
     monkeypatch.chdir(tmp_path)
-    main(["run", str(STUDY), "--dry-run"])
+    main(["run", str(STUDY), "--dry-run", "--snapshot-every", "10"])
     out = capsys.readouterr().out.replace("\n", " ")
     for line in ("experiment study", "preset study", "datasets: hopper-medium",
                  "model families: darmdn, dmdn, ens", "seeds per selected agent configuration: 3",

@@ -183,6 +183,12 @@ def test_the_snapshot_runs_while_the_block_runs_and_once_after_it_however_it_end
         pass
     assert calls == [1]  # 0: never
 
+    def broken():
+        raise OSError("disk full")
+
+    with pytest.raises(KeyboardInterrupt), _every(3600, broken):
+        raise KeyboardInterrupt  # a failing last snapshot does not hide how the run ended
+
 
 def test_the_screening_report_recomputes_from_the_committed_curves():
     runs = screened_runs(ARCHIVE)

@@ -626,7 +626,7 @@ class Run(_SweepEngine):
             return
         if self.dry_run and exp.kind != "reproduce":
             return
-        with _every(self.snapshot_every * 60, snapshot.run):
+        with _every(0 if self.dry_run else self.snapshot_every * 60, snapshot.run):
             if exp.kind == "stable":
                 self._stable(exp, command)
             elif exp.kind == "runs":
@@ -710,7 +710,10 @@ def _every(seconds: float, job: Callable[[], None]) -> Iterator[None]:
     finally:
         stop.set()
         thread.join()
-        job()
+        try:
+            job()
+        except Exception as e:  # the run's own outcome (or error) is what the user must see
+            console.print(f"[yellow]the last snapshot failed: {escape(str(e))}[/]")
 
 
 @dataclass
