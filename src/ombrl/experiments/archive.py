@@ -30,6 +30,8 @@ import shutil
 from collections.abc import Iterable
 from pathlib import Path
 
+from rich.console import Console
+
 from ombrl.atomic import atomic_write_bytes
 from ombrl.checkpoint import Checkpointer
 from ombrl.data.cache import cache_dir
@@ -37,6 +39,8 @@ from ombrl.errors import ConfigError
 from ombrl.runs import files as rf
 from ombrl.runs.files import attempts_log, read_json
 from ombrl.runs.folder import identity_hash
+
+console = Console()
 
 logger = logging.getLogger(__name__)
 
@@ -403,3 +407,23 @@ def restore(archive: Path, runs: Path) -> list[Path]:
             atomic_write_bytes(target, relocated(f.name, f.read_bytes(), pairs))
         restored.append(dst)
     return restored
+
+
+def archiving(engine_args: dict, out: Path, archive: Path) -> dict:
+    """`engine_args` whose trials are restored from `archive` first and archived into it as each finishes."""
+    restored = restore(archive, out)
+    if restored:
+        console.print(f"restored {len(restored)} finished trial(s) from {archive}")
+    flying = restore_inflight(archive, out)
+    if flying:
+        console.print(f"restored {len(flying)} unfinished trial(s) from {archive}-inflight: they resume from "
+                      "their portable checkpoints")
+    report = engine_args.get("on_done")
+
+    def on_done(o) -> None:
+        if o.result is not None:
+            archive_trial(Path(o.trial.folder), out, archive)
+        if report is not None:
+            report(o)
+
+    return {**engine_args, "on_done": on_done}

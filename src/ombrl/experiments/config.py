@@ -56,6 +56,37 @@ def _check_strings(source: Path, key: str, value: object) -> None:
                           f'write {key} as a list of strings, e.g. {key} = ["a", "b"]')
 
 
+def fail(source: Path, key: str, what: str, fix: str) -> ConfigError:
+    """The error of key `key` of file `source`: what is wrong with it and how to fix it."""
+    return ConfigError(f"{source}: {key}: {what}", fix)
+
+
+def check_table(source: Path, key: str, raw: object, known: tuple[str, ...],
+                required: tuple[str, ...]) -> dict:
+    """`raw`, the table at `key`, refused unless it is a table of known keys holding the required ones."""
+    if not isinstance(raw, dict):
+        raise fail(source, key, f"{raw!r} is not a table", f"write it as a [{key}] table")
+    unknown = sorted(set(raw) - set(known))
+    if unknown:
+        raise fail(source, key, f"unknown key(s) {', '.join(unknown)}", f"use some of: {', '.join(known)}")
+    missing = [k for k in required if k not in raw]
+    if missing:
+        raise fail(source, key, f"missing {', '.join(missing)}", f"add {', '.join(missing)} to [{key}]")
+    return raw
+
+
+def check_int(source: Path, key: str, v: object, least: int = 0) -> int:
+    """`v`, refused unless it is an integer (a TOML true is none) of at least `least`."""
+    if not isinstance(v, int) or isinstance(v, bool) or v < least:
+        raise fail(source, key, f"{v!r} is not an integer >= {least}", f"write {key} as such an integer")
+    return v
+
+
+def settings_text(settings: dict, empty: str) -> str:
+    """A plan's line of settings: "horizon 50, penalty 1.0" (`empty` for none)."""
+    return ", ".join(f"{k} {v}" for k, v in settings.items()) or empty
+
+
 def _refuse_unknown(source: Path, table: str, given: dict, known: list[str]) -> None:
     unknown = sorted(set(given) - set(known))
     if unknown:

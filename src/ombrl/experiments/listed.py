@@ -25,29 +25,23 @@ The models run first, then the agents.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
-from rich.console import Console
-
 from ombrl.agents.sac import SACConfig
 from ombrl.errors import ConfigError
-from ombrl.experiments.archive import archive_trial, restore, restore_inflight
+from ombrl.experiments.archive import archiving
+from ombrl.experiments.config import check_int as _int
+from ombrl.experiments.config import check_table, settings_text
+from ombrl.experiments.config import fail as _fail
 from ombrl.experiments.protocol import EVALUATE, _model_trial
-from ombrl.experiments.sweep import Trial, TrialOutcome, run_trials
+from ombrl.experiments.sweep import Trial, run_all
 from ombrl.models import ModelConfig, TrainConfig
 from ombrl.models.registry import resolve_config
 from ombrl.mopo.train import MOPOConfig
 
-console = Console()
-
 SPLIT = {"val_fraction": 0.1, "split_seed": 0, "train_subset": 0}
 """A model run's split where its table gives none (`ombrl train-model`'s defaults)."""
-
-
-def _fail(source: Path, key: str, what: str, fix: str) -> ConfigError:
-    return ConfigError(f"{source}: {key}: {what}", fix)
 
 
 @dataclass(frozen=True)
@@ -182,26 +176,12 @@ def agent_trials(spec: RunsSpec, runs: Path) -> list[Trial]:
 def run_listed(spec: RunsSpec, dataset: Path, runs: Path, archive: Path, engine_args: dict) -> dict:
     """Run the models, then the agents (finished trials reused, unfinished ones resumed), archiving each
     finished trial into `archive` as it lands; returns {"models": outcomes, "agents": outcomes}."""
-    for f in restore(archive, runs) + restore_inflight(archive, runs):  # a fresh machine goes on
-        console.print(f"restored {f}", highlight=False)
-    announce: Callable | None = engine_args.get("on_done")
-
-    def done(o: TrialOutcome) -> None:
-        if o.result is not None:
-            archive_trial(Path(o.trial.folder), runs, archive)
-        if announce is not None:
-            announce(o)
-
+    engine = archiving(engine_args, runs, archive)  # a fresh machine goes on
     out = {}
     stages = (("models", model_trials(spec, dataset, runs)), ("agents", agent_trials(spec, runs)))
     for stage, trials in stages:
-        if not trials:
-            continue
-        out[stage] = run_trials(trials, runs / "ray", stage, **{**engine_args, "on_done": done})
-        failed = [o.trial.name for o in out[stage] if o.result is None]
-        if failed:
-            raise ConfigError(f"{len(failed)} run(s) failed: {', '.join(failed)} (their errors are above)",
-                              "rerun the same command to retry them (finished runs are reused)")
+        if trials:
+            out[stage] = run_all(trials, runs / "ray", stage, **engine)
     return out
 
 
@@ -221,28 +201,15 @@ def plan_lines(spec: RunsSpec) -> list[str]:
 
 
 def _text(d: dict) -> str:
-    return ", ".join(f"{k} {v}" for k, v in d.items()) or "defaults"
+    return settings_text(d, "defaults")
 
 
 def _table(source: Path, key: str, raw: object, known: tuple[str, ...], required: tuple[str, ...]) -> dict:
-    if not isinstance(raw, dict):
-        raise _fail(source, key, f"{raw!r} is not a table", f"write it as a [{key}] table")
-    unknown = sorted(set(raw) - set(known))
-    if unknown:
-        raise _fail(source, key, f"unknown key(s) {', '.join(unknown)}", f"use some of: {', '.join(known)}")
-    missing = [k for k in required if k not in raw]
-    if missing:
-        raise _fail(source, key, f"missing {', '.join(missing)}", f"add {', '.join(missing)} to [{key}]")
+    check_table(source, key, raw, known, required)
     for k, v in raw.items():
         if k in ("model", "train", "evaluate", "mopo", "sac") and not isinstance(v, dict | str):
             raise _fail(source, f"{key}.{k}", f"{v!r} is not a table", f"write {k} = {{...}}")
     return raw
-
-
-def _int(source: Path, key: str, v: object, least: int = 0) -> int:
-    if not isinstance(v, int) or isinstance(v, bool) or v < least:
-        raise _fail(source, key, f"{v!r} is not an integer >= {least}", f"write {key} as such an integer")
-    return v
 
 
 def _seed_list(source: Path, key: str, seeds: object) -> tuple[int, ...]:

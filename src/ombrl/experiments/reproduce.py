@@ -13,7 +13,7 @@ from typing import Callable
 from rich.console import Console
 
 from ombrl.errors import ConfigError
-from ombrl.experiments.archive import archive_all, archive_sweeps, archive_trial, restore, restore_inflight
+from ombrl.experiments.archive import archive_all, archive_sweeps, archiving
 from ombrl.experiments.grids import PAPER_AGENT_GRID, PAPER_MODEL_GRID, expand
 from ombrl.experiments.protocol import EVALUATE
 from ombrl.models.registry import FAMILIES, model_grid
@@ -273,26 +273,6 @@ def recorded_estimate(out: Path, archive: Path | None, same: dict) -> str | None
     return None
 
 
-def _archiving(engine_args: dict, out: Path, archive: Path) -> dict:
-    """`engine_args` whose trials are restored from `archive` first and archived into it as each finishes."""
-    restored = restore(archive, out)
-    if restored:
-        console.print(f"restored {len(restored)} finished trial(s) from {archive}")
-    flying = restore_inflight(archive, out)
-    if flying:
-        console.print(f"restored {len(flying)} unfinished trial(s) from {archive}-inflight: they resume from "
-                      "their portable checkpoints")
-    report = engine_args.get("on_done")
-
-    def on_done(o) -> None:
-        if o.result is not None:
-            archive_trial(Path(o.trial.folder), out, archive)
-        if report is not None:
-            report(o)
-
-    return {**engine_args, "on_done": on_done}
-
-
 def run_families(preset: ReproducePreset, models: tuple[str, ...] = ()) -> set[str]:
     """The model families a call of `preset` runs: `models` when given, else every family without HPO,
     and with it the grid's families and those derived from them (no grid of their own)."""
@@ -359,7 +339,7 @@ def reproduce(preset_name: str, out: Path, datasets: tuple[str, ...] = (), model
         return {"estimate": line}
     out.mkdir(parents=True, exist_ok=True)
     if archive is not None:
-        engine_args = _archiving(engine_args, out, Path(archive))
+        engine_args = archiving(engine_args, out, Path(archive))
     cut = preset.cut.replace("{datasets}", ", ".join(preset.datasets))
     write_record(out, REPRODUCE_SUMMARY, {"preset": preset_name, "datasets": preset.datasets,
                                         "families": sorted(wanted), "seeds": preset.seeds, "cut": cut,

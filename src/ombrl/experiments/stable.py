@@ -21,11 +21,15 @@ from rich.console import Console
 
 from ombrl.agents.sac import SACConfig
 from ombrl.errors import ConfigError
-from ombrl.experiments.archive import archive_trial, restore, restore_inflight
+from ombrl.experiments.archive import archiving
+from ombrl.experiments.config import check_int as _int
+from ombrl.experiments.config import check_table as _table
+from ombrl.experiments.config import fail as _fail
+from ombrl.experiments.config import settings_text
 from ombrl.experiments.grids import point_name
 from ombrl.experiments.presets import dataset_level, paper_setting
 from ombrl.experiments.protocol import EVALUATE, _model_trial, round_points
-from ombrl.experiments.sweep import Trial, TrialOutcome, run_trials
+from ombrl.experiments.sweep import Trial, TrialOutcome, run_all
 from ombrl.mopo.train import MOPOConfig
 from ombrl.report.stable import FINAL_EVALS, final_score, write_stable_report
 from ombrl.runs import RUN, read_curve, read_record, read_static
@@ -45,10 +49,6 @@ def final_agent(folder: Path) -> float | None:
     """A MOPO run's final agent: the mean normalized score of its last `FINAL_EVALS` evaluations (None
     while it has fewer)."""
     return final_score(read_curve(folder))
-
-
-def _fail(source: Path, key: str, what: str, fix: str) -> ConfigError:
-    return ConfigError(f"{source}: {key}: {what}", fix)
 
 
 @dataclass(frozen=True)
@@ -308,24 +308,19 @@ def run_stable(spec: StableSpec, dataset: Path, runs: Path, archive: Path, engin
     each finished trial into `archive` as it lands, and rebuilding `report`/screening.md from the archive
     after each (so a commit of the archive carries its report); returns {stage: outcomes}. `engine_args`
     are `run_trials`' engine, address, cpus_per_trial, retries and command."""
-    for f in restore(archive, runs) + restore_inflight(archive, runs):  # a fresh machine goes on
-        console.print(f"restored {f}", highlight=False)
     announce: Callable | None = engine_args.get("on_done")
 
-    def done(o: TrialOutcome) -> None:
+    def done(o: TrialOutcome) -> None:  # after the trial is archived
         _announce(o)
-        if o.result is not None and archive_trial(Path(o.trial.folder), runs, archive) and report is not None:
+        if o.result is not None and not o.reused and report is not None:
             write_stable_report(archive, report)
         if announce is not None:
             announce(o)
 
+    engine = archiving({**engine_args, "on_done": done}, runs, archive)  # a fresh machine goes on
+
     def go(trials: list[Trial], name: str) -> list[TrialOutcome]:
-        outcomes = run_trials(trials, runs / "ray", name, **{**engine_args, "on_done": done})
-        failed = [o.trial.name for o in outcomes if o.result is None]
-        if failed:
-            raise ConfigError(f"{len(failed)} run(s) failed: {', '.join(failed)} (their errors are above)",
-                              "rerun the same command to retry them (finished runs are reused)")
-        return outcomes
+        return run_all(trials, runs / "ray", name, **engine)
 
     out: dict[str, list[TrialOutcome]] = {}
     finals = model_trials(spec, dataset, runs)
@@ -347,7 +342,7 @@ def run_stable(spec: StableSpec, dataset: Path, runs: Path, archive: Path, engin
 
 
 def _levers_text(lv: Levers) -> str:
-    return ", ".join(f"{k} {v}" for k, v in {**lv.mopo, **lv.sac}.items()) or "(none)"
+    return settings_text({**lv.mopo, **lv.sac}, "(none)")
 
 
 def plan_lines(spec: StableSpec) -> list[str]:
@@ -375,28 +370,10 @@ _TOP = ("dataset", "steps", "recipe", "families", "stages", "screening", "block"
         "evaluate")
 
 
-def _int(source: Path, key: str, v: object, least: int = 0) -> int:
-    if not isinstance(v, int) or isinstance(v, bool) or v < least:
-        raise _fail(source, key, f"{v!r} is not an integer >= {least}", f"write {key} as such an integer")
-    return v
-
-
 def _ints(source: Path, key: str, v: object) -> tuple[int, ...]:
     if not isinstance(v, list):
         raise _fail(source, key, f"{v!r} is not a list", f"write {key} as a list of integers, e.g. [0, 2]")
     return tuple(_int(source, key, x) for x in v)
-
-
-def _table(source: Path, key: str, raw: object, known: tuple[str, ...], required: tuple[str, ...]) -> dict:
-    if not isinstance(raw, dict):
-        raise _fail(source, key, f"{raw!r} is not a table", f"write it as a [{key}] table")
-    unknown = sorted(set(raw) - set(known))
-    if unknown:
-        raise _fail(source, key, f"unknown key(s) {', '.join(unknown)}", f"use some of: {', '.join(known)}")
-    missing = [k for k in required if k not in raw]
-    if missing:
-        raise _fail(source, key, f"missing {', '.join(missing)}", f"add {', '.join(missing)} to [{key}]")
-    return raw
 
 
 def read_stable(source: Path, raw: object) -> StableSpec:

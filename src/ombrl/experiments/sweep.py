@@ -402,3 +402,14 @@ def run_trials(trials: list[Trial], storage: Path, name: str, engine: str = "ray
             new = _run_ray(pending, storage, name, address, cpus_per_trial, retries, on_done, command)
         outcomes.update({o.trial.name: o for o in new})
     return [outcomes[t.name] for t in trials]
+
+
+def run_all(trials: list[Trial], storage: Path, name: str, **engine_args) -> list[TrialOutcome]:
+    """`run_trials`, for a driver whose later stages need every trial: a `ConfigError` naming the failed ones
+    (each trial's error is reported as it fails)."""
+    outcomes = run_trials(trials, storage, name, **engine_args)
+    failed = [o.trial.name for o in outcomes if o.result is None]
+    if failed:
+        raise ConfigError(f"{len(failed)} run(s) failed: {', '.join(failed)} (their errors are above)",
+                          "rerun the same command to retry them (finished runs are reused)")
+    return outcomes
