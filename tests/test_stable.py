@@ -106,6 +106,15 @@ def test_a_tiny_experiment_runs_every_stage_archives_and_resumes(tmp_path, monke
     report = (tmp_path / "report" / "screening.md").read_text()
     assert "[baseline](" in report and "[bellman](" in report and "heuristic bellman" in report
     assert (tmp_path / "report" / "tiny.toml").read_bytes() == exp.read_bytes()
+    # the block's report: each family's chosen point on the block's seed, its final agent from its curve
+    text = (tmp_path / "report" / "block.md").read_text()
+    assert "## The stable block (seeds 3)" in text and "## Targets" in text
+    rows = json.loads((tmp_path / "report" / "block.json").read_text())["blocks"][0]["rows"]
+    assert sorted(r["family"] for r in rows) == ["darmdn", "dmdn"]
+    for r in rows:
+        (run,) = r["runs"]
+        scores = [p["normalized"] for p in read_curve(archive / "block" / run["run"])]
+        assert run["seed"] == 3 and run["final"] == pytest.approx(np.mean(scores[-FINAL_EVALS:]))
     # rerun: every trial is reused, nothing is trained again
     main(["run", str(exp), "--no-ray"])
     again = capsys.readouterr().out
@@ -126,6 +135,8 @@ def test_a_tiny_experiment_runs_every_stage_archives_and_resumes(tmp_path, monke
     (("dmdn = [{horizon = 2, penalty = 1.0}]", ""), "no grid for ['dmdn']"),
     (("seeds = [0]", "seeds = 0"), "is not a list"),
     (('model = "darmdn"', 'modle = "darmdn"'), "unknown key(s) modle"),
+    (('families = ["darmdn", "dmdn"]', 'families = ["darmdn", "dmdn"]\nprotocol = "no/such/study"'),
+     "no/such/study is not a folder"),
 ])
 def test_a_bad_stable_file_is_a_clean_error(edit, message, tmp_path, capsys):
     path = _tiny_experiment(tmp_path, '["models", "screening", "block"]')

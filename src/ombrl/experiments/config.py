@@ -214,7 +214,8 @@ class Experiment:
 
             lines = (stable.plan_lines(self.stable) if self.stable is not None
                      else listed.plan_lines(self.runs))
-            report = "screening.md" if self.stable is not None else "report.md"
+            report = "report.md" if self.stable is None else \
+                "screening.md" + (", block.md" if "block" in self.stable.stages else "")
             return [f"experiment {self.name} ({self.source}): {self.kind}", *lines,
                     f"  runs: {self.out}{default['out']}",
                     f"  archive: {self.archive}{default['archive']} (unfinished trials: "

@@ -31,6 +31,7 @@ from ombrl.experiments.presets import dataset_level, paper_setting
 from ombrl.experiments.protocol import EVALUATE, _model_trial, round_points
 from ombrl.experiments.sweep import Trial, TrialOutcome, run_all
 from ombrl.mopo.train import MOPOConfig
+from ombrl.report.block import BlockPlan, write_block_report
 from ombrl.report.stable import FINAL_EVALS, final_score, write_stable_report
 from ombrl.runs import RUN, read_curve, read_record, read_static
 
@@ -146,6 +147,13 @@ class StableSpec:
     """Training config fields over the recipe's (e.g. max_epochs); empty: the recipe's own."""
     evaluate: dict = field(default_factory=dict)
     """Static metrics settings over the recipe's (max_horizon, n_samples, n_starts, seed)."""
+    protocol: Path | None = None
+    """A study's archive whose Table 2 configurations on the same dataset (the paper-protocol block) the
+    block's report sets beside the block (None: the block alone)."""
+
+    def block_plan(self) -> BlockPlan:
+        """What the block's report needs of this file."""
+        return BlockPlan(self.block.seeds, self.block.choose_seed, self.protocol)
 
     def __post_init__(self) -> None:
         from ombrl.models.registry import FAMILIES
@@ -166,6 +174,9 @@ class StableSpec:
                 raise _fail(src, "stable.block.chosen", "the block's levers are not chosen yet",
                             "set stable.block.levers from the screening table and stable.block.chosen = "
                             "true, or leave block out of stable.stages")
+            if self.protocol is not None and not self.protocol.is_dir():
+                raise _fail(src, "stable.protocol", f"{self.protocol} is not a folder",
+                            "name a study's archive (e.g. results/study/runs), or leave protocol out")
             missing = sorted(set(self.families) - set(b.grid))
             if missing:
                 raise _fail(src, "stable.block.grid", f"no grid for {missing}",
@@ -314,6 +325,8 @@ def run_stable(spec: StableSpec, dataset: Path, runs: Path, archive: Path, engin
         _announce(o)
         if o.result is not None and not o.reused and report is not None:
             write_stable_report(archive, report)
+            if "block" in spec.stages:
+                write_block_report(archive, report, spec.block_plan())
         if announce is not None:
             announce(o)
 
@@ -338,6 +351,8 @@ def run_stable(spec: StableSpec, dataset: Path, runs: Path, archive: Path, engin
     if "block" in spec.stages:
         out["block-grid"] = go(block_trials(spec, runs, None), "block-grid")
         out["block"] = go(block_trials(spec, runs, chosen_points(spec, out["block-grid"])), "block")
+        if report is not None:  # also when every run was reused, so a report of older code is rebuilt
+            write_block_report(archive, report, spec.block_plan())
     return out
 
 
@@ -361,13 +376,15 @@ def plan_lines(spec: StableSpec) -> list[str]:
         lines.append(f"  block: levers {_levers_text(b.levers)}, {b.n_updates:,} updates; the grid "
                      f"({n_points} points) on seed {b.choose_seed}, then each family's chosen point on seeds "
                      f"{list(b.seeds)}: {n_points + len(spec.families) * len(b.seeds)} runs")
+        if spec.protocol is not None:
+            lines.append(f"  block report: beside the paper-protocol block of {spec.protocol}")
     elif b.chosen is False:
         lines.append("  block: not run (its levers are not chosen yet)")
     return lines
 
 
 _TOP = ("dataset", "steps", "recipe", "families", "stages", "screening", "block", "model", "train",
-        "evaluate")
+        "evaluate", "protocol")
 
 
 def _ints(source: Path, key: str, v: object) -> tuple[int, ...]:
@@ -388,7 +405,7 @@ def read_stable(source: Path, raw: object) -> StableSpec:
         if not isinstance(t[key], list) or not all(isinstance(x, str) for x in t[key]):
             raise _fail(source, f"stable.{key}", f"{t[key]!r} is not a list of strings",
                         f"write stable.{key} as a list of names, e.g. {list(STAGES[:2])} for stages")
-    for key in ("dataset", "recipe"):
+    for key in ("dataset", "recipe") + (("protocol",) if "protocol" in t else ()):
         if not isinstance(t[key], str) or not t[key]:
             raise _fail(source, f"stable.{key}", f"{t[key]!r} is not a non-empty string",
                         f"give stable.{key}")
@@ -426,4 +443,5 @@ def read_stable(source: Path, raw: object) -> StableSpec:
             grid={fam: tuple(dict(p) for p in points) for fam, points in grid.items()},
             round_transitions=_int(source, "stable.block.round_transitions", b.get("round_transitions", 0)),
             chosen=b.get("chosen", False)),
-        model=dict(t.get("model", {})), train=dict(t.get("train", {})), evaluate=dict(t.get("evaluate", {})))
+        model=dict(t.get("model", {})), train=dict(t.get("train", {})), evaluate=dict(t.get("evaluate", {})),
+        protocol=Path(t["protocol"]) if "protocol" in t else None)

@@ -157,12 +157,13 @@ def long_horizon(ds: str, level: str | None, static: dict[str, dict]) -> Finding
 
 
 def dynamic(ds: str, level: str | None, best: dict[str, tuple[float, ...]],
-            improvements: dict[tuple[str, str], Estimate]) -> Finding:
+            improvements: dict[tuple[str, str], Estimate], measure: str = "best agents") -> Finding:
     """`best`: per family, its reported configuration's best-agent scores over seeds; `improvements`: P(X >
-    Y) over best agents per (X, Y)."""
+    Y) over best agents per (X, Y). `measure` names the scores, where they are another agent's (e.g. the
+    final agents of a block of stable agents)."""
     rivals = [k for k in ORDER if k != PAPER_BEST]
     claim = (f"MOPO on {PAPER_BEST.upper()} beats MOPO on {' and on '.join(k.upper() for k in rivals)} "
-             "(best agents)")
+             f"({measure})")
     improvement = {y: e for (x, y), e in improvements.items() if x == PAPER_BEST}
     paper = "; ".join(f"{k.upper()} {v}" for k, v in PAPER_DYNAMIC.get(level or "", {}).items()) or "-"
     ours = "; ".join(f"{k.upper()} {np.mean(v):.1f} ({len(v)} seed{'s' * (len(v) > 1)})"

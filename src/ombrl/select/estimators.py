@@ -94,6 +94,8 @@ ESTIMATORS: dict[str, Callable[[dict], float | None]] = {n: e.estimate for n, e 
 """Offline estimators of a checkpoint's value, each from one curve.jsonl line (None: not logged)."""
 NEEDS = {n: e.needs for n, e in REGISTRY.items()}
 """What each estimator needs, for the message of a run that lacks it."""
+DEFAULT_ESTIMATOR = "pessimistic"
+"""The estimator `ombrl select` ranks by unless told otherwise."""
 FALLBACK = "own-model-penalized"
 """The estimator `select` ranks by where a run lacks what the one asked for needs (every run with model
 evaluation on logs it)."""

@@ -18,7 +18,7 @@ from ombrl.errors import ConfigError, DatasetError
 from ombrl.metrics.catalog import STATIC_METRICS
 from ombrl.report.runs_index import collect, dataset_label
 from ombrl.select.candidates import Candidate, candidates
-from ombrl.select.estimators import ESTIMATORS, FALLBACK, NEEDS, finite
+from ombrl.select.estimators import DEFAULT_ESTIMATOR, ESTIMATORS, FALLBACK, NEEDS, finite
 from ombrl.select.validation import configuration_estimate, group_configurations, validate
 
 if TYPE_CHECKING:
@@ -154,9 +154,9 @@ def _estimator_for(ds: str, cands: list[Candidate], estimator: str) -> tuple[str
     return FALLBACK, lacking
 
 
-def select(root: Path, dataset: str | None = None, estimator: str = "pessimistic", metric: str = MODEL_METRIC,
-           validate_picks: bool = False, eval_models: Sequence[Path] = (), fqe: bool = False,
-           fqe_config: FQEConfig | None = None, progress: bool = True) -> SelectionResult:
+def select(root: Path, dataset: str | None = None, estimator: str = DEFAULT_ESTIMATOR,
+           metric: str = MODEL_METRIC, validate_picks: bool = False, eval_models: Sequence[Path] = (),
+           fqe: bool = False, fqe_config: FQEConfig | None = None, progress: bool = True) -> SelectionResult:
     """Rank the checkpoints, configurations and models of the runs under `root` (of the dataset `dataset`
     only, if given) offline; first score the kept actors in `eval_models` and fit FQE for them (`fqe`, with
     `fqe_config`'s settings, whose values the fqe estimator reads), the slow part. With `validate_picks`,

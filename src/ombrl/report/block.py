@@ -1,0 +1,448 @@
+"""The stable block's report, block.md and block.json, built from a stable experiment's archive alone (and,
+beside it, from the archive of the study whose paper-protocol block it is set against).
+
+Per family: the grid point its choosing seed's final agent picked, then that point on the block's seeds,
+scored by its final agent (the mean of its last `FINAL_EVALS` evaluations) with intervals, beside the best
+agent (the paper's measure), the last and median evaluations and the offline-selected agent: the real score
+of the checkpoint that `ombrl select`'s default estimator ranks first, in each run (one per seed) and over
+the configuration's seeds (the one checkpoint a user would ship). Then P(X > Y) between the families on both
+blocks, how well every offline estimator ranks the block's checkpoints, the block's targets, and the paper's
+dynamic finding judged on both blocks.
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ombrl.atomic import atomic_write_bytes
+from ombrl.errors import DatasetError
+from ombrl.models.registry import KINDS
+from ombrl.report.data import gaussian_ci90, paper_level, relpath, select_reported, t_ci90
+from ombrl.report.findings import Finding, dynamic
+from ombrl.report.intervals import Estimate, mean_and_iqm, probability_of_improvement
+from ombrl.report.literature import PAPER_ENV
+from ombrl.report.render import Link, Table, markdown
+from ombrl.report.runs_index import AgentRun, agent_groups, best_groups, collect
+from ombrl.report.stable import FINAL_EVALS, final_score
+from ombrl.runs import read_trial
+from ombrl.runs.records import TrialTiming
+from ombrl.select.candidates import Candidate, candidates
+from ombrl.select.estimators import DEFAULT_ESTIMATOR, ESTIMATORS, FALLBACK, finite
+from ombrl.select.validation import Scored, score_checkpoints, score_configurations
+
+TARGET_TOP = 90.0
+"""The block's first target: one family's mean final agent at least this ..."""
+TARGET_TOP_STD = 5.0
+"""... with a seed standard deviation (ddof 1) of at most this."""
+TARGET_ALL = 80.0
+"""The second: every family's mean final agent at least this. The third: one pair of families settled,
+P(X > Y) over final agents with a 95% interval that excludes 0.5."""
+
+
+@dataclass(frozen=True)
+class BlockPlan:
+    """What the block's report needs to know of its experiment file."""
+
+    seeds: tuple[int, ...]
+    """The block's agent seeds."""
+    choose_seed: int
+    """The seed whose final agents chose each family's grid point."""
+    protocol: Path | None = None
+    """A study's archive whose Table 2 configurations (the paper-protocol block) are set beside the block."""
+
+
+@dataclass(frozen=True)
+class SeedScores:
+    """One agent run's scores."""
+
+    seed: int
+    path: Path
+    """Its run folder."""
+    best: float
+    """Its best evaluation (the paper's measure)."""
+    best_updates: int
+    final: float
+    """Its final agent: the mean of its last FINAL_EVALS evaluations."""
+    last: float
+    median: float
+    """The median of its evaluations."""
+    offline: float | None
+    """The real score of the checkpoint the estimator ranks first in the run (None: not logged)."""
+    offline_updates: int | None
+    updates: int
+    """Its SAC updates."""
+    timing: TrialTiming | None
+
+
+@dataclass(frozen=True)
+class ConfigScores:
+    """One family's configuration over its seeds."""
+
+    family: str
+    label: str
+    """Its MOPO settings that differ between the grid points (e.g. h 50, lambda 1)."""
+    runs: tuple[SeedScores, ...]
+    pick: tuple[float, str] | None
+    """The real score of the checkpoint the estimator ranks first over all its runs, and which one."""
+
+    def column(self, name: str) -> np.ndarray:
+        return np.array([getattr(r, name) for r in self.runs], dtype=float)
+
+    @property
+    def n(self) -> int:
+        return len(self.runs)
+
+
+def seed_scores(run: AgentRun, cands: Sequence[Candidate], estimator: str | None) -> SeedScores | None:
+    """`run`'s scores, its offline pick among `cands` (its own checkpoints); None while it has fewer than
+    FINAL_EVALS evaluations."""
+    scores = [float(p["normalized"]) for p in run.curve]
+    final = final_score(run.curve)
+    if final is None or run.results is None:
+        return None
+    i = int(np.argmax(scores))
+    offline, at = None, None
+    if estimator is not None and cands:
+        values = np.array([ESTIMATORS[estimator](c.point) for c in cands], dtype=float)
+        top = values == values.max()  # a tie counts as the mean of the tied checkpoints, as regret@1 does
+        offline = float(np.mean([c.real for c, t in zip(cands, top) if t]))
+        at = cands[int(np.argmax(values))].updates
+    rec = read_trial(run.path)
+    return SeedScores(run.seed, run.path, scores[i], int(run.curve[i]["updates"]), final, scores[-1],
+                      float(statistics.median(scores)), offline, at, int(run.curve[-1]["updates"]),
+                      TrialTiming.of(rec) if rec else None)
+
+
+def pick_estimator(cands: Sequence[Candidate]) -> str | None:
+    """`select`'s default estimator where every checkpoint has it, else its fallback where every one has
+    that, else None (no offline pick is made from a subset)."""
+    for name in (DEFAULT_ESTIMATOR, FALLBACK):
+        if cands and all(finite(ESTIMATORS[name](c.point)) for c in cands):
+            return name
+    return None
+
+
+def configuration_pick(cands: Sequence[Candidate], estimator: str | None, names: dict[Path, str]
+                       ) -> tuple[float, str] | None:
+    """The real score of the checkpoint `estimator` ranks first over `cands` (a tie: their mean), and it."""
+    if estimator is None or not cands:
+        return None
+    values = np.array([ESTIMATORS[estimator](c.point) for c in cands], dtype=float)
+    top = np.flatnonzero(values == values.max())
+    c = cands[int(top[0])]
+    where = f"{names.get(c.run.resolve(), c.run.name)} @ {c.updates // 1000}K"
+    return float(np.mean([cands[i].real for i in top])), where
+
+
+def _differing(groups: list[dict]) -> list[str]:
+    keys = sorted({k for g in groups for k in g})
+    return [k for k in keys if len({json.dumps(g.get(k)) for g in groups}) > 1]
+
+
+def _label(mopo: dict, keys: Sequence[str]) -> str:
+    short = {"horizon": "h", "penalty": "lambda"}
+    return ", ".join(f"{short.get(k, k)} {mopo.get(k)}" for k in keys) or "(its only point)"
+
+
+@dataclass(frozen=True)
+class Block:
+    """One block: each family's configuration over its seeds."""
+
+    name: str
+    """What the report calls it."""
+    dataset: str
+    """Its dataset label."""
+    env: str
+    rows: tuple[ConfigScores, ...]
+    estimator: str | None
+    """The estimator of its offline picks (None: its runs did not log one every checkpoint has)."""
+    validation: tuple[tuple[Scored, ...], tuple[Scored, ...]] = ((), ())
+    """Every estimator over its checkpoints, and over its configurations."""
+    note: str = ""
+
+
+def _by_run(cands: dict[str, list[Candidate]]) -> dict[Path, list[Candidate]]:
+    out: dict[Path, list[Candidate]] = {}
+    for cs in cands.values():
+        for c in cs:
+            out.setdefault(c.run.resolve(), []).append(c)
+    return out
+
+
+def _config_scores(family: str, label: str, runs: list[AgentRun], by_run: dict[Path, list[Candidate]],
+                   estimator: str | None, names: dict[Path, str]) -> ConfigScores | None:
+    scored = [s for r in runs if (s := seed_scores(r, by_run.get(r.path.resolve(), []), estimator))]
+    if not scored:
+        return None
+    pooled = [c for r in runs for c in by_run.get(r.path.resolve(), [])]
+    return ConfigScores(family, label, tuple(sorted(scored, key=lambda s: s.seed)),
+                        configuration_pick(pooled, estimator, names))
+
+
+def stable_blocks(archive: Path, plan: BlockPlan) -> tuple[list[ConfigScores], Block | None]:
+    """(the grid on the choosing seed, one row per family and point; the block on its seeds) from a stable
+    experiment's archive (its models/final and block/ folders); the block is None before any block-seed run
+    has finished."""
+    archive = Path(archive)
+    block_dir = archive / "block"
+    if not block_dir.is_dir():
+        return [], None
+    models, agents = collect(archive)
+    mine = [a for a in agents if block_dir.resolve() in a.path.resolve().parents]
+    groups, _ = agent_groups(models, mine)
+    try:
+        cands = {k: [c for c in v if c.finished] for k, v in candidates(block_dir).items()}
+    except DatasetError:  # no evaluations yet: no offline picks either
+        cands = {}
+    by_run = _by_run(cands)
+    names = {a.path.resolve(): a.path.name for a in mine}
+    grid, rows, datasets = [], [], set()
+    for fam in [k for k in KINDS if any(g.model.kind == k for g in groups)]:
+        fam_groups = [g for g in groups if g.model.kind == fam]
+        keys = _differing([{k: v for k, v in g.mopo.items() if k != "seed"} for g in fam_groups]) or \
+            ["horizon", "penalty"]
+        for g in fam_groups:
+            label = _label(g.mopo, keys)
+            chooser = [r for r in g.runs if r.seed == plan.choose_seed]
+            on_block = [r for r in g.runs if r.seed in plan.seeds]
+            chooser_cands = [c for r in chooser for c in by_run.get(r.path.resolve(), [])]
+            est = pick_estimator(chooser_cands)
+            if chooser and (row := _config_scores(fam, label, chooser, by_run, est, names)):
+                grid.append(row)
+            block_cands = [c for r in on_block for c in by_run.get(r.path.resolve(), [])]
+            if on_block and (row := _config_scores(fam, label, on_block, by_run, pick_estimator(block_cands),
+                                                  names)):
+                rows.append(row)
+                datasets.add((g.model.dataset, g.model.env))
+    if not rows:
+        return grid, None
+    block_runs = {s.path.resolve() for r in rows for s in r.runs}
+    checked = [c for c in (c for cs in cands.values() for c in cs) if c.run.resolve() in block_runs]
+    estimator = pick_estimator(checked)
+    ds, env = sorted(datasets)[0]
+    validation = (tuple(score_checkpoints(checked)), tuple(score_configurations(checked))) if checked else \
+        ((), ())
+    return grid, Block(f"stable block (seeds {', '.join(map(str, plan.seeds))})", ds, env, tuple(rows),
+                       estimator, validation)
+
+
+def protocol_block(root: Path, dataset: str) -> Block | None:
+    """The paper-protocol block of `dataset`: the study under `root`'s Table 2 configurations (per family,
+    the one run with the most seeds), scored the same way; None when the study has none on that dataset."""
+    models, agents = collect(root)
+    groups, _ = agent_groups(models, agents)
+    reported = [r for r in select_reported(models, best_groups(groups)) if r.dataset == dataset]
+    if not reported:
+        return None
+    runs = [a for r in reported for a in r.group.runs]
+    try:
+        cands = {k: [c for c in v if c.finished] for k, v in candidates(root, dataset).items()}
+    except DatasetError:
+        cands = {}
+    by_run = _by_run(cands)
+    names = {a.path.resolve(): a.path.name for a in runs}
+    picked = {a.path.resolve() for a in runs}
+    mine = [c for cs in cands.values() for c in cs if c.run.resolve() in picked]
+    estimator = pick_estimator(mine)
+    rows = [row for r in sorted(reported, key=lambda r: KINDS.index(r.family) if r.family in KINDS else 99)
+            if (row := _config_scores(r.family, _label(r.group.mopo, ["horizon", "penalty", "heuristic"]),
+                                      r.group.runs, by_run, estimator, names))]
+    env = reported[0].group.model.env
+    return Block("paper-protocol block (the study's Table 2)", dataset, env, tuple(rows), estimator,
+                 note="Its configurations were chosen on their first seed's best agent, which these means "
+                      "count (the study's Table 2 gives the mean over the other seeds beside it).")
+
+
+def improvements(block: Block, measure: str) -> dict[tuple[str, str], Estimate]:
+    """P(X > Y) over `measure` (final or best) for every pair of the block's families, in registry order."""
+    rows = block.rows
+    return {(x.family, y.family): probability_of_improvement(x.column(measure), y.column(measure))
+            for i, x in enumerate(rows) for y in rows[i + 1:]}
+
+
+def _pm(x: np.ndarray, half: float) -> str:
+    return f"{np.mean(x):.1f} ± {half:.1f}" if len(x) > 1 else f"{np.mean(x):.1f} (1 seed)"
+
+
+def _trial_cost(row: ConfigScores) -> tuple[str, str]:
+    ts = [r.timing for r in row.runs]
+    if any(t is None for t in ts):
+        return "-", "-"
+    hours = sum(t.last_attempt_s for t in ts) / 3600
+    starts = sum(t.starts for t in ts)
+    whole = [r.updates / r.timing.last_attempt_s for r in row.runs if r.timing.starts == 1]
+    rate = f"{np.mean(whole):.1f}" if whole else "-"
+    return f"{hours:.2f} h" + (f" ({starts} starts)" if starts > len(ts) else ""), rate
+
+
+def block_table(block: Block, out: Path) -> Table:
+    """Each family's configuration on the block's seeds: the final agent with its intervals first."""
+    head = ["Model", "configuration", "final agent, 90% t", "final agent mean [95% CI]",
+            "final agent IQM [95% CI]", "final agent, seed std", "best agent (paper's 90% CI)",
+            "best agent, 90% t", "last agent, 90% t", "median evaluation",
+            "offline-selected, per seed (90% t)", "offline-selected, over the seeds", "seeds", "SAC updates",
+            "trial time", "updates/s"]
+    rows = []
+    for r in block.rows:
+        final, best, last = r.column("final"), r.column("best"), r.column("last")
+        mean, iqm = mean_and_iqm(final)
+        off = [s.offline for s in r.runs]
+        offline = _pm(np.array(off, float), t_ci90(np.array(off, float))) if all(o is not None for o in off) \
+            else "-"
+        pick = f"{r.pick[0]:.1f} ({r.pick[1]})" if r.pick else "-"
+        cost, rate = _trial_cost(r)
+        rows.append([r.family.upper(), r.label, _pm(final, t_ci90(final)), mean.text(), iqm.text(),
+                     f"{np.std(final, ddof=1):.1f}" if r.n > 1 else "-", _pm(best, gaussian_ci90(best)),
+                     _pm(best, t_ci90(best)), _pm(last, t_ci90(last)), f"{np.mean(r.column('median')):.1f}",
+                     offline, pick, tuple(Link(str(s.seed), relpath(s.path, out)) for s in r.runs),
+                     f"{min(s.updates for s in r.runs):,}", cost, rate])
+    return Table.of(head, rows)
+
+
+def grid_table(grid: list[ConfigScores], block: Block | None, out: Path) -> Table:
+    """Each family's grid points on the choosing seed, and the one the block runs."""
+    chosen = {(r.family, r.label) for r in block.rows} if block else set()
+    return Table.of(["Model", "point", "final agent", "best (at updates)", "last", "median", "run", "chosen"],
+                    ([r.family.upper(), r.label, f"{r.runs[0].final:.1f}",
+                      f"{r.runs[0].best:.1f} ({r.runs[0].best_updates // 1000}K)", f"{r.runs[0].last:.1f}",
+                      f"{r.runs[0].median:.1f}", Link(r.runs[0].path.name, relpath(r.runs[0].path, out)),
+                      "yes" if (r.family, r.label) in chosen else ""] for r in grid))
+
+
+def settled(e: Estimate) -> bool:
+    """Whether P(X > Y)'s 95% interval excludes 0.5."""
+    return e.low > 0.5 or e.high < 0.5
+
+
+def improvement_table(blocks: Sequence[Block]) -> Table:
+    """P(X > Y) between the families of each block, over final and over best agents."""
+    rows = []
+    for b in blocks:
+        final, best = improvements(b, "final"), improvements(b, "best")
+        for (x, y), e in final.items():
+            rows.append([b.name, f"{x.upper()} > {y.upper()}", e.text(2), best[(x, y)].text(2),
+                         "yes" if settled(e) else "no"])
+    return Table.of(["Block", "P(X > Y)", "final agents [95% CI]", "best agents [95% CI]",
+                     "settled (final agents)"], rows)
+
+
+def validation_table(block: Block) -> Table:
+    """Every offline estimator's ranking of the block's checkpoints and configurations, against their real
+    scores."""
+    checkpoints, configs = block.validation
+    by_config = {s.name: s for s in configs}
+
+    def num(x: float | None) -> str:
+        return "-" if x is None else f"{x:.2f}"
+
+    rows = []
+    for s in checkpoints:
+        c = by_config.get(s.name)
+        rows.append([s.name, str(s.n), num(s.spearman), num(s.regret_at_1), s.pick, num(s.pick_real),
+                     num(c.spearman) if c else "-", num(c.regret_at_1) if c else "-"])
+    return Table.of(["Estimator", "checkpoints", "Spearman", "regret@1", "pick", "pick's real score",
+                     "configurations: Spearman", "configurations: regret@1"], rows)
+
+
+def targets(block: Block) -> list[tuple[str, str, bool]]:
+    """The block's three targets on the final agent: (target, measured, met)."""
+    fin = {r.family: r.column("final") for r in block.rows}
+    std = {k: float(np.std(v, ddof=1)) if len(v) > 1 else float("nan") for k, v in fin.items()}
+    means = {k: float(np.mean(v)) for k, v in fin.items()}
+    top = [k for k in fin if means[k] >= TARGET_TOP and std[k] <= TARGET_TOP_STD]
+    imps = improvements(block, "final")
+    done = [f"{x.upper()} > {y.upper()} {e.text(2)}" for (x, y), e in imps.items() if settled(e)]
+    each = ", ".join(f"{k.upper()} {means[k]:.1f} (std {std[k]:.1f})" for k in fin)
+    return [(f"one family >= {TARGET_TOP:g} with a seed std <= {TARGET_TOP_STD:g}", each, bool(top)),
+            (f"every family >= {TARGET_ALL:g}", each, all(v >= TARGET_ALL for v in means.values())),
+            ("one pair of families settled (P(X > Y)'s 95% interval excludes 0.5)",
+             "; ".join(done) or f"none of {len(imps)} pairs", bool(done))]
+
+
+def dynamic_findings(blocks: Sequence[Block]) -> list[Finding]:
+    """The paper's dynamic finding on each block, over best agents (its measure) and, on the stable block,
+    over final agents."""
+    out = []
+    for b in blocks:
+        level = paper_level(b.dataset) if b.env == PAPER_ENV else None
+        for measure in ("best", "final"):
+            f = dynamic(b.dataset, level, {r.family: tuple(r.column(measure)) for r in b.rows},
+                        improvements(b, measure), measure=f"{measure} agents")
+            paper = f.paper if measure == "best" or f.paper == "-" else "- (it reports best agents only)"
+            out.append(Finding(b.name, f.claim, paper, f.ours, f.verdict, f.why))
+    return out
+
+
+def _row_json(r: ConfigScores) -> dict:
+    return {"family": r.family, "configuration": r.label, "pick": list(r.pick) if r.pick else None,
+            "runs": [{"seed": s.seed, "run": s.path.name, "best": s.best, "best_updates": s.best_updates,
+                      "final": s.final, "last": s.last, "median": s.median, "offline": s.offline,
+                      "offline_updates": s.offline_updates, "updates": s.updates,
+                      "trial_s": s.timing.last_attempt_s if s.timing else None,
+                      "starts": s.timing.starts if s.timing else None} for s in r.runs]}
+
+
+def block_report(archive: Path, out: Path, plan: BlockPlan) -> tuple[str, dict] | None:
+    """(block.md, block.json's content), or None before the block has a finished run on its seeds."""
+    grid, block = stable_blocks(archive, plan)
+    if block is None:
+        return None
+    blocks = [block]
+    protocol = protocol_block(plan.protocol, block.dataset) if plan.protocol else None
+    if protocol is not None:
+        blocks.append(protocol)
+    est = block.estimator or "none logged"
+    lines = ["# Stable agents: the block", "",
+             f"Each family's grid point was chosen on seed {plan.choose_seed} by its final agent (the mean "
+             f"normalized score of the last {FINAL_EVALS} evaluations); the block runs that point on seeds "
+             f"{', '.join(map(str, plan.seeds))}, none of which chose anything. Offline-selected: the real "
+             f"score of the checkpoint `ombrl select`'s estimator ({est}) ranks first, in each run and over "
+             f"the configuration's runs. Intervals: 90% Student-t of the mean (the paper's 90% Gaussian form "
+             f"for the best agent beside it), and rliable's 95% stratified bootstrap. Built from "
+             f"`{relpath(archive, out)}`" + (f" and `{relpath(plan.protocol, out)}`" if protocol else "")
+             + " alone.", "",
+             f"## Grid points (seed {plan.choose_seed})", "", markdown(grid_table(grid, block, out)), ""]
+    for b in blocks:
+        lines += [f"## The {b.name}: {b.dataset}", ""] + ([b.note, ""] if b.note else []) + \
+            [markdown(block_table(b, out)), ""]
+    if protocol is None:
+        lines += ["No paper-protocol block of this dataset" + (f" under `{relpath(plan.protocol, out)}`"
+                                                                if plan.protocol else " is named") + ".", ""]
+    lines += ["## P(X > Y)", "", markdown(improvement_table(blocks)), "",
+              "## Targets (final agents, the stable block)", "",
+              markdown(Table.of(["Target", "measured", "met"],
+                                ([t, m, "yes" if ok else "no"] for t, m, ok in targets(block)))), "",
+              "## Offline selection on the stable block's checkpoints", "",
+              "Every estimator of `ombrl select --validate`, over the block's seeds only (the grid's runs "
+              "chose the points and are left out).", "", markdown(validation_table(block)), "",
+              "## The paper's dynamic finding on both blocks", "",
+              markdown(Table.of(["Block", "The paper finds", "The paper", "Ours", "Verdict", "Why"],
+                                ([f.dataset, f.claim, f.paper, f.ours, f.verdict, f.why]
+                                 for f in dynamic_findings(blocks)))), ""]
+    data = {"dataset": block.dataset, "choose_seed": plan.choose_seed, "seeds": list(plan.seeds),
+            "estimator": block.estimator, "grid": [_row_json(r) for r in grid],
+            "blocks": [{"name": b.name, "estimator": b.estimator, "rows": [_row_json(r) for r in b.rows]}
+                       for b in blocks],
+            "targets": [{"target": t, "measured": m, "met": ok} for t, m, ok in targets(block)],
+            "validation": {"checkpoints": {s.name: s.to_json() for s in block.validation[0]},
+                           "configurations": {s.name: s.to_json() for s in block.validation[1]}}}
+    return "\n".join(lines), data
+
+
+def write_block_report(archive: Path, out: Path, plan: BlockPlan) -> Path | None:
+    """Write `out`/block.md and block.json from the archive; returns block.md's path (None: no block yet)."""
+    built = block_report(Path(archive), Path(out), plan)
+    if built is None:
+        return None
+    text, data = built
+    path = Path(out) / "block.md"
+    atomic_write_bytes(path, text.encode())
+    atomic_write_bytes(Path(out) / "block.json", (json.dumps(data, indent=1, sort_keys=True) + "\n").encode())
+    return path
+
