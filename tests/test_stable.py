@@ -4,6 +4,7 @@ the screening report recomputes from the archive."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 import statistics
@@ -14,7 +15,7 @@ import numpy as np
 import pytest
 
 from ombrl.cli import _every, main
-from ombrl.experiments.config import load_experiment
+from ombrl.experiments.config import load_experiment, on_dataset
 from ombrl.experiments.stable import block_trials, model_trials, screening_trials
 from ombrl.report.stable import FINAL_EVALS, levers_table, screened_runs, screening_markdown
 from ombrl.runs import read_curve, read_trial
@@ -248,3 +249,50 @@ def test_only_runs_some_of_the_files_stages_and_only_of_a_stable_experiment(tmp_
     with pytest.raises(SystemExit) as e:
         main(["run", str(REPO / "experiments" / "study.toml"), "--dry-run", "--only", "models"])
     assert e.value.code == 2 and "--only picks stages of a stable experiment" in capsys.readouterr().err
+
+
+def _named_folders(path: Path, tmp_path: Path) -> None:
+    text = path.read_text()
+    for key in ("out", "archive", "report"):
+        text = text.replace(f'{key} = "{tmp_path}/{"runs" if key == "out" else key}"',
+                            f'{key} = "{tmp_path}/{key}/hopper-medium"')
+    path.write_text(text)
+
+
+def test_dataset_runs_the_files_block_on_another_dataset_in_its_own_folders(tmp_path, capsys):
+    path = _tiny_experiment(tmp_path, '["models", "screening", "block"]')
+    _named_folders(path, tmp_path)
+    exp, text = on_dataset(path, "hopper-medium-replay")
+    assert exp.stable.dataset == "hopper-medium-replay" and exp.stable.stages == ("models", "block")
+    assert exp.out == tmp_path / "out" / "hopper-medium-replay"
+    assert exp.archive == tmp_path / "archive" / "hopper-medium-replay"
+    assert exp.report == tmp_path / "report" / "hopper-medium-replay"
+    # everything else is the file's own, and the rewritten copy reads back as the same experiment
+    mine = load_experiment(path)
+    assert exp.stable.block == mine.stable.block and exp.stable.recipe == mine.stable.recipe
+    copy = tmp_path / "copy.toml"
+    copy.write_text(text)
+    again = load_experiment(copy)
+    assert again.stable == dataclasses.replace(exp.stable, source=copy) and again.out == exp.out
+    assert text.startswith(f"# {path} on hopper-medium-replay: `ombrl run {path} --dataset")
+    main(["run", str(path), "--dataset", "hopper-medium-replay", "--dry-run"])
+    out = capsys.readouterr().out.replace("\n", " ")
+    assert "dataset: hopper-medium-replay" in out and "stages: models, block" in out
+    assert on_dataset(path, "hopper-medium")[1] == path.read_text()
+
+
+@pytest.mark.parametrize("named, dataset, message", [
+    (True, "hopper-mediun", "unknown dataset 'hopper-mediun'"),
+    (False, "hopper-medium-replay", "is not named after its dataset 'hopper-medium'"),
+])
+def test_a_bad_dataset_is_a_clean_error(named, dataset, message, tmp_path, capsys):
+    path = _tiny_experiment(tmp_path, '["models", "block"]')
+    if named:
+        _named_folders(path, tmp_path)
+    with pytest.raises(SystemExit) as e:
+        main(["run", str(path), "--dataset", dataset, "--dry-run"])
+    err = capsys.readouterr().err.replace("\n", " ")
+    assert e.value.code == 2 and message in err and "hint:" in err
+    with pytest.raises(SystemExit) as e:
+        main(["run", str(REPO / "experiments" / "study.toml"), "--dataset", dataset, "--dry-run"])
+    assert e.value.code == 2 and "--dataset retargets a stable experiment" in capsys.readouterr().err

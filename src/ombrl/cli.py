@@ -595,14 +595,21 @@ class Run(_SweepEngine):
     --cpus-per-trial 2` to train the finals alone with both cores of a 2-core machine. Default: the file's
     stages."""
 
+    dataset: str | None = None
+    """A stable experiment: run it on this named dataset instead of the file's (e.g. hopper-medium-replay):
+    its finals and its block, with the file's chosen levers, in its folders with their last part (the file's
+    dataset) renamed; the report folder keeps the file so rewritten. Default: the file's dataset."""
+
     def run(self, command: str | None = None) -> None:
         import shlex
         from dataclasses import replace
 
-        from ombrl.experiments.config import load_experiment
+        from ombrl.experiments.config import load_experiment, on_dataset
         from ombrl.pinning import lower_priority, pin_to_core
 
-        exp = load_experiment(self.experiment)  # a bad file fails before the process is started again
+        # a bad file fails before the process is started again
+        exp, text = on_dataset(self.experiment, self.dataset) if self.dataset else \
+            (load_experiment(self.experiment), None)
         if self.only:
             if exp.stable is None:
                 raise ConfigError(f"--only picks stages of a stable experiment, and {exp.source} is of kind "
@@ -642,9 +649,12 @@ class Run(_SweepEngine):
         from ombrl.atomic import atomic_write_bytes
 
         if exp.kind == "stable":
+            from ombrl.report.block import write_block_report
             from ombrl.report.stable import write_stable_report
 
             path = write_stable_report(exp.archive, exp.report)
+            if "block" in exp.stable.stages:
+                path = write_block_report(exp.archive, exp.report, exp.stable.block_plan()) or path
         else:
             from ombrl.report import build_report
 
@@ -656,7 +666,7 @@ class Run(_SweepEngine):
                 write_seeds_report(exp.archive, exp.report)
         copy = exp.report / f"{exp.name}.toml"
         if not (copy.is_file() and copy.samefile(exp.source)):
-            atomic_write_bytes(copy, exp.source.read_bytes())
+            atomic_write_bytes(copy, exp.source.read_bytes() if text is None else text.encode())
         console.print(f"report from the archive: {path}; the experiment: {copy}")
 
     def _dataset(self, name: str, steps: int | None) -> Path:

@@ -21,6 +21,8 @@ records the archive's path as given, so the committed reports name `results/NAME
 
 from __future__ import annotations
 
+import copy
+import json
 import re
 import tomllib
 from dataclasses import dataclass, field, fields
@@ -247,15 +249,15 @@ _TOP = ["name", "kind", "out", "archive", "report", *KINDS]
 """The keys an experiment file may have at its top level."""
 
 
-def load_experiment(path: Path) -> Experiment:
-    """Read and validate the experiment file `path` (TOML); a `ConfigError` names the file, the key and the
-    fix of anything wrong."""
+def load_experiment(path: Path, text: str | None = None) -> Experiment:
+    """Read and validate the experiment file `path` (TOML; `text`: its content as given instead of the
+    file's); a `ConfigError` names the file, the key and the fix of anything wrong."""
     path = Path(path)
-    if not path.is_file():
+    if text is None and not path.is_file():
         raise ConfigError(f"experiment file {path} not found",
                           "give the path of an experiment's .toml file, e.g. experiments/study.toml")
     try:
-        raw = tomllib.loads(path.read_text())
+        raw = tomllib.loads(path.read_text() if text is None else text)
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
         raise ConfigError(f"{path} is not valid TOML: {e}",
                           "fix the file's syntax (https://toml.io)") from None
@@ -306,3 +308,53 @@ def load_experiment(path: Path) -> Experiment:
         given[key] = Path(value)
     return Experiment(source=path, name=name, kind=kind, **specs, **given,
                       defaults=tuple(k for k in folders if k not in raw))
+
+
+RETARGETED_STAGES = ("models", "block")
+"""What a stable experiment runs on another dataset: its finals and the block (the screening chose the
+block's levers on the file's own dataset)."""
+
+
+def on_dataset(path: Path, dataset: str) -> tuple[Experiment, str]:
+    """The stable experiment of file `path` run on the named dataset `dataset` instead of its own: the last
+    part of its out, archive and report folders (its dataset's name) becomes `dataset`, and its stages
+    `RETARGETED_STAGES`. Returns it and the text of its experiment file (the file's, with those keys
+    rewritten), which the report folder keeps, so `ombrl run` of that copy runs the same experiment."""
+    from ombrl.behavior.named import parse_name
+
+    path = Path(path)
+    exp = load_experiment(path)
+    if exp.stable is None:
+        raise ConfigError(f"--dataset retargets a stable experiment, and {path} is of kind {exp.kind!r}",
+                          "drop --dataset, or set the file's dataset")
+    parse_name(dataset)  # an unknown name fails here, before any folder is named after it
+    own = exp.stable.dataset
+    text = path.read_text()
+    if dataset == own:
+        return exp, text
+    raw = tomllib.loads(text)
+    want = copy.deepcopy(raw)
+    for key in ("out", "archive", "report"):
+        folder = getattr(exp, key)
+        if key not in raw or folder.name != own:
+            raise ConfigError(f"{path}: its {key} folder {folder} is not named after its dataset {own!r}, so "
+                              f"--dataset cannot tell where {dataset}'s would go",
+                              "copy the file, set its dataset and folders, and run the copy")
+        want[key] = str(folder.with_name(dataset))
+    want["stable"].update(dataset=dataset, stages=list(RETARGETED_STAGES))
+    table, lines = "", []
+    for line in text.splitlines():
+        head = re.match(r"\s*\[([^\]]+)\]", line)
+        table = head.group(1).strip() if head else table
+        m = re.match(r"(\s*)(dataset|out|archive|report|stages)(\s*=\s*)", line)
+        scope = want if table == "" else want["stable"] if table == "stable" else None
+        if m and scope is not None and m.group(2) in scope and (table == "") == (m.group(2) in (
+                "out", "archive", "report")):
+            line = f"{m.group(1)}{m.group(2)}{m.group(3)}{json.dumps(scope[m.group(2)])}"
+        lines.append(line)
+    note = f"# {path} on {dataset}: `ombrl run {path} --dataset {dataset}` wrote this copy of it"
+    new = "\n".join([note, *lines]) + "\n"
+    if tomllib.loads(new) != want:  # a layout the line rewrite does not cover: never run a half-changed file
+        raise ConfigError(f"{path}: could not set its dataset and folders to {dataset}'s",
+                          "copy the file, set its dataset and folders, and run the copy")
+    return load_experiment(path, new), new
