@@ -106,6 +106,26 @@ def test_the_block_chooses_reports_and_validates_as_its_parts_do(study_as_block,
     assert json.loads((tmp_path / "block.json").read_text())["seeds"] == [1, 2]
 
 
+def test_the_targets_wait_for_every_family_and_seed(study_as_block):
+    full = BlockPlan(seeds=(1, 2), choose_seed=0, families=("darmdn", "dmdn", "ens"))
+    assert all(ok is not None for _, _, ok in targets(stable_blocks(study_as_block, full)[1]))
+    more_seeds = dataclasses.replace(full, seeds=(1, 2, 3))
+    more_families = dataclasses.replace(full, families=("darmdn", "dmdn", "ens", "gp"))
+    for plan, lacks in ((more_seeds, "DARMDN seed(s) 3"), (more_families, "GP (no block run)")):
+        block = stable_blocks(study_as_block, plan)[1]
+        assert lacks in block.missing
+        assert all(ok is None and lacks in m for _, m, ok in targets(block))
+
+
+def test_a_family_with_block_runs_of_several_points_reports_its_chosen_one(study_as_block):
+    # every point ran on seed 0: as the experiment chooses, each family's is its best seed-0 final agent
+    grid, block = stable_blocks(study_as_block, BlockPlan(seeds=(0,), choose_seed=0))
+    for row in block.rows:
+        assert row.runs[0].final == max(g.runs[0].final for g in grid if g.family == row.family)
+    assert [r.family for r in block.rows] == ["darmdn", "dmdn", "ens"]
+    assert "not its chosen point" in block.note
+
+
 def test_no_block_yet_is_no_report(tmp_path):
     assert block_report(tmp_path, tmp_path, BlockPlan((3,), 0)) is None
     (tmp_path / "block").mkdir()

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from ombrl.cli import _every, main
+from ombrl.errors import ConfigError
 from ombrl.experiments.config import load_experiment, on_dataset
 from ombrl.experiments.stable import block_trials, model_trials, screening_trials
 from ombrl.report.stable import FINAL_EVALS, levers_table, screened_runs, screening_markdown
@@ -278,12 +279,36 @@ def test_dataset_runs_the_files_block_on_another_dataset_in_its_own_folders(tmp_
     main(["run", str(path), "--dataset", "hopper-medium-replay", "--dry-run"])
     out = capsys.readouterr().out.replace("\n", " ")
     assert "dataset: hopper-medium-replay" in out and "stages: models, block" in out
-    assert on_dataset(path, "hopper-medium")[1] == path.read_text()
+    # its own dataset: the same folders, its finals and block
+    own, _ = on_dataset(path, "hopper-medium")
+    assert own.out == tmp_path / "out" / "hopper-medium" and own.stable.stages == ("models", "block")
+
+
+def test_dataset_retargets_the_committed_file(tmp_path, monkeypatch):
+    monkeypatch.chdir(REPO)  # its recipe and protocol are relative to the repository root
+    path = tmp_path / "stable.toml"
+    path.write_text(STABLE.read_text().replace("chosen = false", "chosen = true"))
+    exp, text = on_dataset(path, "hopper-expert")
+    assert exp.archive == Path("results/stable/hopper-expert/runs")
+    assert exp.out == Path("runs/stable/hopper-expert")
+    assert exp.report == Path("results/stable/hopper-expert") and exp.stable.dataset == "hopper-expert"
+    assert exp.stable.screening == load_experiment(path).stable.screening
+    with pytest.raises(ConfigError, match="not chosen yet"):  # the committed file's block awaits its levers
+        on_dataset(STABLE, "hopper-expert")
+
+
+def test_dataset_refuses_a_file_it_cannot_rewrite_line_by_line(tmp_path):
+    path = _tiny_experiment(tmp_path, '["models", "block"]')
+    _named_folders(path, tmp_path)
+    text = path.read_text().replace('stages = ["models", "block"]', 'stages = [\n  "models",\n  "block",\n]')
+    path.write_text(text)
+    with pytest.raises(ConfigError, match="could not set its dataset and folders"):
+        on_dataset(path, "hopper-medium-replay")
 
 
 @pytest.mark.parametrize("named, dataset, message", [
     (True, "hopper-mediun", "unknown dataset 'hopper-mediun'"),
-    (False, "hopper-medium-replay", "is not named after its dataset 'hopper-medium'"),
+    (False, "hopper-medium-replay", "does not have one part named after its dataset 'hopper-medium'"),
 ])
 def test_a_bad_dataset_is_a_clean_error(named, dataset, message, tmp_path, capsys):
     path = _tiny_experiment(tmp_path, '["models", "block"]')

@@ -315,10 +315,19 @@ RETARGETED_STAGES = ("models", "block")
 block's levers on the file's own dataset)."""
 
 
+def _renamed(folder: Path, own: str, dataset: str) -> Path | None:
+    """`folder` with its one part named `own` renamed `dataset` (None: no such part, or several)."""
+    parts = folder.parts
+    at = [i for i, p in enumerate(parts) if p == own]
+    if len(at) != 1:
+        return None
+    return Path(*parts[:at[0]], dataset, *parts[at[0] + 1:])
+
+
 def on_dataset(path: Path, dataset: str) -> tuple[Experiment, str]:
-    """The stable experiment of file `path` run on the named dataset `dataset` instead of its own: the last
-    part of its out, archive and report folders (its dataset's name) becomes `dataset`, and its stages
-    `RETARGETED_STAGES`. Returns it and the text of its experiment file (the file's, with those keys
+    """The stable experiment of file `path` run on the named dataset `dataset` instead of its own: the part
+    of its out, archive and report folders named after its dataset is renamed `dataset`, and its stages
+    become `RETARGETED_STAGES`. Returns it and the text of its experiment file (the file's, with those keys
     rewritten), which the report folder keeps, so `ombrl run` of that copy runs the same experiment."""
     from ombrl.behavior.named import parse_name
 
@@ -330,17 +339,16 @@ def on_dataset(path: Path, dataset: str) -> tuple[Experiment, str]:
     parse_name(dataset)  # an unknown name fails here, before any folder is named after it
     own = exp.stable.dataset
     text = path.read_text()
-    if dataset == own:
-        return exp, text
     raw = tomllib.loads(text)
     want = copy.deepcopy(raw)
     for key in ("out", "archive", "report"):
         folder = getattr(exp, key)
-        if key not in raw or folder.name != own:
-            raise ConfigError(f"{path}: its {key} folder {folder} is not named after its dataset {own!r}, so "
-                              f"--dataset cannot tell where {dataset}'s would go",
+        renamed = _renamed(folder, own, dataset) if key in raw else None
+        if renamed is None:
+            raise ConfigError(f"{path}: its {key} folder {folder} does not have one part named after its "
+                              f"dataset {own!r}, so --dataset cannot tell where {dataset}'s would go",
                               "copy the file, set its dataset and folders, and run the copy")
-        want[key] = str(folder.with_name(dataset))
+        want[key] = str(renamed)
     want["stable"].update(dataset=dataset, stages=list(RETARGETED_STAGES))
     table, lines = "", []
     for line in text.splitlines():
@@ -354,7 +362,11 @@ def on_dataset(path: Path, dataset: str) -> tuple[Experiment, str]:
         lines.append(line)
     note = f"# {path} on {dataset}: `ombrl run {path} --dataset {dataset}` wrote this copy of it"
     new = "\n".join([note, *lines]) + "\n"
-    if tomllib.loads(new) != want:  # a layout the line rewrite does not cover: never run a half-changed file
+    try:
+        same = tomllib.loads(new) == want
+    except tomllib.TOMLDecodeError:  # e.g. a value over several lines, of which only the first was rewritten
+        same = False
+    if not same:  # a layout the line rewrite does not cover: never run a half-changed file
         raise ConfigError(f"{path}: could not set its dataset and folders to {dataset}'s",
                           "copy the file, set its dataset and folders, and run the copy")
     return load_experiment(path, new), new

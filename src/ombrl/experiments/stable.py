@@ -153,7 +153,7 @@ class StableSpec:
 
     def block_plan(self) -> BlockPlan:
         """What the block's report needs of this file."""
-        return BlockPlan(self.block.seeds, self.block.choose_seed, self.protocol)
+        return BlockPlan(self.block.seeds, self.block.choose_seed, self.protocol, self.families)
 
     def __post_init__(self) -> None:
         from ombrl.models.registry import FAMILIES

@@ -13,6 +13,7 @@ dynamic finding judged on both blocks.
 from __future__ import annotations
 
 import json
+import math
 import statistics
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -28,11 +29,12 @@ from ombrl.report.findings import Finding, dynamic
 from ombrl.report.intervals import Estimate, mean_and_iqm, probability_of_improvement
 from ombrl.report.literature import PAPER_ENV
 from ombrl.report.render import Link, Table, markdown
-from ombrl.report.runs_index import AgentRun, agent_groups, best_groups, collect
+from ombrl.report.runs_index import AgentGroup, AgentRun, agent_groups, best_groups, collect
 from ombrl.report.stable import FINAL_EVALS, final_score
 from ombrl.runs import read_trial
+from ombrl.runs.folder import flatten
 from ombrl.runs.records import TrialTiming
-from ombrl.select.candidates import Candidate, candidates
+from ombrl.select.candidates import Candidate, comparable, read_candidates
 from ombrl.select.estimators import DEFAULT_ESTIMATOR, ESTIMATORS, FALLBACK, finite
 from ombrl.select.validation import Scored, score_checkpoints, score_configurations
 
@@ -55,6 +57,8 @@ class BlockPlan:
     """The seed whose final agents chose each family's grid point."""
     protocol: Path | None = None
     """A study's archive whose Table 2 configurations (the paper-protocol block) are set beside the block."""
+    families: tuple[str, ...] = ()
+    """The families the block runs: its targets are pending until each has every block seed."""
 
 
 @dataclass(frozen=True)
@@ -75,6 +79,7 @@ class SeedScores:
     offline: float | None
     """The real score of the checkpoint the estimator ranks first in the run (None: not logged)."""
     offline_updates: int | None
+    """Where that checkpoint is (the first of a tie, whose scores `offline` averages)."""
     updates: int
     """Its SAC updates."""
     timing: TrialTiming | None
@@ -145,9 +150,15 @@ def _differing(groups: list[dict]) -> list[str]:
     return [k for k in keys if len({json.dumps(g.get(k)) for g in groups}) > 1]
 
 
-def _label(mopo: dict, keys: Sequence[str]) -> str:
-    short = {"horizon": "h", "penalty": "lambda"}
-    return ", ".join(f"{short.get(k, k)} {mopo.get(k)}" for k in keys) or "(its only point)"
+def _settings(g: AgentGroup) -> dict:
+    """A group's MOPO and SAC settings but the seed, flattened (mopo.horizon, sac.actor_lr, ...)."""
+    return {k: v for k, v in flatten({"mopo": g.mopo, "sac": g.runs[0].sac}).items() if k != "mopo.seed"}
+
+
+def _label(settings: dict, keys: Sequence[str]) -> str:
+    short = {"mopo.horizon": "h", "mopo.penalty": "lambda"}
+    return ", ".join(f"{short.get(k, k.split('.', 1)[-1])} {settings.get(k)}" for k in keys) or \
+        "(its only point)"
 
 
 @dataclass(frozen=True)
@@ -165,13 +176,25 @@ class Block:
     validation: tuple[tuple[Scored, ...], tuple[Scored, ...]] = ((), ())
     """Every estimator over its checkpoints, and over its configurations."""
     note: str = ""
+    missing: tuple[str, ...] = ()
+    """What it still lacks of its plan (a family, or a family's seeds): its targets are pending until then."""
 
 
-def _by_run(cands: dict[str, list[Candidate]]) -> dict[Path, list[Candidate]]:
+def _candidates(root: Path, runs: set[Path], dataset: str | None = None) -> list[Candidate]:
+    """The finished checkpoints of `runs` (resolved folders) under `root`, made comparable among themselves
+    alone, as `ombrl select --validate` of a folder holding just those runs makes them (none: no run has
+    evaluations yet)."""
+    try:
+        every = read_candidates(root, dataset, None)
+    except DatasetError:
+        return []
+    return comparable([c for cs in every.values() for c in cs if c.finished and c.run.resolve() in runs])
+
+
+def _by_run(cands: Sequence[Candidate]) -> dict[Path, list[Candidate]]:
     out: dict[Path, list[Candidate]] = {}
-    for cs in cands.values():
-        for c in cs:
-            out.setdefault(c.run.resolve(), []).append(c)
+    for c in cands:
+        out.setdefault(c.run.resolve(), []).append(c)
     return out
 
 
@@ -185,10 +208,15 @@ def _config_scores(family: str, label: str, runs: list[AgentRun], by_run: dict[P
                         configuration_pick(pooled, estimator, names))
 
 
+def _estimator_for(cands: Sequence[Candidate]) -> tuple[str | None, dict[Path, list[Candidate]]]:
+    return pick_estimator(cands), _by_run(cands)
+
+
 def stable_blocks(archive: Path, plan: BlockPlan) -> tuple[list[ConfigScores], Block | None]:
     """(the grid on the choosing seed, one row per family and point; the block on its seeds) from a stable
     experiment's archive (its models/final and block/ folders); the block is None before any block-seed run
-    has finished."""
+    has finished. Where a family has block runs of several points (a grid point rerun after the choice),
+    the block reports the one whose choosing-seed final agent is highest, as the experiment chooses."""
     archive = Path(archive)
     block_dir = archive / "block"
     if not block_dir.is_dir():
@@ -196,40 +224,45 @@ def stable_blocks(archive: Path, plan: BlockPlan) -> tuple[list[ConfigScores], B
     models, agents = collect(archive)
     mine = [a for a in agents if block_dir.resolve() in a.path.resolve().parents]
     groups, _ = agent_groups(models, mine)
-    try:
-        cands = {k: [c for c in v if c.finished] for k, v in candidates(block_dir).items()}
-    except DatasetError:  # no evaluations yet: no offline picks either
-        cands = {}
-    by_run = _by_run(cands)
     names = {a.path.resolve(): a.path.name for a in mine}
-    grid, rows, datasets = [], [], set()
+    chooser = {id(g): [r for r in g.runs if r.seed == plan.choose_seed] for g in groups}
+    grid_est, grid_runs = _estimator_for(_candidates(
+        block_dir, {r.path.resolve() for rs in chooser.values() for r in rs}))
+    grid, picked, notes = [], [], []
     for fam in [k for k in KINDS if any(g.model.kind == k for g in groups)]:
         fam_groups = [g for g in groups if g.model.kind == fam]
-        keys = _differing([{k: v for k, v in g.mopo.items() if k != "seed"} for g in fam_groups]) or \
-            ["horizon", "penalty"]
+        keys = _differing([_settings(g) for g in fam_groups]) or ["mopo.horizon", "mopo.penalty"]
+        fam_grid = {}
         for g in fam_groups:
-            label = _label(g.mopo, keys)
-            chooser = [r for r in g.runs if r.seed == plan.choose_seed]
-            on_block = [r for r in g.runs if r.seed in plan.seeds]
-            chooser_cands = [c for r in chooser for c in by_run.get(r.path.resolve(), [])]
-            est = pick_estimator(chooser_cands)
-            if chooser and (row := _config_scores(fam, label, chooser, by_run, est, names)):
+            label = _label(_settings(g), keys)
+            if row := _config_scores(fam, label, chooser[id(g)], grid_runs, grid_est, names):
                 grid.append(row)
-            block_cands = [c for r in on_block for c in by_run.get(r.path.resolve(), [])]
-            if on_block and (row := _config_scores(fam, label, on_block, by_run, pick_estimator(block_cands),
-                                                  names)):
-                rows.append(row)
-                datasets.add((g.model.dataset, g.model.env))
+                fam_grid[id(g)] = row.runs[0].final
+        ran = [(g, _label(_settings(g), keys)) for g in fam_groups
+               if any(r.seed in plan.seeds and r.results is not None for r in g.runs)]
+        if ran:
+            best = max(ran, key=lambda gl: fam_grid.get(id(gl[0]), -math.inf))
+            picked.append((fam, *best))
+            if len(ran) > 1:
+                others = ", ".join(lb for g, lb in ran if g is not best[0])
+                notes.append(f"{fam.upper()} also has block runs of {others}, not its chosen point.")
+    block_runs = {r.path.resolve() for _, g, _ in picked for r in g.runs if r.seed in plan.seeds}
+    cands = _candidates(block_dir, block_runs)
+    estimator, by_run = _estimator_for(cands)
+    rows = [row for fam, g, label in picked
+            if (row := _config_scores(fam, label, [r for r in g.runs if r.seed in plan.seeds], by_run,
+                                      estimator, names))]
     if not rows:
         return grid, None
-    block_runs = {s.path.resolve() for r in rows for s in r.runs}
-    checked = [c for c in (c for cs in cands.values() for c in cs) if c.run.resolve() in block_runs]
-    estimator = pick_estimator(checked)
-    ds, env = sorted(datasets)[0]
-    validation = (tuple(score_checkpoints(checked)), tuple(score_configurations(checked))) if checked else \
-        ((), ())
-    return grid, Block(f"stable block (seeds {', '.join(map(str, plan.seeds))})", ds, env, tuple(rows),
-                       estimator, validation)
+    missing = [f"{fam.upper()} (no block run)" for fam in plan.families
+               if fam not in {r.family for r in rows}]
+    for r in rows:
+        if lacking := sorted(set(plan.seeds) - {s.seed for s in r.runs}):
+            missing.append(f"{r.family.upper()} seed(s) {', '.join(map(str, lacking))}")
+    g0 = picked[0][1].model
+    validation = (tuple(score_checkpoints(cands)), tuple(score_configurations(cands))) if cands else ((), ())
+    return grid, Block(f"stable block (seeds {', '.join(map(str, plan.seeds))})", g0.dataset, g0.env,
+                       tuple(rows), estimator, validation, note=" ".join(notes), missing=tuple(missing))
 
 
 def protocol_block(root: Path, dataset: str) -> Block | None:
@@ -241,22 +274,17 @@ def protocol_block(root: Path, dataset: str) -> Block | None:
     if not reported:
         return None
     runs = [a for r in reported for a in r.group.runs]
-    try:
-        cands = {k: [c for c in v if c.finished] for k, v in candidates(root, dataset).items()}
-    except DatasetError:
-        cands = {}
-    by_run = _by_run(cands)
     names = {a.path.resolve(): a.path.name for a in runs}
-    picked = {a.path.resolve() for a in runs}
-    mine = [c for cs in cands.values() for c in cs if c.run.resolve() in picked]
-    estimator = pick_estimator(mine)
+    estimator, by_run = _estimator_for(_candidates(root, set(names), dataset))
+    keys = ["mopo.horizon", "mopo.penalty", "mopo.heuristic"]
     rows = [row for r in sorted(reported, key=lambda r: KINDS.index(r.family) if r.family in KINDS else 99)
-            if (row := _config_scores(r.family, _label(r.group.mopo, ["horizon", "penalty", "heuristic"]),
-                                      r.group.runs, by_run, estimator, names))]
+            if (row := _config_scores(r.family, _label(_settings(r.group), keys), r.group.runs, by_run,
+                                      estimator, names))]
     env = reported[0].group.model.env
     return Block("paper-protocol block (the study's Table 2)", dataset, env, tuple(rows), estimator,
-                 note="Its configurations were chosen on their first seed's best agent, which these means "
-                      "count (the study's Table 2 gives the mean over the other seeds beside it).")
+                 note=f"Its configurations were chosen on their first seed's best agent, which these means "
+                      f"count (the study's Table 2 gives the mean over the other seeds beside it). Offline "
+                      f"picks by {estimator or 'no estimator (none logged)'}.")
 
 
 def improvements(block: Block, measure: str) -> dict[tuple[str, str], Estimate]:
@@ -276,7 +304,8 @@ def _trial_cost(row: ConfigScores) -> tuple[str, str]:
         return "-", "-"
     hours = sum(t.last_attempt_s for t in ts) / 3600
     starts = sum(t.starts for t in ts)
-    whole = [r.updates / r.timing.last_attempt_s for r in row.runs if r.timing.starts == 1]
+    whole = [r.updates / r.timing.last_attempt_s for r in row.runs
+             if r.timing.starts == 1 and r.timing.last_attempt_s > 0]
     rate = f"{np.mean(whole):.1f}" if whole else "-"
     return f"{hours:.2f} h" + (f" ({starts} starts)" if starts > len(ts) else ""), rate
 
@@ -350,8 +379,9 @@ def validation_table(block: Block) -> Table:
                      "configurations: Spearman", "configurations: regret@1"], rows)
 
 
-def targets(block: Block) -> list[tuple[str, str, bool]]:
-    """The block's three targets on the final agent: (target, measured, met)."""
+def targets(block: Block) -> list[tuple[str, str, bool | None]]:
+    """The block's three targets on the final agent: (target, measured, met; None: pending, while the block
+    lacks a family or a family's seed)."""
     fin = {r.family: r.column("final") for r in block.rows}
     std = {k: float(np.std(v, ddof=1)) if len(v) > 1 else float("nan") for k, v in fin.items()}
     means = {k: float(np.mean(v)) for k, v in fin.items()}
@@ -359,10 +389,18 @@ def targets(block: Block) -> list[tuple[str, str, bool]]:
     imps = improvements(block, "final")
     done = [f"{x.upper()} > {y.upper()} {e.text(2)}" for (x, y), e in imps.items() if settled(e)]
     each = ", ".join(f"{k.upper()} {means[k]:.1f} (std {std[k]:.1f})" for k in fin)
-    return [(f"one family >= {TARGET_TOP:g} with a seed std <= {TARGET_TOP_STD:g}", each, bool(top)),
-            (f"every family >= {TARGET_ALL:g}", each, all(v >= TARGET_ALL for v in means.values())),
-            ("one pair of families settled (P(X > Y)'s 95% interval excludes 0.5)",
-             "; ".join(done) or f"none of {len(imps)} pairs", bool(done))]
+    out = [(f"one family >= {TARGET_TOP:g} with a seed std <= {TARGET_TOP_STD:g}", each, bool(top)),
+           (f"every family >= {TARGET_ALL:g}", each, all(v >= TARGET_ALL for v in means.values())),
+           ("one pair of families settled (P(X > Y)'s 95% interval excludes 0.5)",
+            "; ".join(done) or f"none of {len(imps)} pairs", bool(done))]
+    if block.missing:
+        lacks = f" (so far; it lacks {', '.join(block.missing)})"
+        return [(t, m + lacks, None) for t, m, _ in out]
+    return out
+
+
+def _met(ok: bool | None) -> str:
+    return "pending" if ok is None else "yes" if ok else "no"
 
 
 def dynamic_findings(blocks: Sequence[Block]) -> list[Finding]:
@@ -410,6 +448,7 @@ def block_report(archive: Path, out: Path, plan: BlockPlan) -> tuple[str, dict] 
              f"## Grid points (seed {plan.choose_seed})", "", markdown(grid_table(grid, block, out)), ""]
     for b in blocks:
         lines += [f"## The {b.name}: {b.dataset}", ""] + ([b.note, ""] if b.note else []) + \
+            ([f"Not complete: it lacks {', '.join(b.missing)}.", ""] if b.missing else []) + \
             [markdown(block_table(b, out)), ""]
     if protocol is None:
         lines += ["No paper-protocol block of this dataset" + (f" under `{relpath(plan.protocol, out)}`"
@@ -417,11 +456,11 @@ def block_report(archive: Path, out: Path, plan: BlockPlan) -> tuple[str, dict] 
     lines += ["## P(X > Y)", "", markdown(improvement_table(blocks)), "",
               "## Targets (final agents, the stable block)", "",
               markdown(Table.of(["Target", "measured", "met"],
-                                ([t, m, "yes" if ok else "no"] for t, m, ok in targets(block)))), "",
+                                ([t, m, _met(ok)] for t, m, ok in targets(block)))), "",
               "## Offline selection on the stable block's checkpoints", "",
               "Every estimator of `ombrl select --validate`, over the block's seeds only (the grid's runs "
               "chose the points and are left out).", "", markdown(validation_table(block)), "",
-              "## The paper's dynamic finding on both blocks", "",
+              "## The paper's dynamic finding on each block", "",
               markdown(Table.of(["Block", "The paper finds", "The paper", "Ours", "Verdict", "Why"],
                                 ([f.dataset, f.claim, f.paper, f.ours, f.verdict, f.why]
                                  for f in dynamic_findings(blocks)))), ""]
