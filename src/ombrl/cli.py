@@ -597,8 +597,8 @@ class Run(_SweepEngine):
 
     dataset: str | None = None
     """A stable experiment: run it on this named dataset instead of the file's (e.g. hopper-medium-replay):
-    its finals and its block, with the file's chosen levers, in its folders with their last part (the file's
-    dataset) renamed; the report folder keeps the file so rewritten. Default: the file's dataset."""
+    its finals and its block, with the file's chosen levers, in its folders with the part named after the
+    file's dataset renamed; the report folder keeps the file so rewritten. Default: the file's dataset."""
 
     def run(self, command: str | None = None) -> None:
         import shlex
