@@ -263,6 +263,8 @@ def _named_folders(path: Path, tmp_path: Path) -> None:
 def test_dataset_runs_the_files_block_on_another_dataset_in_its_own_folders(tmp_path, capsys):
     path = _tiny_experiment(tmp_path, '["models", "screening", "block"]')
     _named_folders(path, tmp_path)
+    # a grid for a family the file does not run counts in no plan
+    path.write_text(path.read_text() + "ens = [{horizon = 2, penalty = 1.0}]\n")
     exp, text = on_dataset(path, "hopper-medium-replay")
     assert exp.stable.dataset == "hopper-medium-replay" and exp.stable.stages == ("models", "block")
     assert exp.out == tmp_path / "out" / "hopper-medium-replay"
@@ -279,6 +281,7 @@ def test_dataset_runs_the_files_block_on_another_dataset_in_its_own_folders(tmp_
     main(["run", str(path), "--dataset", "hopper-medium-replay", "--dry-run"])
     out = capsys.readouterr().out.replace("\n", " ")
     assert "dataset: hopper-medium-replay" in out and "stages: models, block" in out
+    assert "the grid (3 points) on seed 0, then each family's chosen point on seeds [3]: 5 runs" in out
     # its own dataset: the same folders, its finals and block
     own, _ = on_dataset(path, "hopper-medium")
     assert own.out == tmp_path / "out" / "hopper-medium" and own.stable.stages == ("models", "block")

@@ -372,7 +372,7 @@ def plan_lines(spec: StableSpec) -> list[str]:
                      f"{len(s.runs) * len(s.seeds)} runs; every run: {_levers_text(s.base)}")
         lines += [f"    {name}: {_levers_text(lv)}" for name, lv in s.runs.items()]
     if "block" in spec.stages:
-        n_points = sum(len(v) for v in b.grid.values())
+        n_points = sum(len(b.grid[f]) for f in spec.families)
         lines.append(f"  block: levers {_levers_text(b.levers)}, {b.n_updates:,} updates; the grid "
                      f"({n_points} points) on seed {b.choose_seed}, then each family's chosen point on seeds "
                      f"{list(b.seeds)}: {n_points + len(spec.families) * len(b.seeds)} runs")
