@@ -234,10 +234,13 @@ def test_the_screening_report_states_each_lever_against_the_baseline(tmp_path):
             "name": name, "kind": "agent", "params": {"mopo": {"horizon": 50, "seed": 0},
                                                       "sac": {"lr": 0.0003, **sac}}}))
         points = [{"updates": 10 * (i + 1), "normalized": float(i)} for i in range(6)]
+        if name == "cosine-s0":  # returns 1..6 real and 3, 3, ... in the model: over the last 5, 15 / 4
+            points = [{**p, "return_mean": i + 1.0, "model_return": 3.0} for i, p in enumerate(points)]
         (folder / "curve.jsonl").write_text("".join(json.dumps(p) + "\n" for p in points))
     text = screening_markdown(tmp_path, tmp_path)
     assert "actor_lr 0.0001" in text and "(the baseline)" in text
     assert "| 3.0 |" in text  # the mean of the last 5 of 0..5
+    assert "| 0.75 |" in text and "| - |" in text  # 3 / mean(2..6); the baseline logged no returns
 
 
 def test_only_runs_some_of_the_files_stages_and_only_of_a_stable_experiment(tmp_path, capsys, monkeypatch):

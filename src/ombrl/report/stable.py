@@ -52,6 +52,9 @@ class ScreenedRun:
     """Its SAC updates."""
     timing: TrialTiming | None
     """When it ran, as its trial.json says."""
+    model_ratio: float | None = None
+    """Its mean return in its own model over its mean real return, over its last `FINAL_EVALS` evaluations
+    (well above 1: the policy exploits the model; None where the runs did not log it)."""
 
     @property
     def final(self) -> float:
@@ -71,8 +74,20 @@ def screened_runs(archive: Path) -> list[ScreenedRun]:
         scores = tuple(float(c["normalized"]) for c in curve)
         best = int(curve[int(np.argmax(scores))]["updates"])
         out.append(ScreenedRun(lever, int(seed), folder, flatten({"mopo": p["mopo"], "sac": p["sac"]}),
-                               scores, best, int(curve[-1]["updates"]), TrialTiming.of(rec)))
+                               scores, best, int(curve[-1]["updates"]), TrialTiming.of(rec),
+                               model_ratio(curve)))
     return sorted(out, key=lambda r: (r.lever != BASELINE, r.lever, r.seed))
+
+
+def model_ratio(curve: list[dict], n: int = FINAL_EVALS) -> float | None:
+    """Over the last `n` evaluations, the mean return in the agent's own model over the mean real return
+    (a ratio of means: one evaluation whose hopper falls at once does not dominate it); None where one
+    lacks either, or the real mean is not positive."""
+    last = curve[-n:]
+    if not last or any(p.get("model_return") is None or p.get("return_mean") is None for p in last):
+        return None
+    real = float(np.mean([p["return_mean"] for p in last]))
+    return float(np.mean([p["model_return"] for p in last])) / real if real > 0 else None
 
 
 def lever_text(run: ScreenedRun, runs: list[ScreenedRun]) -> str:
@@ -96,11 +111,12 @@ def _cost(t: TrialTiming | None) -> str:
 def runs_table(runs: list[ScreenedRun], out: Path) -> Table:
     """Every screening run: its final agent, with best, last and median evaluations beside it."""
     return Table.of(["Run", "seed", "levers (vs the baseline)", "final agent", "best (at updates)", "last",
-                     "median", "updates", "trial time"],
+                     "median", "model ÷ real return, last 5", "updates", "trial time"],
                     ([Link(r.lever, relpath(r.path, out)), str(r.seed), lever_text(r, runs), f"{r.final:.1f}",
                       f"{max(r.scores):.1f} ({r.best_updates // 1000}K)", f"{r.scores[-1]:.1f}",
-                      f"{statistics.median(r.scores):.1f}", f"{r.updates:,}", _cost(r.timing)]
-                     for r in runs))
+                      f"{statistics.median(r.scores):.1f}",
+                      "-" if r.model_ratio is None else f"{r.model_ratio:.2f}", f"{r.updates:,}",
+                      _cost(r.timing)] for r in runs))
 
 
 def levers_table(runs: list[ScreenedRun]) -> Table:
@@ -124,8 +140,9 @@ def screening_markdown(archive: Path, out: Path, plan: str = "") -> str:
     where = "this folder" if Path(archive).resolve() == Path(out).resolve() else f"`{relpath(archive, out)}`"
     head = ["# Stable agents: the levers' screening", "",
             f"Each run is scored by its final agent, the mean normalized score of its last {FINAL_EVALS} "
-            f"evaluations; best, last and median evaluations are beside it. Built from the run summaries in "
-            f"{where} alone.", ""]
+            f"evaluations; best, last and median evaluations are beside it, and how far its own model "
+            f"overrates it (its return there over the real one: well above 1, the policy exploits the "
+            f"model). Built from the run summaries in {where} alone.", ""]
     if plan:
         head += [plan, ""]
     if not runs:
