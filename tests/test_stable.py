@@ -18,6 +18,7 @@ from ombrl.cli import _every, main
 from ombrl.errors import ConfigError
 from ombrl.experiments.config import load_experiment, on_dataset
 from ombrl.experiments.stable import block_trials, model_trials, screening_trials
+from ombrl.experiments.sweep import TrialOutcome
 from ombrl.report.stable import FINAL_EVALS, levers_table, screened_runs, screening_markdown
 from ombrl.runs import read_curve, read_trial
 
@@ -327,3 +328,30 @@ def test_a_bad_dataset_is_a_clean_error(named, dataset, message, tmp_path, capsy
     with pytest.raises(SystemExit) as e:
         main(["run", str(REPO / "experiments" / "study.toml"), "--dataset", dataset, "--dry-run"])
     assert e.value.code == 2 and "--dataset retargets a stable experiment" in capsys.readouterr().err
+
+
+def test_final_cpus_trains_every_final_first_each_with_that_many_cpus(tmp_path, monkeypatch, capsys):
+    from ombrl.experiments import stable
+
+    path = _tiny_experiment(tmp_path, '["models", "screening"]')
+    calls = []
+
+    def fake_run_all(trials, storage, name, **engine):
+        calls.append((name, [t.name for t in trials], engine.get("cpus_per_trial")))
+        return [TrialOutcome(t, {}) for t in trials]
+
+    monkeypatch.setattr(stable, "run_all", fake_run_all)
+    spec = load_experiment(path).stable
+    stable.run_stable(spec, tmp_path / "hopper-medium-n2000-s0.hdf5", tmp_path / "runs", tmp_path / "archive",
+                      {"cpus_per_trial": 1})
+    # without: the screening's final first, the other between its agents, on the agents' CPUs
+    assert calls == [("models", ["darmdn"], 1), ("screening", ["baseline-s0", "dmdn", "bellman-s0"], 1)]
+    calls.clear()
+    path.write_text(path.read_text().replace('families = ["darmdn", "dmdn"]',
+                                             'families = ["darmdn", "dmdn"]\nfinal_cpus = 2'))
+    spec = load_experiment(path).stable
+    stable.run_stable(spec, tmp_path / "hopper-medium-n2000-s0.hdf5", tmp_path / "runs", tmp_path / "archive",
+                      {"cpus_per_trial": 1})
+    assert calls == [("models", ["darmdn", "dmdn"], 2), ("screening", ["baseline-s0", "bellman-s0"], 1)]
+    main(["run", str(path), "--dry-run"])
+    assert "each alone with 2 CPUs, before any agent" in capsys.readouterr().out

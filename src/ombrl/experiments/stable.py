@@ -12,6 +12,7 @@ scored by their final agent: the mean of their last `FINAL_EVALS` evaluations.
 from __future__ import annotations
 
 import math
+import os
 import re
 from collections.abc import Callable
 from dataclasses import dataclass, field, fields, replace
@@ -150,6 +151,10 @@ class StableSpec:
     protocol: Path | None = None
     """A study's archive whose Table 2 configurations on the same dataset (the paper-protocol block) the
     block's report sets beside the block (None: the block alone)."""
+    final_cpus: int = 0
+    """CPUs each final trains with, every final before any agent: a model's training state is not archived
+    (an ENS's is 61 MB), so a long final must run in one go, and alone it runs fastest (0: with the agents'
+    CPUs, the screening's family first and the others between its agents)."""
 
     def block_plan(self) -> BlockPlan:
         """What the block's report needs of this file."""
@@ -332,17 +337,19 @@ def run_stable(spec: StableSpec, dataset: Path, runs: Path, archive: Path, engin
 
     engine = archiving({**engine_args, "on_done": done}, runs, archive)  # a fresh machine goes on
 
-    def go(trials: list[Trial], name: str) -> list[TrialOutcome]:
-        return run_all(trials, runs / "ray", name, **engine)
+    def go(trials: list[Trial], name: str, cpus: int = 0) -> list[TrialOutcome]:
+        if cpus and not engine.get("address"):  # a local Ray would wait forever for more CPUs than it has
+            cpus = min(cpus, os.cpu_count() or 1)
+        return run_all(trials, runs / "ray", name, **{**engine, **({"cpus_per_trial": cpus} if cpus else {})})
 
     out: dict[str, list[TrialOutcome]] = {}
     finals = model_trials(spec, dataset, runs)
     screened = spec.screening.model
-    screening_only = "screening" in spec.stages and "block" not in spec.stages
+    screening_only = "screening" in spec.stages and "block" not in spec.stages and not spec.final_cpus
     # the screening needs its family's final first; the other finals share the cores with its agents, one
-    # final after each agent in the queue
+    # final after each agent in the queue (unless the finals train first, each with final_cpus)
     first = [t for t in finals if t.name == screened or not screening_only]
-    out["models"] = go(first, "models")
+    out["models"] = go(first, "models", spec.final_cpus)
     if "screening" in spec.stages:
         queue, rest = [], [t for t in finals if t not in first]
         for t in screening_trials(spec, runs):
@@ -365,7 +372,8 @@ def plan_lines(spec: StableSpec) -> list[str]:
     s, b = spec.screening, spec.block
     size = f"{spec.steps:,} transitions" if spec.steps else "its default size"
     lines = [f"  dataset: {spec.dataset} ({size}, seed 0)",
-             f"  finals: {', '.join(spec.families)}, with the recipe of {spec.recipe}",
+             f"  finals: {', '.join(spec.families)}, with the recipe of {spec.recipe}"
+             + (f"; each alone with {spec.final_cpus} CPUs, before any agent" if spec.final_cpus else ""),
              f"  stages: {', '.join(spec.stages)}"]
     if "screening" in spec.stages:
         lines.append(f"  screening on the {s.model} final, seeds {list(s.seeds)}, {s.n_updates:,} updates, "
@@ -384,7 +392,7 @@ def plan_lines(spec: StableSpec) -> list[str]:
 
 
 _TOP = ("dataset", "steps", "recipe", "families", "stages", "screening", "block", "model", "train",
-        "evaluate", "protocol")
+        "evaluate", "protocol", "final_cpus")
 
 
 def _ints(source: Path, key: str, v: object) -> tuple[int, ...]:
@@ -444,4 +452,5 @@ def read_stable(source: Path, raw: object) -> StableSpec:
             round_transitions=_int(source, "stable.block.round_transitions", b.get("round_transitions", 0)),
             chosen=b.get("chosen", False)),
         model=dict(t.get("model", {})), train=dict(t.get("train", {})), evaluate=dict(t.get("evaluate", {})),
-        protocol=Path(t["protocol"]) if "protocol" in t else None)
+        protocol=Path(t["protocol"]) if "protocol" in t else None,
+        final_cpus=_int(source, "stable.final_cpus", t.get("final_cpus", 0)))
