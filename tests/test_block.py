@@ -1,4 +1,4 @@
-"""The stable block's report (`ombrl.report.block`), checked on the committed study's runs: its Table 2
+"""The stable block's report (`ombrl.select.block`), checked on the committed study's runs: its Table 2
 configurations are a paper-protocol block, and its h 50 agents, with seed 0 as the choosing seed and seeds 1
 and 2 as the block's, a stable-experiment archive of known numbers."""
 
@@ -12,7 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ombrl.report.block import (
+from ombrl.runs import read_curve
+from ombrl.select.block import (
     Block,
     BlockPlan,
     ConfigScores,
@@ -23,7 +24,6 @@ from ombrl.report.block import (
     targets,
     write_block_report,
 )
-from ombrl.runs import read_curve
 from ombrl.select.estimators import DEFAULT_ESTIMATOR
 from ombrl.select.validation import validate
 

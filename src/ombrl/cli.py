@@ -649,12 +649,12 @@ class Run(_SweepEngine):
         from ombrl.atomic import atomic_write_bytes
 
         if exp.kind == "stable":
-            from ombrl.report.block import write_block_report
             from ombrl.report.stable import write_stable_report
+            from ombrl.select.block import BlockPlan, write_block_report
 
             path = write_stable_report(exp.archive, exp.report)
             if "block" in exp.stable.stages:
-                path = write_block_report(exp.archive, exp.report, exp.stable.block_plan()) or path
+                path = write_block_report(exp.archive, exp.report, BlockPlan.of(exp.stable)) or path
         else:
             from ombrl.report import build_report
 
@@ -691,10 +691,15 @@ class Run(_SweepEngine):
 
     def _stable(self, exp, command: str | None) -> None:
         from ombrl.experiments.stable import run_stable
+        from ombrl.select.block import BlockPlan, write_block_report
 
         spec = exp.stable
+
+        def block_report() -> None:
+            write_block_report(exp.archive, exp.report, BlockPlan.of(spec))
+
         run_stable(spec, self._dataset(spec.dataset, spec.steps), exp.out, exp.archive,
-                   {**self._engine(command), "on_done": None}, report=exp.report)
+                   {**self._engine(command), "on_done": None}, report=exp.report, block_report=block_report)
 
 
 @contextlib.contextmanager

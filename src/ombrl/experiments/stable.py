@@ -32,7 +32,6 @@ from ombrl.experiments.presets import dataset_level, paper_setting
 from ombrl.experiments.protocol import EVALUATE, _model_trial, round_points
 from ombrl.experiments.sweep import Trial, TrialOutcome, run_all
 from ombrl.mopo.train import MOPOConfig
-from ombrl.report.block import BlockPlan, write_block_report
 from ombrl.report.stable import FINAL_EVALS, final_score, write_stable_report
 from ombrl.runs import RUN, read_curve, read_record, read_static
 
@@ -155,10 +154,6 @@ class StableSpec:
     """CPUs each final trains with, every final before any agent: a model's training state is not archived
     (an ENS's is 61 MB), so a long final must run in one go, and alone it runs fastest (0: with the agents'
     CPUs, the screening's family first and the others between its agents)."""
-
-    def block_plan(self) -> BlockPlan:
-        """What the block's report needs of this file."""
-        return BlockPlan(self.block.seeds, self.block.choose_seed, self.protocol, self.families)
 
     def __post_init__(self) -> None:
         from ombrl.models.registry import FAMILIES
@@ -319,19 +314,21 @@ def _announce(o: TrialOutcome) -> None:
 
 
 def run_stable(spec: StableSpec, dataset: Path, runs: Path, archive: Path, engine_args: dict,
-               report: Path | None = None) -> dict:
+               report: Path | None = None, block_report: Callable[[], object] | None = None) -> dict:
     """Run the experiment's stages on `dataset` (finished trials reused, unfinished ones resumed), archiving
     each finished trial into `archive` as it lands, and rebuilding `report`/screening.md from the archive
-    after each (so a commit of the archive carries its report); returns {stage: outcomes}. `engine_args`
-    are `run_trials`' engine, address, cpus_per_trial, retries and command."""
+    after each (so a commit of the archive carries its report), and the block's report with
+    `block_report` (the CLI's: it holds `ombrl select`'s picks, a layer above this one) after each and at
+    the end of the block; returns {stage: outcomes}. `engine_args` are `run_trials`' engine, address,
+    cpus_per_trial, retries and command."""
     announce: Callable | None = engine_args.get("on_done")
 
     def done(o: TrialOutcome) -> None:  # after the trial is archived
         _announce(o)
         if o.result is not None and not o.reused and report is not None:
             write_stable_report(archive, report)
-            if "block" in spec.stages:
-                write_block_report(archive, report, spec.block_plan())
+            if "block" in spec.stages and block_report is not None:
+                block_report()
         if announce is not None:
             announce(o)
 
@@ -358,8 +355,8 @@ def run_stable(spec: StableSpec, dataset: Path, runs: Path, archive: Path, engin
     if "block" in spec.stages:
         out["block-grid"] = go(block_trials(spec, runs, None), "block-grid")
         out["block"] = go(block_trials(spec, runs, chosen_points(spec, out["block-grid"])), "block")
-        if report is not None:  # also when every run was reused, so a report of older code is rebuilt
-            write_block_report(archive, report, spec.block_plan())
+        if block_report is not None:  # also when every run was reused, so a report of older code is rebuilt
+            block_report()
     return out
 
 

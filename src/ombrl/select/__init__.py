@@ -8,7 +8,9 @@ environment, and measure how well each offline estimator would have chosen.
   (`fqe_evaluate`);
 - `validation`: every estimator's and static metric's picks against the real returns (`validate`:
   selection.json);
-- `ranking`: the rankings and `select`, the command's whole logic, returning a `SelectionResult`.
+- `ranking`: the rankings and `select`, the command's whole logic, returning a `SelectionResult`;
+- `block`: the stable experiment's block report (`ombrl run` writes it), whose offline-selected agents and
+  validation are these.
 
 It reads the run folders through the report's run index (`ombrl.report.runs_index`), never its renderers.
 """

@@ -1,5 +1,6 @@
 """The stable block's report, block.md and block.json, built from a stable experiment's archive alone (and,
-beside it, from the archive of the study whose paper-protocol block it is set against).
+beside it, from the archive of the study whose paper-protocol block it is set against). It lives with
+`ombrl select` because its offline-selected agents and its validation are select's; `ombrl run` writes it.
 
 Per family: the grid point its choosing seed's final agent picked, then that point on the block's seeds,
 scored by its final agent (the mean of its last `FINAL_EVALS` evaluations) with intervals, beside the best
@@ -18,6 +19,7 @@ import statistics
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -37,6 +39,9 @@ from ombrl.runs.records import TrialTiming
 from ombrl.select.candidates import Candidate, comparable, read_candidates
 from ombrl.select.estimators import DEFAULT_ESTIMATOR, ESTIMATORS, FALLBACK, finite
 from ombrl.select.validation import Scored, score_checkpoints, score_configurations
+
+if TYPE_CHECKING:
+    from ombrl.experiments.stable import StableSpec
 
 TARGET_TOP = 90.0
 """The block's first target: one family's mean final agent at least this ..."""
@@ -59,6 +64,11 @@ class BlockPlan:
     """A study's archive whose Table 2 configurations (the paper-protocol block) are set beside the block."""
     families: tuple[str, ...] = ()
     """The families the block runs: its targets are pending until each has every block seed."""
+
+    @classmethod
+    def of(cls, spec: StableSpec) -> BlockPlan:
+        """What the block's report needs of a stable experiment's file."""
+        return cls(spec.block.seeds, spec.block.choose_seed, spec.protocol, spec.families)
 
 
 @dataclass(frozen=True)
