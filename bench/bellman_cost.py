@@ -3,7 +3,8 @@ rollouts) against the bellman heuristic at several draws per member, for each fa
 study's finals: DARMDN 1 x 200, DMDN 3 x 500 D = 1... read from their model.json), in one run, as a ratio.
 
     nice python bench/bellman_cost.py            # 3 families x draws {10, 5, 3}, 50 updates a call
-    python bench/bellman_cost.py --smoke         # every code path at a tiny size (CI); numbers meaningless
+    python bench/bellman_cost.py --smoke         # its code paths at a tiny size, DARMDN only (CI; the
+                                                 # other families' draws are tests/test_stabilizers.py's)
 """
 
 from __future__ import annotations
@@ -57,7 +58,7 @@ def main() -> None:
     print(f"SAC updates/s of a MOPO round's updates, one process (matmul {rate:.0f} GFLOP/s)")
     print("| family | paper's penalty | " + " | ".join(f"bellman, {d} draws" for d in draws) + " |")
     print("|---|---|" + "---|" * len(draws))
-    for fam in ("darmdn", "dmdn", "ens"):
+    for fam in ("darmdn",) if args.smoke else ("darmdn", "dmdn", "ens"):  # smoke: the autoregressive draws
         rec = read_record(FINALS / fam, MODEL)
         cfg = ModelConfig.from_dict(rec["config"]) if rec is not None else ModelConfig(kind=fam)
         if args.smoke:

@@ -45,6 +45,14 @@ def _cpu_s() -> float:
     return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
 
 
+def pytest_collection_modifyitems(items) -> None:
+    # the slow tests first, each one whole on the first free worker (`make test`: --dist load
+    # --maxschedchunk 1), the short ones after them in file order: the suite then ends on short tests, and
+    # not on a slow one, mostly waiting (the Ray cluster test), that started late and runs alone while the
+    # other workers idle
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)
+
+
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_setup(item):
     before = _cpu_s()

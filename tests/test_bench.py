@@ -14,9 +14,9 @@ SCRIPTS = ["agents.py", "models.py", "sac_vs_sb3.py", "sb3_online.py", "sweep.py
            "intervals.py", "portable_replay.py", "calibration_full.py", "diagnose_peaks.py",
            "canonical_datasets.py", "bellman_cost.py"]
 """The Python benchmarks (bench/machine.py and bench/extras.py are their helpers)."""
-SLOW = {"agents.py", "models.py", "sweep.py"}
-"""Scripts whose smoke run takes over 20 s on 2 cores (47-127 s in the suite; sweep.py's
---smoke leaves Ray out, the sweep tests run it)."""
+SLOW = {"agents.py", "models.py", "sweep.py", "bellman_cost.py", "portable_replay.py"}
+"""Scripts whose smoke run takes over 15 s of CPU (sweep.py's --smoke leaves Ray out, the sweep tests run
+it): marked slow, so the suite starts them first."""
 
 
 def test_every_python_benchmark_is_listed():

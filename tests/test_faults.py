@@ -172,7 +172,9 @@ def test_reproduce_killed_at_random_points_ends_as_uninterrupted_and_reruns_noth
 
     monkeypatch.setenv("OMBRL_DATA", str(tmp_path / "cache"))  # the subprocesses inherit it
     out = tmp_path / "rep"
-    args = ["reproduce", "--preset", "smoke", "--out", str(out), "--no-ray"]
+    # one seed: the seeds stage's trials are the grid's agent trials again (test_sweep.py reruns a point with
+    # seeds), and each costs the test about 6 CPU s
+    args = ["reproduce", "--preset", "smoke", "--seeds", "1", "--out", str(out), "--no-ray"]
     def starts() -> dict[str, int]:
         """Starts of each trial so far, by its folder (a line of its attempts log each)."""
         return {str(p.relative_to(out)).removesuffix(".attempts.log"): len(p.read_text().splitlines())
@@ -189,7 +191,7 @@ def test_reproduce_killed_at_random_points_ends_as_uninterrupted_and_reruns_noth
     assert hits == 2
     report = json.loads((out / "report" / "report.json").read_text())
     assert sorted(r["model"] for r in report["table2"]) == ["darmdn", "dmdn", "ens"]
-    assert all(len(r["best"]) == 2 for r in report["table2"])  # the smoke preset's 2 seeds
+    assert all(len(r["best"]) == 1 for r in report["table2"])  # --seeds 1
     agents = sorted(out.glob("*/agents/*/*/config.json"))
     assert agents and all(json.loads(p.read_text())["sac"]["hidden"] == 32 for p in agents)  # preset's SAC
     for f in ("report.md", "index.html", "tables.tex"):

@@ -37,8 +37,9 @@ from ombrl.runs import read_trial
 from ombrl.runs.folder import flatten
 from ombrl.runs.records import TrialTiming
 from ombrl.select.candidates import Candidate, comparable, read_candidates
-from ombrl.select.estimators import DEFAULT_ESTIMATOR, ESTIMATORS, FALLBACK, finite
-from ombrl.select.validation import Scored, score_checkpoints, score_configurations
+from ombrl.select.estimators import ESTIMATORS
+from ombrl.select.ranking import usable_estimator
+from ombrl.select.validation import Scored, score_checkpoints, score_configurations, top_picks
 
 if TYPE_CHECKING:
     from ombrl.experiments.stable import StableSpec
@@ -123,36 +124,31 @@ def seed_scores(run: AgentRun, cands: Sequence[Candidate], estimator: str | None
         return None
     i = int(np.argmax(scores))
     offline, at = None, None
-    if estimator is not None and cands:
-        values = np.array([ESTIMATORS[estimator](c.point) for c in cands], dtype=float)
-        top = values == values.max()  # a tie counts as the mean of the tied checkpoints, as regret@1 does
-        offline = float(np.mean([c.real for c, t in zip(cands, top) if t]))
-        at = cands[int(np.argmax(values))].updates
+    if (picked := _pick(cands, estimator)) is not None:
+        offline, at = picked[0], picked[1].updates
     rec = read_trial(run.path)
     return SeedScores(run.seed, run.path, scores[i], int(run.curve[i]["updates"]), final, scores[-1],
                       float(statistics.median(scores)), offline, at, int(run.curve[-1]["updates"]),
                       TrialTiming.of(rec) if rec else None)
 
 
-def pick_estimator(cands: Sequence[Candidate]) -> str | None:
-    """`select`'s default estimator where every checkpoint has it, else its fallback where every one has
-    that, else None (no offline pick is made from a subset)."""
-    for name in (DEFAULT_ESTIMATOR, FALLBACK):
-        if cands and all(finite(ESTIMATORS[name](c.point)) for c in cands):
-            return name
-    return None
+def _pick(cands: Sequence[Candidate], estimator: str | None) -> tuple[float, Candidate] | None:
+    """The real score of the checkpoint `estimator` ranks first over `cands` (a tie: the mean over the tied
+    ones, as regret@1 counts it), and the first of them."""
+    if estimator is None or not cands:
+        return None
+    top = top_picks([ESTIMATORS[estimator](c.point) for c in cands])
+    return float(np.mean([cands[i].real for i in top])), cands[int(top[0])]
 
 
 def configuration_pick(cands: Sequence[Candidate], estimator: str | None, names: dict[Path, str]
                        ) -> tuple[float, str] | None:
-    """The real score of the checkpoint `estimator` ranks first over `cands` (a tie: their mean), and it."""
-    if estimator is None or not cands:
+    """The real score of the checkpoint `estimator` ranks first over `cands` (a tie: their mean), and where
+    it is."""
+    if (picked := _pick(cands, estimator)) is None:
         return None
-    values = np.array([ESTIMATORS[estimator](c.point) for c in cands], dtype=float)
-    top = np.flatnonzero(values == values.max())
-    c = cands[int(top[0])]
-    where = f"{names.get(c.run.resolve(), c.run.name)} @ {c.updates // 1000}K"
-    return float(np.mean([cands[i].real for i in top])), where
+    real, c = picked
+    return real, f"{names.get(c.run.resolve(), c.run.name)} @ {c.updates // 1000}K"
 
 
 def _differing(groups: list[dict]) -> list[str]:
@@ -219,7 +215,7 @@ def _config_scores(family: str, label: str, runs: list[AgentRun], by_run: dict[P
 
 
 def _estimator_for(cands: Sequence[Candidate]) -> tuple[str | None, dict[Path, list[Candidate]]]:
-    return pick_estimator(cands), _by_run(cands)
+    return (usable_estimator(cands) if cands else None), _by_run(cands)
 
 
 def stable_blocks(archive: Path, plan: BlockPlan) -> tuple[list[ConfigScores], Block | None]:

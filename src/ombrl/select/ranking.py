@@ -139,19 +139,30 @@ class SelectionResult:
         return {d.dataset: d.to_json() for d in self.datasets}
 
 
+def _lacking(cands: Sequence[Candidate], estimator: str) -> int:
+    return sum(not finite(ESTIMATORS[estimator](c.point)) for c in cands)
+
+
+def usable_estimator(cands: Sequence[Candidate], estimator: str = DEFAULT_ESTIMATOR) -> str | None:
+    """`estimator` where every one of `cands` has it, else the fallback where every one has that, else None:
+    a subset of the candidates is never ranked."""
+    for name in dict.fromkeys((estimator, FALLBACK)):
+        if not _lacking(cands, name):
+            return name
+    return None
+
+
 def _estimator_for(ds: str, cands: list[Candidate], estimator: str) -> tuple[str, int]:
-    """The estimator to rank `cands` by, and how many of them lack the one asked for: a subset is never
-    ranked silently, so where some lack it the fallback ranks them all, or it is an error."""
-    lacking = sum(not finite(ESTIMATORS[estimator](c.point)) for c in cands)
-    if not lacking:
-        return estimator, 0
-    still = sum(not finite(ESTIMATORS[FALLBACK](c.point)) for c in cands)
-    if estimator == FALLBACK or still:
+    """The estimator to rank `cands` by, and how many of them lack the one asked for: where some lack it
+    the fallback ranks them all, or it is an error."""
+    name = usable_estimator(cands, estimator)
+    if name is None:
+        still = _lacking(cands, FALLBACK)
         also = "" if estimator == FALLBACK else f", and {still} have none of the fallback {FALLBACK}"
-        raise DatasetError(f"{ds}: {lacking} of {len(cands)} checkpoints have no {estimator} "
-                           f"estimate{also}", f"{NEEDS[estimator]}; or pass --dataset to rank "
+        raise DatasetError(f"{ds}: {_lacking(cands, estimator)} of {len(cands)} checkpoints have no "
+                           f"{estimator} estimate{also}", f"{NEEDS[estimator]}; or pass --dataset to rank "
                            "another dataset's runs")
-    return FALLBACK, lacking
+    return name, 0 if name == estimator else _lacking(cands, estimator)
 
 
 def select(root: Path, dataset: str | None = None, estimator: str = DEFAULT_ESTIMATOR,

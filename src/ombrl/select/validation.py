@@ -49,12 +49,17 @@ def normalized_truth(truth: Sequence[float]) -> np.ndarray:
     return (y - y.min()) / span if span > 0 else np.ones_like(y)
 
 
+def top_picks(estimates: Sequence[float]) -> np.ndarray:
+    """The indices tied for the highest estimate, in order: an estimator's pick is a random one of them, so
+    its true value is their mean (DOPE's regret@1 counts a tie so)."""
+    x = np.asarray(estimates, float)
+    return np.flatnonzero(x == x.max())
+
+
 def regret_at_1(estimates: Sequence[float], truth: Sequence[float]) -> float:
     """DOPE's regret@1: 1 - the normalized true value of the estimate's top pick (a tie at the top: the mean
     over the tied candidates, i.e. the expected regret of a random pick among them)."""
-    x = np.asarray(estimates, float)
-    top = x == x.max()
-    return float(1.0 - normalized_truth(truth)[top].mean())
+    return float(1.0 - normalized_truth(truth)[top_picks(estimates)].mean())
 
 
 def random_regret(truth: Sequence[float]) -> float:
@@ -89,7 +94,7 @@ def _score(name: str, estimates: list[float | None], truth: list[float], names: 
     if not all(finite(e) for e in estimates):
         return Scored(name, 0, None, None, "not logged", None)
     x = np.asarray(estimates, float)
-    top = np.flatnonzero(x == x.max())
+    top = top_picks(x)
     pick = names[top[0]] + (f" (tie of {len(top)})" if len(top) > 1 else "")
     return Scored(name, len(x), spearman(x, truth), regret_at_1(x, truth), pick,
                   float(np.mean(np.asarray(truth)[top])))
