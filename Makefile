@@ -23,7 +23,7 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(VENV)/bin/ruff check src tests bench
 	$(MAKE) --no-print-directory docs
-	$(PY) -m pytest -q -n 3 --dist load --maxschedchunk 1 --durations=25
+	$(PY) -m pytest -q -n 3 --dist loadscope --no-loadscope-reorder --durations=25
 
 # the documentation site, built offline into site/; --strict fails on a broken link, a missing page or a warning
 docs: $(STAMP)

@@ -46,11 +46,22 @@ def _cpu_s() -> float:
 
 
 def pytest_collection_modifyitems(items) -> None:
-    # the slow tests first, each one whole on the first free worker (`make test`: --dist load
-    # --maxschedchunk 1), the short ones after them in file order: the suite then ends on short tests, and
-    # not on a slow one, mostly waiting (the Ray cluster test), that started late and runs alone while the
-    # other workers idle
-    items.sort(key=lambda item: item.get_closest_marker("slow") is None)
+    # `make test` hands each worker one test module at a time (--dist loadscope): a module's tests share its
+    # worker's traced programs and module fixtures, which tests spread over the workers would each build
+    # again. The modules with the most slow tests go first and, in each, its slow tests first, so the suite
+    # ends on short tests, not on a slow one that started late while the other workers idle
+    def slow(item) -> bool:
+        return item.get_closest_marker("slow") is not None
+
+    def module(item) -> str:
+        return item.nodeid.split("::", 1)[0]
+
+    n_slow: dict[str, int] = {}
+    first: dict[str, int] = {}
+    for i, item in enumerate(items):
+        n_slow[module(item)] = n_slow.get(module(item), 0) + slow(item)
+        first.setdefault(module(item), i)
+    items.sort(key=lambda item: (-n_slow[module(item)], first[module(item)], not slow(item)))
 
 
 @pytest.hookimpl(hookwrapper=True)

@@ -183,6 +183,7 @@ def test_eval_models_must_be_other_model_runs_of_the_same_env(tmp_path):
         load_eval_models((tmp_path / "nothing",), "hopper", own)
 
 
+@pytest.mark.slow  # over 20 s on 2 cores; `pytest -m 'not slow'` skips it
 def test_kept_actors_scored_later_match_the_returns_logged_in_training(tmp_path, capsys, monkeypatch):
     from ombrl.data import write_d4rl
     from ombrl.runs import ACTORS
