@@ -66,8 +66,9 @@ def test_the_fixed_order_actor_is_the_sac_actor():
         x = np.maximum(dense(x, kernel, bias), 0)
     mean, log_std = sac.actor_net.apply(actor, obs)
     assert np.allclose(dense(x, *exact.layers[-2]), mean, atol=1e-5)
-    # its samples: tanh of the Gaussian the SAC actor defines (mean and std of the pre-squash sample)
-    many = np.repeat(obs[:1], 20_000, axis=0)
+    # its samples: tanh of the Gaussian the SAC actor defines (mean and std of the pre-squash sample; the
+    # std is about 0.55, so the mean's tolerance is 3.4 standard errors of 5000 draws, the std's 7)
+    many = np.repeat(obs[:1], 5_000, axis=0)
     u = np.arctanh(np.clip(ExactActor(actor, 1)(many).astype(np.float64), -1 + 1e-7, 1 - 1e-7))
     assert np.allclose(u.mean(0), np.asarray(mean[0]), atol=0.03)
     assert np.allclose(u.std(0), np.exp(np.asarray(log_std[0])), rtol=0.05)
