@@ -157,8 +157,9 @@ def test_the_dry_run_prints_the_plan_and_runs_nothing(tmp_path, capsys, monkeypa
     monkeypatch.chdir(tmp_path)
     main(["run", str(STABLE), "--dry-run"])
     out = capsys.readouterr().out.replace("\n", " ")
+    n_runs = 2 * len(load_experiment(STABLE).stable.screening.runs)  # each run on seeds 0 and 2
     for line in ("experiment stable", "dataset: hopper-medium", "finals: darmdn, dmdn,",
-                 "screening on the darmdn final, seeds [0, 2], 200,000 updates, 12 runs",
+                 f"screening on the darmdn final, seeds [0, 2], 200,000 updates, {n_runs} runs",
                  "cosine: actor_lr 0.0001, actor_lr_schedule cosine", "block: not run",
                  "archive: results/stable/hopper-medium"):
         assert line in out, line
