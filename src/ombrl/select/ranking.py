@@ -155,14 +155,14 @@ def usable_estimator(cands: Sequence[Candidate], estimator: str = DEFAULT_ESTIMA
 def _estimator_for(ds: str, cands: list[Candidate], estimator: str) -> tuple[str, int]:
     """The estimator to rank `cands` by, and how many of them lack the one asked for: where some lack it
     the fallback ranks them all, or it is an error."""
-    name = usable_estimator(cands, estimator)
+    name, lacking = usable_estimator(cands, estimator), _lacking(cands, estimator)
     if name is None:
         still = _lacking(cands, FALLBACK)
         also = "" if estimator == FALLBACK else f", and {still} have none of the fallback {FALLBACK}"
-        raise DatasetError(f"{ds}: {_lacking(cands, estimator)} of {len(cands)} checkpoints have no "
-                           f"{estimator} estimate{also}", f"{NEEDS[estimator]}; or pass --dataset to rank "
+        raise DatasetError(f"{ds}: {lacking} of {len(cands)} checkpoints have no {estimator} "
+                           f"estimate{also}", f"{NEEDS[estimator]}; or pass --dataset to rank "
                            "another dataset's runs")
-    return name, 0 if name == estimator else _lacking(cands, estimator)
+    return name, lacking
 
 
 def select(root: Path, dataset: str | None = None, estimator: str = DEFAULT_ESTIMATOR,
