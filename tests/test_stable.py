@@ -18,7 +18,7 @@ from ombrl.cli import _every, main
 from ombrl.errors import ConfigError
 from ombrl.experiments.config import load_experiment, on_dataset
 from ombrl.experiments.stable import block_trials, model_trials, screening_trials
-from ombrl.experiments.sweep import TrialOutcome
+from ombrl.experiments.sweep import TrialOutcome, result_params
 from ombrl.report.stable import FINAL_EVALS, levers_table, screened_runs, screening_markdown
 from ombrl.runs import read_curve, read_trial
 
@@ -37,7 +37,9 @@ def test_the_committed_file_rebuilds_the_committed_trials_exactly(tmp_path):
             continue
         runs = Path(rec["params"]["model_run"]).parents[2]
         built = {t.name: t for t in screening_trials(spec, runs)}[rec["name"]]
-        assert (built.kind, built.params) == (rec["kind"], rec["params"]), rec["name"]
+        # up to the settings that change no result (how often a run checkpoints), as `finished_result` reuses
+        assert (built.kind, result_params(built.params)) == (rec["kind"], result_params(rec["params"])), \
+            rec["name"]
     for folder in sorted((ARCHIVE / "models" / "final").iterdir()):
         rec = read_trial(folder)
         built = {t.name: t for t in model_trials(spec, Path(rec["params"]["dataset"]), tmp_runs)}
