@@ -18,9 +18,9 @@ from ombrl.cli import _every, main
 from ombrl.errors import ConfigError
 from ombrl.experiments.config import load_experiment, on_dataset
 from ombrl.experiments.stable import block_trials, model_trials, screening_trials
-from ombrl.experiments.sweep import TrialOutcome, result_params
+from ombrl.experiments.sweep import TrialOutcome
 from ombrl.report.stable import FINAL_EVALS, levers_table, screened_runs, screening_markdown
-from ombrl.runs import read_curve, read_trial
+from ombrl.runs import read_curve, read_trial, result_params
 
 REPO = Path(__file__).resolve().parents[1]
 STABLE = REPO / "experiments" / "stable.toml"
@@ -230,19 +230,20 @@ def test_the_committed_screening_report_is_what_the_archive_builds():
 
 
 def test_the_screening_report_states_each_lever_against_the_baseline(tmp_path):
-    for name, sac in (("baseline-s0", {}), ("cosine-s0", {"actor_lr": 0.0001})):
+    # the cosine run checkpoints more often than the baseline: that changes no result, so it is no lever
+    for name, sac, n in (("baseline-s0", {}, 50000), ("cosine-s0", {"actor_lr": 0.0001}, 10000)):
         folder = tmp_path / "screening" / name
         folder.mkdir(parents=True)
         (folder / "run.json").write_text(json.dumps({"stage": "mopo"}))
+        mopo = {"horizon": 50, "seed": 0, "checkpoint_every": n}
         (folder / "trial.json").write_text(json.dumps({
-            "name": name, "kind": "agent", "params": {"mopo": {"horizon": 50, "seed": 0},
-                                                      "sac": {"lr": 0.0003, **sac}}}))
+            "name": name, "kind": "agent", "params": {"mopo": mopo, "sac": {"lr": 0.0003, **sac}}}))
         points = [{"updates": 10 * (i + 1), "normalized": float(i)} for i in range(6)]
         if name == "cosine-s0":  # returns 1..6 real and 3, 3, ... in the model: over the last 5, 15 / 4
             points = [{**p, "return_mean": i + 1.0, "model_return": 3.0} for i, p in enumerate(points)]
         (folder / "curve.jsonl").write_text("".join(json.dumps(p) + "\n" for p in points))
     text = screening_markdown(tmp_path, tmp_path)
-    assert "actor_lr 0.0001" in text and "(the baseline)" in text
+    assert "actor_lr 0.0001 |" in text and "(the baseline)" in text and "checkpoint_every" not in text
     assert "| 3.0 |" in text  # the mean of the last 5 of 0..5
     assert "| 0.75 |" in text and "| - |" in text  # 3 / mean(2..6); the baseline logged no returns
 

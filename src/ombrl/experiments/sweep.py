@@ -2,9 +2,9 @@
 
 A trial is a name, a folder and JSON parameters. `execute_trial` runs one (model: train + static metrics;
 agent: MOPO) and writes `trial.json` with its parameters, result and timing when it ends; a trial whose
-folder holds a `trial.json` of the same parameters (up to RESULT_NEUTRAL ones) is returned without running,
-and an interrupted one resumes from its run folder's checkpoint. So rerunning a killed sweep redoes nothing
-that finished.
+folder holds a `trial.json` of the same parameters (up to RESULT_NEUTRAL ones, `ombrl.runs`) is returned
+without running, and an interrupted one resumes from its run folder's checkpoint. So rerunning a killed sweep
+redoes nothing that finished.
 
 Engines: Ray Tune (`engine="ray"`: a local Ray by default, an existing cluster with `address`), each trial an
 actor process holding `cpus_per_trial` CPUs and pinned to that many cores of its machine, so JAX does not
@@ -35,7 +35,7 @@ from ombrl.runs.files import (
     read_trial,
     write_record,
 )
-from ombrl.runs.folder import identity_hash
+from ombrl.runs.folder import identity_hash, result_params
 from ombrl.runs.records import TrialTiming
 
 console = Console(stderr=True)
@@ -67,18 +67,6 @@ class TrialOutcome:
     """True when the trial had finished before and was not run again."""
 
 
-RESULT_NEUTRAL = {"mopo": ("checkpoint_every",), "train": ("checkpoint_every",)}
-"""Trial parameters that do not change a trial's result (how often a MOPO run or a model's training
-checkpoints; resuming from any checkpoint ends as the uninterrupted run, tests/test_faults.py): a finished
-trial is reused whatever they were, as its run folder is (the run identities leave them out too)."""
-
-
-def result_params(params: dict) -> dict:
-    """`params` without the RESULT_NEUTRAL settings: what a finished trial's result depends on."""
-    return {k: ({f: x for f, x in v.items() if f not in RESULT_NEUTRAL[k]}
-                if k in RESULT_NEUTRAL and isinstance(v, dict) else v) for k, v in params.items()}
-
-
 def trial_dataset(params: dict) -> Path | None:
     """The dataset file a trial trains on: its own, or its model run's."""
     if params.get("dataset"):
@@ -107,8 +95,8 @@ def dataset_change(trial: Trial) -> str | None:
 
 
 def finished_result(trial: Trial) -> dict | None:
-    """The recorded result of a finished trial with these parameters (up to RESULT_NEUTRAL ones) and its
-    dataset's content, else None."""
+    """The recorded result of a finished trial with these parameters (up to RESULT_NEUTRAL ones, `ombrl.runs`)
+    and its dataset's content, else None."""
     rec = read_trial(trial.folder)
     if rec is None:
         return None

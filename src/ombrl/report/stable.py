@@ -16,7 +16,7 @@ import numpy as np
 from ombrl.atomic import atomic_write_bytes
 from ombrl.report.data import relpath
 from ombrl.report.render import Link, Table, markdown
-from ombrl.runs import find_runs, read_curve, read_trial
+from ombrl.runs import find_runs, read_curve, read_trial, result_params
 from ombrl.runs.folder import flatten
 from ombrl.runs.records import TrialTiming
 
@@ -70,7 +70,7 @@ def screened_runs(archive: Path) -> list[ScreenedRun]:
         if rec is None or rec.get("kind") != "agent" or len(curve) < FINAL_EVALS:
             continue
         lever, _, seed = rec["name"].rpartition("-s")
-        p = rec["params"]
+        p = result_params(rec["params"])  # how often a run checkpoints is no lever: it changes no result
         scores = tuple(float(c["normalized"]) for c in curve)
         best = int(curve[int(np.argmax(scores))]["updates"])
         out.append(ScreenedRun(lever, int(seed), folder, flatten({"mopo": p["mopo"], "sac": p["sac"]}),

@@ -9,15 +9,17 @@ loop's record streams. No module outside this package names a run-folder file (t
 from ombrl.runs.files import *  # noqa: F403 (the store's face: every declared file and its readers)
 from ombrl.runs.files import __all__ as _files
 from ombrl.runs.folder import (
+           RESULT_NEUTRAL,
            agent_inputs,
            claim_run,
            differing_fields,
            flatten,
            identity_hash,
            read_run,
+           result_params,
            run_key,
 )
 from ombrl.runs.records import AgentResult, EvalPoint
 
-__all__ = [*_files, "agent_inputs", "claim_run", "differing_fields", "flatten", "identity_hash", "read_run",
-           "run_key", "AgentResult", "EvalPoint"]
+__all__ = [*_files, "RESULT_NEUTRAL", "agent_inputs", "claim_run", "differing_fields", "flatten",
+           "identity_hash", "read_run", "result_params", "run_key", "AgentResult", "EvalPoint"]

@@ -42,6 +42,18 @@ def identity_hash(identity: dict) -> str:
     return hashlib.sha256(json.dumps(identity, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
+RESULT_NEUTRAL = {"mopo": ("checkpoint_every",), "train": ("checkpoint_every",)}
+"""Trial parameters that do not change a trial's result (how often a MOPO run or a model's training
+checkpoints; resuming from any checkpoint ends as the uninterrupted run, tests/test_faults.py): a finished
+trial is reused whatever they were, as its run folder is (the run identities leave them out too)."""
+
+
+def result_params(params: dict) -> dict:
+    """`params` without the RESULT_NEUTRAL settings: what a finished trial's result depends on."""
+    return {k: ({f: x for f, x in v.items() if f not in RESULT_NEUTRAL[k]}
+                if k in RESULT_NEUTRAL and isinstance(v, dict) else v) for k, v in params.items()}
+
+
 def flatten(d: dict, prefix: str = "") -> dict:
     """{"a.b": value} of a nested dict."""
     out = {}
