@@ -140,6 +140,8 @@ def test_a_tiny_experiment_runs_every_stage_archives_and_resumes(tmp_path, monke
     (("dmdn = [{horizon = 2, penalty = 1.0}]", ""), "no grid for ['dmdn']"),
     (("dmdn = [{horizon = 2, penalty = 1.0}]", "dmdn = [{horizon = 2, penalty = 1.0, rollout_every = 5}]"),
      "sets rollout_every, which stable.block.levers also sets"),
+    (("chosen = true", "chosen = true\nround_transitions = 32"),  # rounding sets rollout_batch
+     "sets rollout_batch, which stable.block.levers also sets"),
     (("seeds = [0]", "seeds = 0"), "is not a list"),
     (('model = "darmdn"', 'modle = "darmdn"'), "unknown key(s) modle"),
     (('families = ["darmdn", "dmdn"]', 'families = ["darmdn", "dmdn"]\nprotocol = "no/such/study"'),

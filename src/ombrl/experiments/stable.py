@@ -181,15 +181,6 @@ class StableSpec:
             if missing:
                 raise _fail(src, "stable.block.grid", f"no grid for {missing}",
                             "give every family at least one grid point")
-            # a point wins over the levers, so one that sets a chosen lever would run without it
-            for fam, points in b.grid.items():
-                for p in points:
-                    clash = sorted(set(p) & set(b.levers.mopo))
-                    if clash:
-                        raise _fail(src, f"stable.block.grid.{fam}",
-                                    f"the point {p} sets {', '.join(clash)}, which stable.block.levers "
-                                    "also sets: that point would run without the chosen lever",
-                                    "drop the option from the point, or from the levers to grid it")
             if b.choose_seed in b.seeds:
                 raise _fail(src, "stable.block.choose_seed", f"seed {b.choose_seed} is also a block seed",
                             "choose on a seed the block does not report")
@@ -210,6 +201,15 @@ class StableSpec:
             _configs(src, f"stable.screening.runs.{name}", lv.over(s.base), s.n_updates)
         for fam, points in b.grid.items():
             for p in round_points([dict(q) for q in points], b.round_transitions):
+                # a point (with the rollout_batch its rounding adds) wins over the levers, so one that sets a
+                # chosen lever would run without it
+                clash = sorted(set(p) & set(b.levers.mopo))
+                if clash:
+                    raise _fail(src, f"stable.block.grid.{fam}",
+                                f"the point {p} sets {', '.join(clash)}, which stable.block.levers also "
+                                "sets: that point would run without the chosen lever",
+                                "drop the option from the point, or from the levers to grid it (the "
+                                "rollout_batch comes from stable.block.round_transitions unless it is 0)")
                 _configs(src, f"stable.block.grid.{fam}", Levers(p).over(self._block_base(fam)), b.n_updates)
 
     def _block_base(self, fam: str) -> Levers:
