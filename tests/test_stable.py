@@ -160,16 +160,29 @@ def test_a_bad_stable_file_is_a_clean_error(edit, message, tmp_path, capsys):
 
 
 def test_the_dry_run_prints_the_plan_and_runs_nothing(tmp_path, capsys, monkeypatch):
+    # the file's paths are relative to the repository root: the committed results it reads are linked in
+    (tmp_path / "results").symlink_to(REPO / "results")
     monkeypatch.chdir(tmp_path)
     main(["run", str(STABLE), "--dry-run"])
     out = capsys.readouterr().out.replace("\n", " ")
-    n_runs = 2 * len(load_experiment(STABLE).stable.screening.runs)  # each run on seeds 0 and 2
-    for line in ("experiment stable", "dataset: hopper-medium", "finals: darmdn, dmdn,",
-                 f"screening on the darmdn final, seeds [0, 2], 200,000 updates, {n_runs} runs",
-                 "cosine: actor_lr 0.0001, actor_lr_schedule cosine", "block: not run",
-                 "archive: results/stable/hopper-medium"):
+    spec = load_experiment(STABLE).stable
+    lines = ["experiment stable", "dataset: hopper-medium", "finals: darmdn, dmdn,",
+             f"stages: {', '.join(spec.stages)}", "archive: results/stable/hopper-medium"]
+    if "screening" in spec.stages:
+        n_runs = len(spec.screening.runs) * len(spec.screening.seeds)
+        lines.append(f"screening on the darmdn final, seeds [0, 2], 200,000 updates, {n_runs} runs")
+    if "block" in spec.stages:
+        b = spec.block
+        n_points = sum(len(b.grid[f]) for f in spec.families)
+        lines += ["block: levers heuristic bellman, bellman_samples 5", f"{b.n_updates:,} updates",
+                  f"the grid ({n_points} points) on seed 0, then each family's chosen point on seeds "
+                  f"[3, 4, 5]: {n_points + 3 * len(spec.families)} runs",
+                  "block report: beside the paper-protocol block of results/study/runs"]
+    else:
+        lines.append("block: not run")
+    for line in lines:
         assert line in out, line
-    assert list(tmp_path.iterdir()) == []
+    assert [p.name for p in tmp_path.iterdir()] == ["results"]
 
 
 def test_the_block_chooses_each_familys_best_final_agent_on_its_seed(tmp_path):
@@ -253,11 +266,16 @@ def test_the_screening_report_states_each_lever_against_the_baseline(tmp_path):
 
 
 def test_only_runs_some_of_the_files_stages_and_only_of_a_stable_experiment(tmp_path, capsys, monkeypatch):
+    (tmp_path / "results").symlink_to(REPO / "results")  # the file's protocol, relative to the repository
     monkeypatch.chdir(tmp_path)
     main(["run", str(STABLE), "--dry-run", "--only", "models"])
     assert "stages: models\n" in capsys.readouterr().out
+    main(["run", str(STABLE), "--dry-run", "--only", "block"])
+    assert "stages: block\n" in capsys.readouterr().out
+    unchosen = tmp_path / "unchosen.toml"
+    unchosen.write_text(_with_chosen(STABLE.read_text(), False))
     with pytest.raises(SystemExit) as e:
-        main(["run", str(STABLE), "--dry-run", "--only", "block"])  # its levers are not chosen yet
+        main(["run", str(unchosen), "--dry-run", "--only", "block"])
     assert e.value.code == 2 and "not chosen yet" in capsys.readouterr().err
     with pytest.raises(SystemExit) as e:
         main(["run", str(REPO / "experiments" / "study.toml"), "--dry-run", "--only", "models"])
@@ -299,17 +317,27 @@ def test_dataset_runs_the_files_block_on_another_dataset_in_its_own_folders(tmp_
     assert own.out == tmp_path / "out" / "hopper-medium" and own.stable.stages == ("models", "block")
 
 
+def _with_chosen(text: str, chosen: bool) -> str:
+    """The stable file's text with `stable.block.chosen` set."""
+    old = f"chosen = {str(not chosen).lower()}"
+    return text.replace(old, f"chosen = {str(chosen).lower()}") if old in text else text
+
+
 def test_dataset_retargets_the_committed_file(tmp_path, monkeypatch):
     monkeypatch.chdir(REPO)  # its recipe and protocol are relative to the repository root
     path = tmp_path / "stable.toml"
-    path.write_text(STABLE.read_text().replace("chosen = false", "chosen = true"))
+    path.write_text(_with_chosen(STABLE.read_text(), True))
     exp, text = on_dataset(path, "hopper-expert")
     assert exp.archive == Path("results/stable/hopper-expert/runs")
     assert exp.out == Path("runs/stable/hopper-expert")
     assert exp.report == Path("results/stable/hopper-expert") and exp.stable.dataset == "hopper-expert"
-    assert exp.stable.screening == load_experiment(path).stable.screening
-    with pytest.raises(ConfigError, match="not chosen yet"):  # the committed file's block awaits its levers
-        on_dataset(STABLE, "hopper-expert")
+    # the other dataset runs the same levers, grid, seeds and recipe
+    ours = load_experiment(path).stable
+    assert exp.stable.screening == ours.screening and exp.stable.block == ours.block
+    assert exp.stable.recipe == ours.recipe and exp.stable.families == ours.families
+    path.write_text(_with_chosen(STABLE.read_text(), False))
+    with pytest.raises(ConfigError, match="not chosen yet"):  # a block whose levers await the screening
+        on_dataset(path, "hopper-expert")
 
 
 def test_dataset_refuses_a_file_it_cannot_rewrite_line_by_line(tmp_path):
