@@ -17,7 +17,8 @@ from ombrl.envs import get_env_spec
 from ombrl.errors import ConfigError
 from ombrl.mopo.rollout import ModelBuffer, penalized_step, rollout
 from ombrl.mopo.train import MOPOConfig, check_buffer_fits, train_mopo
-from ombrl.runs.records import AgentResult, EvalPoint
+from ombrl.runs.files import COMPUTE, read_lines
+from ombrl.runs.records import AgentResult, EvalPoint, TrainingCompute
 
 
 def test_penalty_is_lambda_times_uncertainty():
@@ -161,6 +162,16 @@ def test_mopo_resume_matches_uninterrupted(tmp_path):
     assert res.last == res.curve[-1]
     assert AgentResult.read(tmp_path / "b") == res  # the files hold exactly what was returned
     assert (tmp_path / "b" / "best_actor.msgpack").exists()
+    # what the training cost: a line at every checkpoint, over both starts of "b"
+    lines = read_lines(tmp_path / "b", COMPUTE)
+    assert [(r["from"], r["updates"]) for r in lines] == [(0, 40), (40, 80)]
+    assert lines[0]["start"] < lines[1]["start"] and all(r["seconds"] > 0 for r in lines)
+    whole, resumed = TrainingCompute.read(tmp_path / "a"), TrainingCompute.read(tmp_path / "b")
+    assert (whole.first, whole.updates, whole.starts) == (0, 80, 1)
+    assert (resumed.first, resumed.updates, resumed.starts) == (0, 80, 2)
+    assert resumed.seconds == pytest.approx(sum(r["seconds"] for r in lines))
+    train_mopo(model, data, spec, tmp_path / "b", cfg(80), small, progress=False)  # finished: costs nothing
+    assert read_lines(tmp_path / "b", COMPUTE) == lines
 
 
 def test_mopo_config_errors(tmp_path):

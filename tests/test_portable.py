@@ -19,7 +19,7 @@ from ombrl.experiments.archive import archive_inflight, restore_inflight
 from ombrl.mopo import portable
 from ombrl.mopo.rollout import ModelBuffer
 from ombrl.mopo.train import MOPOConfig, train_mopo
-from ombrl.runs import CHECKPOINT, PORTABLE, REPLAYS
+from ombrl.runs import CHECKPOINT, PORTABLE, REPLAYS, TrainingCompute
 
 SMALL = SACConfig(hidden=16, batch_size=32)
 
@@ -54,6 +54,9 @@ def test_a_run_resumed_from_its_portable_checkpoint_is_the_uninterrupted_run(tmp
     assert res.updates == 160
     for f in ("last_actor.msgpack", "best_actor.msgpack", "curve.jsonl", "rounds.jsonl", "portable.msgpack"):
         assert (tmp_path / "a" / f).read_bytes() == (tmp_path / "fresh" / "b" / f).read_bytes(), f
+    # its compute record went with it: both machines' stretches, 0 to 160
+    moved = TrainingCompute.read(tmp_path / "fresh" / "b")
+    assert (moved.first, moved.updates, moved.starts) == (0, 160, 2)
     rows = flax.serialization.msgpack_restore((tmp_path / "a" / "portable.msgpack").read_bytes())
     n_window = rows["keys"].shape[0]
     assert n_window == {300: n_window if 1 < n_window < 8 else -1, 100: 1, 0: 8}[max_buffer]

@@ -147,3 +147,26 @@ def test_a_portable_checkpoint_is_read_without_a_template(tmp_path):
     Checkpointer.file(rf.PORTABLE.path(tmp_path), meta_key="log").save({"w": [1.0, 2.0]}, {"updates": 7})
     assert rf.portable_progress(tmp_path) == {"updates": 7}
     assert rf.portable_progress(tmp_path / "none") is None
+
+
+def _compute_lines(folder: Path, lines: list[str]) -> None:
+    folder.mkdir(parents=True, exist_ok=True)
+    rf.COMPUTE.path(folder).write_text("".join(line + "\n" for line in lines))
+
+
+def test_a_runs_compute_sums_every_recorded_stretch_over_its_starts(tmp_path):
+    from ombrl.runs.records import TrainingCompute
+
+    assert TrainingCompute.read(tmp_path) is None  # a run from before the record
+    a, b = '"start": "2026-01-01T00:00:00.000+00:00"', '"start": "2026-01-02T00:00:00.000+00:00"'
+    _compute_lines(tmp_path / "r", [f'{{{a}, "from": 0, "updates": 10, "seconds": 40.0}}',
+                                    f'{{{a}, "from": 10, "updates": 20, "seconds": 20.0}}',
+                                    '{"start": "torn", "from": 2',  # a kill mid-append
+                                    # the next start resumed from 10: updates 10-20 are run twice
+                                    f'{{{b}, "from": 10, "updates": 30, "seconds": 60.0}}'])
+    c = TrainingCompute.read(tmp_path / "r")
+    assert (c.seconds, c.updates, c.first, c.starts) == (120.0, 40, 0, 2)
+    assert c.rate == pytest.approx(40 / 120)
+    # a run that began recording after its first start covers only its later part
+    _compute_lines(tmp_path / "late", [f'{{{b}, "from": 100000, "updates": 110000, "seconds": 300}}'])
+    assert TrainingCompute.read(tmp_path / "late").first == 100000

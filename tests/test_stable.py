@@ -391,3 +391,29 @@ def test_final_cpus_trains_every_final_first_each_with_that_many_cpus(tmp_path, 
     assert calls == [("models", ["darmdn", "dmdn"], 2), ("screening", ["baseline-s0", "bellman-s0"], 1)]
     main(["run", str(path), "--dry-run"])
     assert "each alone with 2 CPUs, before any agent" in capsys.readouterr().out
+
+
+def test_a_runs_cost_takes_its_compute_record_over_all_starts_and_else_says_what_it_misses(tmp_path):
+    from ombrl.report.stable import run_cost
+    from ombrl.runs.records import TrainingCompute, TrialTiming
+    from ombrl.select.block import ConfigScores, SeedScores, _trial_cost
+
+    once, thrice = TrialTiming(1, "s", "f", 3600.0), TrialTiming(3, "s", "f", 1800.0)
+    whole, late = TrainingCompute(7200.0, 300_000, 0, 3), TrainingCompute(3600.0, 100_000, 200_000, 1)
+    c = run_cost(300_000, once, None)  # one start: its trial time is the whole run
+    assert (c.seconds, c.whole, c.rate, c.note) == (3600.0, True, 300_000 / 3600, "")
+    c = run_cost(300_000, thrice, None)  # without a compute record only the last start is known
+    assert (c.seconds, c.whole, c.rate, c.note) == (1800.0, False, None, "last of 3 starts")
+    c = run_cost(300_000, thrice, whole)  # the record covers every start
+    assert (c.seconds, c.whole, c.rate, c.note) == (7200.0, True, 300_000 / 7200, "3 starts")
+    c = run_cost(300_000, thrice, late)
+    assert (c.whole, c.rate, c.note) == (False, 100_000 / 3600, "from 200K on, 3 starts")
+    assert run_cost(300_000, None, None) is None
+
+    def seed(timing, compute):
+        return SeedScores(3, tmp_path, 1.0, 1, 1.0, 1.0, 1.0, None, None, 300_000, timing, compute)
+
+    row = ConfigScores("darmdn", "h 50", (seed(thrice, whole), seed(once, None)), None)
+    assert _trial_cost(row) == ("3.00 h (4 starts)", f"{600_000 / 10_800:.1f}")
+    row = ConfigScores("darmdn", "h 50", (seed(thrice, late), seed(thrice, None)), None)
+    assert _trial_cost(row) == ("at least 1.50 h (6 starts)", f"{100_000 / 3600:.1f}")

@@ -199,8 +199,8 @@ def _inflight_copy(folder: Path) -> dict[Path, bytes] | None:
         except FileNotFoundError:  # replaced in the meantime
             pass
 
-    for f in (rf.RUN, rf.CONFIG, rf.REPLAYS):
-        if f.path(folder).is_file():
+    for f in rf.INFLIGHT:  # the records (the best actor is the one the checkpoint names, below)
+        if f not in (rf.BEST_ACTOR, rf.BEST_ACTOR_INFO) and f.path(folder).is_file():
             take(f.path(folder), Path(f.name))
     for p in sorted(rf.ACTORS.path(folder).glob("*")):
         if p.is_file() and not p.name.startswith(".") and p.stem.isdigit() and int(p.stem) <= updates:

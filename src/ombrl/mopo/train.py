@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import logging
 import math
+import time
 from dataclasses import asdict, dataclass, replace
+from datetime import datetime, timezone
 from functools import partial
 from pathlib import Path
 from typing import Callable
@@ -34,6 +36,7 @@ from ombrl.progress import progress_bar
 from ombrl.runs.files import (
     BEST_ACTOR,
     CHECKPOINT,
+    COMPUTE,
     CONFIG,
     CURVE,
     LAST_ACTOR,
@@ -400,6 +403,8 @@ def train_mopo(model: FittedModel, data: Transitions, env: EnvSpec, run: Path, c
     (`ombrl select`); they never change what is trained. With `keep_actors`, every evaluated actor is also
     kept, as `run`/actors/<updates>.msgpack (with its .json), so models trained later can score it too.
     `command` (the command line that started the run) is recorded in a new run's run.json."""
+    clock = time.monotonic()  # this start's cost, its start-up (a resume's replay, compiling) included
+    began = datetime.now(timezone.utc).isoformat(timespec="milliseconds")
     cfg = cfg.resolved()
     eval_models = dict(eval_models or {})
     if eval_models and cfg.model_eval_starts <= 0:
@@ -441,6 +446,7 @@ def train_mopo(model: FittedModel, data: Transitions, env: EnvSpec, run: Path, c
             state, buffer, key, done, window = back.state, back.buffer, back.key, back.progress, back.window
             _record_replay(run, done.updates, back.replay)
     curve, rounds, best, done_updates = list(done.curve), list(done.rounds), done.best, done.updates
+    stretch_from = done_updates
     write_record(run, CONFIG, {"env": env.name, "model": model.config.to_dict(), "mopo": asdict(cfg),
                                "sac": asdict(sac_cfg)})
     rounds_per_eval = max(1, -(-cfg.eval_every // cfg.rollout_every))
@@ -480,6 +486,11 @@ def train_mopo(model: FittedModel, data: Transitions, env: EnvSpec, run: Path, c
                 if window.complete:  # (a run resumed from an older full checkpoint refills its window first)
                     portable.save(PORTABLE.path(run), state, key, window, buffer, progress_log)
                 log.write()  # the logs on disk end where the checkpoint does, so a resume appends to them
+                # what the run cost so far, across machines: the record travels with the portable checkpoint
+                now = time.monotonic()
+                append_lines(run, COMPUTE, [{"start": began, "from": stretch_from, "updates": done_updates,
+                                             "seconds": round(now - clock, 2)}])
+                clock, stretch_from = now, done_updates
             advance(cfg.rollout_every, critic=float(info["critic_loss"]), u=float(info["rollout_u"]))
         result = AgentResult(best, curve[-1], done_updates, tuple(curve), tuple(rounds))
         save_actor(LAST_ACTOR.path(run), sac, state.actor, result.last.to_json())

@@ -18,7 +18,7 @@ from ombrl.report.data import relpath
 from ombrl.report.render import Link, Table, markdown
 from ombrl.runs import find_runs, read_curve, read_trial, result_params
 from ombrl.runs.folder import flatten
-from ombrl.runs.records import TrialTiming
+from ombrl.runs.records import TrainingCompute, TrialTiming
 
 FINAL_EVALS = 5
 """An agent's final score: the mean of its last this many evaluations."""
@@ -52,6 +52,8 @@ class ScreenedRun:
     """Its SAC updates."""
     timing: TrialTiming | None
     """When it ran, as its trial.json says."""
+    compute: TrainingCompute | None = None
+    """What its training cost over all its starts (None: a run from before it was recorded)."""
     model_ratio: float | None = None
     """Its mean return in its own model over its mean real return, over its last `FINAL_EVALS` evaluations
     (well above 1: the policy exploits the model; None where the runs did not log it)."""
@@ -75,7 +77,7 @@ def screened_runs(archive: Path) -> list[ScreenedRun]:
         best = int(curve[int(np.argmax(scores))]["updates"])
         out.append(ScreenedRun(lever, int(seed), folder, flatten({"mopo": p["mopo"], "sac": p["sac"]}),
                                scores, best, int(curve[-1]["updates"]), TrialTiming.of(rec),
-                               model_ratio(curve)))
+                               TrainingCompute.read(folder), model_ratio(curve)))
     return sorted(out, key=lambda r: (r.lever != BASELINE, r.lever, r.seed))
 
 
@@ -102,10 +104,45 @@ def lever_text(run: ScreenedRun, runs: list[ScreenedRun]) -> str:
     return ", ".join(diff) or "(the baseline)"
 
 
-def _cost(t: TrialTiming | None) -> str:
-    if t is None:
-        return "-"
-    return f"{t.last_attempt_s / 3600:.2f} h" + ("" if t.starts == 1 else f" (last of {t.starts} starts)")
+@dataclass(frozen=True)
+class RunCost:
+    """What a run's training cost, from the best record it has."""
+
+    seconds: float
+    """Wall seconds the record covers."""
+    whole: bool
+    """Whether they cover the whole run (else only its later part)."""
+    updates: int | None
+    """The SAC updates they ran (None: unknown, for the last start of a run without a compute record)."""
+    note: str
+    """What part of the run they cover, where not all of it ("" when they do)."""
+
+    @property
+    def rate(self) -> float | None:
+        """SAC updates a second over the covered part."""
+        return self.updates / self.seconds if self.updates is not None and self.seconds > 0 else None
+
+
+def run_cost(updates: int, timing: TrialTiming | None, compute: TrainingCompute | None) -> RunCost | None:
+    """A run's cost: its compute record's stretches over all its starts where it has one, else its trial's
+    last start (the whole run when it started once); None with neither."""
+    starts = timing.starts if timing is not None else None
+    if compute is not None:
+        whole = compute.first == 0
+        note = "" if whole else f"from {compute.first // 1000}K on"
+        if starts is not None and starts > 1:
+            note = ", ".join(x for x in (note, f"{starts} starts") if x)
+        return RunCost(compute.seconds, whole, compute.updates, note)
+    if timing is None:
+        return None
+    whole = timing.starts == 1
+    return RunCost(timing.last_attempt_s, whole, updates if whole else None,
+                   "" if whole else f"last of {timing.starts} starts")
+
+
+def _cost(r: ScreenedRun) -> str:
+    c = run_cost(r.updates, r.timing, r.compute)
+    return "-" if c is None else f"{c.seconds / 3600:.2f} h" + (f" ({c.note})" if c.note else "")
 
 
 def runs_table(runs: list[ScreenedRun], out: Path) -> Table:
@@ -116,7 +153,7 @@ def runs_table(runs: list[ScreenedRun], out: Path) -> Table:
                       f"{max(r.scores):.1f} ({r.best_updates // 1000}K)", f"{r.scores[-1]:.1f}",
                       f"{statistics.median(r.scores):.1f}",
                       "-" if r.model_ratio is None else f"{r.model_ratio:.2f}", f"{r.updates:,}",
-                      _cost(r.timing)] for r in runs))
+                      _cost(r)] for r in runs))
 
 
 def levers_table(runs: list[ScreenedRun]) -> Table:

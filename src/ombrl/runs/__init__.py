@@ -19,7 +19,8 @@ from ombrl.runs.folder import (
            result_params,
            run_key,
 )
-from ombrl.runs.records import AgentResult, EvalPoint
+from ombrl.runs.records import AgentResult, EvalPoint, TrainingCompute
 
 __all__ = [*_files, "RESULT_NEUTRAL", "agent_inputs", "claim_run", "differing_fields", "flatten",
-           "identity_hash", "read_run", "result_params", "run_key", "AgentResult", "EvalPoint"]
+           "identity_hash", "read_run", "result_params", "run_key", "AgentResult", "EvalPoint",
+           "TrainingCompute"]

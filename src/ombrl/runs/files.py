@@ -61,6 +61,11 @@ FQE = RunFile("fqe.jsonl", 'The kept actors\' FQE values: {"updates", "fqe", "td
               "(`ombrl select --fqe`).", archived=True, appended=True)
 REPLAYS = RunFile("replays.jsonl", "A line for every resume from the portable checkpoint: what its replay "
                   "reproduced.", archived=True, inflight=True)
+COMPUTE = RunFile("compute.jsonl", "The training's wall time, a line at every checkpoint: "
+                  '{"start", "from", "updates", "seconds"}: when the start began (UTC), the SAC updates '
+                  "since its previous line (or since the point it resumed from) and their wall seconds, its "
+                  "start-up included.",
+                  archived=True, inflight=True, appended=True)
 CHECKPOINT = RunFile("checkpoint.msgpack", "The resumable state, model buffer included (ombrl.checkpoint).")
 PORTABLE = RunFile("portable.msgpack", "The buffer-free checkpoint a fresh machine resumes from "
                    "(ombrl.mopo.portable).", inflight=True)
@@ -90,17 +95,17 @@ ONLINE_TRAINER = RunFile("trainer.json", "The trainer's progress in each ckpt-<s
 POLICIES = RunFile("policies", "The actor at each evaluation, actor-<step>.msgpack (ombrl.agents.io).")
 FINAL_ACTOR = RunFile("actor.msgpack", "The final actor (ombrl.agents.io).")
 
-FILES: tuple[RunFile, ...] = (RUN, TRIAL, CONFIG, RESULTS, CURVE, ROUNDS, CROSS, FQE, REPLAYS, CHECKPOINT,
-                              PORTABLE, BEST_ACTOR, BEST_ACTOR_INFO, LAST_ACTOR, ACTORS, MODEL, MODEL_PARAMS,
-                              HISTORY, TRAIN_CONFIG, TRAIN_STATE, STATIC, FIGURES, ONLINE_CURVE, ONLINE_STATE,
-                              ONLINE_TRAINER, POLICIES, FINAL_ACTOR)
+FILES: tuple[RunFile, ...] = (RUN, TRIAL, CONFIG, RESULTS, CURVE, ROUNDS, CROSS, FQE, REPLAYS, COMPUTE,
+                              CHECKPOINT, PORTABLE, BEST_ACTOR, BEST_ACTOR_INFO, LAST_ACTOR, ACTORS, MODEL,
+                              MODEL_PARAMS, HISTORY, TRAIN_CONFIG, TRAIN_STATE, STATIC, FIGURES, ONLINE_CURVE,
+                              ONLINE_STATE, ONLINE_TRAINER, POLICIES, FINAL_ACTOR)
 """Every file a run folder may hold."""
 SUMMARY: tuple[RunFile, ...] = (RUN, TRIAL, RESULTS, CURVE, ROUNDS, STATIC, HISTORY, TRAIN_CONFIG, MODEL,
-                                MODEL_PARAMS, CROSS, FQE, REPLAYS)
+                                MODEL_PARAMS, CROSS, FQE, REPLAYS, COMPUTE)
 """The files an archive keeps of a finished run (besides figures/*.png), in the order it copies them
 (trial.json is moved last by the archive, so a copy cut short is not taken as finished)."""
 assert set(SUMMARY) == {f for f in FILES if f.archived and f is not FIGURES}
-INFLIGHT: tuple[RunFile, ...] = (RUN, CONFIG, REPLAYS, BEST_ACTOR, BEST_ACTOR_INFO)
+INFLIGHT: tuple[RunFile, ...] = (RUN, CONFIG, REPLAYS, COMPUTE, BEST_ACTOR, BEST_ACTOR_INFO)
 """What an unfinished MOPO run's in-flight copy holds besides its kept actors and, last, its portable
 checkpoint."""
 assert set(INFLIGHT) | {ACTORS, PORTABLE} == {f for f in FILES if f.inflight}
@@ -261,9 +266,10 @@ def online_actor_file(folder: str | os.PathLike, step: int) -> Path:
 
 
 __all__ = ["RunFile", "RUN", "TRIAL", "CONFIG", "RESULTS", "CURVE", "ROUNDS", "CROSS", "FQE", "REPLAYS",
-           "CHECKPOINT", "PORTABLE", "BEST_ACTOR", "BEST_ACTOR_INFO", "LAST_ACTOR", "ACTORS", "MODEL",
-           "MODEL_PARAMS", "HISTORY", "TRAIN_CONFIG", "TRAIN_STATE", "STATIC", "FIGURES", "ONLINE_CURVE",
-           "ONLINE_STATE", "ONLINE_TRAINER", "POLICIES", "FINAL_ACTOR", "FILES", "SUMMARY", "INFLIGHT",
+           "COMPUTE", "CHECKPOINT", "PORTABLE", "BEST_ACTOR", "BEST_ACTOR_INFO", "LAST_ACTOR", "ACTORS",
+           "MODEL", "MODEL_PARAMS", "HISTORY", "TRAIN_CONFIG", "TRAIN_STATE", "STATIC", "FIGURES",
+           "ONLINE_CURVE", "ONLINE_STATE", "ONLINE_TRAINER", "POLICIES", "FINAL_ACTOR", "FILES", "SUMMARY",
+           "INFLIGHT",
            "RELOCATED", "MODELS_SUMMARY", "AGENTS_SUMMARY", "REPRODUCE_SUMMARY", "SWEEP_SUMMARIES",
            "write_json", "read_json", "read_record", "write_record", "read_lines", "write_lines",
            "append_lines", "find_runs", "find_summaries", "finished_trials", "is_finished_trial",

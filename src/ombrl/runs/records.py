@@ -11,7 +11,7 @@ import os
 from dataclasses import asdict, dataclass, fields
 
 from ombrl.errors import DatasetError
-from ombrl.runs.files import CURVE, RESULTS, ROUNDS, read_lines, read_record, write_record
+from ombrl.runs.files import COMPUTE, CURVE, RESULTS, ROUNDS, read_lines, read_record, write_record
 
 
 @dataclass(frozen=True)
@@ -123,3 +123,42 @@ class TrialTiming:
                 not all(isinstance(t[k], ty) for k, ty in types.items()):
             return None
         return cls(t["starts"], t["last_start"], t["finished"], float(t["last_attempt_s"]))
+
+
+def _stretch(r) -> bool:
+    """Whether `r` is a well-formed line of compute.jsonl (a damaged one is left out of the sum)."""
+    numbers = ("from", "updates", "seconds")
+    return isinstance(r, dict) and isinstance(r.get("start"), str) and all(
+        isinstance(r.get(k), (int, float)) and not isinstance(r.get(k), bool) for k in numbers)
+
+
+@dataclass(frozen=True)
+class TrainingCompute:
+    """What a MOPO run's training cost over all its starts, on whatever machines, from compute.jsonl: the
+    wall time of every stretch that reached a checkpoint (the updates after a start's last checkpoint are
+    redone by the next start, and counted there)."""
+
+    seconds: float
+    """Wall seconds of the recorded stretches, each start's start-up included."""
+    updates: int
+    """SAC updates they ran (an update redone after an interruption counts each time)."""
+    first: int
+    """The updates the earliest recorded stretch started from: 0 when the record covers the whole run, more
+    for a run started before ombrl recorded its compute."""
+    starts: int
+    """The starts recorded (each line names when its start began)."""
+
+    @property
+    def rate(self) -> float:
+        """SAC updates a second, over the recorded stretches."""
+        return self.updates / self.seconds if self.seconds > 0 else 0.0
+
+    @classmethod
+    def read(cls, folder: str | os.PathLike) -> "TrainingCompute | None":
+        """The run's compute record; None when it has none (a run from before it was recorded)."""
+        lines = [r for r in read_lines(folder, COMPUTE) if _stretch(r)]
+        if not lines:
+            return None
+        starts = len({r["start"] for r in lines})
+        return cls(float(sum(r["seconds"] for r in lines)), int(sum(r["updates"] - r["from"] for r in lines)),
+                   int(min(r["from"] for r in lines)), starts)

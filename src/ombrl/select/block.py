@@ -32,10 +32,10 @@ from ombrl.report.intervals import Estimate, mean_and_iqm, probability_of_improv
 from ombrl.report.literature import PAPER_ENV
 from ombrl.report.render import Link, Table, markdown
 from ombrl.report.runs_index import AgentGroup, AgentRun, agent_groups, best_groups, collect
-from ombrl.report.stable import FINAL_EVALS, final_score
+from ombrl.report.stable import FINAL_EVALS, final_score, run_cost
 from ombrl.runs import read_trial
 from ombrl.runs.folder import flatten
-from ombrl.runs.records import TrialTiming
+from ombrl.runs.records import TrainingCompute, TrialTiming
 from ombrl.select.candidates import Candidate, comparable, read_candidates
 from ombrl.select.estimators import ESTIMATORS
 from ombrl.select.ranking import usable_estimator
@@ -94,6 +94,8 @@ class SeedScores:
     updates: int
     """Its SAC updates."""
     timing: TrialTiming | None
+    compute: TrainingCompute | None = None
+    """What its training cost over all its starts (None: a run from before it was recorded)."""
 
 
 @dataclass(frozen=True)
@@ -129,7 +131,7 @@ def seed_scores(run: AgentRun, cands: Sequence[Candidate], estimator: str | None
     rec = read_trial(run.path)
     return SeedScores(run.seed, run.path, scores[i], int(run.curve[i]["updates"]), final, scores[-1],
                       float(statistics.median(scores)), offline, at, int(run.curve[-1]["updates"]),
-                      TrialTiming.of(rec) if rec else None)
+                      TrialTiming.of(rec) if rec else None, TrainingCompute.read(run.path))
 
 
 def _pick(cands: Sequence[Candidate], estimator: str | None) -> tuple[float, Candidate] | None:
@@ -305,15 +307,23 @@ def _pm(x: np.ndarray, half: float) -> str:
 
 
 def _trial_cost(row: ConfigScores) -> tuple[str, str]:
-    ts = [r.timing for r in row.runs]
-    if any(t is None for t in ts):
+    """The configuration's trial hours over its seeds ("at least" where a run's record misses part of it)
+    and its SAC updates a second over the recorded part."""
+    costs = [run_cost(r.updates, r.timing, r.compute) for r in row.runs]
+    if any(c is None for c in costs):
         return "-", "-"
-    hours = sum(t.last_attempt_s for t in ts) / 3600
-    starts = sum(t.starts for t in ts)
-    whole = [r.updates / r.timing.last_attempt_s for r in row.runs
-             if r.timing.starts == 1 and r.timing.last_attempt_s > 0]
-    rate = f"{np.mean(whole):.1f}" if whole else "-"
-    return f"{hours:.2f} h" + (f" ({starts} starts)" if starts > len(ts) else ""), rate
+    hours = sum(c.seconds for c in costs) / 3600
+    starts = sum(r.timing.starts for r in row.runs if r.timing is not None)
+    text = ("" if all(c.whole for c in costs) else "at least ") + f"{hours:.2f} h"
+    rated = [c for c in costs if c.rate is not None]
+    rate = f"{sum(c.updates for c in rated) / sum(c.seconds for c in rated):.1f}" if rated else "-"
+    return text + (f" ({starts} starts)" if starts > len(costs) else ""), rate
+
+
+def _seed_cost(s: SeedScores) -> dict:
+    c = run_cost(s.updates, s.timing, s.compute)
+    return {"trial_s": c.seconds if c else None, "trial_whole": c.whole if c else None,
+            "updates_per_s": c.rate if c else None, "starts": s.timing.starts if s.timing else None}
 
 
 def block_table(block: Block, out: Path) -> Table:
@@ -427,9 +437,8 @@ def _row_json(r: ConfigScores) -> dict:
     return {"family": r.family, "configuration": r.label, "pick": list(r.pick) if r.pick else None,
             "runs": [{"seed": s.seed, "run": s.path.name, "best": s.best, "best_updates": s.best_updates,
                       "final": s.final, "last": s.last, "median": s.median, "offline": s.offline,
-                      "offline_updates": s.offline_updates, "updates": s.updates,
-                      "trial_s": s.timing.last_attempt_s if s.timing else None,
-                      "starts": s.timing.starts if s.timing else None} for s in r.runs]}
+                      "offline_updates": s.offline_updates, "updates": s.updates, **_seed_cost(s)}
+                     for s in r.runs]}
 
 
 def block_report(archive: Path, out: Path, plan: BlockPlan) -> tuple[str, dict] | None:
