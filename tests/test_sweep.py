@@ -886,3 +886,29 @@ def test_run_trials_refuses_engine_settings_no_sweep_can_run_with(kwargs, messag
 
     with pytest.raises(ConfigError, match=re.escape(message)):
         run_trials([], tmp_path, "x", **kwargs)
+
+
+def test_a_stopped_sweep_says_its_runs_were_stopped_not_that_they_failed(tmp_path, monkeypatch):
+    from ombrl.experiments import sweep
+
+    trials = [sweep.Trial(n, "agent", str(tmp_path / n), {}) for n in ("a", "b", "c")]
+    outcomes = {"a": sweep.TrialOutcome(trials[0], {"best": 1.0}),
+                "b": sweep.TrialOutcome(trials[1], None),  # Ray Tune stopped it: no result, no error
+                "c": sweep.TrialOutcome(trials[2], None)}
+    def run_trials(ts, *args, **engine):
+        return [outcomes[t.name] for t in ts]
+
+    monkeypatch.setattr(sweep, "run_trials", run_trials)
+    with pytest.raises(ConfigError) as e:
+        sweep.run_all(trials, tmp_path, "s")
+    assert e.value.message == "2 run(s) stopped before they finished: b, c"
+    assert "resume them, each from its last checkpoint" in e.value.hint
+    outcomes["c"] = sweep.TrialOutcome(trials[2], None, error="boom")
+    with pytest.raises(ConfigError) as e:
+        sweep.run_all(trials, tmp_path, "s")
+    assert e.value.message == ("1 run(s) failed: c (their errors are above); "
+                               "1 run(s) stopped before they finished: b")
+    assert "retry them" in e.value.hint
+    outcomes.update(b=sweep.TrialOutcome(trials[1], {"best": 2.0}),
+                    c=sweep.TrialOutcome(trials[2], {"best": 3.0}))
+    assert [o.result["best"] for o in sweep.run_all(trials, tmp_path, "s")] == [1.0, 2.0, 3.0]

@@ -396,8 +396,16 @@ def run_all(trials: list[Trial], storage: Path, name: str, **engine_args) -> lis
     """`run_trials`, for a driver whose later stages need every trial: a `ConfigError` naming the failed ones
     (each trial's error is reported as it fails)."""
     outcomes = run_trials(trials, storage, name, **engine_args)
-    failed = [o.trial.name for o in outcomes if o.result is None]
+    failed = [o.trial.name for o in outcomes if o.result is None and o.error is not None]
+    # no result and no error: Ray Tune stopped the trial (the sweep was interrupted), or never started it
+    stopped = [o.trial.name for o in outcomes if o.result is None and o.error is None]
+    said = []
     if failed:
-        raise ConfigError(f"{len(failed)} run(s) failed: {', '.join(failed)} (their errors are above)",
-                          "rerun the same command to retry them (finished runs are reused)")
+        said.append(f"{len(failed)} run(s) failed: {', '.join(failed)} (their errors are above)")
+    if stopped:
+        said.append(f"{len(stopped)} run(s) stopped before they finished: {', '.join(stopped)}")
+    if said:
+        raise ConfigError("; ".join(said), "rerun the same command to " +
+                          ("retry them" if failed else "resume them, each from its last checkpoint") +
+                          " (finished runs are reused)")
     return outcomes
