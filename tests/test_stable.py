@@ -17,7 +17,7 @@ import pytest
 from ombrl.cli import _every, main
 from ombrl.errors import ConfigError
 from ombrl.experiments.config import load_experiment, on_dataset
-from ombrl.experiments.stable import block_trials, model_trials, screening_trials
+from ombrl.experiments.stable import block_points, block_trials, model_trials, screening_trials
 from ombrl.experiments.sweep import TrialOutcome
 from ombrl.report.stable import FINAL_EVALS, levers_table, screened_runs, screening_markdown
 from ombrl.runs import read_curve, read_trial, result_params
@@ -44,6 +44,18 @@ def test_the_committed_file_rebuilds_the_committed_trials_exactly(tmp_path):
         rec = read_trial(folder)
         built = {t.name: t for t in model_trials(spec, Path(rec["params"]["dataset"]), tmp_runs)}
         assert built[rec["name"]].params == rec["params"], rec["name"]
+    # the block's runs: its grid on the choosing seed, and any grid point on the block's seeds
+    for folder in sorted((ARCHIVE / "block").glob("*")) if (ARCHIVE / "block").is_dir() else []:
+        rec = read_trial(folder)
+        if rec is None:
+            continue
+        runs = Path(rec["params"]["model_run"]).parents[2]
+        built = {t.name: t for t in block_trials(spec, runs, None)}
+        points = {f: block_points(spec, f) for f in spec.families}
+        for i in range(max(len(p) for p in points.values())):  # each family's i-th point on the block's seeds
+            chosen = {f: p[min(i, len(p) - 1)] for f, p in points.items()}
+            built.update({t.name: t for t in block_trials(spec, runs, chosen)})
+        assert result_params(built[rec["name"]].params) == result_params(rec["params"]), rec["name"]
 
 
 def _tiny_experiment(tmp_path: Path, stages: str, chosen: bool = True) -> Path:
