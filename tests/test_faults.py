@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 
 from ombrl.cli import main
+from ombrl.runs import COMPUTE, TrainingCompute, read_lines
 
 KILLS = 2  # kill points per command: each costs a start-up and the work it undoes
 
@@ -32,11 +33,11 @@ def _env() -> dict:
 
 
 def _fingerprint(folder: Path) -> dict[str, str]:
-    """sha256 of every file a run keeps, except TensorBoard event files (they hold wall-clock times); of
-    run.json, all but the command line (it names the run's folder)."""
+    """sha256 of every file a run keeps, except those that hold wall-clock times (TensorBoard event files,
+    compute.jsonl); of run.json, all but the command line (it names the run's folder)."""
     out = {}
     for p in sorted(folder.rglob("*")):
-        if p.is_file() and "tfevents" not in p.name:
+        if p.is_file() and "tfevents" not in p.name and p.name != COMPUTE.name:
             data = p.read_bytes()
             if p.name == "run.json":
                 data = json.dumps({k: v for k, v in json.loads(data).items() if k != "command"}).encode()
@@ -163,6 +164,10 @@ def test_a_command_killed_at_random_points_ends_as_an_uninterrupted_run(name, ho
     assert hits >= 1  # at least one kill landed mid-run (the seeds are fixed: this is not luck)
     assert _fingerprint(out) == _fingerprint(ref)
     assert not list(out.rglob(".*.tmp*"))  # a rerun removes the temporary files a kill left
+    if name == "mopo":  # its cost: every start's stretches, from 0, the updates a kill lost counted again
+        cost, lines = TrainingCompute.read(out), read_lines(out, COMPUTE)
+        assert cost.first == 0 and lines[-1]["updates"] == 400 and cost.updates >= 400
+        assert 1 <= cost.starts <= hits + 1 and TrainingCompute.read(ref).starts == 1
 
 
 @pytest.mark.slow  # every stage of the protocol: killed twice, then to the end, then once more
