@@ -21,6 +21,7 @@ from ombrl.experiments.stable import block_points, block_trials, model_trials, s
 from ombrl.experiments.sweep import TrialOutcome
 from ombrl.report.stable import FINAL_EVALS, levers_table, screened_runs, screening_markdown
 from ombrl.runs import read_curve, read_trial, result_params
+from ombrl.select.block import BlockPlan, block_report
 
 REPO = Path(__file__).resolve().parents[1]
 STABLE = REPO / "experiments" / "stable.toml"
@@ -256,6 +257,21 @@ def test_the_committed_screening_report_is_what_the_archive_builds():
     assert committed == screening_markdown(ARCHIVE, ARCHIVE.parent), \
         "rebuild it: python -c 'from ombrl.report.stable import write_stable_report as w; " \
         "w(\"results/stable/hopper-medium/runs\", \"results/stable/hopper-medium\")'"
+
+
+def test_the_committed_block_report_is_what_the_archive_builds(monkeypatch):
+    # `ombrl run experiments/stable.toml` writes block.md and block.json once a block seed's run lands
+    monkeypatch.chdir(REPO)  # the file's paths are relative to the repository root
+    exp = load_experiment(STABLE)
+    built = block_report(exp.archive, exp.report, BlockPlan.of(exp.stable))
+    md, js = exp.report / "block.md", exp.report / "block.json"
+    if built is None:
+        assert not md.exists() and not js.exists(), "no block run on the block's seeds is archived"
+        return
+    assert md.is_file() and js.is_file(), "a block run on the block's seeds is archived: commit its report"
+    text, data = built
+    assert md.read_text() == text, "rebuild it with ombrl.select.block.write_block_report"
+    assert json.loads(js.read_text()) == json.loads(json.dumps(data))
 
 
 def test_the_screening_report_states_each_lever_against_the_baseline(tmp_path):
