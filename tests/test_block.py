@@ -19,6 +19,7 @@ from ombrl.select.block import (
     ConfigScores,
     SeedScores,
     block_report,
+    chosen_points,
     protocol_block,
     stable_blocks,
     targets,
@@ -154,3 +155,28 @@ def test_the_cli_ranks_by_selects_default_estimator():
 
     default = {f.name: f.default for f in dataclasses.fields(Select)}["estimator"]
     assert default == DEFAULT_ESTIMATOR
+
+
+def test_a_finished_grid_marks_its_chosen_point_before_any_block_seed_runs(study_as_block):
+    # seed 7 ran nothing: the grid on seed 0 alone decides each family's point, by its final agent
+    grid, block = stable_blocks(study_as_block, BlockPlan(seeds=(7,), choose_seed=0))
+    assert block is None
+    sizes = {f: sum(r.family == f for r in grid) for f in ("darmdn", "dmdn", "ens")}
+    plan = BlockPlan(seeds=(7,), choose_seed=0, grid_sizes=tuple(sizes.items()))
+    want = {(f, max((r for r in grid if r.family == f), key=lambda r: r.runs[0].final).label) for f in sizes}
+    assert chosen_points(grid, None, plan) == want
+    # a family with a grid point still running has no point yet
+    waiting = dataclasses.replace(plan, grid_sizes=tuple((f, n + (f == "dmdn")) for f, n in sizes.items()))
+    assert {f for f, _ in chosen_points(grid, None, waiting)} == {"darmdn", "ens"}
+    # the point a block seed ran is the chosen one, whatever the grid says
+    ran = stable_blocks(study_as_block, BlockPlan(seeds=(1, 2), choose_seed=0))[1]
+    assert chosen_points(grid, ran, plan) == {(r.family, r.label) for r in ran.rows}
+    # each family's points are in order of their settings' values
+    for f in sizes:
+        labels = [r.label for r in grid if r.family == f]
+        assert labels == sorted(labels, key=_by_values), labels
+
+
+def _by_values(label: str) -> list:
+    values = [w for part in label.split(", ") for w in part.split()[1:]]
+    return [(0, float(v), "") if v.replace(".", "", 1).isdigit() else (1, 0.0, v) for v in values]

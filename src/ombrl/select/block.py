@@ -65,11 +65,15 @@ class BlockPlan:
     """A study's archive whose Table 2 configurations (the paper-protocol block) are set beside the block."""
     families: tuple[str, ...] = ()
     """The families the block runs: its targets are pending until each has every block seed."""
+    grid_sizes: tuple[tuple[str, int], ...] = ()
+    """(family, its number of grid points): a family's point is chosen once all have finished on the
+    choosing seed, before any block seed's run has."""
 
     @classmethod
     def of(cls, spec: StableSpec) -> BlockPlan:
         """What the block's report needs of a stable experiment's file."""
-        return cls(spec.block.seeds, spec.block.choose_seed, spec.protocol, spec.families)
+        sizes = tuple((f, len(spec.block.grid[f])) for f in spec.families)
+        return cls(spec.block.seeds, spec.block.choose_seed, spec.protocol, spec.families, sizes)
 
 
 @dataclass(frozen=True)
@@ -163,6 +167,11 @@ def _settings(g: AgentGroup) -> dict:
     return {k: v for k, v in flatten({"mopo": g.mopo, "sac": g.runs[0].sac}).items() if k != "mopo.seed"}
 
 
+def _order(values: Sequence) -> tuple:
+    """A sort key of setting values: numbers by value, before anything else by its text."""
+    return tuple((0, v, "") if isinstance(v, int | float) else (1, 0, json.dumps(v)) for v in values)
+
+
 def _label(settings: dict, keys: Sequence[str]) -> str:
     short = {"mopo.horizon": "h", "mopo.penalty": "lambda"}
     return ", ".join(f"{short.get(k, k.split('.', 1)[-1])} {settings.get(k)}" for k in keys) or \
@@ -241,7 +250,7 @@ def stable_blocks(archive: Path, plan: BlockPlan) -> tuple[list[ConfigScores], B
         fam_groups = [g for g in groups if g.model.kind == fam]
         keys = _differing([_settings(g) for g in fam_groups]) or ["mopo.horizon", "mopo.penalty"]
         fam_grid = {}
-        for g in fam_groups:
+        for g in sorted(fam_groups, key=lambda g: _order([_settings(g).get(k) for k in keys])):
             label = _label(_settings(g), keys)
             if row := _config_scores(fam, label, chooser[id(g)], grid_runs, grid_est, names):
                 grid.append(row)
@@ -350,9 +359,20 @@ def block_table(block: Block, out: Path) -> Table:
     return Table.of(head, rows)
 
 
-def grid_table(grid: list[ConfigScores], block: Block | None, out: Path) -> Table:
-    """Each family's grid points on the choosing seed, and the one the block runs."""
+def chosen_points(grid: list[ConfigScores], block: Block | None, plan: BlockPlan) -> set[tuple[str, str]]:
+    """(family, point label) of each family's chosen point: the one its block seeds ran, or, once its whole
+    grid has finished on the choosing seed, the one with the best final agent there, as the experiment
+    chooses."""
     chosen = {(r.family, r.label) for r in block.rows} if block else set()
+    for fam, n in plan.grid_sizes:
+        rows = [r for r in grid if r.family == fam]
+        if n and len(rows) >= n and not any(f == fam for f, _ in chosen):
+            chosen.add((fam, max(rows, key=lambda r: r.runs[0].final).label))
+    return chosen
+
+
+def grid_table(grid: list[ConfigScores], chosen: set[tuple[str, str]], out: Path) -> Table:
+    """Each family's grid points on the choosing seed, and the one the block runs (`chosen_points`)."""
     return Table.of(["Model", "point", "final agent", "best (at updates)", "last", "median", "run", "chosen"],
                     ([r.family.upper(), r.label, f"{r.runs[0].final:.1f}",
                       f"{r.runs[0].best:.1f} ({r.runs[0].best_updates // 1000}K)", f"{r.runs[0].last:.1f}",
@@ -451,6 +471,7 @@ def block_report(archive: Path, out: Path, plan: BlockPlan) -> tuple[str, dict] 
     if protocol is not None:
         blocks.append(protocol)
     est = block.estimator or "none logged"
+    chosen = chosen_points(grid, block, plan)
     lines = ["# Stable agents: the block", "",
              f"Each family's grid point was chosen on seed {plan.choose_seed} by its final agent (the mean "
              f"normalized score of the last {FINAL_EVALS} evaluations); the block runs that point on seeds "
@@ -460,7 +481,7 @@ def block_report(archive: Path, out: Path, plan: BlockPlan) -> tuple[str, dict] 
              f"for the best agent beside it), and rliable's 95% stratified bootstrap. Built from "
              f"`{relpath(archive, out)}`" + (f" and `{relpath(plan.protocol, out)}`" if protocol else "")
              + " alone.", "",
-             f"## Grid points (seed {plan.choose_seed})", "", markdown(grid_table(grid, block, out)), ""]
+             f"## Grid points (seed {plan.choose_seed})", "", markdown(grid_table(grid, chosen, out)), ""]
     for b in blocks:
         lines += [f"## The {b.name}: {b.dataset}", ""] + ([b.note, ""] if b.note else []) + \
             ([f"Not complete: it lacks {', '.join(b.missing)}.", ""] if b.missing else []) + \
@@ -480,7 +501,8 @@ def block_report(archive: Path, out: Path, plan: BlockPlan) -> tuple[str, dict] 
                                 ([f.dataset, f.claim, f.paper, f.ours, f.verdict, f.why]
                                  for f in dynamic_findings(blocks)))), ""]
     data = {"dataset": block.dataset, "choose_seed": plan.choose_seed, "seeds": list(plan.seeds),
-            "estimator": block.estimator, "grid": [_row_json(r) for r in grid],
+            "estimator": block.estimator,
+            "grid": [{**_row_json(r), "chosen": (r.family, r.label) in chosen} for r in grid],
             "blocks": [{"name": b.name, "estimator": b.estimator, "rows": [_row_json(r) for r in b.rows]}
                        for b in blocks],
             "targets": [{"target": t, "measured": m, "met": ok} for t, m, ok in targets(block)],
