@@ -19,7 +19,7 @@ from ombrl.select.block import (
     ConfigScores,
     SeedScores,
     block_report,
-    chosen_points,
+    chosen_labels,
     protocol_block,
     stable_blocks,
     targets,
@@ -164,13 +164,13 @@ def test_a_finished_grid_marks_its_chosen_point_before_any_block_seed_runs(study
     sizes = {f: sum(r.family == f for r in grid) for f in ("darmdn", "dmdn", "ens")}
     plan = BlockPlan(seeds=(7,), choose_seed=0, grid_sizes=tuple(sizes.items()))
     want = {(f, max((r for r in grid if r.family == f), key=lambda r: r.runs[0].final).label) for f in sizes}
-    assert chosen_points(grid, None, plan) == want
+    assert chosen_labels(grid, None, plan) == want
     # a family with a grid point still running has no point yet
     waiting = dataclasses.replace(plan, grid_sizes=tuple((f, n + (f == "dmdn")) for f, n in sizes.items()))
-    assert {f for f, _ in chosen_points(grid, None, waiting)} == {"darmdn", "ens"}
+    assert {f for f, _ in chosen_labels(grid, None, waiting)} == {"darmdn", "ens"}
     # the point a block seed ran is the chosen one, whatever the grid says
     ran = stable_blocks(study_as_block, BlockPlan(seeds=(1, 2), choose_seed=0))[1]
-    assert chosen_points(grid, ran, plan) == {(r.family, r.label) for r in ran.rows}
+    assert chosen_labels(grid, ran, plan) == {(r.family, r.label) for r in ran.rows}
     # each family's points are in order of their settings' values
     for f in sizes:
         labels = [r.label for r in grid if r.family == f]

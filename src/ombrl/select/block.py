@@ -248,14 +248,15 @@ def stable_blocks(archive: Path, plan: BlockPlan) -> tuple[list[ConfigScores], B
     grid, picked, notes = [], [], []
     for fam in [k for k in KINDS if any(g.model.kind == k for g in groups)]:
         fam_groups = [g for g in groups if g.model.kind == fam]
-        keys = _differing([_settings(g) for g in fam_groups]) or ["mopo.horizon", "mopo.penalty"]
+        settings = {id(g): _settings(g) for g in fam_groups}
+        keys = _differing(list(settings.values())) or ["mopo.horizon", "mopo.penalty"]
+        labels = {i: _label(st, keys) for i, st in settings.items()}
         fam_grid = {}
-        for g in sorted(fam_groups, key=lambda g: _order([_settings(g).get(k) for k in keys])):
-            label = _label(_settings(g), keys)
-            if row := _config_scores(fam, label, chooser[id(g)], grid_runs, grid_est, names):
+        for g in sorted(fam_groups, key=lambda g: _order([settings[id(g)].get(k) for k in keys])):
+            if row := _config_scores(fam, labels[id(g)], chooser[id(g)], grid_runs, grid_est, names):
                 grid.append(row)
                 fam_grid[id(g)] = row.runs[0].final
-        ran = [(g, _label(_settings(g), keys)) for g in fam_groups
+        ran = [(g, labels[id(g)]) for g in fam_groups
                if any(r.seed in plan.seeds and r.results is not None for r in g.runs)]
         if ran:
             best = max(ran, key=lambda gl: fam_grid.get(id(gl[0]), -math.inf))
@@ -359,7 +360,7 @@ def block_table(block: Block, out: Path) -> Table:
     return Table.of(head, rows)
 
 
-def chosen_points(grid: list[ConfigScores], block: Block | None, plan: BlockPlan) -> set[tuple[str, str]]:
+def chosen_labels(grid: list[ConfigScores], block: Block | None, plan: BlockPlan) -> set[tuple[str, str]]:
     """(family, point label) of each family's chosen point: the one its block seeds ran, or, once its whole
     grid has finished on the choosing seed, the one with the best final agent there, as the experiment
     chooses."""
@@ -372,7 +373,7 @@ def chosen_points(grid: list[ConfigScores], block: Block | None, plan: BlockPlan
 
 
 def grid_table(grid: list[ConfigScores], chosen: set[tuple[str, str]], out: Path) -> Table:
-    """Each family's grid points on the choosing seed, and the one the block runs (`chosen_points`)."""
+    """Each family's grid points on the choosing seed, and the one the block runs (`chosen_labels`)."""
     return Table.of(["Model", "point", "final agent", "best (at updates)", "last", "median", "run", "chosen"],
                     ([r.family.upper(), r.label, f"{r.runs[0].final:.1f}",
                       f"{r.runs[0].best:.1f} ({r.runs[0].best_updates // 1000}K)", f"{r.runs[0].last:.1f}",
@@ -471,7 +472,7 @@ def block_report(archive: Path, out: Path, plan: BlockPlan) -> tuple[str, dict] 
     if protocol is not None:
         blocks.append(protocol)
     est = block.estimator or "none logged"
-    chosen = chosen_points(grid, block, plan)
+    chosen = chosen_labels(grid, block, plan)
     lines = ["# Stable agents: the block", "",
              f"Each family's grid point was chosen on seed {plan.choose_seed} by its final agent (the mean "
              f"normalized score of the last {FINAL_EVALS} evaluations); the block runs that point on seeds "
