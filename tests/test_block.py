@@ -111,11 +111,15 @@ def test_the_targets_wait_for_every_family_and_seed(study_as_block):
     full = BlockPlan(seeds=(1, 2), choose_seed=0, families=("darmdn", "dmdn", "ens"))
     assert all(ok is not None for _, _, ok in targets(stable_blocks(study_as_block, full)[1]))
     more_seeds = dataclasses.replace(full, seeds=(1, 2, 3))
+    block = stable_blocks(study_as_block, more_seeds)[1]
+    assert "DARMDN seed(s) 3" in block.missing
+    assert all(ok is None and "DARMDN seed(s) 3" in m for _, m, ok in targets(block))
+    # the study's families are complete on seeds 1, 2 and below 80: no family yet to run can save that
     more_families = dataclasses.replace(full, families=("darmdn", "dmdn", "ens", "gp"))
-    for plan, lacks in ((more_seeds, "DARMDN seed(s) 3"), (more_families, "GP (no block run)")):
-        block = stable_blocks(study_as_block, plan)[1]
-        assert lacks in block.missing
-        assert all(ok is None and lacks in m for _, m, ok in targets(block))
+    block = stable_blocks(study_as_block, more_families)[1]
+    assert "GP (no block run)" in block.missing
+    assert [ok for _, _, ok in targets(block)] == [None, False, None]
+    assert all("GP (no block run)" in m for _, m, _ in targets(block))
 
 
 def test_a_family_with_block_runs_of_several_points_reports_its_chosen_one(study_as_block):
@@ -148,6 +152,25 @@ def _row(family: str, finals: list[float]) -> ConfigScores:
 def test_the_targets_are_met_exactly_as_stated(finals, met):
     block = Block("b", DATASET, "hopper", tuple(_row(k, v) for k, v in finals.items()), None)
     assert [ok for _, _, ok in targets(block)] == met
+
+
+@pytest.mark.parametrize("finals, met", [
+    ({"a": [91, 92, 95], "b": [50]}, [True, None, None]),  # a meets the first whatever b's seeds do
+    ({"a": [50, 60, 70], "b": [95]}, [None, False, None]),  # a misses the second whatever b's seeds do
+    ({"a": [91, 92, 95], "b": [95]}, [True, None, None]),
+])
+def test_a_complete_family_decides_the_targets_it_can_alone(finals, met):
+    rows = tuple(_row(k, v) for k, v in finals.items())
+    block = Block("b", DATASET, "hopper", rows, None, missing=("B seed(s) 1, 2",), seeds=(0, 1, 2))
+    assert [ok for _, _, ok in targets(block)] == met
+
+
+def test_a_short_family_says_what_its_remaining_seeds_need():
+    rows = (_row("a", [91, 92, 95]), _row("b", [50]))
+    block = Block("b", DATASET, "hopper", rows, None, missing=("B seed(s) 1, 2",), seeds=(0, 1, 2))
+    every = targets(block)[1][1]
+    assert "B needs 95.0 on its remaining seeds to reach 80" in every  # (3 * 80 - 50) / 2
+    assert "A needs" not in every
 
 
 def test_the_cli_ranks_by_selects_default_estimator():

@@ -194,7 +194,10 @@ class Block:
     """Every estimator over its checkpoints, and over its configurations."""
     note: str = ""
     missing: tuple[str, ...] = ()
-    """What it still lacks of its plan (a family, or a family's seeds): its targets are pending until then."""
+    """What it still lacks of its plan (a family, or a family's seeds): a target is pending while these could
+    still change whether it is met."""
+    seeds: tuple[int, ...] = ()
+    """The seeds its plan runs each family on (empty: each row's seeds are all it has)."""
 
 
 def _candidates(root: Path, runs: set[Path], dataset: str | None = None) -> list[Candidate]:
@@ -280,7 +283,8 @@ def stable_blocks(archive: Path, plan: BlockPlan) -> tuple[list[ConfigScores], B
     g0 = picked[0][1].model
     validation = (tuple(score_checkpoints(cands)), tuple(score_configurations(cands))) if cands else ((), ())
     return grid, Block(f"stable block (seeds {', '.join(map(str, plan.seeds))})", g0.dataset, g0.env,
-                       tuple(rows), estimator, validation, note=" ".join(notes), missing=tuple(missing))
+                       tuple(rows), estimator, validation, note=" ".join(notes), missing=tuple(missing),
+                       seeds=plan.seeds)
 
 
 def protocol_block(root: Path, dataset: str) -> Block | None:
@@ -417,23 +421,37 @@ def validation_table(block: Block) -> Table:
 
 
 def targets(block: Block) -> list[tuple[str, str, bool | None]]:
-    """The block's three targets on the final agent: (target, measured, met; None: pending, while the block
-    lacks a family or a family's seed)."""
+    """The block's three targets on the final agent: (target, measured, met; None: pending, while what the
+    block lacks could still change it). A family with every planned seed decides the first target when it
+    meets it and the second when it falls short, whatever the others do."""
     fin = {r.family: r.column("final") for r in block.rows}
     std = {k: float(np.std(v, ddof=1)) if len(v) > 1 else float("nan") for k, v in fin.items()}
     means = {k: float(np.mean(v)) for k, v in fin.items()}
+    complete = {r.family for r in block.rows if set(block.seeds) <= {s.seed for s in r.runs}}
     top = [k for k in fin if means[k] >= TARGET_TOP and std[k] <= TARGET_TOP_STD]
+    short = [k for k in fin if means[k] < TARGET_ALL]
     imps = improvements(block, "final")
     done = [f"{x.upper()} > {y.upper()} {e.text(2)}" for (x, y), e in imps.items() if settled(e)]
     each = ", ".join(f"{k.upper()} {means[k]:.1f} (std {std[k]:.1f})" for k in fin)
-    out = [(f"one family >= {TARGET_TOP:g} with a seed std <= {TARGET_TOP_STD:g}", each, bool(top)),
-           (f"every family >= {TARGET_ALL:g}", each, all(v >= TARGET_ALL for v in means.values())),
-           ("one pair of families settled (P(X > Y)'s 95% interval excludes 0.5)",
-            "; ".join(done) or f"none of {len(imps)} pairs", bool(done))]
-    if block.missing:
-        lacks = f" (so far; it lacks {', '.join(block.missing)})"
-        return [(t, m + lacks, None) for t, m, _ in out]
-    return out
+    needs = "".join(f"; {r.family.upper()} needs {_needed(r, block.seeds):.1f} on its remaining seeds to "
+                    f"reach {TARGET_ALL:g}" for r in block.rows
+                    if r.family not in complete and r.family in short)
+    lacks = f" (so far; it lacks {', '.join(block.missing)})" if block.missing else ""
+    pending = bool(block.missing)
+    top_met = True if any(k in complete for k in top) else None if pending else bool(top)
+    all_met = False if any(k in complete for k in short) else None if pending else not short
+    return [(f"one family >= {TARGET_TOP:g} with a seed std <= {TARGET_TOP_STD:g}", each + lacks, top_met),
+            (f"every family >= {TARGET_ALL:g}", each + needs + lacks, all_met),
+            ("one pair of families settled (P(X > Y)'s 95% interval excludes 0.5)",
+             ("; ".join(done) or f"none of {len(imps)} pairs") + lacks, None if pending else bool(done))]
+
+
+def _needed(row: ConfigScores, seeds: tuple[int, ...]) -> float:
+    """The mean final agent `row`'s remaining planned seeds need for its mean over all of them to reach
+    TARGET_ALL."""
+    have = row.column("final")
+    left = len(set(seeds) - {s.seed for s in row.runs})
+    return (TARGET_ALL * (len(have) + left) - float(have.sum())) / left
 
 
 def _met(ok: bool | None) -> str:
