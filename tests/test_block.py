@@ -171,6 +171,7 @@ def test_a_short_family_says_what_its_remaining_seeds_need():
     every = targets(block)[1][1]
     assert "B needs 95.0 on its remaining seeds to reach 80" in every  # (3 * 80 - 50) / 2
     assert "A needs" not in every
+    assert "B 50.0 (1 seed)" in every and "A 92.7 (std 2.1)" in every
 
 
 def test_the_cli_ranks_by_selects_default_estimator():

@@ -432,7 +432,8 @@ def targets(block: Block) -> list[tuple[str, str, bool | None]]:
     short = [k for k in fin if means[k] < TARGET_ALL]
     imps = improvements(block, "final")
     done = [f"{x.upper()} > {y.upper()} {e.text(2)}" for (x, y), e in imps.items() if settled(e)]
-    each = ", ".join(f"{k.upper()} {means[k]:.1f} (std {std[k]:.1f})" for k in fin)
+    each = ", ".join(f"{k.upper()} {means[k]:.1f} "
+                     + (f"(std {std[k]:.1f})" if len(fin[k]) > 1 else "(1 seed)") for k in fin)
     needs = "".join(f"; {r.family.upper()} needs {_needed(r, block.seeds):.1f} on its remaining seeds to "
                     f"reach {TARGET_ALL:g}" for r in block.rows
                     if r.family not in complete and r.family in short)
