@@ -278,7 +278,7 @@ def stable_blocks(archive: Path, plan: BlockPlan) -> tuple[list[ConfigScores], B
     missing = [f"{fam.upper()} (no block run)" for fam in plan.families
                if fam not in {r.family for r in rows}]
     for r in rows:
-        if lacking := sorted(set(plan.seeds) - {s.seed for s in r.runs}):
+        if lacking := _lacking(r, plan.seeds):
             missing.append(f"{r.family.upper()} seed(s) {', '.join(map(str, lacking))}")
     g0 = picked[0][1].model
     validation = (tuple(score_checkpoints(cands)), tuple(score_configurations(cands))) if cands else ((), ())
@@ -427,7 +427,7 @@ def targets(block: Block) -> list[tuple[str, str, bool | None]]:
     fin = {r.family: r.column("final") for r in block.rows}
     std = {k: float(np.std(v, ddof=1)) if len(v) > 1 else float("nan") for k, v in fin.items()}
     means = {k: float(np.mean(v)) for k, v in fin.items()}
-    complete = {r.family for r in block.rows if set(block.seeds) <= {s.seed for s in r.runs}}
+    complete = {r.family for r in block.rows if not _lacking(r, block.seeds)}
     top = [k for k in fin if means[k] >= TARGET_TOP and std[k] <= TARGET_TOP_STD]
     short = [k for k in fin if means[k] < TARGET_ALL]
     imps = improvements(block, "final")
@@ -447,11 +447,16 @@ def targets(block: Block) -> list[tuple[str, str, bool | None]]:
              ("; ".join(done) or f"none of {len(imps)} pairs") + lacks, None if pending else bool(done))]
 
 
+def _lacking(row: ConfigScores, seeds: tuple[int, ...]) -> list[int]:
+    """The planned `seeds` that `row` has no run of yet, in order."""
+    return sorted(set(seeds) - {s.seed for s in row.runs})
+
+
 def _needed(row: ConfigScores, seeds: tuple[int, ...]) -> float:
     """The mean final agent `row`'s remaining planned seeds need for its mean over all of them to reach
     TARGET_ALL."""
     have = row.column("final")
-    left = len(set(seeds) - {s.seed for s in row.runs})
+    left = len(_lacking(row, seeds))
     return (TARGET_ALL * (len(have) + left) - float(have.sum())) / left
 
 
