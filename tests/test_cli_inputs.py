@@ -125,3 +125,14 @@ def test_every_command_runs_or_exits_2_with_a_message(words, bad_inputs, data, c
             assert err.strip(), argv
         assert "Traceback" not in err, (argv, err)
 
+
+
+@pytest.mark.parametrize("argv, flag", [
+    (["data", "make", "hopper-random", "--seed", "-1"], "--seed"),
+    (["train-model", "--dataset", "d.hdf5", "--model", "dmdn", "--split-seed", "-3"], "--split-seed"),
+])
+def test_a_negative_seed_exits_2_naming_its_flag_before_any_work(argv, flag, bad_inputs, capsys):
+    with pytest.raises(SystemExit) as e:
+        cli.main(argv)
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and f"{flag} must be >= 0" in err and "hint:" in err and "Traceback" not in err

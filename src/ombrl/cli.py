@@ -9,7 +9,7 @@ import shlex
 import sys
 import threading
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields, is_dataclass
 from pathlib import Path
 from typing import Annotated, Literal
 
@@ -1039,11 +1039,25 @@ def _dispatch(argv: list[str], table: dict, prog: str, command: list[str] | None
     if isinstance(entry, dict):
         return _dispatch(argv[1:], entry, f"{prog} {argv[0]}", command)
     cfg = tyro.cli(entry, args=argv[1:], prog=f"{prog} {argv[0]}", description=entry.__doc__)
+    _check_seeds(cfg)
     # the commands that make run folders record this command line in them
     if "command" in inspect.signature(cfg.run).parameters:
         cfg.run(command=shlex.join(["ombrl", *command]))
     else:
         cfg.run()
+
+
+def _check_seeds(cfg: object) -> None:
+    """Refuse a negative `--seed` (or `--*-seed`) of a command or of its nested configs, before any work:
+    numpy's generators, which split data and draw datasets, accept only seeds >= 0."""
+    for f in fields(cfg):
+        value = getattr(cfg, f.name)
+        if is_dataclass(value) and not isinstance(value, type):
+            _check_seeds(value)
+        elif ((f.name == "seed" or f.name.endswith("_seed")) and isinstance(value, int)
+              and not isinstance(value, bool) and value < 0):
+            flag = "--" + f.name.replace("_", "-")
+            raise ConfigError(f"{flag} must be >= 0 (got {value})", f"give {flag} a non-negative integer")
 
 
 def _log_to_console() -> None:
