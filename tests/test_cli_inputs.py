@@ -126,7 +126,6 @@ def test_every_command_runs_or_exits_2_with_a_message(words, bad_inputs, data, c
         assert "Traceback" not in err, (argv, err)
 
 
-
 @pytest.mark.parametrize("argv, flag", [
     (["data", "make", "hopper-random", "--seed", "-1"], "--seed"),
     (["train-model", "--dataset", "d.hdf5", "--model", "dmdn", "--split-seed", "-3"], "--split-seed"),
