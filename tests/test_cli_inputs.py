@@ -129,6 +129,7 @@ def test_every_command_runs_or_exits_2_with_a_message(words, bad_inputs, data, c
 @pytest.mark.parametrize("argv, flag", [
     (["data", "make", "hopper-random", "--seed", "-1"], "--seed"),
     (["train-model", "--dataset", "d.hdf5", "--model", "dmdn", "--split-seed", "-3"], "--split-seed"),
+    (["select", "runs", "--fqe-config.seed", "-2"], "--fqe-config.seed"),  # a nested config's, by its flag
 ])
 def test_a_negative_seed_exits_2_naming_its_flag_before_any_work(argv, flag, bad_inputs, capsys):
     with pytest.raises(SystemExit) as e:

@@ -1047,17 +1047,17 @@ def _dispatch(argv: list[str], table: dict, prog: str, command: list[str] | None
         cfg.run()
 
 
-def _check_seeds(cfg: object) -> None:
+def _check_seeds(cfg: object, prefix: str = "") -> None:
     """Refuse a negative `--seed` (or `--*-seed`) of a command or of its nested configs, before any work:
-    numpy's generators, which split data and draw datasets, accept only seeds >= 0."""
+    numpy's generators, which split data and draw datasets, accept only seeds >= 0. `prefix`: the nested
+    config's part of the flag, as tyro names it (`fqe-config.`)."""
     for f in fields(cfg):
-        value = getattr(cfg, f.name)
+        value, name = getattr(cfg, f.name), prefix + f.name.replace("_", "-")
         if is_dataclass(value) and not isinstance(value, type):
-            _check_seeds(value)
+            _check_seeds(value, name + ".")
         elif ((f.name == "seed" or f.name.endswith("_seed")) and isinstance(value, int)
               and not isinstance(value, bool) and value < 0):
-            flag = "--" + f.name.replace("_", "-")
-            raise ConfigError(f"{flag} must be >= 0 (got {value})", f"give {flag} a non-negative integer")
+            raise ConfigError(f"--{name} must be >= 0 (got {value})", f"give --{name} a non-negative integer")
 
 
 def _log_to_console() -> None:
