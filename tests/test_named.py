@@ -90,6 +90,16 @@ def test_missing_levels_explain_themselves(tmp_path, monkeypatch):
         named.make_named("hopper-medium-replay", 10)
 
 
+def test_a_negative_dataset_seed_is_refused_before_any_generation(monkeypatch):
+    def fail(*args, **kwargs):
+        raise AssertionError("generated before checking the seed")
+
+    monkeypatch.setattr(named, "generate", fail)
+    with pytest.raises(ConfigError, match=r"dataset seed must be >= 0 \(got -1\)") as e:
+        named.make_named("hopper-random", 100, -1)
+    assert "non-negative" in e.value.hint
+
+
 def test_select_policies_by_the_d4rl_band():
     from ombrl.behavior.select import select_policies
 

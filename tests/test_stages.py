@@ -54,7 +54,8 @@ def test_the_stage_api_refuses_a_training_config_that_cannot_train(field, value,
 
 
 @pytest.mark.parametrize("field, value", [("val_fraction", 0.0), ("val_fraction", 1.0),
-                                          ("stop_fraction", float("nan")), ("train_subset", -1)])
+                                          ("stop_fraction", float("nan")), ("train_subset", -1),
+                                          ("split_seed", -1)])
 def test_the_stage_api_refuses_a_split_that_leaves_a_part_empty(field, value):
     from ombrl.experiments.stages import DataSplit
 

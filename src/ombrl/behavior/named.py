@@ -103,6 +103,8 @@ def make_named(name: str, steps: int | None = None, seed: int = 0, n_envs: int =
     medium-expert is, as in D4RL, the medium dataset followed by the expert one (same seed, half the steps
     each); `part(name, steps)` supplies them (default: generate them; the cache passes its cached files).
     """
+    if seed < 0:  # numpy's generators would refuse it with a bare ValueError deep in the generation
+        raise ConfigError(f"dataset seed must be >= 0 (got {seed})", "give the dataset a non-negative seed")
     spec, level = parse_name(name)
     steps = steps or default_steps(level)
     if level == "medium-replay":

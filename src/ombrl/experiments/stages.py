@@ -54,6 +54,9 @@ class DataSplit:
             if not 0.0 < value < 1.0:  # also NaN
                 raise ConfigError(f"--{name.replace('_', '-')} must be in (0, 1), got {value}",
                                   f"DataSplit.{name}: a share of the episodes, e.g. 0.1")
+        if self.split_seed < 0:  # numpy's generator, which splits the episodes, accepts only seeds >= 0
+            raise ConfigError(f"--split-seed must be >= 0, got {self.split_seed}",
+                              "DataSplit.split_seed: a non-negative integer, e.g. 0")
         if self.train_subset < 0:
             raise ConfigError(f"--train-subset must be >= 0 (0 = all), got {self.train_subset}",
                               "DataSplit.train_subset: training transitions to fit on, e.g. 50000")
