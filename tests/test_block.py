@@ -20,6 +20,8 @@ from ombrl.select.block import (
     SeedScores,
     block_report,
     chosen_labels,
+    dynamic_findings,
+    improvement_table,
     protocol_block,
     stable_blocks,
     targets,
@@ -163,6 +165,21 @@ def test_a_complete_family_decides_the_targets_it_can_alone(finals, met):
     rows = tuple(_row(k, v) for k, v in finals.items())
     block = Block("b", DATASET, "hopper", rows, None, missing=("B seed(s) 1, 2",), seeds=(0, 1, 2))
     assert [ok for _, _, ok in targets(block)] == met
+
+
+def test_a_comparison_with_a_family_still_lacking_seeds_is_pending_not_settled():
+    # ENS's third seed could still end below the others: its pairs read 0.00 [0.00, 0.00] on two seeds
+    rows = (_row("darmdn", [30, 31, 29]), _row("dmdn", [20, 64, 19]), _row("ens", [96, 95]))
+    block = Block("b", DATASET, "hopper", rows, None, missing=("ENS seed(s) 2",), seeds=(0, 1, 2))
+    settled = {r[1]: r[4] for r in improvement_table([block]).rows}
+    assert settled == {"DARMDN > DMDN": "no", "DARMDN > ENS": "pending (yes so far)",
+                       "DMDN > ENS": "pending (yes so far)"}
+    findings = dynamic_findings([block])
+    assert [f.verdict for f in findings] == ["pending", "pending"]
+    assert all("so far refuted, while it lacks ENS seed(s) 2" in f.why for f in findings)
+    whole = Block("b", DATASET, "hopper", rows[:2] + (_row("ens", [96, 95, 97]),), None, seeds=(0, 1, 2))
+    assert {r[4] for r in improvement_table([whole]).rows} == {"no", "yes"}
+    assert [f.verdict for f in dynamic_findings([whole])] == ["refuted", "refuted"]
 
 
 def test_a_short_family_says_what_its_remaining_seeds_need():

@@ -45,7 +45,7 @@ class Finding:
     ours: str
     """Ours."""
     verdict: str
-    """confirmed, refuted or not settled."""
+    """confirmed, refuted or not settled (the stable block's: also pending, while it lacks seeds)."""
     why: str
     """The interval or the reason behind the verdict."""
 

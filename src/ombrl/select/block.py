@@ -51,6 +51,8 @@ TARGET_TOP_STD = 5.0
 TARGET_ALL = 80.0
 """The second: every family's mean final agent at least this. The third: one pair of families settled,
 P(X > Y) over final agents with a 95% interval that excludes 0.5."""
+PENDING = "pending"
+"""A finding's verdict while the block lacks seeds or families of its plan."""
 
 
 @dataclass(frozen=True)
@@ -395,9 +397,11 @@ def improvement_table(blocks: Sequence[Block]) -> Table:
     rows = []
     for b in blocks:
         final, best = improvements(b, "final"), improvements(b, "best")
+        short = _incomplete(b)
         for (x, y), e in final.items():
+            verdict = "yes" if settled(e) else "no"
             rows.append([b.name, f"{x.upper()} > {y.upper()}", e.text(2), best[(x, y)].text(2),
-                         "yes" if settled(e) else "no"])
+                         f"pending ({verdict} so far)" if {x, y} & short else verdict])
     return Table.of(["Block", "P(X > Y)", "final agents [95% CI]", "best agents [95% CI]",
                      "settled (final agents)"], rows)
 
@@ -447,6 +451,12 @@ def targets(block: Block) -> list[tuple[str, str, bool | None]]:
              ("; ".join(done) or f"none of {len(imps)} pairs") + lacks, None if pending else bool(done))]
 
 
+def _incomplete(block: Block) -> set[str]:
+    """The families of `block` that lack some of its planned seeds: an interval with one of them in it can
+    still move (at one seed it has no width at all)."""
+    return {r.family for r in block.rows if _lacking(r, block.seeds)}
+
+
 def _lacking(row: ConfigScores, seeds: tuple[int, ...]) -> list[int]:
     """The planned `seeds` that `row` has no run of yet, in order."""
     return sorted(set(seeds) - {s.seed for s in row.runs})
@@ -466,7 +476,7 @@ def _met(ok: bool | None) -> str:
 
 def dynamic_findings(blocks: Sequence[Block]) -> list[Finding]:
     """The paper's dynamic finding on each block, over best agents (its measure) and, on the stable block,
-    over final agents."""
+    over final agents; "pending" on a block that lacks some of its plan."""
     out = []
     for b in blocks:
         level = paper_level(b.dataset) if b.env == PAPER_ENV else None
@@ -474,7 +484,10 @@ def dynamic_findings(blocks: Sequence[Block]) -> list[Finding]:
             f = dynamic(b.dataset, level, {r.family: tuple(r.column(measure)) for r in b.rows},
                         improvements(b, measure), measure=f"{measure} agents")
             paper = f.paper if measure == "best" or f.paper == "-" else "- (it reports best agents only)"
-            out.append(Finding(b.name, f.claim, paper, f.ours, f.verdict, f.why))
+            verdict, why = f.verdict, f.why
+            if b.missing:  # the seeds or families still to land could turn any verdict
+                verdict, why = PENDING, f"{f.why}; so far {f.verdict}, while it lacks {', '.join(b.missing)}"
+            out.append(Finding(b.name, f.claim, paper, f.ours, verdict, why))
     return out
 
 
