@@ -52,7 +52,7 @@ TARGET_ALL = 80.0
 """The second: every family's mean final agent at least this. The third: one pair of families settled,
 P(X > Y) over final agents with a 95% interval that excludes 0.5."""
 PENDING = "pending"
-"""A finding's verdict while the block lacks seeds or families of its plan."""
+"""A target's or a finding's verdict while the block lacks seeds or families of its plan."""
 
 
 @dataclass(frozen=True)
@@ -401,7 +401,7 @@ def improvement_table(blocks: Sequence[Block]) -> Table:
         for (x, y), e in final.items():
             verdict = "yes" if settled(e) else "no"
             rows.append([b.name, f"{x.upper()} > {y.upper()}", e.text(2), best[(x, y)].text(2),
-                         f"pending ({verdict} so far)" if {x, y} & short else verdict])
+                         f"{PENDING} ({verdict} so far)" if {x, y} & short else verdict])
     return Table.of(["Block", "P(X > Y)", "final agents [95% CI]", "best agents [95% CI]",
                      "settled (final agents)"], rows)
 
@@ -471,7 +471,7 @@ def _needed(row: ConfigScores, seeds: tuple[int, ...]) -> float:
 
 
 def _met(ok: bool | None) -> str:
-    return "pending" if ok is None else "yes" if ok else "no"
+    return PENDING if ok is None else "yes" if ok else "no"
 
 
 def dynamic_findings(blocks: Sequence[Block]) -> list[Finding]:
